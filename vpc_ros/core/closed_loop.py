@@ -1,0 +1,97 @@
+"""Headless closed loop: exact plant, range-limited obstacle sensing and the VPC controller.
+
+At each step k the plant state gives the measured features S(k) and depths
+(the paper assumes a depth sensor), the sensor gives the obstacles within
+range in the robot frame, the solver returns Q(k), and the plant advances
+exactly over one sampling period.  The loop stops when ||S - S*|| falls below
+``run.convergence_threshold`` or after ``run.max_steps`` steps.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vpc_ros.core.camera import project, world_to_camera
+from vpc_ros.core.kinematics import step
+from vpc_ros.core.prediction import make_model
+from vpc_ros.core.solver import VPCSolver
+
+
+def measure_features(scenario, state):
+    """Exact image features (Nv, 2) px and depths (Nv,) m of the landmark for a robot state."""
+    pts = world_to_camera(scenario.mounting.camera_matrix(state), scenario.landmark)
+    return project(pts, scenario.intrinsics.focal_length)
+
+
+def sense_obstacles(obstacles, sensor_range, state):
+    """World circles (No, 3) within range of O_r, as circles [x, y, r] in the robot frame.
+
+    A circle is sensed when the distance from O_r to its edge is at most
+    ``sensor_range`` (m); a non-positive range senses every circle.
+    """
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    delta = obstacles[:, :2] - np.asarray(state[:2], dtype=float)
+    if sensor_range > 0:
+        keep = np.linalg.norm(delta, axis=1) - obstacles[:, 2] <= sensor_range
+        obstacles, delta = obstacles[keep], delta[keep]
+    c, s = np.cos(state[2]), np.sin(state[2])
+    local = delta @ np.array([[c, -s], [s, c]])
+    return np.column_stack((local, obstacles[:, 2]))
+
+
+def make_solver(scenario):
+    """The VPC solver configured by the scenario, aiming at its S*."""
+    model = make_model(scenario.model_name, scenario.mounting, scenario.intrinsics,
+                       scenario.delta_t, scenario.local_substeps)
+    return VPCSolver(model, scenario.settings, scenario.desired_features())
+
+
+@dataclass
+class StepRecord:
+    """One closed-loop step: state before the step, what was measured, what was applied."""
+
+    k: int
+    state: np.ndarray
+    features: np.ndarray
+    feature_error: float
+    obstacles_seen: int
+    result: object
+
+
+@dataclass
+class Run:
+    """A closed-loop run: every step, the final state and whether it converged."""
+
+    scenario: object
+    desired: np.ndarray
+    steps: list = field(default_factory=list)
+    final_state: np.ndarray = None
+    final_features: np.ndarray = None
+    converged: bool = False
+
+
+def run_closed_loop(scenario, max_steps=None, progress=None):
+    """Run the loop; ``progress(record)`` is called after each step (e.g. to print)."""
+    max_steps = max_steps or scenario.params['run.max_steps']
+    threshold = scenario.params['run.convergence_threshold']
+    solver = make_solver(scenario)
+    run = Run(scenario, scenario.desired_features())
+    state = np.array(scenario.initial_state, dtype=float)
+    for k in range(max_steps + 1):
+        features, depth = measure_features(scenario, state)
+        error = float(np.linalg.norm(features - run.desired))
+        if error < threshold:
+            run.converged = True
+            break
+        if k == max_steps:
+            break
+        seen = sense_obstacles(scenario.obstacles, scenario.sensor_range, state)
+        result = solver.solve(features, depth, state[3], seen)
+        record = StepRecord(k, state.copy(), features, error, len(seen), result)
+        run.steps.append(record)
+        if progress:
+            progress(record)
+        state = step(state, result.command, scenario.delta_t)
+    run.final_state = state
+    run.final_features = features
+    return run

@@ -1,0 +1,281 @@
+"""The three prediction models of section 4 behind one interface.
+
+Every model maps the measured features S(k) (Nv, 2) [X, Y] (px), their depths
+z(k) (Nv,) (m), the pan angle theta_p(k) (rad) and a per-step input sequence
+Q(k..k+Np-1) (Np, 3) to a :class:`Prediction` over p = k+1..k+Np.  Predicted
+base positions are expressed in the robot frame at instant k (base_link at k:
+x forward, y left, origin O_r), so the controller needs no localisation.
+
+- ``global``: eq. (13), back-project with z, move the camera, re-project.
+- ``local``: eq. (15), explicit Euler integration of S_dot = J_i J_r Q with the
+  depth dynamics, ``substeps`` sub-steps per sampling period (approximate).
+- ``closed_form``: eq. (19), the exact 3-DOF solution, rewritten with
+  ``v T sinc(omega_r T / 2)`` so that it is continuous through omega_r = 0.
+
+All three return exact derivatives of the predicted features and base
+positions with respect to every input Q(j).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vpc_ros.core.camera import back_project, interaction_matrix
+from vpc_ros.core.kinematics import Rollout, sinc, sinc_derivative
+
+MODEL_NAMES = ('global', 'local', 'closed_form')
+
+
+@dataclass
+class Prediction:
+    """Predicted trajectory over the horizon (rows are p = k+1 .. k+Np).
+
+    features (Np, Nv, 2) px; depth (Np, Nv) m; base_xy (Np, 2) m and
+    camera_pose (Np, 3) [x_c, y_c, theta_c] in the robot frame at k;
+    d_features (Np, Nv, 2, Np, 3) and d_base_xy (Np, 2, Np, 3): derivatives
+    with respect to Q(j) (None when not requested).
+    """
+
+    features: np.ndarray
+    depth: np.ndarray
+    base_xy: np.ndarray
+    camera_pose: np.ndarray
+    d_features: np.ndarray = None
+    d_base_xy: np.ndarray = None
+
+
+class PredictionModel:
+    """Common part: the base rollout (eq. 2) and the camera path."""
+
+    name = None
+
+    def __init__(self, mounting, intrinsics, delta_t):
+        self.mounting = mounting
+        self.f = float(intrinsics.focal_length)
+        self.delta_t = float(delta_t)
+
+    def _rollout(self, theta_p, q, derivatives):
+        rollout = Rollout((0.0, 0.0, 0.0, theta_p), q, self.delta_t, derivatives)
+        states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
+        return rollout, self.mounting.camera_pose(states)
+
+    def predict(self, features, depth, theta_p, q, derivatives=True):
+        """Predict over len(q) steps; see the module docstring for units and frames."""
+        q = np.asarray(q, dtype=float)
+        rollout, cam = self._rollout(theta_p, q, derivatives)
+        feats, z, d_feats = self._features(np.asarray(features, float), np.asarray(depth, float),
+                                           float(theta_p), q, rollout, cam, derivatives)
+        return Prediction(feats, z, rollout.xy, cam, d_feats,
+                          rollout.dxy_dq if derivatives else None)
+
+    def _project_metric(self, x, y, z, dy, dz):
+        """Features and their derivatives from metric F_c coordinates.
+
+        x (Nv,) is constant over the planar motion; y, z (Np, Nv); dy, dz
+        (Np, Nv, Np, 3) or None.
+        """
+        feats = np.stack((self.f * x / z, self.f * y / z), axis=-1)
+        if dy is None:
+            return feats, None
+        big_x, big_y = feats[..., 0], feats[..., 1]
+        d = np.empty(z.shape + (2,) + dz.shape[2:])
+        d[:, :, 0] = -(big_x / z)[..., None, None] * dz
+        d[:, :, 1] = (self.f * dy - big_y[..., None, None] * dz) / z[..., None, None]
+        return feats, d
+
+
+class GlobalModel(PredictionModel):
+    """Eq. (13): P_j(t2) = H_i/c(t2) H_c(t1)/c(t2)^-1 H_i/c(t1)^-1 P_j(t1)."""
+
+    name = 'global'
+
+    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives):
+        m = self.mounting
+        p_cam0 = back_project(features, depth, self.f)                      # H_i/c(t1)^-1
+        h0 = m.camera_matrix(np.array([0.0, 0.0, 0.0, theta_p]))
+        states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
+        hp = m.camera_matrix(states)                                          # (Np, 4, 4)
+        rot_t = np.swapaxes(hp[:, :3, :3], 1, 2)
+        # camera k -> camera p: inverse(H_p) @ H_0, applied to the points
+        rel_rot = rot_t @ h0[:3, :3]
+        rel_trans = np.einsum('pij,pj->pi', rot_t, h0[:3, 3] - hp[:, :3, 3])
+        pts = np.einsum('pij,nj->pni', rel_rot, p_cam0) + rel_trans[:, None, :]
+        x, y, z = p_cam0[:, 0], pts[..., 1], pts[..., 2]
+        if not derivatives:
+            feats, _ = self._project_metric(x, y, z, None, None)
+            return feats, z, None
+        # Planar chain rule: rel = P - c(p); z = rel . e(theta_c), y = rel . e_perp(theta_c).
+        th_r, th_c = rollout.theta_r, cam[:, 2]
+        e = np.stack((np.cos(th_c), np.sin(th_c)), axis=1)                    # (Np, 2)
+        e_perp = np.stack((-e[:, 1], e[:, 0]), axis=1)
+        dc_dthp = m.c_x * e_perp - m.c_y * e                                  # (Np, 2)
+        dc_dthr = m.delta_rp * np.stack((-np.sin(th_r), np.cos(th_r)), axis=1) + dc_dthp
+        # d(z, y)/d theta_r and d theta_p at fixed world point (Np, Nv)
+        dz_dthr = -(e * dc_dthr).sum(1)[:, None] + y
+        dy_dthr = -(e_perp * dc_dthr).sum(1)[:, None] - z
+        dz_dthp = -(e * dc_dthp).sum(1)[:, None] + y
+        dy_dthp = -(e_perp * dc_dthp).sum(1)[:, None] - z
+        # through the base position: dz/dxy = -e, dy/dxy = -e_perp
+        nv = len(x)
+        dz = np.repeat(-np.einsum('pa,pajk->pjk', e, rollout.dxy_dq)[:, None], nv, axis=1)
+        dy = np.repeat(-np.einsum('pa,pajk->pjk', e_perp, rollout.dxy_dq)[:, None], nv, axis=1)
+        dz[..., 1] += dz_dthr[..., None] * rollout.dtheta[:, None, :]
+        dy[..., 1] += dy_dthr[..., None] * rollout.dtheta[:, None, :]
+        dz[..., 2] += dz_dthp[..., None] * rollout.dtheta[:, None, :]
+        dy[..., 2] += dy_dthp[..., None] * rollout.dtheta[:, None, :]
+        feats, d = self._project_metric(x, y, z, dy, dz)
+        return feats, z, d
+
+
+class ClosedFormModel(PredictionModel):
+    """Eq. (19), exact for constant inputs over each sampling period.
+
+    Per point, in metric F_c coordinates (y left, z forward; x is constant),
+    with A = (omega_r + omega_p) T, b = omega_r T / 2, theta_p2 = theta_p +
+    omega_p T and l = v T sinc(b):
+
+        C2 = z + c_x + delta_rp cos(theta_p)
+        C1 = y + c_y - delta_rp sin(theta_p)
+        z2 = C2 cos A + C1 sin A - delta_rp cos(theta_p2) - c_x - l cos(theta_p2 + b)
+        y2 = C1 cos A - C2 sin A + delta_rp sin(theta_p2) - c_y + l sin(theta_p2 + b)
+
+    The paper's v/omega_r terms combine into the l terms exactly.
+    """
+
+    name = 'closed_form'
+
+    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives):
+        m, t = self.mounting, self.delta_t
+        n, nv = q.shape[0], features.shape[0]
+        x = features[:, 0] * depth / self.f
+        y = features[:, 1] * depth / self.f
+        z = depth.copy()
+        th_p = theta_p
+        ys, zs = np.empty((n, nv)), np.empty((n, nv))
+        if derivatives:
+            dy_cur = np.zeros((nv, n, 3))
+            dz_cur = np.zeros((nv, n, 3))
+            dthp_cur = np.zeros((n, 3))
+            dys, dzs = np.empty((n, nv, n, 3)), np.empty((n, nv, n, 3))
+        for k in range(n):
+            v, w, wp = q[k]
+            big_a = (w + wp) * t
+            b = w * t / 2.0
+            th_p2 = th_p + wp * t
+            ell = v * t * sinc(b)
+            ca, sa = np.cos(big_a), np.sin(big_a)
+            c2 = z + m.c_x + m.delta_rp * np.cos(th_p)
+            c1 = y + m.c_y - m.delta_rp * np.sin(th_p)
+            sb, cb = np.sin(th_p2 + b), np.cos(th_p2 + b)
+            z2 = c2 * ca + c1 * sa - m.delta_rp * np.cos(th_p2) - m.c_x - ell * cb
+            y2 = c1 * ca - c2 * sa + m.delta_rp * np.sin(th_p2) - m.c_y + ell * sb
+            if derivatives:
+                # partials with respect to the state (y, z, theta_p)
+                dz2_dthp2 = m.delta_rp * np.sin(th_p2) + ell * sb
+                dy2_dthp2 = m.delta_rp * np.cos(th_p2) + ell * cb
+                dz2_dthp = -m.delta_rp * np.sin(th_p + big_a) + dz2_dthp2
+                dy2_dthp = -m.delta_rp * np.cos(th_p + big_a) + dy2_dthp2
+                new_dz = ca * dz_cur + sa * dy_cur + dz2_dthp * dthp_cur[None]
+                new_dy = -sa * dz_cur + ca * dy_cur + dy2_dthp * dthp_cur[None]
+                # partials with respect to Q(k)
+                dz2_da, dy2_da = -c2 * sa + c1 * ca, -c2 * ca - c1 * sa
+                dell_db = v * t * sinc_derivative(b)
+                dz2_db = -dell_db * cb + ell * sb
+                dy2_db = dell_db * sb + ell * cb
+                sk = t * sinc(b)
+                new_dz[:, k, 0] += -sk * cb
+                new_dy[:, k, 0] += sk * sb
+                new_dz[:, k, 1] += dz2_da * t + dz2_db * t / 2.0
+                new_dy[:, k, 1] += dy2_da * t + dy2_db * t / 2.0
+                new_dz[:, k, 2] += dz2_da * t + dz2_dthp2 * t
+                new_dy[:, k, 2] += dy2_da * t + dy2_dthp2 * t
+                dz_cur, dy_cur = new_dz, new_dy
+                dthp_cur = dthp_cur.copy()
+                dthp_cur[k, 2] = t
+                dys[k], dzs[k] = dy_cur, dz_cur
+            y, z, th_p = y2, z2, th_p2
+            ys[k], zs[k] = y, z
+        if not derivatives:
+            feats, _ = self._project_metric(x, ys, zs, None, None)
+            return feats, zs, None
+        feats, d = self._project_metric(x, ys, zs, dys, dzs)
+        return feats, zs, d
+
+
+class LocalModel(PredictionModel):
+    """Eq. (15) with the corrected reduced interaction matrix, Euler-integrated.
+
+    State per point: (X, Y, z) with S_dot = J_i(X, Y, z) J_r(theta_p) Q and
+    z_dot = -V_zc - Omega_xc Y z / f.  ``substeps`` Euler steps per period.
+    """
+
+    name = 'local'
+
+    def __init__(self, mounting, intrinsics, delta_t, substeps=10):
+        super().__init__(mounting, intrinsics, delta_t)
+        if int(substeps) < 1:
+            raise ValueError('vpc.local_model_substeps must be >= 1')
+        self.substeps = int(substeps)
+
+    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives):
+        m, f = self.mounting, self.f
+        n, nv = q.shape[0], features.shape[0]
+        h = self.delta_t / self.substeps
+        s = np.column_stack((features, depth))          # (Nv, 3): X, Y, z
+        th_p = theta_p
+        out = np.empty((n, nv, 3))
+        if derivatives:
+            ds = np.zeros((nv, 3, n, 3))
+            dthp = np.zeros((n, 3))
+            d_out = np.empty((n, nv, 3, n, 3))
+        for k in range(n):
+            qk = q[k]
+            for _ in range(self.substeps):
+                jr = m.robot_jacobian(th_p)
+                vy, vz, ox = jr @ qk
+                big_x, big_y, z = s[:, 0], s[:, 1], s[:, 2]
+                lm = interaction_matrix(s[:, :2], z, f)               # (Nv, 2, 3)
+                rate = np.empty_like(s)
+                rate[:, :2] = lm @ np.array([vy, vz, ox])
+                rate[:, 2] = -vz - ox * big_y * z / f
+                if derivatives:
+                    a = np.zeros((nv, 3, 3))
+                    a[:, 0, 0] = vz / z + big_y * ox / f
+                    a[:, 0, 1] = big_x * ox / f
+                    a[:, 0, 2] = -big_x * vz / z**2
+                    a[:, 1, 1] = vz / z + 2.0 * big_y * ox / f
+                    a[:, 1, 2] = (f * vy - big_y * vz) / z**2
+                    a[:, 2, 1] = -ox * z / f
+                    a[:, 2, 2] = -ox * big_y / f
+                    g = np.concatenate((lm, np.zeros((nv, 1, 3))), axis=1)   # d rate / d Gamma
+                    g[:, 2, 1] = -1.0
+                    g[:, 2, 2] = -big_y * z / f
+                    v, w = qk[0], qk[1]
+                    dgam_dthp = np.array([-np.cos(th_p) * v - m.delta_rp * np.sin(th_p) * w,
+                                          -np.sin(th_p) * v + m.delta_rp * np.cos(th_p) * w, 0.0])
+                    b_q = g @ jr                                               # (Nv, 3, 3)
+                    a_thp = g @ dgam_dthp                                      # (Nv, 3)
+                    ds = ds + h * (np.einsum('nab,nbjc->najc', a, ds)
+                                   + a_thp[:, :, None, None] * dthp[None, None])
+                    ds[:, :, k, :] += h * b_q
+                    dthp = dthp.copy()
+                    dthp[k, 2] += h
+                s = s + h * rate
+                th_p = th_p + h * qk[2]
+            out[k] = s
+            if derivatives:
+                d_out[k] = ds
+        if not derivatives:
+            return out[..., :2], out[..., 2], None
+        return out[..., :2], out[..., 2], d_out[:, :, :2]
+
+
+def make_model(name, mounting, intrinsics, delta_t, substeps=10):
+    """Build the prediction model named by ``vpc.prediction_model``."""
+    if name == 'global':
+        return GlobalModel(mounting, intrinsics, delta_t)
+    if name == 'closed_form':
+        return ClosedFormModel(mounting, intrinsics, delta_t)
+    if name == 'local':
+        return LocalModel(mounting, intrinsics, delta_t, substeps)
+    raise ValueError(f"vpc.prediction_model must be one of {', '.join(MODEL_NAMES)}; got {name!r}")

@@ -1,0 +1,119 @@
+"""The VPC optimisation problem of section 3: cost (6), constraints (8), (9), (10).
+
+Decision variables: the Nc free inputs U = [Q(k), ..., Q(k+Nc-1)] (Nc, 3);
+inputs Q(k+Nc..k+Np-1) repeat Q(k+Nc-1).  All quantities below are for the
+predicted instants p = k+1..k+Np (the measured S(k) cannot be changed, so
+eq. (9) is applied from k+1).  Obstacles are circles [x, y, r] (m) in the robot
+frame at k, as produced by a range-limited sensor.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class InputBounds:
+    """Bounds on Q = [v, omega_r, omega_p] (m/s, rad/s, rad/s); defaults from section 5."""
+
+    lower: tuple = (0.0, -0.1, -0.1)
+    upper: tuple = (0.4, 0.1, 0.1)
+
+
+@dataclass(frozen=True)
+class VPCSettings:
+    """Everything that defines one VPC problem except the measurements.
+
+    prediction_horizon Np and control_horizon Nc (steps); terminal_threshold
+    delta_tc (px, on ||S_hat(k+Np) - S*||); image bounds S_min / S_max per
+    point [X, Y] (px); safety_distance d_s and robot_radius r_r (m).
+    """
+
+    prediction_horizon: int = 40
+    control_horizon: int = 40
+    bounds: InputBounds = field(default_factory=InputBounds)
+    terminal_enabled: bool = False
+    terminal_threshold: float = 10.0
+    occultation_enabled: bool = False
+    s_min: tuple = (-240.0, -320.0)
+    s_max: tuple = (240.0, 320.0)
+    obstacle_enabled: bool = False
+    safety_distance: float = 0.1
+    robot_radius: float = 0.25
+    max_iterations: int = 30
+    tolerance: float = 1e-5
+
+
+def expand_controls(u, n_p):
+    """Per-step inputs Q (Np, 3) from the Nc free inputs u (Nc, 3)."""
+    u = np.asarray(u, dtype=float).reshape(-1, 3)
+    return u[np.minimum(np.arange(n_p), u.shape[0] - 1)]
+
+
+def reduce_jacobian(d, n_c):
+    """Map a derivative with respect to Q(0..Np-1) (..., Np, 3) onto the Nc free inputs (..., 3 Nc)."""
+    out = np.concatenate((d[..., :n_c - 1, :], d[..., n_c - 1:, :].sum(axis=-2, keepdims=True)),
+                         axis=-2)
+    return out.reshape(out.shape[:-2] + (3 * n_c,))
+
+
+@dataclass
+class Evaluation:
+    """Cost, constraints and (optionally) their Jacobians at one U.
+
+    cost: J of eq. (6) (px^2).  terminal_error: ||S_hat(k+Np) - S*|| (px).
+    occultation: (Np, Nv, 2) lower and upper margins S - S_min and S_max - S
+    (px, >= 0 when satisfied).  clearance: (No, Np) distance to each centre
+    minus delta_s (m, >= 0 when satisfied).
+    """
+
+    prediction: object
+    residual: np.ndarray
+    cost: float
+    terminal_error: float
+    lower_margin: np.ndarray
+    upper_margin: np.ndarray
+    clearance: np.ndarray
+    d_residual: np.ndarray = None
+    d_terminal: np.ndarray = None
+    d_features: np.ndarray = None
+    d_clearance: np.ndarray = None
+
+
+class VPCProblem:
+    """Evaluates the VPC problem for one set of measurements."""
+
+    def __init__(self, model, settings, desired_features):
+        self.model = model
+        self.settings = settings
+        self.s_star = np.asarray(desired_features, dtype=float)
+
+    def evaluate(self, u, features, depth, theta_p, obstacles, derivatives=True):
+        """Evaluate at free inputs u (Nc, 3); obstacles (No, 3) in the robot frame."""
+        st = self.settings
+        n_p, n_c = st.prediction_horizon, st.control_horizon
+        pred = self.model.predict(features, depth, theta_p, expand_controls(u, n_p), derivatives)
+        err = pred.features - self.s_star                                # (Np, Nv, 2)
+        residual = err.reshape(-1)
+        term = err[-1].reshape(-1)
+        term_norm = float(np.linalg.norm(term))
+        lower = pred.features - np.asarray(st.s_min)
+        upper = np.asarray(st.s_max) - pred.features
+        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        delta = pred.base_xy[None, :, :] - obstacles[:, None, :2]          # (No, Np, 2)
+        dist = np.linalg.norm(delta, axis=-1)
+        delta_s = st.safety_distance + obstacles[:, 2] + st.robot_radius
+        clearance = dist - delta_s[:, None]
+        ev = Evaluation(pred, residual, float(residual @ residual), term_norm, lower, upper,
+                        clearance)
+        if derivatives:
+            d_feat = reduce_jacobian(pred.d_features, n_c)                # (Np, Nv, 2, 3Nc)
+            ev.d_features = d_feat
+            ev.d_residual = d_feat.reshape(residual.size, -1)
+            d_term = d_feat[-1].reshape(term.size, -1)
+            ev.d_terminal = term @ d_term / term_norm if term_norm > 1e-12 \
+                else np.zeros(d_term.shape[1])
+            d_xy = reduce_jacobian(pred.d_base_xy, n_c)                   # (Np, 2, 3Nc)
+            unit = delta / np.maximum(dist, 1e-12)[..., None]
+            ev.d_clearance = np.einsum('opa,pan->opn', unit, d_xy)        # (No, Np, 3Nc)
+        return ev

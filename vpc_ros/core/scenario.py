@@ -1,0 +1,278 @@
+"""Scenario parameters: the schema shared by every node and tool, YAML loading and validation.
+
+A scenario file is a ROS 2 params file: a ``/**:`` (or node name) section with
+``ros__parameters:``; nested keys become dotted parameter names
+(``vpc.terminal_constraint.enabled``).  Types are as strict as ROS 2: a double
+must be written ``1.0``, not ``1``.  Every problem is reported as a
+:class:`ConfigError` whose message is one line naming the parameter.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import yaml
+
+from vpc_ros.core.camera import Intrinsics, Mounting, pose_matrix, project, world_to_camera
+from vpc_ros.core.prediction import MODEL_NAMES
+from vpc_ros.core.problem import InputBounds, VPCSettings
+
+
+class ConfigError(ValueError):
+    """A bad scenario file or parameter value; the message names the parameter."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: type ('double', 'int', 'bool', 'string', 'double[]', 'int[]'), default, unit, meaning."""
+
+    kind: str
+    default: object
+    unit: str
+    description: str
+
+
+P = Param
+SCHEMA = {
+    'sampling_time': P('double', 0.5, 's', 'control period T_s; inputs are held constant over it'),
+    'robot.initial_pose': P('double[]', [0.0, 0.0, 0.0, 0.0], 'm, m, rad, rad',
+                            'start state [x_r, y_r, theta_r, theta_p] in the world frame'),
+    'robot.delta_rp': P('double', 0.1, 'm', 'Delta_rp: pan axis O_p ahead of O_r along the base heading'),
+    'robot.camera_offset': P('double[]', [0.05, 0.0], 'm',
+                             '[c_x, c_y]: O_c along the pan forward and left axes'),
+    'robot.camera_height': P('double', 0.5, 'm', 'height of O_c above the ground'),
+    'robot.radius': P('double', 0.25, 'm', 'r_r: radius of the mobile base'),
+    'robot.linear_velocity_bounds': P('double[]', [0.0, 0.4], 'm/s', '[min, max] of v'),
+    'robot.angular_velocity_bounds': P('double[]', [-0.1, 0.1], 'rad/s', '[min, max] of omega_r'),
+    'robot.pan_velocity_bounds': P('double[]', [-0.1, 0.1], 'rad/s', '[min, max] of omega_p'),
+    'camera.focal_length': P('double', 400.0, 'px', 'f: focal length; principal point at the image centre'),
+    'camera.image_size': P('int[]', [640, 480], 'px', '[width, height] of the image'),
+    'landmark.points': P('double[]', [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7],
+                         'm', '[x, y, z, ...] world coordinates of the N_v landmark points'),
+    'goal.camera_pose': P('double[]', [4.0, 0.0, 0.0], 'm, m, rad',
+                          '[x_c, y_c, theta_c]: camera pose whose view defines S*'),
+    'obstacles.circles': P('double[]', [], 'm', '[x, y, r, ...] world circles (static)'),
+    'obstacles.sensor_range': P('double', 0.0, 'm',
+                                'obstacles are known within this distance of O_r; <= 0: unlimited'),
+    'vpc.prediction_horizon': P('int', 40, 'steps', 'N_p'),
+    'vpc.control_horizon': P('int', 40, 'steps', 'N_c: free inputs; the last one repeats to N_p'),
+    'vpc.prediction_model': P('string', 'global', '', 'global | local | closed_form (section 4)'),
+    'vpc.local_model_substeps': P('int', 10, '', 'Euler sub-steps per period of the local model'),
+    'vpc.terminal_constraint.enabled': P('bool', False, '', 'terminal constraint (8)'),
+    'vpc.terminal_constraint.threshold': P('double', 10.0, 'px', 'delta_tc'),
+    'vpc.occultation_constraint.enabled': P('bool', False, '', 'occultation constraint (9)'),
+    'vpc.occultation_constraint.margin': P('double', 0.0, 'px',
+                                           'S_min/S_max are the image bounds shrunk by this margin'),
+    'vpc.obstacle_constraint.enabled': P('bool', False, '', 'obstacle constraint (10)'),
+    'vpc.safety_distance': P('double', 0.1, 'm', 'd_s; delta_s = d_s + r_o + r_r'),
+    'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step'),
+    'run.max_steps': P('int', 400, 'steps', 'closed-loop step limit'),
+    'run.convergence_threshold': P('double', 1.0, 'px', 'converged when ||S - S*|| falls below this'),
+    'run.forward_stop_speed': P('double', 0.02, 'm/s',
+                                'a forward stop: v below this after moving, then moving again'),
+}
+del P
+
+
+def _flatten(tree, prefix=''):
+    out = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            out.update(_flatten(value, name + '.'))
+        else:
+            out[name] = value
+    return out
+
+
+def read_params_file(path):
+    """Flat {name: value} from a ROS 2 params file (all sections merged, ``/**`` first)."""
+    try:
+        with open(path, encoding='utf-8') as stream:
+            doc = yaml.safe_load(stream)
+    except OSError as exc:
+        raise ConfigError(f'cannot read params file {path}: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark else ''
+        raise ConfigError(f'params file {path} is not valid YAML{where}') from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f'params file {path}: expected a "/**:" section with ros__parameters')
+    flat = {}
+    for section in sorted(doc, key=lambda s: s != '/**'):
+        body = doc[section]
+        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
+            raise ConfigError(f'params file {path}: section {section!r} has no ros__parameters mapping')
+        flat.update(_flatten(body['ros__parameters']))
+    return flat
+
+
+def parse_override(text):
+    """``name:=value`` (ROS -p syntax) to (name, value); the value is parsed as YAML."""
+    name, sep, value = text.partition(':=')
+    if not sep or not name:
+        raise ConfigError(f'override {text!r} must look like name:=value')
+    try:
+        return name, yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise ConfigError(f'override {name}: value {value!r} is not valid YAML') from None
+
+
+def check_type(name, value):
+    """Value checked against the schema type, ROS-strict; returns it as a Python value."""
+    if name not in SCHEMA:
+        raise ConfigError(f'unknown parameter {name!r} (see the README for the list)')
+    kind = SCHEMA[name].kind
+    scalar = {'double': float, 'int': int, 'bool': bool, 'string': str}
+
+    def ok(v, k):
+        if k == 'double':
+            return isinstance(v, float)
+        if k == 'int':
+            return isinstance(v, int) and not isinstance(v, bool)
+        return isinstance(v, scalar[k])
+
+    if kind.endswith('[]'):
+        base = kind[:-2]
+        if not isinstance(value, list) or not all(ok(v, base) for v in value):
+            hint = ' (write doubles as 1.0, not 1)' if base == 'double' else ''
+            raise ConfigError(f'parameter {name} must be a list of {base}s{hint}; got {value!r}')
+        return list(value)
+    if not ok(value, kind):
+        hint = ' (write 1.0, not 1)' if kind == 'double' and isinstance(value, int) else ''
+        raise ConfigError(f'parameter {name} must be a {kind}{hint}; got {value!r}')
+    return value
+
+
+def load_params(path=None, overrides=()):
+    """Schema defaults, then the params file, then ``name:=value`` overrides; all type-checked."""
+    params = {name: p.default for name, p in SCHEMA.items()}
+    given = read_params_file(path) if path else {}
+    given.update(dict(parse_override(o) for o in overrides))
+    for name, value in given.items():
+        params[name] = check_type(name, value)
+    return params
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: the world, the robot and the VPC settings.
+
+    landmark (Nv, 3) and obstacles (No, 3) [x, y, r] in the world (m);
+    initial_state [x_r, y_r, theta_r, theta_p]; goal_pose [x_c, y_c, theta_c].
+    """
+
+    params: dict
+    delta_t: float
+    initial_state: np.ndarray
+    mounting: Mounting
+    intrinsics: Intrinsics
+    landmark: np.ndarray
+    goal_pose: np.ndarray
+    obstacles: np.ndarray
+    sensor_range: float
+    settings: VPCSettings
+    model_name: str
+    local_substeps: int
+
+    def desired_features(self):
+        """S* (Nv, 2) px: the landmark seen from the goal camera pose (teach by showing)."""
+        pts = world_to_camera(pose_matrix(self.goal_pose, self.mounting.height), self.landmark)
+        return project(pts, self.intrinsics.focal_length)[0]
+
+
+def _list_of(params, name, length=None, multiple=None):
+    value = np.asarray(params[name], dtype=float)
+    if length is not None and value.size != length:
+        raise ConfigError(f'parameter {name} must have {length} values; got {value.size}')
+    if multiple is not None and value.size % multiple:
+        raise ConfigError(f'parameter {name} must have a multiple of {multiple} values; got {value.size}')
+    return value
+
+
+def _bounds(params, name):
+    lo, hi = _list_of(params, name, 2)
+    if not lo <= hi:
+        raise ConfigError(f'parameter {name} must be [min, max] with min <= max; got {[lo, hi]}')
+    return lo, hi
+
+
+def _positive(params, name, allow_zero=False):
+    value = params[name]
+    if not (value > 0 or (allow_zero and value == 0)) or not np.isfinite(value):
+        raise ConfigError(f'parameter {name} must be {">= 0" if allow_zero else "> 0"}; got {value}')
+    return value
+
+
+def build_scenario(params):
+    """Validate a flat parameter dict and build the :class:`Scenario`."""
+    p = params
+    delta_t = _positive(p, 'sampling_time')
+    n_p, n_c = p['vpc.prediction_horizon'], p['vpc.control_horizon']
+    if n_p < 1:
+        raise ConfigError(f'parameter vpc.prediction_horizon must be >= 1; got {n_p}')
+    if not 1 <= n_c <= n_p:
+        raise ConfigError(f'parameter vpc.control_horizon must be in [1, vpc.prediction_horizon={n_p}]; '
+                          f'got {n_c}')
+    if p['vpc.prediction_model'] not in MODEL_NAMES:
+        raise ConfigError(f"parameter vpc.prediction_model must be one of {', '.join(MODEL_NAMES)}; "
+                          f"got {p['vpc.prediction_model']!r}")
+    for name in ('vpc.local_model_substeps', 'vpc.max_iterations', 'run.max_steps'):
+        if p[name] < 1:
+            raise ConfigError(f'parameter {name} must be >= 1; got {p[name]}')
+    for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance',
+                 'vpc.occultation_constraint.margin', 'run.forward_stop_speed'):
+        _positive(p, name, allow_zero=True)
+    for name in ('robot.camera_height', 'camera.focal_length', 'vpc.terminal_constraint.threshold',
+                 'run.convergence_threshold'):
+        _positive(p, name)
+    c_x, c_y = _list_of(p, 'robot.camera_offset', 2)
+    width, height = (int(v) for v in _list_of(p, 'camera.image_size', 2))
+    if width < 2 or height < 2:
+        raise ConfigError(f'parameter camera.image_size must be [width, height] >= 2 px; got {[width, height]}')
+    margin = p['vpc.occultation_constraint.margin']
+    if 2 * margin >= min(width, height):
+        raise ConfigError(f'parameter vpc.occultation_constraint.margin must be < half the image size; '
+                          f'got {margin}')
+    bounds = [_bounds(p, f'robot.{k}_velocity_bounds') for k in ('linear', 'angular', 'pan')]
+    mounting = Mounting(p['robot.delta_rp'], c_x, c_y, p['robot.camera_height'])
+    intrinsics = Intrinsics(p['camera.focal_length'], width, height)
+    s_min, s_max = intrinsics.image_bounds(margin)
+    landmark = _list_of(p, 'landmark.points', multiple=3).reshape(-1, 3)
+    if len(landmark) < 1:
+        raise ConfigError('parameter landmark.points must hold at least one point [x, y, z]')
+    obstacles = _list_of(p, 'obstacles.circles', multiple=3).reshape(-1, 3)
+    if np.any(obstacles[:, 2] <= 0):
+        raise ConfigError('parameter obstacles.circles: every radius (third value) must be > 0')
+    goal = _list_of(p, 'goal.camera_pose', 3)
+    initial = _list_of(p, 'robot.initial_pose', 4)
+    for name, value in (('landmark.points', landmark), ('goal.camera_pose', goal),
+                        ('robot.initial_pose', initial), ('obstacles.circles', obstacles)):
+        if not np.all(np.isfinite(value)):
+            raise ConfigError(f'parameter {name} must be finite numbers')
+    settings = VPCSettings(
+        prediction_horizon=n_p, control_horizon=n_c,
+        bounds=InputBounds(tuple(b[0] for b in bounds), tuple(b[1] for b in bounds)),
+        terminal_enabled=p['vpc.terminal_constraint.enabled'],
+        terminal_threshold=p['vpc.terminal_constraint.threshold'],
+        occultation_enabled=p['vpc.occultation_constraint.enabled'],
+        s_min=tuple(s_min), s_max=tuple(s_max),
+        obstacle_enabled=p['vpc.obstacle_constraint.enabled'],
+        safety_distance=p['vpc.safety_distance'], robot_radius=p['robot.radius'],
+        max_iterations=p['vpc.max_iterations'])
+    scenario = Scenario(dict(p), delta_t, initial, mounting, intrinsics, landmark, goal, obstacles,
+                        p['obstacles.sensor_range'], settings, p['vpc.prediction_model'],
+                        p['vpc.local_model_substeps'])
+    _check_visible(scenario, 'goal.camera_pose', pose_matrix(goal, mounting.height))
+    _check_visible(scenario, 'robot.initial_pose', mounting.camera_matrix(initial))
+    return scenario
+
+
+def _check_visible(scenario, name, camera_matrix):
+    pts = world_to_camera(camera_matrix, scenario.landmark)
+    if np.any(pts[:, 2] <= 1e-3):
+        raise ConfigError(f'parameter {name}: a landmark point is behind the camera (depth <= 0)')
+
+
+def load_scenario(path=None, overrides=()):
+    """Params file plus overrides to a validated :class:`Scenario`."""
+    return build_scenario(load_params(path, overrides))

@@ -32,8 +32,8 @@ class Prediction:
 
     features (Np, Nv, 2) px; depth (Np, Nv) m; base_xy (Np, 2) m and
     camera_pose (Np, 3) [x_c, y_c, theta_c] in the robot frame at k;
-    d_features (Np, Nv, 2, Np, 3) and d_base_xy (Np, 2, Np, 3): derivatives
-    with respect to Q(j) (None when not requested).
+    d_features (Np, Nv, 2, Np, 3), d_depth (Np, Nv, Np, 3) and d_base_xy
+    (Np, 2, Np, 3): derivatives with respect to Q(j) (None when not requested).
     """
 
     features: np.ndarray
@@ -41,6 +41,7 @@ class Prediction:
     base_xy: np.ndarray
     camera_pose: np.ndarray
     d_features: np.ndarray = None
+    d_depth: np.ndarray = None
     d_base_xy: np.ndarray = None
 
 
@@ -63,9 +64,10 @@ class PredictionModel:
         """Predict over len(q) steps; see the module docstring for units and frames."""
         q = np.asarray(q, dtype=float)
         rollout, cam = self._rollout(theta_p, q, derivatives)
-        feats, z, d_feats = self._features(np.asarray(features, float), np.asarray(depth, float),
-                                           float(theta_p), q, rollout, cam, derivatives)
-        return Prediction(feats, z, rollout.xy, cam, d_feats,
+        feats, z, d_feats, d_z = self._features(np.asarray(features, float),
+                                                np.asarray(depth, float), float(theta_p), q,
+                                                rollout, cam, derivatives)
+        return Prediction(feats, z, rollout.xy, cam, d_feats, d_z,
                           rollout.dxy_dq if derivatives else None)
 
     def _project_metric(self, x, y, z, dy, dz):
@@ -103,7 +105,7 @@ class GlobalModel(PredictionModel):
         x, y, z = p_cam0[:, 0], pts[..., 1], pts[..., 2]
         if not derivatives:
             feats, _ = self._project_metric(x, y, z, None, None)
-            return feats, z, None
+            return feats, z, None, None
         # Planar chain rule: rel = P - c(p); z = rel . e(theta_c), y = rel . e_perp(theta_c).
         th_r, th_c = rollout.theta_r, cam[:, 2]
         e = np.stack((np.cos(th_c), np.sin(th_c)), axis=1)                    # (Np, 2)
@@ -124,7 +126,7 @@ class GlobalModel(PredictionModel):
         dz[..., 2] += dz_dthp[..., None] * rollout.dtheta[:, None, :]
         dy[..., 2] += dy_dthp[..., None] * rollout.dtheta[:, None, :]
         feats, d = self._project_metric(x, y, z, dy, dz)
-        return feats, z, d
+        return feats, z, d, dz
 
 
 class ClosedFormModel(PredictionModel):
@@ -197,9 +199,9 @@ class ClosedFormModel(PredictionModel):
             ys[k], zs[k] = y, z
         if not derivatives:
             feats, _ = self._project_metric(x, ys, zs, None, None)
-            return feats, zs, None
+            return feats, zs, None, None
         feats, d = self._project_metric(x, ys, zs, dys, dzs)
-        return feats, zs, d
+        return feats, zs, d, dzs
 
 
 class LocalModel(PredictionModel):
@@ -266,8 +268,8 @@ class LocalModel(PredictionModel):
             if derivatives:
                 d_out[k] = ds
         if not derivatives:
-            return out[..., :2], out[..., 2], None
-        return out[..., :2], out[..., 2], d_out[:, :, :2]
+            return out[..., :2], out[..., 2], None, None
+        return out[..., :2], out[..., 2], d_out[:, :, :2], d_out[:, :, 2]
 
 
 def make_model(name, mounting, intrinsics, delta_t, substeps=10):

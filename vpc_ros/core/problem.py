@@ -26,7 +26,11 @@ class VPCSettings:
 
     prediction_horizon Np and control_horizon Nc (steps); terminal_threshold
     delta_tc (px, on ||S_hat(k+Np) - S*||); image bounds S_min / S_max per
-    point [X, Y] (px); safety_distance d_s and robot_radius r_r (m).
+    point [X, Y] (px); safety_distance d_s and robot_radius r_r (m);
+    min_depth (m): every predicted landmark point stays this far in front of
+    the camera, the domain where the pinhole prediction (11) is valid.  This
+    visibility condition is not in the paper; without it the optimiser can
+    exploit the sign flip of points predicted behind the camera.
     """
 
     prediction_horizon: int = 40
@@ -40,6 +44,7 @@ class VPCSettings:
     obstacle_enabled: bool = False
     safety_distance: float = 0.1
     robot_radius: float = 0.25
+    min_depth: float = 0.1
     max_iterations: int = 30
     tolerance: float = 1e-5
 
@@ -64,7 +69,8 @@ class Evaluation:
     cost: J of eq. (6) (px^2).  terminal_error: ||S_hat(k+Np) - S*|| (px).
     occultation: (Np, Nv, 2) lower and upper margins S - S_min and S_max - S
     (px, >= 0 when satisfied).  clearance: (No, Np) distance to each centre
-    minus delta_s (m, >= 0 when satisfied).
+    minus delta_s (m, >= 0 when satisfied).  depth_margin: (Np, Nv) predicted
+    depth minus min_depth (m).
     """
 
     prediction: object
@@ -74,10 +80,12 @@ class Evaluation:
     lower_margin: np.ndarray
     upper_margin: np.ndarray
     clearance: np.ndarray
+    depth_margin: np.ndarray
     d_residual: np.ndarray = None
     d_terminal: np.ndarray = None
     d_features: np.ndarray = None
     d_clearance: np.ndarray = None
+    d_depth: np.ndarray = None
 
 
 class VPCProblem:
@@ -105,7 +113,7 @@ class VPCProblem:
         delta_s = st.safety_distance + obstacles[:, 2] + st.robot_radius
         clearance = dist - delta_s[:, None]
         ev = Evaluation(pred, residual, float(residual @ residual), term_norm, lower, upper,
-                        clearance)
+                        clearance, pred.depth - st.min_depth)
         if derivatives:
             d_feat = reduce_jacobian(pred.d_features, n_c)                # (Np, Nv, 2, 3Nc)
             ev.d_features = d_feat
@@ -116,4 +124,5 @@ class VPCProblem:
             d_xy = reduce_jacobian(pred.d_base_xy, n_c)                   # (Np, 2, 3Nc)
             unit = delta / np.maximum(dist, 1e-12)[..., None]
             ev.d_clearance = np.einsum('opa,pan->opn', unit, d_xy)        # (No, Np, 3Nc)
+            ev.d_depth = reduce_jacobian(pred.d_depth, n_c)                # (Np, Nv, 3Nc)
         return ev

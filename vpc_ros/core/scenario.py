@@ -64,6 +64,8 @@ SCHEMA = {
                                            'S_min/S_max are the image bounds shrunk by this margin'),
     'vpc.obstacle_constraint.enabled': P('bool', False, '', 'obstacle constraint (10)'),
     'vpc.safety_distance': P('double', 0.1, 'm', 'd_s; delta_s = d_s + r_o + r_r'),
+    'vpc.min_depth': P('double', 0.1, 'm',
+                       'predicted landmark points stay this far in front of the camera'),
     'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step'),
     'run.max_steps': P('int', 400, 'steps', 'closed-loop step limit'),
     'run.convergence_threshold': P('double', 1.0, 'px', 'converged when ||S - S*|| falls below this'),
@@ -223,6 +225,7 @@ def build_scenario(params):
                  'vpc.occultation_constraint.margin', 'run.forward_stop_speed'):
         _positive(p, name, allow_zero=True)
     for name in ('robot.camera_height', 'camera.focal_length', 'vpc.terminal_constraint.threshold',
+                 'vpc.min_depth',
                  'run.convergence_threshold'):
         _positive(p, name)
     c_x, c_y = _list_of(p, 'robot.camera_offset', 2)
@@ -258,6 +261,7 @@ def build_scenario(params):
         s_min=tuple(s_min), s_max=tuple(s_max),
         obstacle_enabled=p['vpc.obstacle_constraint.enabled'],
         safety_distance=p['vpc.safety_distance'], robot_radius=p['robot.radius'],
+        min_depth=p['vpc.min_depth'],
         max_iterations=p['vpc.max_iterations'])
     scenario = Scenario(dict(p), delta_t, initial, mounting, intrinsics, landmark, goal, obstacles,
                         p['obstacles.sensor_range'], settings, p['vpc.prediction_model'],

@@ -1,0 +1,120 @@
+"""Independent references shared by the core tests.
+
+Nothing here calls the code under test: the robot is integrated numerically
+from eq. (2) (theta_p_dot = omega_p), the camera frame is built from its
+definition (z_c optical axis along theta_c, y_c to its left, x_c down) and
+points are projected with the pinhole model.  Derivatives are central finite
+differences.
+"""
+
+import numpy as np
+from hypothesis import settings
+from scipy.integrate import solve_ivp
+
+settings.register_profile('vpc_core', max_examples=50, deadline=None)
+settings.load_profile('vpc_core')
+
+ODE_TOLERANCE = dict(method='DOP853', rtol=1e-12, atol=1e-13)
+
+# The paper's input bounds (section 5) and sampling time used by the tests.
+V_MAX, OMEGA_MAX = 0.4, 0.1
+SAMPLING_TIME = 0.5
+
+
+def _rhs(_, s, v, w, wp):
+    return [v * np.cos(s[2]), v * np.sin(s[2]), w, wp]
+
+
+def integrate(state0, q, delta_t):
+    """Exact states (Np, 4) after each period of the piecewise-constant inputs q (Np, 3)."""
+    state = np.asarray(state0, dtype=float)
+    out = []
+    for v, w, wp in np.asarray(q, dtype=float).reshape(-1, 3):
+        sol = solve_ivp(_rhs, (0.0, delta_t), state, args=(v, w, wp), **ODE_TOLERANCE)
+        assert sol.success
+        state = sol.y[:, -1]
+        out.append(state)
+    return np.array(out)
+
+
+def integrate_for(state0, q, duration):
+    """Exact state after ``duration`` (may be negative) of constant input q (3,)."""
+    sol = solve_ivp(_rhs, (0.0, duration), np.asarray(state0, dtype=float), args=tuple(q),
+                    **ODE_TOLERANCE)
+    assert sol.success
+    return sol.y[:, -1]
+
+
+def camera_position(state, delta_rp, c_x, c_y):
+    """O_c in the world (2,): O_p is delta_rp ahead of O_r; O_c is c_x forward, c_y left on the pan."""
+    x, y, th_r, th_p = state
+    th_c = th_r + th_p
+    forward = np.array([np.cos(th_c), np.sin(th_c)])
+    left = np.array([-np.sin(th_c), np.cos(th_c)])
+    return (np.array([x, y]) + delta_rp * np.array([np.cos(th_r), np.sin(th_r)])
+            + c_x * forward + c_y * left)
+
+
+def camera_axes(theta_c):
+    """Rotation world <- camera: columns x_c (down), y_c (left of the axis), z_c (optical axis)."""
+    c, s = np.cos(theta_c), np.sin(theta_c)
+    return np.array([[0.0, -s, c],
+                     [0.0, c, s],
+                     [-1.0, 0.0, 0.0]])
+
+
+def points_in_camera(state, mounting, world_points):
+    """World points (Nv, 3) in the camera frame (Nv, 3) for a robot state."""
+    origin = np.append(camera_position(state, mounting.delta_rp, mounting.c_x, mounting.c_y),
+                       mounting.height)
+    rot = camera_axes(state[2] + state[3])
+    return (np.asarray(world_points, dtype=float) - origin) @ rot
+
+
+def pinhole(points_camera, focal_length):
+    """Pinhole projection: (Nv, 3) camera points to (Nv, 2) [f x / z, f y / z] px and depths."""
+    p = np.asarray(points_camera, dtype=float)
+    return focal_length * p[:, :2] / p[:, 2:3], p[:, 2].copy()
+
+
+def to_robot_frame(xy, state_k):
+    """World positions (..., 2) expressed in the robot frame at state_k (x forward, y left)."""
+    c, s = np.cos(state_k[2]), np.sin(state_k[2])
+    delta = np.asarray(xy, dtype=float) - np.asarray(state_k[:2], dtype=float)
+    return np.stack((c * delta[..., 0] + s * delta[..., 1],
+                     -s * delta[..., 0] + c * delta[..., 1]), axis=-1)
+
+
+def central_difference(fun, x, h):
+    """Jacobian d fun / d x of shape fun(x).shape + x.shape by central differences."""
+    x = np.asarray(x, dtype=float)
+    y0 = np.asarray(fun(x), dtype=float)
+    jac = np.zeros(y0.shape + x.shape)
+    for idx in np.ndindex(x.shape):
+        plus, minus = x.copy(), x.copy()
+        plus[idx] += h
+        minus[idx] -= h
+        jac[(Ellipsis,) + idx] = (np.asarray(fun(plus)) - np.asarray(fun(minus))) / (2.0 * h)
+    return jac
+
+
+def assert_jacobian_close(analytic, numeric, n_in, rtol, what=''):
+    """Compare Jacobians column by column (one column per input component).
+
+    analytic/numeric: (..., n_in) after reshaping the trailing input axes.
+    The error of each column, in the 2-norm over the outputs, must be below
+    rtol times the norm of that finite-difference column.  Columns whose
+    finite-difference norm is zero must be zero.
+    """
+    a = np.asarray(analytic, dtype=float).reshape(-1, n_in)
+    n = np.asarray(numeric, dtype=float).reshape(-1, n_in)
+    err = np.linalg.norm(a - n, axis=0)
+    ref = np.linalg.norm(n, axis=0)
+    scale = ref.max()
+    assert scale > 0, f'{what}: finite-difference Jacobian is zero everywhere'
+    # Columns that are zero by construction are checked against the largest column.
+    bound = rtol * np.where(ref > 1e-3 * scale, ref, 1e-3 * scale)
+    worst = int(np.argmax(err / bound))
+    assert np.all(err <= bound), (
+        f'{what}: column {worst} relative error {err[worst] / max(ref[worst], 1e-300):.3e} '
+        f'(abs {err[worst]:.3e}, |fd| {ref[worst]:.3e}, rtol {rtol})')

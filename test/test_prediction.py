@@ -1,0 +1,221 @@
+"""The three prediction models of section 4 against an exact simulation of the robot and camera.
+
+Truth: integrate eq. (2) numerically, place the camera on the robot, express
+the known world points in the camera frame and project them (pinhole).
+"""
+
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from conftest import (OMEGA_MAX, SAMPLING_TIME, V_MAX, assert_jacobian_close, camera_position,
+                      central_difference, integrate, pinhole, points_in_camera, to_robot_frame)
+from vpc_ros.core.camera import Intrinsics, Mounting
+from vpc_ros.core.prediction import MODEL_NAMES, make_model
+
+F = 400.0
+INTRINSICS = Intrinsics(F, 640, 480)
+MOUNTINGS = (Mounting(), Mounting(0.2, 0.07, -0.03, 0.8), Mounting(0.0, 0.0, 0.0, 0.4))
+EXACT_MODELS = ('global', 'closed_form')
+
+
+def seed_of(*labels):
+    """A reproducible seed from test labels (str hashes change between runs)."""
+    return zlib.crc32(repr(labels).encode())
+
+
+def random_inputs(rng, n, special=None):
+    """Inputs within the paper's bounds; ``special`` fixes omega_r on every other step."""
+    q = np.column_stack((rng.uniform(0.0, V_MAX, n), rng.uniform(-OMEGA_MAX, OMEGA_MAX, n),
+                         rng.uniform(-OMEGA_MAX, OMEGA_MAX, n)))
+    if special == 'all_zero':
+        q[:, 1] = 0.0
+    elif special is not None:
+        q[::2, 1] = special
+    return q
+
+
+def random_scene(rng, mounting, n_p, special=None, max_tries=200):
+    """State at k, world landmark points, inputs, and the exact simulated horizon.
+
+    Landmarks start 2.5-8 m in front of the camera within about 30 deg of the
+    axis; scenes where a point would come closer than 0.5 m are redrawn.
+    """
+    for _ in range(max_tries):
+        state = np.concatenate((rng.uniform(-5, 5, 2), rng.uniform(-np.pi, np.pi, 2)))
+        origin = camera_position(state, mounting.delta_rp, mounting.c_x, mounting.c_y)
+        nv = int(rng.integers(1, 6))
+        bearing = state[2] + state[3] + rng.uniform(-0.5, 0.5, nv)
+        r = rng.uniform(2.5, 8.0, nv)
+        world = np.column_stack((origin[0] + r * np.cos(bearing), origin[1] + r * np.sin(bearing),
+                                 mounting.height + rng.uniform(-0.6, 0.6, nv)))
+        q = random_inputs(rng, n_p, special)
+        exact = simulate(state, world, mounting, q)
+        if exact['depth'].min() > 0.5:
+            return state, world, q, exact
+    raise AssertionError('no valid scene drawn')
+
+
+def simulate(state, world, mounting, q):
+    """The exact horizon: measured S(k), z(k) and the truth for p = k+1..k+Np."""
+    states = integrate(state, q, SAMPLING_TIME)
+    feats0, z0 = pinhole(points_in_camera(state, mounting, world), F)
+    feats, depth = zip(*(pinhole(points_in_camera(s, mounting, world), F) for s in states))
+    cams = np.array([camera_position(s, mounting.delta_rp, mounting.c_x, mounting.c_y)
+                     for s in states])
+    return dict(features0=feats0, depth0=z0, theta_p=state[3], features=np.array(feats),
+                depth=np.array(depth), base_xy=to_robot_frame(states[:, :2], state),
+                camera_pose=np.column_stack((to_robot_frame(cams, state),
+                                             states[:, 2] + states[:, 3] - state[2])))
+
+
+def predict(model, exact, q, derivatives=False):
+    return model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, derivatives)
+
+
+# -- exact models against the exact simulation ----------------------------------------------
+
+@pytest.mark.parametrize('name', EXACT_MODELS)
+@pytest.mark.parametrize('mounting', MOUNTINGS)
+@pytest.mark.parametrize('special', (None, 0.0, 1e-12, 'all_zero'))
+def test_exact_models_equal_simulation(name, mounting, special):
+    rng = np.random.default_rng(seed_of(name, special))
+    model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME)
+    for _ in range(4):
+        n_p = int(rng.integers(5, 16))
+        state, world, q, exact = random_scene(rng, mounting, n_p, special)
+        pred = predict(model, exact, q)
+        assert pred.features.shape == exact['features'].shape
+        np.testing.assert_allclose(pred.features, exact['features'], rtol=0, atol=1e-7)
+        np.testing.assert_allclose(pred.depth, exact['depth'], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(pred.base_xy, exact['base_xy'], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(pred.camera_pose, exact['camera_pose'], rtol=0, atol=1e-9)
+        assert pred.d_features is None and pred.d_base_xy is None
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(EXACT_MODELS),
+       special=st.sampled_from((None, 0.0, 1e-12)))
+def test_exact_models_equal_simulation_random(seed, name, special):
+    rng = np.random.default_rng(seed)
+    mounting = Mounting(rng.uniform(0, 0.3), rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1),
+                        rng.uniform(0.2, 1.0))
+    model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME)
+    state, world, q, exact = random_scene(rng, mounting, int(rng.integers(5, 16)), special)
+    pred = predict(model, exact, q)
+    np.testing.assert_allclose(pred.features, exact['features'], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(pred.base_xy, exact['base_xy'], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pred.camera_pose, exact['camera_pose'], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize('name', MODEL_NAMES)
+def test_base_path_and_camera_pose_of_every_model(name):
+    """base_xy and camera_pose come from the exact base motion whatever the feature model."""
+    rng = np.random.default_rng(11)
+    mounting = Mounting(0.2, 0.07, -0.03, 0.8)
+    model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME, 4)
+    state, world, q, exact = random_scene(rng, mounting, 12, 0.0)
+    pred = predict(model, exact, q, derivatives=True)
+    np.testing.assert_allclose(pred.base_xy, exact['base_xy'], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pred.camera_pose, exact['camera_pose'], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize('name', EXACT_MODELS)
+def test_pure_translation_hand_computed(name):
+    """Pan straight, 0.4 m/s for 2 x 0.5 s: the camera moves 0.2 m along its axis each step."""
+    mounting = Mounting(0.1, 0.05, 0.0, 0.5)
+    model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME)
+    # camera-frame points (x, y, z) = (0.1, 0.5, 4.0) and (-0.2, -0.3, 3.0)
+    feats = np.array([[F * 0.1 / 4.0, F * 0.5 / 4.0], [F * -0.2 / 3.0, F * -0.3 / 3.0]])
+    pred = model.predict(feats, [4.0, 3.0], 0.0, [[0.4, 0.0, 0.0]] * 2, derivatives=False)
+    np.testing.assert_allclose(pred.depth, [[3.8, 2.8], [3.6, 2.6]], atol=1e-12)
+    np.testing.assert_allclose(pred.features[0], [[F * 0.1 / 3.8, F * 0.5 / 3.8],
+                                                  [F * -0.2 / 2.8, F * -0.3 / 2.8]], atol=1e-10)
+    np.testing.assert_allclose(pred.features[1], [[F * 0.1 / 3.6, F * 0.5 / 3.6],
+                                                  [F * -0.2 / 2.6, F * -0.3 / 2.6]], atol=1e-10)
+    np.testing.assert_allclose(pred.base_xy, [[0.2, 0.0], [0.4, 0.0]], atol=1e-15)
+    np.testing.assert_allclose(pred.camera_pose, [[0.35, 0.0, 0.0], [0.55, 0.0, 0.0]], atol=1e-15)
+
+
+@pytest.mark.parametrize('name', EXACT_MODELS)
+def test_pure_pan_rotation_hand_computed(name):
+    """Camera on the pan axis (c_x = c_y = 0), pan at 0.1 rad/s: rotation about O_c only.
+
+    Turning left by alpha moves a point on the axis to y = -z sin(alpha), z cos(alpha):
+    Y = -f tan(alpha); X scales by 1 / cos(alpha).
+    """
+    mounting = Mounting(0.3, 0.0, 0.0, 0.5)
+    model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME)
+    pred = model.predict([[20.0, 0.0]], [5.0], 0.2, [[0.0, 0.0, 0.1]] * 3, derivatives=False)
+    alpha = 0.05 * np.arange(1, 4)
+    np.testing.assert_allclose(pred.features[:, 0, 1], -F * np.tan(alpha), atol=1e-10)
+    np.testing.assert_allclose(pred.features[:, 0, 0], 20.0 / np.cos(alpha), atol=1e-10)
+    np.testing.assert_allclose(pred.depth[:, 0], 5.0 * np.cos(alpha), atol=1e-12)
+    np.testing.assert_allclose(pred.base_xy, 0.0, atol=1e-15)
+    np.testing.assert_allclose(pred.camera_pose, np.column_stack(
+        (np.full(3, 0.3), np.zeros(3), 0.2 + alpha)), atol=1e-15)
+
+
+# -- the local model: an approximation that converges ---------------------------------------
+
+def test_local_model_error_decreases_with_substeps():
+    """Moderate scene: the default landmark 5 m ahead, Np = 10, random inputs in the bounds."""
+    rng = np.random.default_rng(12)
+    mounting = Mounting()
+    world = np.array([[5.0, -0.2, 0.3], [5.0, 0.2, 0.3], [5.0, 0.2, 0.7], [5.0, -0.2, 0.7]])
+    state = np.array([0.0, 0.3, 0.05, -0.1])
+    cases = [random_inputs(rng, 10), random_inputs(rng, 10, 'all_zero'),
+             random_inputs(rng, 10, 1e-12)]
+    errors = {}
+    for substeps in (1, 4, 16, 64):
+        model = make_model('local', mounting, INTRINSICS, SAMPLING_TIME, substeps)
+        worst = 0.0
+        for q in cases:
+            exact = simulate(state, world, mounting, q)
+            pred = predict(model, exact, q)
+            worst = max(worst, float(np.abs(pred.features - exact['features']).max()))
+        errors[substeps] = worst
+    print('local model max feature error (px) by substeps:',
+          ', '.join(f'{k}: {v:.3e}' for k, v in errors.items()))
+    values = list(errors.values())
+    assert all(a > b for a, b in zip(values, values[1:])), errors
+    assert errors[64] < 1.0, errors
+    # explicit Euler is first order: 4 times the sub-steps, about a quarter of the error
+    assert all(a / b > 3.0 for a, b in zip(values, values[1:])), errors
+
+
+# -- derivatives against central finite differences ------------------------------------------
+
+@pytest.mark.parametrize('name', MODEL_NAMES)
+@pytest.mark.parametrize('special', (None, 0.0, 'all_zero'))
+def test_model_derivatives_equal_finite_differences(name, special):
+    rng = np.random.default_rng(seed_of(name, special, 'd'))
+    for mounting in MOUNTINGS[:2]:
+        model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME, 8)
+        n_p = int(rng.integers(5, 11))
+        state, world, q, exact = random_scene(rng, mounting, n_p, special)
+        pred = predict(model, exact, q, derivatives=True)
+        nv = exact['features0'].shape[0]
+        assert pred.d_features.shape == (n_p, nv, 2, n_p, 3)
+        assert pred.d_base_xy.shape == (n_p, 2, n_p, 3)
+        fd_feat = central_difference(lambda qq: predict(model, exact, qq).features, q, 1e-6)
+        fd_xy = central_difference(lambda qq: predict(model, exact, qq).base_xy, q, 1e-6)
+        assert_jacobian_close(pred.d_features, fd_feat, 3 * n_p, 1e-5, f'{name} d_features')
+        assert_jacobian_close(pred.d_base_xy, fd_xy, 3 * n_p, 1e-5, f'{name} d_base_xy')
+        # causality: Q(k+j) cannot change the prediction at k+p for j >= p
+        for p in range(1, n_p + 1):
+            assert np.all(pred.d_features[p - 1, :, :, p:, :] == 0.0), (name, p)
+
+
+@pytest.mark.parametrize('name', MODEL_NAMES)
+def test_model_derivatives_with_pan_offsets_at_straight_motion(name):
+    """Offsets c_y != 0 and omega_r = 0 everywhere, pan moving: the terms that cancel elsewhere."""
+    rng = np.random.default_rng(13)
+    mounting = Mounting(0.15, 0.1, 0.08, 0.6)
+    model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME, 8)
+    state, world, q, exact = random_scene(rng, mounting, 6, 'all_zero')
+    pred = predict(model, exact, q, derivatives=True)
+    fd_feat = central_difference(lambda qq: predict(model, exact, qq).features, q, 1e-6)
+    assert_jacobian_close(pred.d_features, fd_feat, 18, 1e-5, f'{name} d_features')

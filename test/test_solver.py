@@ -1,0 +1,288 @@
+"""The VPC problem (eqs. 6, 8, 9, 10) and its solver, checked against the exact simulation."""
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings, strategies as st
+
+from conftest import (assert_jacobian_close, camera_axes, central_difference, integrate, pinhole,
+                      points_in_camera, to_robot_frame)
+from vpc_ros.core.camera import Intrinsics, Mounting
+from vpc_ros.core.prediction import MODEL_NAMES, make_model
+from vpc_ros.core.problem import VPCProblem, VPCSettings, expand_controls, reduce_jacobian
+from vpc_ros.core.scenario import load_scenario
+from vpc_ros.core.solver import VPCSolver
+
+LANDMARK = np.array([[5.0, -0.2, 0.3], [5.0, 0.2, 0.3], [5.0, 0.2, 0.7], [5.0, -0.2, 0.7]])
+
+
+def view_from_camera_pose(pose, height, world, f):
+    """Features (Nv, 2) seen from a camera at [x_c, y_c, theta_c] (teach by showing)."""
+    origin = np.array([pose[0], pose[1], height])
+    return pinhole((world - origin) @ camera_axes(pose[2]), f)[0]
+
+
+def exact_horizon(scenario, state, sequence):
+    """Exact states and features over Np for the Nc free inputs (last one repeated)."""
+    n_p, n_c = scenario.settings.prediction_horizon, scenario.settings.control_horizon
+    sequence = np.asarray(sequence, dtype=float).reshape(n_c, 3)
+    q = np.vstack((sequence, np.repeat(sequence[-1:], n_p - n_c, axis=0)))
+    states = integrate(state, q, scenario.delta_t)
+    feats = np.array([pinhole(points_in_camera(s, scenario.mounting, scenario.landmark),
+                              scenario.intrinsics.focal_length)[0] for s in states])
+    return states, feats
+
+
+def measure(scenario, state):
+    return pinhole(points_in_camera(state, scenario.mounting, scenario.landmark),
+                   scenario.intrinsics.focal_length)
+
+
+def solver_for(scenario):
+    model = make_model(scenario.model_name, scenario.mounting, scenario.intrinsics,
+                       scenario.delta_t, scenario.local_substeps)
+    s_star = view_from_camera_pose(scenario.goal_pose, scenario.mounting.height,
+                                   scenario.landmark, scenario.intrinsics.focal_length)
+    return VPCSolver(model, scenario.settings, s_star), s_star
+
+
+def horizons(n_p, n_c):
+    return [f'vpc.prediction_horizon:={n_p}', f'vpc.control_horizon:={n_c}']
+
+
+# -- expand_controls / reduce_jacobian -----------------------------------------------------
+
+def test_expand_controls_repeats_the_last_free_input():
+    u = np.arange(9.0).reshape(3, 3)
+    q = expand_controls(u, 7)
+    assert q.shape == (7, 3)
+    np.testing.assert_array_equal(q[:3], u)
+    np.testing.assert_array_equal(q[3:], np.tile(u[2], (4, 1)))
+    np.testing.assert_array_equal(expand_controls(u.reshape(-1), 7), q)     # flat U
+    np.testing.assert_array_equal(expand_controls(u, 3), u)                 # Nc = Np
+    np.testing.assert_array_equal(expand_controls(u[:1], 4), np.tile(u[0], (4, 1)))  # Nc = 1
+    np.testing.assert_array_equal(expand_controls(u, 1), u[:1])             # first input only
+
+
+def test_reduce_jacobian_hand_computed():
+    d = np.arange(2 * 5 * 3, dtype=float).reshape(2, 5, 3)     # (outputs, Np, 3)
+    out = reduce_jacobian(d, 2)
+    expected = np.concatenate((d[:, 0, :], d[:, 1:, :].sum(axis=1)), axis=1)
+    np.testing.assert_array_equal(out, expected)
+    np.testing.assert_array_equal(reduce_jacobian(d, 5), d.reshape(2, 15))
+
+
+def problem_scene(seed, n_p=8, n_c=3):
+    rng = np.random.default_rng(seed)
+    mounting = Mounting(0.15, 0.06, 0.02, 0.5)
+    intr = Intrinsics(400.0, 640, 480)
+    state = np.array([rng.uniform(-0.5, 1.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3),
+                      rng.uniform(-0.3, 0.3)])
+    feats, depth = pinhole(points_in_camera(state, mounting, LANDMARK), 400.0)
+    s_star = view_from_camera_pose([4.0, 0.0, 0.0], 0.5, LANDMARK, 400.0)
+    u = np.column_stack((rng.uniform(0.05, 0.4, n_c), rng.uniform(-0.1, 0.1, n_c),
+                         rng.uniform(-0.1, 0.1, n_c)))
+    u[0, 1] = 0.0                                       # one straight step
+    obstacles = np.array([[1.5, 0.4, 0.2], [2.5, -0.6, 0.3]])   # robot frame at k
+    settings_ = VPCSettings(prediction_horizon=n_p, control_horizon=n_c)
+    return mounting, intr, state, feats, depth, s_star, u, obstacles, settings_
+
+
+@pytest.mark.parametrize('name', MODEL_NAMES)
+@pytest.mark.parametrize('n_c', (1, 3, 8))
+def test_problem_jacobians_equal_finite_differences(name, n_c):
+    mounting, intr, state, feats, depth, s_star, u, obs, settings_ = problem_scene(21 + n_c, 8, n_c)
+    problem = VPCProblem(make_model(name, mounting, intr, 0.5, 6), settings_, s_star)
+    ev = problem.evaluate(u, feats, depth, state[3], obs)
+
+    def field(key):
+        return lambda uu: getattr(problem.evaluate(uu, feats, depth, state[3], obs, False), key)
+
+    n = 3 * n_c
+    for key, analytic in (('residual', ev.d_residual), ('terminal_error', ev.d_terminal),
+                          ('clearance', ev.d_clearance), ('lower_margin', ev.d_features),
+                          ('upper_margin', -ev.d_features)):
+        fd = central_difference(field(key), u, 1e-6).reshape(np.shape(analytic))
+        assert_jacobian_close(analytic, fd, n, 1e-5, f'{name} Nc={n_c} {key}')
+
+
+def test_problem_values_equal_exact_simulation():
+    """Cost (6), terminal error (8), margins (9), clearance (10) from the exact horizon."""
+    mounting, intr, state, feats, depth, s_star, u, obs, settings_ = problem_scene(31)
+    problem = VPCProblem(make_model('global', mounting, intr, 0.5), settings_, s_star)
+    ev = problem.evaluate(u, feats, depth, state[3], obs, derivatives=False)
+    q = np.vstack((u, np.repeat(u[-1:], 5, axis=0)))
+    states = integrate(state, q, 0.5)
+    exact = np.array([pinhole(points_in_camera(s, mounting, LANDMARK), 400.0)[0] for s in states])
+    err = exact - s_star
+    assert ev.cost == pytest.approx(float((err**2).sum()), rel=1e-10)
+    assert ev.terminal_error == pytest.approx(float(np.linalg.norm(err[-1])), rel=1e-10)
+    np.testing.assert_allclose(ev.lower_margin, exact - np.array([-240.0, -320.0]), atol=1e-7)
+    np.testing.assert_allclose(ev.upper_margin, np.array([240.0, 320.0]) - exact, atol=1e-7)
+    base = to_robot_frame(states[:, :2], state)
+    dist = np.linalg.norm(base[None] - obs[:, None, :2], axis=-1)
+    np.testing.assert_allclose(ev.clearance, dist - (0.1 + obs[:, 2:3] + 0.25), atol=1e-9)
+
+
+# -- solver ----------------------------------------------------------------------------------
+
+BOUNDED = load_scenario(None, horizons(10, 5) + [
+    'robot.linear_velocity_bounds:=[0.05, 0.3]', 'robot.angular_velocity_bounds:=[-0.05, 0.08]',
+    'robot.pan_velocity_bounds:=[-0.1, 0.02]', 'obstacles.circles:=[2.0, 0.2, 0.3]',
+    'vpc.terminal_constraint.enabled:=true', 'vpc.occultation_constraint.enabled:=true',
+    'vpc.obstacle_constraint.enabled:=true'])
+PLAIN = load_scenario(None, horizons(10, 10))
+
+
+@settings(max_examples=40, deadline=None)
+@given(x=st.floats(-1.0, 1.5), y=st.floats(-1.5, 1.5), th_r=st.floats(-0.5, 0.5),
+       th_p=st.floats(-0.5, 0.5), constrained=st.booleans())
+def test_solver_never_leaves_the_input_bounds(x, y, th_r, th_p, constrained):
+    scenario = BOUNDED if constrained else PLAIN
+    state = np.array([x, y, th_r, th_p])
+    feats, depth = measure(scenario, state)
+    assume(depth.min() > 0.5)
+    solver, _ = solver_for(scenario)
+    lo = np.asarray(scenario.settings.bounds.lower)
+    hi = np.asarray(scenario.settings.bounds.upper)
+    obstacles = np.column_stack((to_robot_frame(scenario.obstacles[:, :2], state),
+                                 scenario.obstacles[:, 2])) if len(scenario.obstacles) else ()
+    for _ in range(2):                 # the second solve starts from the shifted warm start
+        result = solver.solve(feats, depth, state[3], obstacles)
+        assert result.sequence.shape == (scenario.settings.control_horizon, 3)
+        assert np.all(result.sequence >= lo) and np.all(result.sequence <= hi), result.sequence
+        assert np.all(result.command >= lo) and np.all(result.command <= hi), result.command
+        np.testing.assert_array_equal(result.command, result.sequence[0])
+        assert np.all(np.isfinite(result.sequence))
+
+
+@pytest.mark.parametrize('n', (20, 40))
+@pytest.mark.parametrize('start', ([0.0, 0.0, 0.0, 0.0], [0.3, -0.4, 0.25, -0.2]))
+def test_obstacle_constraint_keeps_the_predicted_path_clear(n, start):
+    world_obstacle = np.array([[2.0, 0.1, 0.3]])
+    delta_s = 0.1 + 0.3 + 0.25
+    scenario = load_scenario(None, horizons(n, n) + ['obstacles.circles:=[2.0, 0.1, 0.3]'])
+    start = np.array(start)
+    feats, depth = measure(scenario, start)
+    local = np.column_stack((to_robot_frame(world_obstacle[:, :2], start), world_obstacle[:, 2]))
+    # without the constraint the predicted path runs through the obstacle
+    free, _ = solver_for(scenario)
+    states, _ = exact_horizon(scenario, start, free.solve(feats, depth, start[3], local).sequence)
+    assert np.linalg.norm(states[:, :2] - world_obstacle[0, :2], axis=1).min() < delta_s
+    scenario = load_scenario(None, horizons(n, n) + ['obstacles.circles:=[2.0, 0.1, 0.3]',
+                                                     'vpc.obstacle_constraint.enabled:=true'])
+    solver, _ = solver_for(scenario)
+    result = solver.solve(feats, depth, start[3], local)
+    assert result.obstacle_violation == 0.0
+    # the returned prediction, in the robot frame at k
+    dist = np.linalg.norm(result.prediction.base_xy - local[0, :2], axis=1)
+    assert dist.min() - delta_s >= -1e-6, dist.min() - delta_s
+    # and the exact path of the returned inputs, in the world
+    states, _ = exact_horizon(scenario, start, result.sequence)
+    dist = np.linalg.norm(states[:, :2] - world_obstacle[0, :2], axis=1)
+    assert dist.min() - delta_s >= -1e-6, dist.min() - delta_s
+    np.testing.assert_allclose(result.prediction.base_xy, to_robot_frame(states[:, :2], start),
+                               atol=1e-9)
+
+
+def test_occultation_constraint_keeps_predicted_features_in_the_image():
+    starts = ([0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [2.0, 0.3, 0.0, 0.0],
+              [1.5, -0.5, 0.2, -0.1], [0.5, 0.5, -0.1, 0.0])
+    active_and_solved = 0
+    for margin in (170.0, 190.0):
+        scenario = load_scenario(None, horizons(20, 20) + [
+            'vpc.occultation_constraint.enabled:=true',
+            f'vpc.occultation_constraint.margin:={margin}'])
+        s_min = np.array([-240.0 + margin, -320.0 + margin])
+        s_max = np.array([240.0 - margin, 320.0 - margin])
+        np.testing.assert_array_equal(scenario.settings.s_min, s_min)
+        np.testing.assert_array_equal(scenario.settings.s_max, s_max)
+        for start in starts:
+            start = np.array(start)
+            feats, depth = measure(scenario, start)
+            assert np.all(feats > s_min) and np.all(feats < s_max)
+            solver, _ = solver_for(scenario)
+            result = solver.solve(feats, depth, start[3])
+            if result.status != 'solved':
+                continue
+            _, exact = exact_horizon(scenario, start, result.sequence)
+            for predicted in (result.prediction.features, exact):
+                margin_left = min((predicted - s_min).min(), (s_max - predicted).min())
+                assert margin_left >= -1e-6, (margin, start, margin_left)
+            assert result.occultation_violation == 0.0
+            active_and_solved += margin_left < 1.0
+    # the check is not vacuous: the constraint was active in solved cases
+    assert active_and_solved >= 1
+
+
+def test_first_solve_beats_zero_input_and_reports_its_cost():
+    scenario = load_scenario(None, [])
+    assert scenario.settings.prediction_horizon == scenario.settings.control_horizon == 40
+    state = scenario.initial_state
+    feats, depth = measure(scenario, state)
+    solver, s_star = solver_for(scenario)
+    result = solver.solve(feats, depth, state[3])
+    # zero input: the robot stands still and S_hat(p) = S(k) for every p
+    zero_cost = 40 * float(((feats - s_star) ** 2).sum())
+    assert result.cost < zero_cost, (result.cost, zero_cost)
+    # the reported cost and terminal error are those of the returned inputs
+    _, exact = exact_horizon(scenario, state, result.sequence)
+    assert result.cost == pytest.approx(float(((exact - s_star) ** 2).sum()), rel=1e-9)
+    assert result.terminal_error == pytest.approx(float(np.linalg.norm(exact[-1] - s_star)),
+                                                  rel=1e-9, abs=1e-7)
+    assert result.terminal_feasible is None
+
+
+def test_terminal_constraint_infeasible_with_a_tiny_horizon():
+    scenario = load_scenario(None, horizons(3, 3) + [
+        'vpc.terminal_constraint.enabled:=true', 'vpc.terminal_constraint.threshold:=1.0'])
+    state = scenario.initial_state
+    feats, depth = measure(scenario, state)
+    solver, s_star = solver_for(scenario)
+    # 3 x 0.5 s at <= 0.4 m/s cannot cover the 3.85 m to the goal
+    assert np.linalg.norm(feats - s_star) > 100.0
+    result = solver.solve(feats, depth, state[3])
+    assert result.terminal_feasible is False
+    assert result.status == 'terminal_infeasible'
+    assert result.terminal_error > 1.0
+    lo, hi = np.asarray(scenario.settings.bounds.lower), np.asarray(scenario.settings.bounds.upper)
+    assert np.all(result.command >= lo) and np.all(result.command <= hi)
+    assert result.command[0] > 0.1, result.command        # it still drives towards the goal
+    _, exact = exact_horizon(scenario, state, result.sequence)
+    assert result.terminal_error == pytest.approx(float(np.linalg.norm(exact[-1] - s_star)),
+                                                  rel=1e-9)
+
+
+def test_terminal_constraint_met_when_the_unconstrained_optimum_meets_it():
+    """Omega_4 (Np = 40, Nc = 20, terminal constraint) in the default scene.
+
+    The unconstrained first solve ends within the threshold (delta_tc = 10 px),
+    so a feasible sequence exists that is also cheaper; enabling the constraint
+    must not turn the first step terminal-infeasible.
+    """
+    base = horizons(40, 20)
+    scenario = load_scenario(None, base)
+    state = scenario.initial_state
+    feats, depth = measure(scenario, state)
+    solver, s_star = solver_for(scenario)
+    free = solver.solve(feats, depth, state[3])
+    _, exact = exact_horizon(scenario, state, free.sequence)
+    witness_error = float(np.linalg.norm(exact[-1] - s_star))
+    assert witness_error <= 10.0
+    scenario = load_scenario(None, base + ['vpc.terminal_constraint.enabled:=true'])
+    solver, _ = solver_for(scenario)
+    result = solver.solve(feats, depth, state[3])
+    assert result.terminal_feasible is True, (
+        f'terminal error {result.terminal_error:.2f} px > 10 px (status {result.status}, cost '
+        f'{result.cost:.0f}); the unconstrained solution reaches {witness_error:.2f} px at cost '
+        f'{free.cost:.0f}')
+
+
+@pytest.mark.parametrize('start', ([0.0, 0.0, 0.0, 0.0], [0.0, -1.5, 0.0, 0.3]))
+def test_warm_start_does_not_raise_the_cost(start):
+    scenario = load_scenario(None, [])
+    start = np.array(start)
+    feats, depth = measure(scenario, start)
+    solver, _ = solver_for(scenario)
+    first = solver.solve(feats, depth, start[3])
+    second = solver.solve(feats, depth, start[3])
+    assert second.cost <= first.cost, (first.cost, second.cost, first.status, second.status)

@@ -1,0 +1,71 @@
+"""Outcome of a closed-loop run, computed from its per-step trajectory table.
+
+The table is a dict of equal-length columns as in trajectory.csv (one row per
+control step, plus a final row with the last state and no input).  The same
+function serves the headless runner and recorded bags, so both report alike.
+"""
+
+import numpy as np
+
+
+def forward_stops(v, stop_speed):
+    """Times v (m/s) drops below ``stop_speed`` after moving and then moves again.
+
+    Moving means v > 5 * stop_speed; the final slow-down onto the goal is not a stop.
+    """
+    count, moving, stopped = 0, False, False
+    for value in v:
+        if value > 5.0 * stop_speed:
+            if stopped:
+                count += 1
+            moving, stopped = True, False
+        elif value < stop_speed and moving:
+            stopped = True
+    return count
+
+
+def _stats(values):
+    values = np.asarray(values, dtype=float)
+    if values.size == 0:
+        return {'median': None, 'p95': None, 'max': None}
+    return {'median': float(np.median(values)), 'p95': float(np.percentile(values, 95)),
+            'max': float(values.max())}
+
+
+def summarise(scenario, table):
+    """Summary dict (see the README, "summary.json") for a trajectory table of a scenario."""
+    p = scenario.params
+    n_points = len(scenario.landmark)
+    stepped = ~np.isnan(np.asarray(table['v'], dtype=float))          # rows with an input
+    errors = np.asarray(table['feature_error'], dtype=float)
+    feats = np.column_stack([table[f'{a}{j + 1}'] for j in range(n_points) for a in 'XY'])
+    feats = feats.reshape(len(errors), n_points, 2)
+    s_min, s_max = np.asarray(scenario.settings.s_min), np.asarray(scenario.settings.s_max)
+    in_bounds = bool(np.all((feats >= s_min) & (feats <= s_max)))
+    clearance = None
+    if len(scenario.obstacles):
+        xy = np.column_stack((table['x_r'], table['y_r']))
+        dist = np.linalg.norm(xy[:, None, :] - scenario.obstacles[None, :, :2], axis=-1)
+        margin = dist - scenario.obstacles[None, :, 2] - scenario.settings.robot_radius
+        clearance = float(margin.min())
+    feasible = np.asarray(table['terminal_feasible'], dtype=float)[stepped]
+    reachable = np.asarray(table['terminal_error'], dtype=float)[stepped] \
+        <= scenario.settings.terminal_threshold
+    first_reachable = int(np.argmax(reachable)) if reachable.any() else None
+    final_error = float(errors[-1])
+    return {
+        'converged': bool(final_error < p['run.convergence_threshold']),
+        'convergence_threshold_px': p['run.convergence_threshold'],
+        'steps': int(stepped.sum()),
+        'final_feature_error_px': final_error,
+        'terminal_feasible_at_start': (None if not scenario.settings.terminal_enabled
+                                       else bool(feasible[0] == 1) if feasible.size else None),
+        'terminal_reachable_at_start': bool(reachable[0]) if reachable.size else None,
+        'first_step_terminal_reachable': first_reachable,
+        'features_in_bounds_always': in_bounds,
+        'min_obstacle_clearance_m': clearance,
+        'collision': bool(clearance is not None and clearance < 0.0),
+        'forward_stops': forward_stops(np.asarray(table['v'], dtype=float)[stepped],
+                                       p['run.forward_stop_speed']),
+        'solve_time_ms': _stats(np.asarray(table['solve_time_ms'], dtype=float)[stepped]),
+    }

@@ -1,0 +1,57 @@
+"""trajectory.csv and predictions.csv: the per-step record of a closed-loop run.
+
+trajectory.csv, one row per control step k (state before the step, input applied):
+  time (s), k, x_r, y_r (m), theta_r, theta_p (rad), v (m/s), omega_r, omega_p (rad/s),
+  X1, Y1, ..., XNv, YNv (px, measured S(k)), feature_error (px, ||S(k) - S*||),
+  cost (px^2, J of eq. 6), terminal_error (px), terminal_feasible (1/0, empty when the
+  constraint is disabled), occultation_violation (px), obstacle_violation (m),
+  obstacles_seen, iterations, solve_time_ms, status.
+  A last row holds the final state with empty inputs.
+
+predictions.csv, the predicted path at every step, in the world frame:
+  k, p (1..Np), x_r, y_r (m, base), x_c, y_c (m), theta_c (rad) (camera).
+
+Both files are plain CSV with a header, readable by any spreadsheet or pandas.
+"""
+
+import csv
+
+import numpy as np
+
+STATE = ('x_r', 'y_r', 'theta_r', 'theta_p')
+INPUTS = ('v', 'omega_r', 'omega_p')
+TAIL = ('feature_error', 'cost', 'terminal_error', 'terminal_feasible', 'occultation_violation',
+        'obstacle_violation', 'obstacles_seen', 'iterations', 'solve_time_ms', 'status')
+PREDICTION_COLUMNS = ('k', 'p', 'x_r', 'y_r', 'x_c', 'y_c', 'theta_c')
+
+
+def feature_columns(n_points):
+    """Column names X1, Y1, ..., for Nv points."""
+    return [f'{axis}{j + 1}' for j in range(n_points) for axis in 'XY']
+
+
+def trajectory_header(n_points):
+    """The trajectory.csv header for Nv points."""
+    return ['time', 'k', *STATE, *INPUTS, *feature_columns(n_points), *TAIL]
+
+
+def write_csv(path, header, rows):
+    """Write rows (sequences matching header) with a header line."""
+    with open(path, 'w', newline='', encoding='utf-8') as stream:
+        writer = csv.writer(stream)
+        writer.writerow(header)
+        writer.writerows(rows)
+
+
+def read_csv(path):
+    """Columns of a CSV as {name: array}; numeric where every value is, empty cells as NaN."""
+    with open(path, newline='', encoding='utf-8') as stream:
+        rows = list(csv.DictReader(stream))
+    out = {}
+    for name in (rows[0].keys() if rows else ()):
+        values = [r[name] for r in rows]
+        try:
+            out[name] = np.array([float(v) if v != '' else np.nan for v in values])
+        except ValueError:
+            out[name] = np.array(values)
+    return out

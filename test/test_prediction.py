@@ -204,6 +204,9 @@ def test_model_derivatives_equal_finite_differences(name, special):
         fd_xy = central_difference(lambda qq: predict(model, exact, qq).base_xy, q, 1e-6)
         assert_jacobian_close(pred.d_features, fd_feat, 3 * n_p, 1e-5, f'{name} d_features')
         assert_jacobian_close(pred.d_base_xy, fd_xy, 3 * n_p, 1e-5, f'{name} d_base_xy')
+        fd_z = central_difference(lambda qq: predict(model, exact, qq).depth, q, 1e-6)
+        assert pred.d_depth.shape == (n_p, nv, n_p, 3)
+        assert_jacobian_close(pred.d_depth, fd_z, 3 * n_p, 1e-5, f'{name} d_depth')
         # causality: Q(k+j) cannot change the prediction at k+p for j >= p
         for p in range(1, n_p + 1):
             assert np.all(pred.d_features[p - 1, :, :, p:, :] == 0.0), (name, p)

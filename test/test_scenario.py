@@ -126,6 +126,7 @@ def expect_error(names, path=None, overrides=()):
     (['vpc.terminal_constraint.threshold:=0.0'], 'vpc.terminal_constraint.threshold'),
     (['vpc.terminal_constraint.threshold:=-1.0'], 'vpc.terminal_constraint.threshold'),
     (['vpc.prediction_horizon:=10.0'], 'vpc.prediction_horizon'),
+    (['vpc.min_depth:=0.0'], 'vpc.min_depth'),
     (['robot.initial_pose:=[0, 0, 0, 0]'], 'robot.initial_pose'),
 ])
 def test_bad_override_is_a_one_line_config_error(overrides, name):
@@ -195,12 +196,14 @@ def test_sense_obstacles_in_the_robot_frame_with_range():
     world = np.array([[1.0, 3.0, 0.2],      # 1 m ahead, edge at 0.8 m
                       [0.0, 2.0, 0.3],      # 1 m to the left, edge at 0.7 m
                       [1.0, 3.5, 0.2],      # ahead, edge at 1.3 m: out of range
-                      [3.0, 2.0, 0.1]])     # 2 m to the right, edge at 1.9 m: out of range
+                      [3.0, 2.0, 0.1],      # 2 m to the right, edge at 1.9 m: out of range
+                      [1.0, 0.8, 0.4]])     # 1.2 m behind, edge at 0.8 m: in range
     seen = sense_obstacles(world, 1.0, state)
-    np.testing.assert_allclose(seen, [[1.0, 0.0, 0.2], [0.0, 1.0, 0.3]], atol=1e-15)
+    np.testing.assert_allclose(seen, [[1.0, 0.0, 0.2], [0.0, 1.0, 0.3], [-1.2, 0.0, 0.4]],
+                               atol=1e-15)
     everything = sense_obstacles(world, 0.0, state)
     np.testing.assert_allclose(everything, [[1.0, 0.0, 0.2], [0.0, 1.0, 0.3], [1.5, 0.0, 0.2],
-                                            [0.0, -2.0, 0.1]], atol=1e-15)
+                                            [0.0, -2.0, 0.1], [-1.2, 0.0, 0.4]], atol=1e-15)
     assert sense_obstacles(np.zeros((0, 3)), 1.0, state).shape == (0, 3)
     assert sense_obstacles(world, 0.5, state).shape == (0, 3)
 

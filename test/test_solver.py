@@ -100,7 +100,7 @@ def test_problem_jacobians_equal_finite_differences(name, n_c):
     n = 3 * n_c
     for key, analytic in (('residual', ev.d_residual), ('terminal_error', ev.d_terminal),
                           ('clearance', ev.d_clearance), ('lower_margin', ev.d_features),
-                          ('upper_margin', -ev.d_features)):
+                          ('upper_margin', -ev.d_features), ('depth_margin', ev.d_depth)):
         fd = central_difference(field(key), u, 1e-6).reshape(np.shape(analytic))
         assert_jacobian_close(analytic, fd, n, 1e-5, f'{name} Nc={n_c} {key}')
 
@@ -121,6 +121,8 @@ def test_problem_values_equal_exact_simulation():
     base = to_robot_frame(states[:, :2], state)
     dist = np.linalg.norm(base[None] - obs[:, None, :2], axis=-1)
     np.testing.assert_allclose(ev.clearance, dist - (0.1 + obs[:, 2:3] + 0.25), atol=1e-9)
+    depth = np.array([points_in_camera(s, mounting, LANDMARK)[:, 2] for s in states])
+    np.testing.assert_allclose(ev.depth_margin, depth - settings_.min_depth, atol=1e-9)
 
 
 # -- solver ----------------------------------------------------------------------------------
@@ -172,7 +174,7 @@ def test_obstacle_constraint_keeps_the_predicted_path_clear(n, start):
                                                      'vpc.obstacle_constraint.enabled:=true'])
     solver, _ = solver_for(scenario)
     result = solver.solve(feats, depth, start[3], local)
-    assert result.obstacle_violation == 0.0
+    assert result.obstacle_violation <= 1e-6   # the documented constraint tolerance
     # the returned prediction, in the robot frame at k
     dist = np.linalg.norm(result.prediction.base_xy - local[0, :2], axis=1)
     assert dist.min() - delta_s >= -1e-6, dist.min() - delta_s
@@ -208,7 +210,7 @@ def test_occultation_constraint_keeps_predicted_features_in_the_image():
             for predicted in (result.prediction.features, exact):
                 margin_left = min((predicted - s_min).min(), (s_max - predicted).min())
                 assert margin_left >= -1e-6, (margin, start, margin_left)
-            assert result.occultation_violation == 0.0
+            assert result.occultation_violation <= 1e-6   # the documented constraint tolerance
             active_and_solved += margin_left < 1.0
     # the check is not vacuous: the constraint was active in solved cases
     assert active_and_solved >= 1
@@ -286,3 +288,42 @@ def test_warm_start_does_not_raise_the_cost(start):
     first = solver.solve(feats, depth, start[3])
     second = solver.solve(feats, depth, start[3])
     assert second.cost <= first.cost, (first.cost, second.cost, first.status, second.status)
+
+
+@pytest.mark.parametrize('extra', ([], ['vpc.terminal_constraint.enabled:=true',
+                                        'vpc.terminal_constraint.threshold:=10.0'],
+                                   ['vpc.terminal_constraint.enabled:=true',
+                                    'vpc.terminal_constraint.threshold:=50.0']))
+def test_solved_with_inactive_constraints_is_a_local_minimum(extra):
+    """'solved' with the terminal constraint inactive must be a stationary point of J.
+
+    Probe: short steps along the projected negative gradient (kept inside the
+    bounds and the terminal threshold); the exact simulation must not show a
+    decrease of J larger than 1e-4 J.
+    """
+    scenario = load_scenario(None, extra)
+    state = scenario.initial_state
+    feats, depth = measure(scenario, state)
+    solver, s_star = solver_for(scenario)
+    result = solver.solve(feats, depth, state[3])
+    assert result.status == 'solved', result.status
+    st_ = scenario.settings
+    if st_.terminal_enabled and result.terminal_error > st_.terminal_threshold - 1e-3:
+        return       # the terminal constraint is active: stationarity needs its multiplier
+    ev = solver.problem.evaluate(result.sequence, feats, depth, state[3], ())
+    grad = 2.0 * ev.d_residual.T @ ev.residual
+    u = result.sequence.reshape(-1)
+    lb = np.tile(st_.bounds.lower, st_.control_horizon)
+    ub = np.tile(st_.bounds.upper, st_.control_horizon)
+    free = ~(((u <= lb) & (grad > 0)) | ((u >= ub) & (grad < 0)))
+    direction = -np.where(free, grad, 0.0) / np.linalg.norm(grad)
+    best = 0.0
+    for length in (1e-5, 1e-4, 1e-3, 1e-2):
+        trial = np.clip(u + length * direction, lb, ub)
+        _, exact = exact_horizon(scenario, state, trial)
+        if st_.terminal_enabled and np.linalg.norm(exact[-1] - s_star) > st_.terminal_threshold:
+            continue
+        best = min(best, float(((exact - s_star) ** 2).sum()) - result.cost)
+    assert best >= -1e-4 * result.cost, (
+        f'a step of the projected gradient lowers J by {-best:.1f} px^2 from {result.cost:.1f} '
+        f'(terminal error {result.terminal_error:.2f} px)')

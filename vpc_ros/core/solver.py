@@ -77,13 +77,15 @@ class VPCSolver:
         self._previous = None
 
     def warm_start(self):
-        """Previous solution shifted by one step (zero at the first step), inside the bounds."""
-        n_c = self.settings.control_horizon
+        """Candidate initial guesses: the previous plan shifted by one step and unshifted.
+
+        Zero inputs at the first step.  The unshifted plan is the better guess
+        when the measurement did not advance (a repeated or delayed message).
+        """
         if self._previous is None:
-            u = np.zeros((n_c, 3))
-        else:
-            u = np.vstack((self._previous[1:], self._previous[-1:]))
-        return np.clip(u.reshape(-1), self._lb, self._ub)
+            return [np.clip(np.zeros(self._lb.size), self._lb, self._ub)]
+        shifted = np.vstack((self._previous[1:], self._previous[-1:]))
+        return [np.clip(u.reshape(-1), self._lb, self._ub) for u in (shifted, self._previous)]
 
     # -- merit and violations -------------------------------------------------------------
     # Each constraint group enters the l1 merit as rho * weight * (largest violation).
@@ -111,13 +113,10 @@ class VPCSolver:
             w[name] * value for name, value in zip(('terminal', 'occultation', 'obstacle', 'depth'), viol))
 
     def _groups(self, ev):
-        """Linearised constraint groups: (name, rows (m, n), lower (m,), upper (m,))."""
+        """Linearised constraint groups except the terminal one: (name, rows (m, n), lower, upper)."""
         st = self.settings
         n = 3 * st.control_horizon
         groups = []
-        if st.terminal_enabled:
-            groups.append(('terminal', ev.d_terminal[None], np.array([-_INF]),
-                           np.array([st.terminal_threshold - ev.terminal_error])))
         if st.occultation_enabled:
             groups.append(('occultation', ev.d_features.reshape(-1, n),
                            -ev.lower_margin.reshape(-1), ev.upper_margin.reshape(-1)))
@@ -130,44 +129,32 @@ class VPCSolver:
 
     # -- the QP sub-problem ---------------------------------------------------------------
 
-    def _terminal_curvature(self, ev):
-        """Gauss-Newton Hessian of ||e_N||: J_N' (I - e e') J_N / ||e_N|| (None if not needed)."""
-        if not self.settings.terminal_enabled or ev.terminal_error <= 1e-9:
-            return None
-        n = ev.d_residual.shape[1]
-        j_n = ev.d_features[-1].reshape(-1, n)
-        unit = (ev.residual[-j_n.shape[0]:] / ev.terminal_error) @ j_n
-        return (j_n.T @ j_n - np.outer(unit, unit)) / ev.terminal_error
-
-    def _qp(self, u, ev, rho, radius, elastic, lam_t):
-        """Solve the QP at u; returns (d, predicted merit decrease, terminal multiplier).
+    def _qp(self, u, ev, rho, radius, elastic):
+        """Solve the sub-problem at u; returns (d, predicted merit decrease, terminal slack).
 
         ``radius`` is the trust region: |d_i| <= radius * (ub_i - lb_i).  The
-        terminal group always has a slack; with ``elastic`` every group has
-        one (a single slack per group, bounding its largest violation).
-        ``lam_t`` is the terminal multiplier estimate: the QP Hessian gets
-        lam_t times the curvature of ||e_N||, without which steps that turn e_N
-        sideways look free; the predicted decrease uses the same second-order
-        model of ||e_N||, so the trust-region ratio is not spoiled near the
-        constraint boundary (Maratos effect).  d is None when the QP fails.
+        terminal constraint enters with its Gauss-Newton model ||e_N + J_N d||
+        <= delta_tc + s_t, a convex cone, by outer tangent planes
+        e_hat' (e_N + J_N d) <= delta_tc + s_t added until the model holds
+        (Kelley cutting planes, a few QPs).  With ``elastic`` every other group
+        gets a slack too (one per group, bounding its largest violation).
+        d is None when the QP fails.
         """
+        st = self.settings
         n = u.size
-        n_p = self.settings.prediction_horizon
+        n_p = st.prediction_horizon
         jac = ev.d_residual
         hess = (2.0 / n_p) * (jac.T @ jac)
         hess[np.diag_indices(n)] += self._MU * (1.0 + np.trace(hess) / n)
-        curvature = self._terminal_curvature(ev)
-        qp_hess = hess if curvature is None else hess + lam_t * curvature
         grad = (2.0 / n_p) * (jac.T @ ev.residual)
         groups = self._groups(ev)
-        soft = [g[0] for g in groups if elastic or g[0] == 'terminal']
+        soft = (['terminal'] if st.terminal_enabled else []) + (
+            [g[0] for g in groups] if elastic else [])
         nx = n + len(soft)
         a_rows, lo, hi = [], [], []
         for name, rows, low, up in groups:
             if name not in soft:
-                block = np.zeros((rows.shape[0], nx))
-                block[:, :n] = rows
-                a_rows.append(block)
+                a_rows.append(np.hstack((rows, np.zeros((rows.shape[0], len(soft))))))
                 lo.append(low)
                 hi.append(up)
                 continue
@@ -181,36 +168,70 @@ class VPCSolver:
                 lo.append(np.full(block.shape[0], -_INF))
                 hi.append(bound[keep])
         h_full = np.zeros((nx, nx))
-        h_full[:n, :n] = qp_hess
+        h_full[:n, :n] = hess
         f_full = np.zeros(nx)
         f_full[:n] = grad
         for i, name in enumerate(soft):
             pen = rho * self._WEIGHTS[name]
             h_full[n + i, n + i] = 1e-6 * pen
             f_full[n + i] = pen
-        a_full = np.vstack(a_rows) if a_rows else np.zeros((0, nx))
         reach = radius * (self._ub - self._lb)
-        blower = np.concatenate([np.maximum(self._lb - u, -reach), np.zeros(len(soft))] + lo)
-        bupper = np.concatenate([np.minimum(self._ub - u, reach), np.full(len(soft), _INF)] + hi)
-        x, _, flag, info = daqp.solve(h_full, f_full, np.ascontiguousarray(a_full), bupper, blower,
-                                      np.zeros(bupper.size, dtype=np.int32))
-        if flag not in _DAQP_OPTIMAL:
-            return None, 0.0, lam_t
-        d = np.asarray(x[:n])
-        if self.settings.terminal_enabled:       # the terminal row is the first general row
-            lam_t = min(rho, abs(float(info['lam'][nx])))
-        # predicted decrease of the merit, from the quadratic model and linearised constraints
+        bounds_lo = np.concatenate((np.maximum(self._lb - u, -reach), np.zeros(len(soft))))
+        bounds_hi = np.concatenate((np.minimum(self._ub - u, reach), np.full(len(soft), _INF)))
+        e_n, j_n = None, None
+        if st.terminal_enabled:
+            j_n = ev.d_features[-1].reshape(-1, n)
+            e_n = ev.residual[-j_n.shape[0]:]
+        cuts = [e_n / max(ev.terminal_error, 1e-12)] if e_n is not None else []
+        for _ in range(12):
+            cut_rows = [np.concatenate((c @ j_n, -np.eye(1, len(soft), 0)[0])) for c in cuts]
+            a_full = np.vstack(a_rows + [np.array(cut_rows).reshape(-1, nx)])
+            blower = np.concatenate([bounds_lo] + lo + [np.full(len(cuts), -_INF)])
+            bupper = np.concatenate([bounds_hi] + hi
+                                    + [np.array([st.terminal_threshold - c @ e_n for c in cuts])])
+            x, _, flag, _ = daqp.solve(h_full, f_full, np.ascontiguousarray(a_full), bupper, blower,
+                                       np.zeros(bupper.size, dtype=np.int32))
+            if flag not in _DAQP_OPTIMAL:
+                return None, 0.0, 0.0
+            d = np.asarray(x[:n])
+            if e_n is None:
+                break
+            w = e_n + j_n @ d
+            norm = float(np.linalg.norm(w))
+            if norm <= st.terminal_threshold + x[n] + 1e-6 * (1.0 + st.terminal_threshold):
+                break
+            cuts.append(w / norm)
+        slack = float(x[n]) if e_n is not None else 0.0
+        # predicted decrease of the merit: Gauss-Newton cost, GN terminal cone, linearised rows
         now = self._merit(ev, rho) - ev.cost / n_p
         after = 0.0
+        if e_n is not None:
+            after += rho * max(0.0, float(np.linalg.norm(e_n + j_n @ d)) - st.terminal_threshold)
         for name, rows, low, up in groups:
             lin = rows @ d
-            if name == 'terminal' and curvature is not None:
-                lin = lin + 0.5 * d @ curvature @ d
             excess = np.maximum(np.maximum(lin - up, low - lin), 0.0)
             after += rho * self._WEIGHTS[name] * excess.max(initial=0.0)
-        return d, -(grad @ d + 0.5 * d @ hess @ d) + now - after, lam_t
+        return d, -(grad @ d + 0.5 * d @ hess @ d) + now - after, slack
 
     # -- main entry point -----------------------------------------------------------------
+
+    def _initial_guess(self, args):
+        """The best of the warm-start candidates and, when one crosses an obstacle, its braking twin.
+
+        Braking (the same plan with v = 0) is always obstacle-feasible outside
+        the safety zones, so a newly sensed obstacle across the previous plan
+        does not trap the solver in an infeasible start.  Returns (u, evaluation, rho).
+        """
+        candidates = [(u, self.problem.evaluate(u, *args)) for u in self.warm_start()]
+        rho = 10.0 * (1.0 + np.sqrt(candidates[0][1].cost / self.settings.prediction_horizon))
+        for u, ev in list(candidates):
+            if self._violations(ev)[2] > 0:
+                brake = u.reshape(-1, 3).copy()
+                brake[:, 0] = np.clip(0.0, self.settings.bounds.lower[0], self.settings.bounds.upper[0])
+                brake = brake.reshape(-1)
+                candidates.append((brake, self.problem.evaluate(brake, *args)))
+        u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
+        return u, ev, rho
 
     def solve(self, features, depth, theta_p, obstacles=()):
         """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, pan angle (rad).
@@ -222,20 +243,21 @@ class VPCSolver:
         n_c = st.control_horizon
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
         args = (features, depth, theta_p, obstacles)
-        u = self.warm_start()
-        ev = self.problem.evaluate(u, *args)
-        rho = 1e4 * (1.0 + np.sqrt(ev.cost / st.prediction_horizon))
+        u, ev, rho = self._initial_guess(args)
         status = 'max_iterations'
         iterations = 0
         radius = 1.0
-        lam_t = rho if self._violations(ev)[0] > 0 else 0.0
+        rho_max = 1e3 * rho
         for iterations in range(1, st.max_iterations + 1):
-            d, decrease, lam_new = self._qp(u, ev, rho, radius, False, lam_t)
+            d, decrease, slack = self._qp(u, ev, rho, radius, elastic=False)
             if d is None:
-                d, decrease, lam_new = self._qp(u, ev, rho, radius, True, lam_t)
+                d, decrease, slack = self._qp(u, ev, rho, radius, elastic=True)
             if d is None:
                 status = 'qp_failed'
                 break
+            if slack > 1e-9 and rho < rho_max:
+                rho = min(rho_max, 10.0 * rho)   # steering: the linearised constraints cannot be met
+                continue
             merit0 = self._merit(ev, rho)
             if decrease <= st.tolerance * (1.0 + abs(merit0)):
                 status = 'solved'
@@ -249,7 +271,7 @@ class VPCSolver:
             elif ratio > 0.75 and step > 0.99 * radius:
                 radius = min(1.0, 2.0 * radius)
             if ratio > 1e-4:
-                u, ev, lam_t = trial_u, trial, lam_new
+                u, ev = trial_u, trial
             if radius < 1e-9:
                 status = 'solved'
                 break

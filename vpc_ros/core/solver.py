@@ -91,6 +91,8 @@ class VPCSolver:
     # Each constraint group enters the l1 merit as rho * weight * (largest violation).
 
     _MU = 1e-3  # Levenberg-Marquardt damping relative to the mean GN diagonal
+    _CUT_BACKOFF = 1e-3  # terminal cuts aim at (1 - this) * delta_tc
+    _MAX_CUTS = 12
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
 
     def _violations(self, ev):
@@ -129,6 +131,19 @@ class VPCSolver:
 
     # -- the QP sub-problem ---------------------------------------------------------------
 
+    @staticmethod
+    def _screen(group, box_lo, box_hi):
+        """Drop the rows that no step inside the box [box_lo, box_hi] can make active.
+
+        Exact for the linearised sub-problem: the range of rows @ d over the box is
+        [pos @ box_lo + neg @ box_hi, pos @ box_hi + neg @ box_lo].  The merit and
+        the reported violations still use every row.
+        """
+        name, rows, low, up = group
+        pos, neg = np.maximum(rows, 0.0), np.minimum(rows, 0.0)
+        keep = (pos @ box_hi + neg @ box_lo > up) | (pos @ box_lo + neg @ box_hi < low)
+        return name, rows[keep], low[keep], up[keep]
+
     def _qp(self, u, ev, rho, radius, elastic):
         """Solve the sub-problem at u; returns (d, predicted merit decrease, terminal slack).
 
@@ -147,7 +162,9 @@ class VPCSolver:
         hess = (2.0 / n_p) * (jac.T @ jac)
         hess[np.diag_indices(n)] += self._MU * (1.0 + np.trace(hess) / n)
         grad = (2.0 / n_p) * (jac.T @ ev.residual)
-        groups = self._groups(ev)
+        reach = radius * (self._ub - self._lb)
+        box_lo, box_hi = np.maximum(self._lb - u, -reach), np.minimum(self._ub - u, reach)
+        groups = [self._screen(g, box_lo, box_hi) for g in self._groups(ev)]
         soft = (['terminal'] if st.terminal_enabled else []) + (
             [g[0] for g in groups] if elastic else [])
         nx = n + len(soft)
@@ -175,30 +192,34 @@ class VPCSolver:
             pen = rho * self._WEIGHTS[name]
             h_full[n + i, n + i] = 1e-6 * pen
             f_full[n + i] = pen
-        reach = radius * (self._ub - self._lb)
-        bounds_lo = np.concatenate((np.maximum(self._lb - u, -reach), np.zeros(len(soft))))
-        bounds_hi = np.concatenate((np.minimum(self._ub - u, reach), np.full(len(soft), _INF)))
+        bounds_lo = np.concatenate((box_lo, np.zeros(len(soft))))
+        bounds_hi = np.concatenate((box_hi, np.full(len(soft), _INF)))
         e_n, j_n = None, None
         if st.terminal_enabled:
             j_n = ev.d_features[-1].reshape(-1, n)
             e_n = ev.residual[-j_n.shape[0]:]
         cuts = [e_n / max(ev.terminal_error, 1e-12)] if e_n is not None else []
-        for _ in range(12):
+        # cuts aim slightly inside the cone so that the loop ends after a few QPs
+        target = st.terminal_threshold * (1.0 - self._CUT_BACKOFF)
+        lam = None
+        for _ in range(self._MAX_CUTS):
             cut_rows = [np.concatenate((c @ j_n, -np.eye(1, len(soft), 0)[0])) for c in cuts]
             a_full = np.vstack(a_rows + [np.array(cut_rows).reshape(-1, nx)])
             blower = np.concatenate([bounds_lo] + lo + [np.full(len(cuts), -_INF)])
-            bupper = np.concatenate([bounds_hi] + hi
-                                    + [np.array([st.terminal_threshold - c @ e_n for c in cuts])])
-            x, _, flag, _ = daqp.solve(h_full, f_full, np.ascontiguousarray(a_full), bupper, blower,
-                                       np.zeros(bupper.size, dtype=np.int32))
+            bupper = np.concatenate([bounds_hi] + hi + [np.array([target - c @ e_n for c in cuts])])
+            # warm start DAQP with the previous active set (new cut inactive)
+            start = None if lam is None else np.append(lam, 0.0)
+            x, _, flag, info = daqp.solve(h_full, f_full, np.ascontiguousarray(a_full), bupper,
+                                          blower, np.zeros(bupper.size, dtype=np.int32),
+                                          dual_start=start)
             if flag not in _DAQP_OPTIMAL:
                 return None, 0.0, 0.0
-            d = np.asarray(x[:n])
+            d, lam = np.asarray(x[:n]), info['lam']
             if e_n is None:
                 break
             w = e_n + j_n @ d
             norm = float(np.linalg.norm(w))
-            if norm <= st.terminal_threshold + x[n] + 1e-6 * (1.0 + st.terminal_threshold):
+            if norm <= st.terminal_threshold + x[n]:
                 break
             cuts.append(w / norm)
         slack = float(x[n]) if e_n is not None else 0.0
@@ -267,7 +288,7 @@ class VPCSolver:
             ratio = (merit0 - self._merit(trial, rho)) / decrease
             step = float(np.max(np.abs(d) / (self._ub - self._lb)))
             if ratio < 0.1:
-                radius = 0.25 * step
+                radius = 0.5 * step
             elif ratio > 0.75 and step > 0.99 * radius:
                 radius = min(1.0, 2.0 * radius)
             if ratio > 1e-4:

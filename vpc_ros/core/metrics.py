@@ -52,6 +52,11 @@ def summarise(scenario, table):
     reachable = np.asarray(table['terminal_error'], dtype=float)[stepped] \
         <= scenario.settings.terminal_threshold
     first_reachable = int(np.argmax(reachable)) if reachable.any() else None
+    seen = np.asarray(table['obstacles_seen'], dtype=float)[stepped]
+    inputs = np.column_stack([np.asarray(table[c], dtype=float)[stepped] for c in ('v', 'omega_r', 'omega_p')])
+    bounds = scenario.settings.bounds
+    within = bool(np.all(inputs >= np.asarray(bounds.lower) - 1e-9)
+                  and np.all(inputs <= np.asarray(bounds.upper) + 1e-9))
     final_error = float(errors[-1])
     return {
         'converged': bool(final_error < p['run.convergence_threshold']),
@@ -63,8 +68,11 @@ def summarise(scenario, table):
         'terminal_reachable_at_start': bool(reachable[0]) if reachable.size else None,
         'first_step_terminal_reachable': first_reachable,
         'features_in_bounds_always': in_bounds,
+        'inputs_within_bounds': within,
         'min_obstacle_clearance_m': clearance,
         'collision': bool(clearance is not None and clearance < 0.0),
+        'obstacles_seen_at_start': int(seen[0]) if seen.size else 0,
+        'obstacles_seen_max': int(seen.max()) if seen.size else 0,
         'forward_stops': forward_stops(np.asarray(table['v'], dtype=float)[stepped],
                                        p['run.forward_stop_speed']),
         'solve_time_ms': _stats(np.asarray(table['solve_time_ms'], dtype=float)[stepped]),

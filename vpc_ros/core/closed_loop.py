@@ -70,11 +70,14 @@ class Run:
     converged: bool = False
 
 
-def run_closed_loop(scenario, max_steps=None, progress=None):
-    """Run the loop; ``progress(record)`` is called after each step (e.g. to print)."""
+def run_closed_loop(scenario, max_steps=None, progress=None, solver=None):
+    """Run the loop; ``progress(record)`` is called after each step (e.g. to print).
+
+    ``solver``: anything with VPCSolver's ``solve`` (default: the scenario's VPCSolver).
+    """
     max_steps = max_steps or scenario.params['run.max_steps']
     threshold = scenario.params['run.convergence_threshold']
-    solver = make_solver(scenario)
+    solver = solver or make_solver(scenario)
     run = Run(scenario, scenario.desired_features())
     state = np.array(scenario.initial_state, dtype=float)
     for k in range(max_steps + 1):

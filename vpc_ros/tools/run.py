@@ -20,8 +20,7 @@ import numpy as np
 from vpc_ros.core.closed_loop import run_closed_loop
 from vpc_ros.core.metrics import summarise
 from vpc_ros.core.scenario import ConfigError, load_scenario
-from vpc_ros.tools.trajectory_file import (PREDICTION_COLUMNS, read_csv, trajectory_header,
-                                           write_csv)
+from vpc_ros.tools.trajectory_file import PREDICTION_COLUMNS, columns, trajectory_header, write_csv
 
 
 def config_dirs():
@@ -74,6 +73,12 @@ def run_rows(run):
     return rows, preds
 
 
+def run_summary(run):
+    """summary.json content of a run, without writing anything."""
+    rows, _ = run_rows(run)
+    return summarise(run.scenario, columns(trajectory_header(len(run.scenario.landmark)), rows))
+
+
 def write_run(run, out_dir, title=''):
     """Write trajectory.csv, predictions.csv, summary.json and figures; returns the summary."""
     from vpc_ros.tools.figures import write_figures
@@ -81,9 +86,10 @@ def write_run(run, out_dir, title=''):
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows, preds = run_rows(run)
-    write_csv(out / 'trajectory.csv', trajectory_header(len(run.scenario.landmark)), rows)
+    header = trajectory_header(len(run.scenario.landmark))
+    write_csv(out / 'trajectory.csv', header, rows)
     write_csv(out / 'predictions.csv', PREDICTION_COLUMNS, preds)
-    table, predictions = read_csv(out / 'trajectory.csv'), read_csv(out / 'predictions.csv')
+    table, predictions = columns(header, rows), columns(PREDICTION_COLUMNS, preds)
     summary = summarise(run.scenario, table)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
     write_figures(run.scenario, table, predictions, out, title)

@@ -43,15 +43,21 @@ def write_csv(path, header, rows):
         writer.writerows(rows)
 
 
-def read_csv(path):
-    """Columns of a CSV as {name: array}; numeric where every value is, empty cells as NaN."""
-    with open(path, newline='', encoding='utf-8') as stream:
-        rows = list(csv.DictReader(stream))
+def columns(header, rows):
+    """Rows to {name: array}; numeric where every value is, empty cells as NaN."""
     out = {}
-    for name in (rows[0].keys() if rows else ()):
-        values = [r[name] for r in rows]
+    for i, name in enumerate(header):
+        values = [r[i] for r in rows]
         try:
             out[name] = np.array([float(v) if v != '' else np.nan for v in values])
         except ValueError:
             out[name] = np.array(values)
     return out
+
+
+def read_csv(path):
+    """Columns of a CSV as {name: array} (see :func:`columns`)."""
+    with open(path, newline='', encoding='utf-8') as stream:
+        reader = csv.reader(stream)
+        header = next(reader, [])
+        return columns(header, list(reader))

@@ -41,6 +41,7 @@ class FiniteDifferenceSLSQP:
         return np.concatenate([np.asarray(p, dtype=float) for p in parts])
 
     def solve(self, features, depth, theta_p, obstacles=()):
+        """Same contract as VPCSolver.solve."""
         start = time.perf_counter()
         st = self.settings
         n_c, n_p = st.control_horizon, st.prediction_horizon

@@ -83,7 +83,7 @@ def main(argv=None):
     result = {'machine': machine(), 'configs': {}}
     for name in args.configs.split(','):
         scenario = load_scenario(resolve_config(name))
-        entry = {'project': measure(scenario, lambda: make_solver(scenario), args.repeats)}
+        entry = {'project': measure(scenario, lambda sc=scenario: make_solver(sc), args.repeats)}
         if name in reference:
             started = time.perf_counter()
             entry['reference'] = measure(scenario, reference_factory(scenario), args.reference_repeats)
@@ -93,7 +93,8 @@ def main(argv=None):
         for who in ('project', 'reference'):
             if who in entry:
                 e = entry[who]
-                clear = '-' if e['min_obstacle_clearance_m'] is None else f'{e["min_obstacle_clearance_m"]:.3f}'
+                cl = e['min_obstacle_clearance_m']
+                clear = '-' if cl is None else f'{cl:.3f}'
                 print(f'{name:8s} {who:10s} {e["steps"]:5d} {e["median_ms"]:10.1f} {e["p95_ms"]:9.1f} '
                       f'{e["max_ms"]:9.1f} {str(e["converged"]):>9s} {clear:>11s}', flush=True)
         if 'median_ratio' in entry:

@@ -53,7 +53,8 @@ def summarise(scenario, table):
         <= scenario.settings.terminal_threshold
     first_reachable = int(np.argmax(reachable)) if reachable.any() else None
     seen = np.asarray(table['obstacles_seen'], dtype=float)[stepped]
-    inputs = np.column_stack([np.asarray(table[c], dtype=float)[stepped] for c in ('v', 'omega_r', 'omega_p')])
+    inputs = np.column_stack([np.asarray(table[c], dtype=float)[stepped]
+                              for c in ('v', 'omega_r', 'omega_p')])
     bounds = scenario.settings.bounds
     within = bool(np.all(inputs >= np.asarray(bounds.lower) - 1e-9)
                   and np.all(inputs <= np.asarray(bounds.upper) + 1e-9))

@@ -23,7 +23,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Param:
-    """One parameter: type ('double', 'int', 'bool', 'string', 'double[]', 'int[]'), default, unit, meaning."""
+    """One parameter: kind (double, int, bool, string, double[], int[]), default, unit, meaning."""
 
     kind: str
     default: object
@@ -231,7 +231,8 @@ def build_scenario(params):
     c_x, c_y = _list_of(p, 'robot.camera_offset', 2)
     width, height = (int(v) for v in _list_of(p, 'camera.image_size', 2))
     if width < 2 or height < 2:
-        raise ConfigError(f'parameter camera.image_size must be [width, height] >= 2 px; got {[width, height]}')
+        raise ConfigError(f'parameter camera.image_size must be [width, height] >= 2 px; '
+                          f'got {[width, height]}')
     margin = p['vpc.occultation_constraint.margin']
     if 2 * margin >= min(width, height):
         raise ConfigError(f'parameter vpc.occultation_constraint.margin must be < half the image size; '

@@ -99,7 +99,8 @@ def top_view(scenario, trajectory, predictions, title=''):
     landmark = np.asarray(scenario.landmark, dtype=float).reshape(-1, 3)
     ax.plot(landmark[:, 0], landmark[:, 1], 'o', color='red', ms=4, label='landmark')
     gx, gy, gth = scenario.goal_pose
-    ax.plot(gx, gy, marker=(3, 0, np.degrees(gth) - 90.0), color='red', ms=12, ls='', label='goal camera pose')
+    ax.plot(gx, gy, marker=(3, 0, np.degrees(gth) - 90.0), color='red', ms=12, ls='',
+            label='goal camera pose')
 
     st = scenario.settings
     obstacles = np.asarray(scenario.obstacles if scenario.obstacles is not None else [], float).reshape(-1, 3)

@@ -113,6 +113,7 @@ def _printer(scenario, max_steps, stream):
 
 
 def parse_args(argv):
+    """Command line of vpc_run."""
     parser = argparse.ArgumentParser(prog='vpc_run', description=__doc__.split('\n\n')[0])
     parser.add_argument('config', help='params YAML file or shipped scenario name (omega01..omega10)')
     parser.add_argument('--out', help='output folder (default: out/<config name>)')
@@ -124,6 +125,7 @@ def parse_args(argv):
 
 
 def main(argv=None):
+    """Entry point of vpc_run; returns the exit code."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         path = resolve_config(args.config)

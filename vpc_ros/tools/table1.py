@@ -140,6 +140,7 @@ def write_report(out, summaries, scenarios, seconds):
 
 
 def main(argv=None):
+    """Entry point of vpc_table1; returns the exit code."""
     parser = argparse.ArgumentParser(prog='vpc_table1', description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', default='docs', help='folder for table1.md and table1/ (default docs)')
     parser.add_argument('--jobs', type=int, default=2, help='runs in parallel (default 2)')

@@ -94,3 +94,10 @@ def test_vpc_table1_reports_one_configuration(tmp_path):
 def test_vpc_table1_rejects_unknown_configuration(tmp_path):
     result = run_tool('vpc_table1', '--out', tmp_path, '--only', 'omega11')
     assert result.returncode == 2 and 'omega11' in result.stderr and 'Traceback' not in result.stderr
+
+
+def test_readme_documents_every_parameter():
+    from vpc_ros.core.scenario import SCHEMA
+    readme = (Path(__file__).resolve().parents[1] / 'README.md').read_text()
+    missing = [name for name in SCHEMA if f'| `{name}` |' not in readme]
+    assert not missing, f'README parameter table lacks {missing}'

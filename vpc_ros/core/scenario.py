@@ -55,7 +55,7 @@ SCHEMA = {
                                 'obstacles are known within this distance of O_r; <= 0: unlimited'),
     'vpc.prediction_horizon': P('int', 40, 'steps', 'N_p'),
     'vpc.control_horizon': P('int', 40, 'steps', 'N_c: free inputs; the last one repeats to N_p'),
-    'vpc.prediction_model': P('string', 'global', '', 'global | local | closed_form (section 4)'),
+    'vpc.prediction_model': P('string', 'global', '', 'global, local or closed_form (section 4)'),
     'vpc.local_model_substeps': P('int', 10, '', 'Euler sub-steps per period of the local model'),
     'vpc.terminal_constraint.enabled': P('bool', False, '', 'terminal constraint (8)'),
     'vpc.terminal_constraint.threshold': P('double', 10.0, 'px', 'delta_tc'),
@@ -68,7 +68,7 @@ SCHEMA = {
                        'predicted landmark points stay this far in front of the camera'),
     'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step'),
     'run.max_steps': P('int', 400, 'steps', 'closed-loop step limit'),
-    'run.convergence_threshold': P('double', 1.0, 'px', 'converged when ||S - S*|| falls below this'),
+    'run.convergence_threshold': P('double', 1.0, 'px', 'converged when the norm of S - S* falls below this'),
     'run.forward_stop_speed': P('double', 0.02, 'm/s',
                                 'a forward stop: v below this after moving, then moving again'),
 }

@@ -1,0 +1,27 @@
+"""The Jazzy main() of every vpc_ros node: init, build, spin, shut down cleanly."""
+
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+from vpc_ros.core.scenario import ConfigError
+
+
+def run_node(node_class, args=None):
+    """Build ``node_class()`` and spin it; returns the exit code (2 on a bad configuration)."""
+    rclpy.init(args=args)
+    try:
+        node = node_class()
+    except ConfigError as exc:
+        print(f'{node_class.NAME}: error: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -26,9 +26,15 @@ setup(
         'Visual Predictive Control for a differential-drive robot with a '
         'pan camera (Durand-Petiteville & Cadenat)'),
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
+            'simulator = vpc_ros.nodes.simulator:main',
+            'feature_extractor = vpc_ros.nodes.feature_extractor:main',
+            'obstacle_sensor = vpc_ros.nodes.obstacle_sensor:main',
+            'vpc_controller = vpc_ros.nodes.vpc_controller:main',
+            'vpc_demo = vpc_ros.tools.demo:main',
+            'vpc_echo = vpc_ros.tools.echo:main',
+            'vpc_plot = vpc_ros.tools.plot_bag:main',
             'vpc_run = vpc_ros.tools.run:main',
             'vpc_table1 = vpc_ros.tools.table1:main',
         ],

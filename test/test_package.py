@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-EXECUTABLES = ('vpc_run', 'vpc_table1')
+EXECUTABLES = ('simulator', 'feature_extractor', 'obstacle_sensor', 'vpc_controller', 'vpc_demo',
+               'vpc_echo', 'vpc_plot', 'vpc_run', 'vpc_table1')
 
 
 @pytest.fixture
@@ -100,6 +101,13 @@ def test_console_scripts_installed_in_venv_bin():
         if ep.group == 'console_scripts'
     }
     assert scripts == {
+        'simulator': 'vpc_ros.nodes.simulator:main',
+        'feature_extractor': 'vpc_ros.nodes.feature_extractor:main',
+        'obstacle_sensor': 'vpc_ros.nodes.obstacle_sensor:main',
+        'vpc_controller': 'vpc_ros.nodes.vpc_controller:main',
+        'vpc_demo': 'vpc_ros.tools.demo:main',
+        'vpc_echo': 'vpc_ros.tools.echo:main',
+        'vpc_plot': 'vpc_ros.tools.plot_bag:main',
         'vpc_run': 'vpc_ros.tools.run:main',
         'vpc_table1': 'vpc_ros.tools.table1:main',
     }

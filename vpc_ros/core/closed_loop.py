@@ -23,20 +23,22 @@ def measure_features(scenario, state):
     return project(pts, scenario.intrinsics.focal_length)
 
 
-def sense_obstacles(obstacles, sensor_range, state):
+def sense_obstacles(obstacles, sensor_range, state, with_indices=False):
     """World circles (No, 3) within range of O_r, as circles [x, y, r] in the robot frame.
 
     A circle is sensed when the distance from O_r to its edge is at most
-    ``sensor_range`` (m); a non-positive range senses every circle.
+    ``sensor_range`` (m); a non-positive range senses every circle.  With
+    ``with_indices`` also returns the indices of the sensed circles.
     """
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
     delta = obstacles[:, :2] - np.asarray(state[:2], dtype=float)
+    index = np.arange(len(obstacles))
     if sensor_range > 0:
         keep = np.linalg.norm(delta, axis=1) - obstacles[:, 2] <= sensor_range
-        obstacles, delta = obstacles[keep], delta[keep]
+        obstacles, delta, index = obstacles[keep], delta[keep], index[keep]
     c, s = np.cos(state[2]), np.sin(state[2])
-    local = delta @ np.array([[c, -s], [s, c]])
-    return np.column_stack((local, obstacles[:, 2]))
+    local = np.column_stack((delta @ np.array([[c, -s], [s, c]]), obstacles[:, 2]))
+    return (local, index) if with_indices else local
 
 
 def make_solver(scenario):

@@ -50,6 +50,8 @@ SCHEMA = {
                          'm', '[x, y, z, ...] world coordinates of the N_v landmark points'),
     'goal.camera_pose': P('double[]', [4.0, 0.0, 0.0], 'm, m, rad',
                           '[x_c, y_c, theta_c]: camera pose whose view defines S*'),
+    'goal.desired_features': P('double[]', [], 'px',
+                               'explicit S* [X1, Y1, ...]; empty: teach by showing from goal.camera_pose'),
     'obstacles.circles': P('double[]', [], 'm', '[x, y, r, ...] world circles (static)'),
     'obstacles.sensor_range': P('double', 0.0, 'm',
                                 'obstacles are known within this distance of O_r; <= 0: unlimited'),
@@ -192,7 +194,10 @@ class Scenario:
     local_substeps: int
 
     def desired_features(self):
-        """S* (Nv, 2) px: the landmark seen from the goal camera pose (teach by showing)."""
+        """S* (Nv, 2) px: ``goal.desired_features`` if given, else the landmark seen from the goal pose."""
+        explicit = self.params['goal.desired_features']
+        if explicit:
+            return np.asarray(explicit, dtype=float).reshape(-1, 2)
         pts = world_to_camera(pose_matrix(self.goal_pose, self.mounting.height), self.landmark)
         return project(pts, self.intrinsics.focal_length)[0]
 
@@ -282,6 +287,10 @@ def build_scenario(params):
     scenario = Scenario(dict(p), delta_t, initial, mounting, intrinsics, landmark, goal, obstacles,
                         p['obstacles.sensor_range'], settings, p['vpc.prediction_model'],
                         p['vpc.local_model_substeps'])
+    explicit = p['goal.desired_features']
+    if explicit and (len(explicit) != 2 * len(landmark) or not np.all(np.isfinite(explicit))):
+        raise ConfigError(f'parameter goal.desired_features must hold 2 x {len(landmark)} finite values '
+                          f'(X, Y per landmark point) or be empty; got {len(explicit)}')
     _check_visible(scenario, 'goal.camera_pose', pose_matrix(goal, mounting.height))
     _check_visible(scenario, 'robot.initial_pose', mounting.camera_matrix(initial))
     return scenario

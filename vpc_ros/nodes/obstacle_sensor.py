@@ -1,0 +1,79 @@
+"""obstacle_sensor: the world circles within sensor range, in the robot frame.
+
+Knows `obstacles.circles` (world) and reads the robot pose from odom; for each
+odometry message publishes the circles within `obstacles.sensor_range` of O_r
+(distance to the circle's edge; <= 0: all) as CYLINDER markers in base_link,
+stamped with the odometry stamp, so an obstacle entering the range appears at once.
+"""
+
+import sys
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from visualization_msgs.msg import Marker, MarkerArray
+
+from vpc_ros.core.closed_loop import sense_obstacles
+from vpc_ros.nodes.messages import BASE_FRAME, quaternion_yaw
+from vpc_ros.nodes.node_main import run_node
+from vpc_ros.nodes.parameters import declare_scenario
+
+HEIGHT = 0.5  # m, drawn height of the cylinders (visual only)
+
+
+def obstacles_message(circles, ids, stamp, frame=BASE_FRAME):
+    """MarkerArray: DELETEALL then one CYLINDER per circle [x, y, r] (m) in ``frame``."""
+    msg = MarkerArray()
+    clear = Marker(action=Marker.DELETEALL)
+    clear.header.stamp, clear.header.frame_id = stamp, frame
+    msg.markers.append(clear)
+    for (x, y, r), ident in zip(np.asarray(circles, dtype=float).reshape(-1, 3), ids):
+        m = Marker(type=Marker.CYLINDER, action=Marker.ADD, id=int(ident), ns='obstacles')
+        m.header.stamp, m.header.frame_id = stamp, frame
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = float(x), float(y), HEIGHT / 2.0
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = 2.0 * float(r)
+        m.scale.z = HEIGHT
+        m.color.g, m.color.a = 0.6, 0.8
+        msg.markers.append(m)
+    return msg
+
+
+def circles_from_message(msg):
+    """Circles (No, 3) [x, y, r] (m) of an obstacles MarkerArray."""
+    rows = [[m.pose.position.x, m.pose.position.y, m.scale.x / 2.0]
+            for m in msg.markers if m.action == Marker.ADD]
+    return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+class ObstacleSensorNode(Node):
+    """Range-limited obstacle sensor; see the module docstring."""
+
+    NAME = 'obstacle_sensor'
+
+    def __init__(self):
+        super().__init__('obstacle_sensor')
+        self.scenario = declare_scenario(self)
+        self.pub = self.create_publisher(MarkerArray, 'obstacles', 10)
+        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+        self.seen = set()
+
+    def on_odom(self, msg):
+        p = msg.pose.pose
+        state = np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation), 0.0])
+        circles, ids = sense_obstacles(self.scenario.obstacles, self.scenario.sensor_range, state,
+                                       with_indices=True)
+        new = set(int(i) for i in ids) - self.seen
+        if new:
+            self.get_logger().info(f'obstacle(s) {sorted(new)} in range')
+            self.seen |= new
+        self.pub.publish(obstacles_message(circles, ids, msg.header.stamp))
+
+
+def main(args=None):
+    """Entry point of the obstacle_sensor executable."""
+    return run_node(ObstacleSensorNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

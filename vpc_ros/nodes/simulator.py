@@ -1,0 +1,218 @@
+"""simulator: the kinematic robot + pan camera, integrated exactly at sampling_time.
+
+Publishes, for each step k at simulated time t_k = k T_s: /clock, odom, joint_states,
+the synthetic camera (mono8 image, 32FC1 depth, camera_info) and the exact
+features (features/ground_truth).  Applies the latest cmd_vel and pan command
+over [t_k, t_k+1) (saturated to the robot's bounds, NaN/Inf rejected).  Modes
+(`simulator.mode`): lockstep advances when the commands answering step k have
+arrived; realtime advances on a wall-clock timer with a command watchdog.
+The simulator keeps its own clock: it publishes /clock and never uses sim time.
+"""
+
+import sys
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+from vpc_ros.core.closed_loop import measure_features
+from vpc_ros.core.kinematics import step
+from vpc_ros.core.scenario import ConfigError
+from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JOINT,
+                                    features_message, to_time, yaw_quaternion)
+from vpc_ros.nodes.node_main import run_node
+from vpc_ros.nodes.parameters import declare_scenario
+from vpc_ros.vision.renderer import render
+
+MODES = ('lockstep', 'realtime')
+
+
+class SimulatorNode(Node):
+    """Wires the exact plant to topics; see the module docstring."""
+
+    NAME = 'simulator'
+
+    def __init__(self):
+        super().__init__('simulator')
+        self.scenario = sc = declare_scenario(self)
+        p = sc.params
+        self.mode = p['simulator.mode']
+        if self.mode not in MODES:
+            raise ConfigError(f'parameter simulator.mode must be one of {", ".join(MODES)}; '
+                              f'got {self.mode!r}')
+        for name in ('simulator.command_timeout', 'simulator.lockstep_timeout'):
+            if not p[name] > 0:
+                raise ConfigError(f'parameter {name} must be > 0; got {p[name]}')
+        if p['simulator.image_noise'] < 0 or p['simulator.marker_radius'] <= 0:
+            raise ConfigError('parameters simulator.image_noise must be >= 0 and '
+                              'simulator.marker_radius > 0')
+        blur = p['simulator.image_blur']
+        if blur < 0 or (blur and blur % 2 == 0):
+            raise ConfigError(f'parameter simulator.image_blur must be 0 or an odd number; got {blur}')
+        self.lower = np.asarray(sc.settings.bounds.lower, dtype=float)
+        self.upper = np.asarray(sc.settings.bounds.upper, dtype=float)
+        self.state = np.array(sc.initial_state, dtype=float)
+        self.k = 0
+        self.command = np.zeros(3)           # [v, omega_r, omega_p] held over the period
+        self.fresh = [False, False]          # base / pan command received since step k published
+        self.last_command_wall = [-np.inf, -np.inf]
+        self.rng = np.random.default_rng(0)
+        self.published_wall = None
+
+        reliable = 10
+        self.pub_clock = self.create_publisher(Clock, '/clock', reliable)
+        self.pub_odom = self.create_publisher(Odometry, 'odom', reliable)
+        self.pub_joint = self.create_publisher(JointState, 'joint_states', reliable)
+        self.pub_image = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+        self.pub_depth = self.create_publisher(Image, 'camera/depth/image_raw', qos_profile_sensor_data)
+        self.pub_info = self.create_publisher(CameraInfo, 'camera/camera_info', qos_profile_sensor_data)
+        self.pub_truth = self.create_publisher(PoseArray, 'features/ground_truth', qos_profile_sensor_data)
+        twist = TwistStamped if p['enable_stamped_cmd_vel'] else Twist
+        self.create_subscription(twist, 'cmd_vel', self.on_cmd_vel, reliable)
+        self.create_subscription(Float64, 'pan_velocity', lambda m: self.on_pan(m.data), reliable)
+        self.create_subscription(Float64MultiArray, 'pan_controller/commands', self.on_pan_array,
+                                 reliable)
+        if self.mode == 'realtime':
+            self.create_timer(sc.delta_t, self.on_realtime_tick)
+        else:
+            self.create_timer(0.05, self.on_lockstep_watch)
+        self.get_logger().info(
+            f'{self.mode} simulation, T_s = {sc.delta_t} s, start {np.round(self.state, 3).tolist()}')
+
+    # -- commands ----------------------------------------------------------------------
+
+    def _accept(self, index, value, name):
+        """Check one command component; returns the value to hold (0 if rejected)."""
+        if not np.isfinite(value):
+            self.get_logger().warning(f'{name} = {value} rejected (not finite); using 0',
+                                      throttle_duration_sec=2.0)
+            return 0.0
+        clipped = float(np.clip(value, self.lower[index], self.upper[index]))
+        if clipped != value:
+            self.get_logger().warning(
+                f'{name} = {value:.4f} outside [{self.lower[index]}, {self.upper[index]}]; saturated',
+                throttle_duration_sec=2.0)
+        return clipped
+
+    def on_cmd_vel(self, msg):
+        twist = msg.twist if isinstance(msg, TwistStamped) else msg
+        self.command[0] = self._accept(0, twist.linear.x, 'cmd_vel linear.x')
+        self.command[1] = self._accept(1, twist.angular.z, 'cmd_vel angular.z')
+        self._received(0)
+
+    def on_pan_array(self, msg):
+        if len(msg.data) < 1:
+            self.get_logger().warning('pan_controller/commands: empty data ignored',
+                                      throttle_duration_sec=2.0)
+            return
+        self.on_pan(msg.data[0])
+
+    def on_pan(self, value):
+        self.command[2] = self._accept(2, value, 'pan velocity')
+        self._received(1)
+
+    def _received(self, which):
+        self.fresh[which] = True
+        self.last_command_wall[which] = time.monotonic()
+        if self.mode == 'lockstep' and all(self.fresh) and self.published_wall is not None:
+            self.advance(self.command)
+
+    # -- stepping ----------------------------------------------------------------------
+
+    def advance(self, command):
+        """Apply ``command`` over one period, then publish step k+1."""
+        self.state = step(self.state, command, self.scenario.delta_t)
+        self.k += 1
+        self.publish_step()
+
+    def on_realtime_tick(self):
+        timeout = self.scenario.params['simulator.command_timeout']
+        now = time.monotonic()
+        command = self.command.copy()
+        if now - self.last_command_wall[0] > timeout:
+            command[:2] = 0.0
+        if now - self.last_command_wall[1] > timeout:
+            command[2] = 0.0
+        if self.published_wall is None:
+            self.publish_step()
+            return
+        if np.any(command != self.command):
+            self.get_logger().warning('commands older than simulator.command_timeout: stopping',
+                                      throttle_duration_sec=2.0)
+        self.advance(command)
+
+    def on_lockstep_watch(self):
+        """Publish step 0 once someone listens; re-publish a step nobody answered."""
+        if self.published_wall is None:
+            listening = self.pub_image.get_subscription_count() or self.pub_truth.get_subscription_count()
+            if listening and self.count_publishers('cmd_vel'):
+                self.publish_step()
+            return
+        if time.monotonic() - self.published_wall > self.scenario.params['simulator.lockstep_timeout']:
+            self.get_logger().info(f'no command for step {self.k} yet; publishing it again',
+                                   throttle_duration_sec=5.0)
+            self.publish_step()
+
+    def publish_step(self):
+        """Publish everything for the current step k."""
+        sc = self.scenario
+        stamp = to_time(self.k * sc.delta_t)
+        self.fresh = [False, False]
+        self.published_wall = time.monotonic()
+        self.pub_clock.publish(Clock(clock=stamp))
+        x, y, theta, pan = self.state
+        odom = Odometry()
+        odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, ODOM_FRAME, BASE_FRAME
+        odom.pose.pose.position.x, odom.pose.pose.position.y = float(x), float(y)
+        q = odom.pose.pose.orientation
+        q.x, q.y, q.z, q.w = yaw_quaternion(float(theta))
+        odom.twist.twist.linear.x, odom.twist.twist.angular.z = float(self.command[0]), float(self.command[1])
+        self.pub_odom.publish(odom)
+        joint = JointState(name=[PAN_JOINT], position=[float(pan)], velocity=[float(self.command[2])])
+        joint.header.stamp = stamp
+        self.pub_joint.publish(joint)
+        features, depth = measure_features(sc, self.state)
+        p = sc.params
+        mono, depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'],
+                                   p['simulator.image_noise'], p['simulator.image_blur'], self.rng)
+        self.pub_image.publish(image_message(mono, 'mono8', stamp))
+        self.pub_depth.publish(image_message(depth_image, '32FC1', stamp))
+        self.pub_info.publish(camera_info(sc.intrinsics, stamp))
+        self.pub_truth.publish(features_message(features, depth, stamp))
+
+
+def image_message(array, encoding, stamp, frame=CAMERA_FRAME):
+    """sensor_msgs/Image from a 2-D numpy array (mono8 uint8 or 32FC1 float32), little-endian."""
+    array = np.ascontiguousarray(array)
+    msg = Image(height=array.shape[0], width=array.shape[1], encoding=encoding, is_bigendian=0,
+                step=array.shape[1] * array.itemsize)
+    msg.header.stamp, msg.header.frame_id = stamp, frame
+    msg.data = array.tobytes()
+    return msg
+
+
+def camera_info(intrinsics, stamp, frame=CAMERA_FRAME):
+    """sensor_msgs/CameraInfo of the pinhole camera (no distortion, principal point at the centre)."""
+    f, cu, cv = intrinsics.focal_length, intrinsics.width / 2.0, intrinsics.height / 2.0
+    msg = CameraInfo(width=intrinsics.width, height=intrinsics.height, distortion_model='plumb_bob')
+    msg.header.stamp, msg.header.frame_id = stamp, frame
+    msg.d = [0.0] * 5
+    msg.k = [f, 0.0, cu, 0.0, f, cv, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [f, 0.0, cu, 0.0, 0.0, f, cv, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg
+
+
+def main(args=None):
+    """Entry point of the simulator executable."""
+    return run_node(SimulatorNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""vpc_controller: the VPC solver on ROS topics.
+
+For each new feature set (features, or features/ground_truth with
+`controller.use_ground_truth`) it waits for the pan angle (joint_states) and,
+when the obstacle constraint is on, the sensed obstacles with the same stamp,
+solves the VPC and publishes Q(k): cmd_vel (v, omega_r) and pan_velocity
+(omega_p), the predicted camera path and a status.  The control law needs no
+localisation: obstacles come in the robot frame.  S* is the landmark seen
+from `goal.camera_pose` (teach by showing, computed once at start) unless
+`goal.desired_features` gives it explicitly.  A feature set it cannot use
+(wrong count, non-finite values or depths) makes it publish zero velocity and
+say why in the status.
+"""
+
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray, Twist, TwistStamped
+from nav_msgs.msg import Path
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from visualization_msgs.msg import MarkerArray
+
+from vpc_ros.core.closed_loop import make_solver
+from vpc_ros.nodes.messages import (BASE_FRAME, PAN_JOINT, features_from_message, path_message,
+                                    stamp_key, to_seconds)
+from vpc_ros.nodes.node_main import run_node
+from vpc_ros.nodes.obstacle_sensor import circles_from_message
+from vpc_ros.nodes.parameters import declare_scenario
+
+KEEP = 20  # stamps kept while waiting for the matching messages
+
+
+class VPCControllerNode(Node):
+    """Wires VPCSolver to topics; see the module docstring."""
+
+    NAME = 'vpc_controller'
+
+    def __init__(self):
+        super().__init__('vpc_controller')
+        self.scenario = sc = declare_scenario(self)
+        self.solver = make_solver(sc)
+        self.s_star = sc.desired_features()
+        self.need_obstacles = sc.settings.obstacle_enabled
+        self.features, self.pan, self.obstacles = {}, {}, {}
+        self.answered = {}                       # stamp -> command, for repeated feature messages
+        self.stamped = sc.params['enable_stamped_cmd_vel']
+        self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
+        self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
+        self.pub_path = self.create_publisher(Path, 'vpc/predicted_path', 10)
+        self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
+        topic = 'features/ground_truth' if sc.params['controller.use_ground_truth'] else 'features'
+        self.create_subscription(PoseArray, topic, self.on_features, qos_profile_sensor_data)
+        self.create_subscription(JointState, 'joint_states', self.on_joint_state, 10)
+        self.create_subscription(MarkerArray, 'obstacles', self.on_obstacles, 10)
+        self.get_logger().info(
+            f'VPC Np = {sc.settings.prediction_horizon}, Nc = {sc.settings.control_horizon}, '
+            f'model {sc.model_name}, features from {topic}')
+
+    # -- inputs ------------------------------------------------------------------------
+
+    def on_features(self, msg):
+        key = stamp_key(msg.header.stamp)
+        if key in self.answered:                 # the simulator published this step again
+            self.publish_command(self.answered[key], msg.header.stamp)
+            return
+        self.features[key] = msg
+        self.try_solve()
+
+    def on_joint_state(self, msg):
+        if PAN_JOINT in msg.name:
+            self.pan[stamp_key(msg.header.stamp)] = msg.position[msg.name.index(PAN_JOINT)]
+            self.try_solve()
+
+    def on_obstacles(self, msg):
+        stamps = [m.header.stamp for m in msg.markers]
+        if stamps:
+            self.obstacles[stamp_key(stamps[0])] = circles_from_message(msg)
+            self.try_solve()
+
+    # -- solving -----------------------------------------------------------------------
+
+    def try_solve(self):
+        """Solve for the newest feature set whose pan angle (and obstacles) have arrived."""
+        ready = [k for k in self.features
+                 if k in self.pan and (k in self.obstacles or not self.need_obstacles)]
+        if not ready:
+            self._trim()
+            return
+        key = max(ready)
+        msg = self.features.pop(key)
+        for older in [k for k in self.features if k < key]:
+            del self.features[older]
+        self.solve(msg, self.pan[key], self.obstacles.get(key, np.zeros((0, 3))))
+        self._trim()
+
+    def _trim(self):
+        for table in (self.features, self.pan, self.obstacles, self.answered):
+            for k in sorted(table)[:-KEEP]:
+                del table[k]
+
+    def solve(self, msg, theta_p, obstacles):
+        features, depth = features_from_message(msg)
+        stamp = msg.header.stamp
+        why = None
+        if features.shape != self.s_star.shape:
+            why = f'got {len(features)} features, expected {len(self.s_star)}'
+        elif not (np.all(np.isfinite(features)) and np.all(np.isfinite(depth))):
+            why = 'non-finite feature or depth'
+        elif np.any(depth <= 0):
+            why = 'non-positive depth'
+        if why:
+            self.stop(stamp, why)
+            return
+        result = self.solver.solve(features, depth, theta_p, obstacles)
+        command = np.asarray(result.command, dtype=float)
+        if not np.all(np.isfinite(command)):
+            self.stop(stamp, f'solver returned a non-finite command ({result.status})')
+            return
+        self.answered[stamp_key(stamp)] = command
+        self.publish_command(command, stamp)
+        self.pub_path.publish(path_message(result.prediction.camera_pose, stamp))
+        level = DiagnosticStatus.OK if result.status == 'solved' else DiagnosticStatus.WARN
+        error = float(np.linalg.norm(features - self.s_star))
+        self.publish_status(level, result.status, stamp, {
+            'cost': result.cost, 'terminal_error': result.terminal_error,
+            'terminal_feasible': result.terminal_feasible, 'iterations': result.iterations,
+            'solve_time_ms': result.solve_time_ms, 'feature_error': error,
+            'obstacles_seen': len(obstacles), 'occultation_violation': result.occultation_violation,
+            'obstacle_violation': result.obstacle_violation})
+
+    def stop(self, stamp, why):
+        """Publish zero velocity and an ERROR status saying why."""
+        self.get_logger().warning(f'stopping: {why}', throttle_duration_sec=2.0)
+        self.answered[stamp_key(stamp)] = np.zeros(3)
+        self.publish_command(np.zeros(3), stamp)
+        self.publish_status(DiagnosticStatus.ERROR, f'stopped: {why}', stamp, {})
+
+    # -- outputs -----------------------------------------------------------------------
+
+    def publish_command(self, command, stamp):
+        twist = Twist()
+        twist.linear.x, twist.angular.z = float(command[0]), float(command[1])
+        if self.stamped:
+            msg = TwistStamped(twist=twist)
+            msg.header.stamp, msg.header.frame_id = stamp, BASE_FRAME
+            self.pub_cmd.publish(msg)
+        else:
+            self.pub_cmd.publish(twist)
+        self.pub_pan.publish(Float64(data=float(command[2])))
+
+    def publish_status(self, level, message, stamp, values):
+        status = DiagnosticStatus(level=level, name='vpc_controller', message=message,
+                                  hardware_id='vpc_ros')
+        values = {'stamp': to_seconds(stamp), **values}
+        status.values = [KeyValue(key=k, value='' if v is None else str(v)) for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = stamp
+        self.pub_status.publish(msg)
+
+
+def main(args=None):
+    """Entry point of the vpc_controller executable."""
+    return run_node(VPCControllerNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""vpc_demo: the whole system over DDS, as a launch file would bring it up.
+
+    vpc_demo [CONFIG] [--out DIR] [--timeout S] [--domain-id N] [--ground-truth]
+
+Starts simulator, obstacle_sensor, feature_extractor and vpc_controller as
+separate processes on an isolated ROS_DOMAIN_ID (discovery kept on
+localhost), records every topic to DIR/bag (rosbag2, readable by `ros2 bag
+info` / `ros2 bag play`), stops when the measured feature error falls below
+`run.convergence_threshold`, after `run.max_steps` steps or at the timeout,
+stops every process cleanly, and writes DIR/summary.json, trajectory.csv,
+predictions.csv and the figures computed from the bag, and DIR/logs/<node>.log.
+Exit 0 when the run finished (see summary.json), 1 if a node died, 2 on a bad
+configuration.
+"""
+
+import argparse
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vpc_ros.core.scenario import ConfigError, load_scenario
+from vpc_ros.tools.run import resolve_config
+
+NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'vpc_controller')
+
+
+def start_nodes(config, overrides, logs, env, ground_truth):
+    """Start the four node processes; returns {name: Popen}."""
+    procs = {}
+    extra = [a for o in overrides for a in ('-p', o)]
+    for name in NODES:
+        if ground_truth and name == 'feature_extractor':
+            continue
+        args = [sys.executable, '-m', f'vpc_ros.nodes.{name}', '--ros-args', '--params-file', str(config),
+                *extra]
+        if name != 'simulator':                   # the simulator owns /clock and keeps its own time
+            args += ['-p', 'use_sim_time:=true']
+        if ground_truth and name == 'vpc_controller':
+            args += ['-p', 'controller.use_ground_truth:=true']
+        log = open(logs / f'{name}.log', 'w', encoding='utf-8')   # noqa: SIM115 (closed by the child)
+        procs[name] = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env)
+        log.close()
+    return procs
+
+
+def stop_nodes(procs, grace=10.0):
+    """SIGINT every process, then wait; kill what is left after ``grace`` seconds."""
+    for proc in procs.values():
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + grace
+    for proc in procs.values():
+        try:
+            proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return {name: proc.returncode for name, proc in procs.items()}
+
+
+def monitor(scenario, bag_path, procs, timeout):
+    """Record the run until convergence, the step limit, a dead node or the timeout."""
+    import rclpy
+    from geometry_msgs.msg import PoseArray
+    from rclpy.qos import qos_profile_sensor_data
+
+    from vpc_ros.nodes.messages import features_from_message
+    from vpc_ros.tools.bag_recorder import BagRecorder
+
+    rclpy.init()
+    node = rclpy.create_node('vpc_demo_monitor')
+    recorder = BagRecorder(node, bag_path)
+    s_star = scenario.desired_features()
+    dt = scenario.delta_t
+    state = {'error': None, 'step': -1}
+
+    def on_truth(msg):
+        feats, _ = features_from_message(msg)
+        state['step'] = int(round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) / dt))
+        state['error'] = float(np.linalg.norm(feats - s_star))
+
+    node.create_subscription(PoseArray, 'features/ground_truth', on_truth, qos_profile_sensor_data)
+    p = scenario.params
+    started = time.monotonic()
+    reason, shown = 'timeout', -1
+    try:
+        while time.monotonic() - started < timeout:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            dead = [n for n, proc in procs.items() if proc.poll() is not None]
+            if dead:
+                reason = f'node(s) {", ".join(dead)} exited'
+                break
+            if state['error'] is not None and state['step'] != shown:
+                shown = state['step']
+                print(f'\rstep {shown:4d}  error {state["error"]:8.2f} px', end='', file=sys.stderr,
+                      flush=True)
+                if state['error'] < p['run.convergence_threshold']:
+                    reason = 'converged'
+                    break
+                if shown >= p['run.max_steps']:
+                    reason = 'step limit'
+                    break
+        # let the last messages of the final step reach the bag
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+    finally:
+        recorder.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        print(file=sys.stderr)
+    return reason, recorder
+
+
+def parse_args(argv):
+    """Command line of vpc_demo."""
+    parser = argparse.ArgumentParser(prog='vpc_demo', description=__doc__.split('\n\n')[0])
+    parser.add_argument('config', nargs='?', default='omega07',
+                        help='params YAML or shipped scenario (default omega07: two obstacles)')
+    parser.add_argument('--out', help='output folder (default out/demo_<config>)')
+    parser.add_argument('--timeout', type=float, default=300.0, help='wall-clock limit (s)')
+    parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a random one in 100..199)')
+    parser.add_argument('--ground-truth', action='store_true',
+                        help='controller on the exact features, no feature extractor')
+    parser.add_argument('-p', dest='overrides', action='append', default=[], metavar='NAME:=VALUE',
+                        help='parameter override for every node; repeatable')
+    return parser.parse_args(argv)
+
+
+def main(argv=None):
+    """Entry point of vpc_demo; returns the exit code."""
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        config = resolve_config(args.config)
+        scenario = load_scenario(config, args.overrides)
+    except ConfigError as exc:
+        print(f'vpc_demo: error: {exc}', file=sys.stderr)
+        return 2
+    out = Path(args.out or os.path.join('out', f'demo_{config.stem}'))
+    logs = out / 'logs'
+    logs.mkdir(parents=True, exist_ok=True)
+    bag = out / 'bag'
+    if bag.exists():
+        import shutil
+        shutil.rmtree(bag)
+    domain = args.domain_id if args.domain_id is not None else random.randrange(100, 200)
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env = dict(os.environ)
+    print(f'vpc_demo: {config.stem} on ROS_DOMAIN_ID={domain}, recording to {bag}', file=sys.stderr)
+    procs = start_nodes(config, args.overrides, logs, env, args.ground_truth)
+    try:
+        reason, recorder = monitor(scenario, bag, procs, args.timeout)
+    finally:
+        codes = stop_nodes(procs)
+    from vpc_ros.tools.bag_report import write_report
+
+    summary = write_report(bag, scenario, out)
+    crashed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+    verdict = 'converged' if summary['converged'] else 'did not converge'
+    print(f'{config.stem}: {reason}; {verdict} in {summary["steps"]} steps, final error '
+          f'{summary["final_feature_error_px"]:.2f} px; {sum(recorder.counts.values())} messages '
+          f'recorded -> {out}')
+    if crashed:
+        print(f'vpc_demo: node(s) exited with errors: {crashed} (see {logs})', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

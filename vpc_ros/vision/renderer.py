@@ -1,0 +1,74 @@
+"""Render the landmark points as anti-aliased discs: a mono8 image and a 32FC1 depth image.
+
+Each pixel of a disc is weighted by the exact area of the disc inside the
+pixel square (closed form), so the intensity-weighted centroid of a disc is
+its sub-pixel centre to a few thousandths of a pixel.
+"""
+
+import cv2
+import numpy as np
+
+
+def _quadrant_area(x, y, r):
+    """Signed area of the disc of radius r (centred at 0) within [0, x] x [0, y] (px^2)."""
+    ax, ay = np.minimum(np.abs(x), r), np.minimum(np.abs(y), r)
+    xc = np.minimum(ax, np.sqrt(r * r - ay * ay))      # where the circle rises above height ay
+
+    def arc(t):                                        # integral of sqrt(r^2 - s^2) ds over [0, t]
+        return 0.5 * (t * np.sqrt(np.maximum(r * r - t * t, 0.0)) + r * r * np.arcsin(t / r))
+
+    return np.sign(x) * np.sign(y) * (ay * xc + arc(ax) - arc(xc))
+
+
+def disc_coverage(centre, radius, rows, cols):
+    """Fraction (len(rows), len(cols)) of each pixel covered by a disc.
+
+    centre: [u, v] (px, pixel centres at integers); rows, cols: pixel indices.
+    """
+    x = np.append(cols, cols[-1] + 1) - 0.5 - centre[0]
+    y = np.append(rows, rows[-1] + 1) - 0.5 - centre[1]
+    q = _quadrant_area(x[None, :], y[:, None], radius)
+    area = q[1:, 1:] - q[1:, :-1] - q[:-1, 1:] + q[:-1, :-1]
+    return np.clip(area, 0.0, 1.0)
+
+
+def render(features, depth, intrinsics, marker_radius, noise_std=0.0, blur=0, rng=None):
+    """Draw the landmark points; returns (mono8 uint8 (H, W), depth float32 (H, W) m).
+
+    features: (Nv, 2) centred image coordinates [X, Y] (px); depth: (Nv,) z_c (m).
+    A point is drawn when its depth is > 0 and its disc of ``marker_radius`` px
+    meets the image (clipped at the border): white (255) on black, anti-aliased.
+    The depth image holds the point's depth on every pixel its disc touches and
+    NaN elsewhere; nearer discs hide farther ones.  ``blur``: Gaussian kernel
+    size (odd px, 0 = none), then Gaussian noise of ``noise_std`` grey levels
+    from ``rng`` (numpy Generator), clipped to 0..255.
+    """
+    if blur < 0 or (blur and blur % 2 == 0):
+        raise ValueError(f'blur must be 0 or an odd kernel size; got {blur}')
+    if not marker_radius > 0:
+        raise ValueError(f'marker_radius must be > 0; got {marker_radius}')
+    width, height = intrinsics.width, intrinsics.height
+    image = np.zeros((height, width), dtype=np.float32)
+    depth_image = np.full((height, width), np.nan, dtype=np.float32)
+    pixels = intrinsics.to_pixels(np.asarray(features, dtype=float).reshape(-1, 2))
+    depth = np.asarray(depth, dtype=float).reshape(-1)
+    reach = marker_radius + 1.0
+    for j in np.argsort(-depth, kind='stable'):        # far to near
+        (u, v), z = pixels[j], depth[j]
+        if not (z > 0 and np.isfinite(u) and np.isfinite(v)):
+            continue
+        c0, c1 = max(int(np.floor(u - reach)), 0), min(int(np.ceil(u + reach)), width - 1)
+        r0, r1 = max(int(np.floor(v - reach)), 0), min(int(np.ceil(v + reach)), height - 1)
+        if c0 > c1 or r0 > r1:
+            continue                                   # the disc misses the image
+        cover = disc_coverage((u, v), marker_radius, np.arange(r0, r1 + 1), np.arange(c0, c1 + 1))
+        patch = image[r0:r1 + 1, c0:c1 + 1]
+        np.maximum(patch, cover, out=patch)
+        depth_image[r0:r1 + 1, c0:c1 + 1][cover > 1e-9] = z
+    image *= 255.0
+    if blur > 1:
+        image = cv2.GaussianBlur(image, (blur, blur), 0)
+    if noise_std > 0:
+        rng = rng if rng is not None else np.random.default_rng()
+        image += rng.normal(0.0, noise_std, image.shape).astype(np.float32)
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8), depth_image

@@ -1,0 +1,278 @@
+"""The feature_extractor node over real DDS: a probe node publishes images and listens to it."""
+
+import os
+from pathlib import Path
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from vpc_ros.core.closed_loop import measure_features
+from vpc_ros.core.scenario import load_scenario
+from vpc_ros.vision import render
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config' / 'omega07.yaml'
+TIMEOUT = 15.0      # s, for discovery and for every expected message
+
+
+@pytest.fixture
+def ros_env(monkeypatch):
+    """An isolated DDS domain on loopback for this test (and its child processes)."""
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(random.randint(100, 200)))
+    return dict(os.environ)
+
+
+@pytest.fixture(scope='module')
+def scenario():
+    return load_scenario(CONFIG)
+
+
+def image_message(array, encoding, stamp_ns, pad=0, bigendian=False):
+    """sensor_msgs/Image of a 2-D (or H x W x 3) array, rows padded by ``pad`` bytes."""
+    from sensor_msgs.msg import Image
+
+    array = np.ascontiguousarray(array)
+    if bigendian:
+        array = array.astype(array.dtype.newbyteorder('>'))
+    rows = array.reshape(array.shape[0], -1).view(np.uint8)
+    rows = np.hstack((rows, np.zeros((rows.shape[0], pad), np.uint8)))
+    msg = Image(height=array.shape[0], width=array.shape[1], encoding=encoding,
+                is_bigendian=int(bigendian), step=rows.shape[1], data=rows.tobytes())
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    msg.header.frame_id = 'camera_optical_frame'
+    return msg
+
+
+def stamp_ns(msg):
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+class Probe:
+    """The node under test and a probe node in one executor of a context of their own."""
+
+    def __init__(self, args):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import Image
+
+        from vpc_ros.nodes.feature_extractor import FeatureExtractorNode
+
+        self.context = rclpy.Context()
+        rclpy.init(args=args, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.node = FeatureExtractorNode(context=self.context)
+        self.probe = Node('probe', context=self.context)
+        self.features, self.status = [], []
+        self.pub_image = self.probe.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+        self.pub_depth = self.probe.create_publisher(Image, 'camera/depth/image_raw',
+                                                     qos_profile_sensor_data)
+        self.probe.create_subscription(PoseArray, 'features', self.features.append, qos_profile_sensor_data)
+        self.probe.create_subscription(DiagnosticArray, 'feature_extractor/status', self.status.append, 10)
+        for node in (self.node, self.probe):
+            self.executor.add_node(node)
+        self.spin_until(lambda: (self.pub_image.get_subscription_count() and
+                                 self.pub_depth.get_subscription_count() and
+                                 self.node.pub_features.get_subscription_count() and
+                                 self.node.pub_status.get_subscription_count()), 'discovery')
+
+    def spin_until(self, condition, what, timeout=TIMEOUT):
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def status_of(self, stamp):
+        found = [s for s in self.status if stamp_ns(s) == stamp]
+        return found[-1].status[0] if found else None
+
+    def features_of(self, stamp):
+        return [f for f in self.features if stamp_ns(f) == stamp]
+
+    def send(self, image, depth):
+        """Publish a pair (again, if best effort lost it) until its status arrives; returns it."""
+        stamp = stamp_ns(image)
+        deadline = time.monotonic() + TIMEOUT
+        while self.status_of(stamp) is None:
+            assert time.monotonic() < deadline, f'no status for stamp {stamp}'
+            self.pub_image.publish(image)
+            self.pub_depth.publish(depth)
+            sent = time.monotonic()
+            while self.status_of(stamp) is None and time.monotonic() - sent < 1.0:
+                self.executor.spin_once(timeout_sec=0.05)
+        return self.status_of(stamp)
+
+    def close(self):
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.probe.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def probe(ros_env):
+    p = Probe(['--ros-args', '--params-file', str(CONFIG)])
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def rendered_pair(scenario, stamp, count=None, state=None):
+    features, depth = measure_features(scenario, scenario.initial_state if state is None else state)
+    mono, depth_image = render(features[:count], depth[:count], scenario.intrinsics, 4.0)
+    return (image_message(mono, 'mono8', stamp), image_message(depth_image, '32FC1', stamp),
+            features, depth)
+
+
+def positions(msg):
+    """(N, 3) [X px, Y px, z m] of a feature PoseArray."""
+    return np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses])
+
+
+def values(status):
+    return {kv.key: kv.value for kv in status.values}
+
+
+def test_image_pair_gives_features_with_its_stamp(probe, scenario):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    stamp = 12_500_000_000                                  # t = 12.5 s
+    # a depth image whose camera image never comes: kept waiting, never processed
+    probe.pub_depth.publish(rendered_pair(scenario, stamp - 500_000_000)[1])
+    image, depth, features, z = rendered_pair(scenario, stamp)
+    status = probe.send(image, depth)
+    assert status.level == DiagnosticStatus.OK and status.message == 'ok'
+    assert values(status)['blob_count'] == '4' and float(values(status)['extraction_ms']) >= 0.0
+    probe.spin_until(lambda: probe.features_of(stamp), 'features')
+    msg = probe.features_of(stamp)[0]
+    assert msg.header.frame_id == 'camera_optical_frame'
+    got = positions(msg)
+    np.testing.assert_allclose(got[:, :2], features, atol=0.01)         # px, landmark order
+    np.testing.assert_allclose(got[:, 2], z, rtol=1e-6)                  # m
+    assert all(p.orientation.w == 1.0 for p in msg.poses)
+    assert probe.status_of(stamp - 500_000_000) is None
+    assert all(stamp_ns(s) == stamp for s in probe.status)
+
+
+def test_three_blobs_warn_and_publish_no_features(probe, scenario):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    bad = 1_000_000_000
+    image, depth, _, _ = rendered_pair(scenario, bad, count=3)
+    status = probe.send(image, depth)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == 'found 3 blobs, expected 4' and values(status)['blob_count'] == '3'
+    # the next good pair's features come after anything published for the bad one (same writer)
+    good = 1_500_000_000
+    image, depth, _, _ = rendered_pair(scenario, good)
+    assert probe.send(image, depth).level == DiagnosticStatus.OK
+    probe.spin_until(lambda: probe.features_of(good), 'features of the good pair')
+    assert not probe.features_of(bad)
+
+
+def test_wrong_encoding_warns_without_crashing(probe, scenario):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    stamp = 2_000_000_000
+    image, depth, _, _ = rendered_pair(scenario, stamp)
+    mono = np.frombuffer(image.data, np.uint8).reshape(480, 640)
+    status = probe.send(image_message(np.dstack([mono] * 3), 'rgb8', stamp), depth)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == "camera/image_raw: unsupported encoding 'rgb8', expected mono8 or 8UC1"
+    assert values(status)['blob_count'] == '0'
+    # still alive: padded rows and a big-endian depth image are decoded right
+    stamp = 2_500_000_000
+    state = np.array(scenario.initial_state) + [0.3, 0.1, 0.05, -0.02]
+    image, depth, features, z = rendered_pair(scenario, stamp, state=state)
+    mono = np.frombuffer(image.data, np.uint8).reshape(480, 640)
+    depth_m = np.frombuffer(depth.data, np.float32).reshape(480, 640)
+    status = probe.send(image_message(mono, 'mono8', stamp, pad=3),
+                        image_message(depth_m, '32FC1', stamp, pad=5, bigendian=True))
+    assert status.level == DiagnosticStatus.OK, status.message
+    probe.spin_until(lambda: probe.features_of(stamp), 'features')
+    got = positions(probe.features_of(stamp)[0])
+    np.testing.assert_allclose(got[:, :2], features, atol=0.01)
+    np.testing.assert_allclose(got[:, 2], z, rtol=1e-6)
+    assert not probe.features_of(2_000_000_000)
+
+
+def test_image_conversion_honours_step_endianness_and_16uc1():
+    from vpc_ros.nodes.feature_extractor import depth_to_metres, image_to_array
+
+    mono = np.arange(12, dtype=np.uint8).reshape(3, 4)
+    np.testing.assert_array_equal(image_to_array(image_message(mono, 'mono8', 0, pad=4), ('mono8',)), mono)
+    depth = np.array([[1.5, np.nan], [0.25, 3.0]], dtype=np.float32)
+    for bigendian in (False, True):
+        back = depth_to_metres(image_message(depth, '32FC1', 0, pad=2, bigendian=bigendian))
+        assert back.dtype == np.float32
+        np.testing.assert_array_equal(back, depth)
+    mm = np.array([[1500, 0], [250, 3000]], dtype=np.uint16)
+    np.testing.assert_allclose(depth_to_metres(image_message(mm, '16UC1', 0, bigendian=True)), depth)
+    short = image_message(mono, 'mono8', 0)
+    short.height = 4
+    with pytest.raises(ValueError, match='does not fit'):
+        image_to_array(short, ('mono8',))
+
+
+def run_module(env, *args, **kwargs):
+    return subprocess.Popen([sys.executable, '-m', 'vpc_ros.nodes.feature_extractor', *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def test_bad_parameter_exits_2_with_one_line(ros_env):
+    proc = run_module(ros_env, '--ros-args', '--params-file', str(CONFIG),
+                      '-p', 'feature_extractor.threshold:=300')
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert 'feature_extractor: error: parameter feature_extractor.threshold must be in [0, 254]' in err
+
+
+def test_executable_serves_features_and_stops_on_sigint(ros_env, scenario):
+    import rclpy
+    from geometry_msgs.msg import PoseArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    proc = run_module(ros_env, '--ros-args', '--params-file', str(CONFIG))
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node('probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    received = []
+    try:
+        pub_image = node.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+        pub_depth = node.create_publisher(Image, 'camera/depth/image_raw', qos_profile_sensor_data)
+        node.create_subscription(PoseArray, 'features', received.append, qos_profile_sensor_data)
+        image, depth, features, _ = rendered_pair(scenario, 7_000_000_000)
+        deadline = time.monotonic() + 30.0
+        while not received:
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline, 'no features from the executable'
+            pub_image.publish(image)
+            pub_depth.publish(depth)
+            sent = time.monotonic()
+            while not received and time.monotonic() - sent < 0.5:
+                executor.spin_once(timeout_sec=0.05)
+        np.testing.assert_allclose(positions(received[0])[:, :2], features, atol=0.01)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err

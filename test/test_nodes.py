@@ -1,0 +1,155 @@
+"""Node unit tests: each node with a probe node in one executor, over real DDS.
+
+The probe publishes the node's inputs and waits (spinning, no fixed sleeps)
+for its outputs; expected values come from the core, computed independently.
+"""
+
+import os
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseArray, Twist
+from nav_msgs.msg import Odometry, Path as PathMsg
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from visualization_msgs.msg import MarkerArray
+
+from vpc_ros.core.closed_loop import make_solver, measure_features, sense_obstacles
+from vpc_ros.core.scenario import load_scenario
+from vpc_ros.nodes.messages import PAN_JOINT, features_message, to_time, yaw_quaternion
+from vpc_ros.nodes.obstacle_sensor import ObstacleSensorNode, circles_from_message, obstacles_message
+from vpc_ros.nodes.vpc_controller import VPCControllerNode
+
+os.environ.setdefault('ROS_DOMAIN_ID', str(random.randrange(100, 200)))
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+
+
+@pytest.fixture
+def ros():
+    """rclpy initialised with the given --ros-args; yields a starter, shuts down after."""
+    def start(*ros_args):
+        rclpy.init(args=['--ros-args', *map(str, ros_args)])
+    yield start
+    rclpy.try_shutdown()
+
+
+class Probe:
+    """A node collecting messages per topic, spun with the node under test."""
+
+    def __init__(self, node_under_test):
+        self.node = rclpy.create_node(f'probe_{random.randrange(1 << 30)}')
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(node_under_test)
+        self.executor.add_node(self.node)
+        self.inbox = {}
+
+    def listen(self, msg_type, topic, qos=10):
+        self.inbox[topic] = []
+        self.node.create_subscription(msg_type, topic, self.inbox[topic].append, qos)
+
+    def spin_until(self, condition, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, 'timed out waiting for the node'
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def wait_matched(self, publisher, timeout=10.0):
+        self.spin_until(lambda: publisher.get_subscription_count() > 0, timeout)
+
+
+def test_obstacle_sensor_reports_circles_in_range_in_the_robot_frame(ros):
+    ros('--params-file', CONFIG / 'omega09.yaml')          # two circles, 1 m range
+    node = ObstacleSensorNode()
+    probe = Probe(node)
+    probe.listen(MarkerArray, 'obstacles')
+    pub = probe.node.create_publisher(Odometry, 'odom', 10)
+    probe.wait_matched(pub)
+    odom = Odometry()
+    odom.header.stamp = to_time(2.5)
+    odom.pose.pose.position.x, odom.pose.pose.position.y = 1.0, -1.2
+    q = odom.pose.pose.orientation
+    q.x, q.y, q.z, q.w = yaw_quaternion(np.pi / 2)
+    pub.publish(odom)
+    probe.spin_until(lambda: probe.inbox['obstacles'])
+    msg = probe.inbox['obstacles'][0]
+    # circle 0 at (1.5, -1.0), r 0.2: 0.34 m from its edge, in range; circle 1 is 2.1 m away.
+    # Robot heading +90 deg: world offset (0.5, 0.2) is (0.2, -0.5) in base_link.
+    np.testing.assert_allclose(circles_from_message(msg), [[0.2, -0.5, 0.2]], atol=1e-12)
+    assert all(m.header.stamp == odom.header.stamp for m in msg.markers)
+    assert all(m.header.frame_id == 'base_link' for m in msg.markers)
+    node.destroy_node()
+
+
+def _controller_inputs(scenario, stamp):
+    state = scenario.initial_state
+    features, depth = measure_features(scenario, state)
+    seen = sense_obstacles(scenario.obstacles, scenario.sensor_range, state)
+    joint = JointState(name=[PAN_JOINT], position=[float(state[3])], velocity=[0.0])
+    joint.header.stamp = stamp
+    return features, depth, seen, joint
+
+
+def test_controller_publishes_the_core_solution(ros):
+    ros('--params-file', CONFIG / 'omega08.yaml', '-p', 'controller.use_ground_truth:=true')
+    scenario = load_scenario(CONFIG / 'omega08.yaml')
+    node = VPCControllerNode()
+    probe = Probe(node)
+    for msg_type, topic in ((Twist, 'cmd_vel'), (Float64, 'pan_velocity'),
+                            (DiagnosticArray, 'vpc/status'), (PathMsg, 'vpc/predicted_path')):
+        probe.listen(msg_type, topic)
+    pub_f = probe.node.create_publisher(PoseArray, 'features/ground_truth', qos_profile_sensor_data)
+    pub_j = probe.node.create_publisher(JointState, 'joint_states', 10)
+    pub_o = probe.node.create_publisher(MarkerArray, 'obstacles', 10)
+    for pub in (pub_f, pub_j, pub_o):
+        probe.wait_matched(pub)
+    stamp = to_time(0.0)
+    features, depth, seen, joint = _controller_inputs(scenario, stamp)
+    pub_j.publish(joint)
+    pub_o.publish(obstacles_message(seen, range(len(seen)), stamp))
+    pub_f.publish(features_message(features, depth, stamp))
+    probe.spin_until(lambda: probe.inbox['cmd_vel'] and probe.inbox['pan_velocity']
+                     and probe.inbox['vpc/status'] and probe.inbox['vpc/predicted_path'])
+    expected = make_solver(scenario).solve(features, depth, scenario.initial_state[3], seen)
+    cmd, pan = probe.inbox['cmd_vel'][0], probe.inbox['pan_velocity'][0]
+    np.testing.assert_allclose([cmd.linear.x, cmd.angular.z, pan.data], expected.command, atol=1e-9)
+    status = probe.inbox['vpc/status'][0].status[0]
+    values = {kv.key: kv.value for kv in status.values}
+    assert float(values['stamp']) == 0.0 and int(values['iterations']) == expected.iterations
+    assert abs(float(values['cost']) - expected.cost) <= 1e-6 * expected.cost
+    path = probe.inbox['vpc/predicted_path'][0]
+    assert len(path.poses) == scenario.settings.prediction_horizon
+    np.testing.assert_allclose([path.poses[-1].pose.position.x, path.poses[-1].pose.position.y],
+                               expected.prediction.camera_pose[-1, :2], atol=1e-9)
+    node.destroy_node()
+
+
+def test_controller_stops_on_a_wrong_feature_count(ros):
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'controller.use_ground_truth:=true')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = VPCControllerNode()
+    probe = Probe(node)
+    probe.listen(Twist, 'cmd_vel')
+    probe.listen(DiagnosticArray, 'vpc/status')
+    pub_f = probe.node.create_publisher(PoseArray, 'features/ground_truth', qos_profile_sensor_data)
+    pub_j = probe.node.create_publisher(JointState, 'joint_states', 10)
+    for pub in (pub_f, pub_j):
+        probe.wait_matched(pub)
+    stamp = to_time(0.5)
+    features, depth, _, joint = _controller_inputs(scenario, stamp)
+    pub_j.publish(joint)
+    pub_f.publish(features_message(features[:3], depth[:3], stamp))
+    probe.spin_until(lambda: probe.inbox['cmd_vel'] and probe.inbox['vpc/status'])
+    cmd = probe.inbox['cmd_vel'][0]
+    assert (cmd.linear.x, cmd.angular.z) == (0.0, 0.0)
+    status = probe.inbox['vpc/status'][0].status[0]
+    assert status.level == DiagnosticStatus.ERROR
+    assert 'got 3 features, expected 4' in status.message
+    node.destroy_node()

@@ -1,0 +1,235 @@
+"""Renderer and feature extractor with real OpenCV: exact features in, extracted features out."""
+
+import time
+
+import numpy as np
+import pytest
+
+from vpc_ros.core.closed_loop import measure_features, run_closed_loop
+from vpc_ros.core.scenario import ConfigError, load_scenario
+from vpc_ros.vision import FeatureExtractor, render
+from vpc_ros.vision.extractor import assign
+
+RADIUS = 4.0                    # px, the schema default of simulator.marker_radius
+START = 'robot.initial_pose:=[0.0, -1.5, 0.0, 0.3]'
+
+
+@pytest.fixture(scope='module')
+def scenario():
+    return load_scenario(None, [START])
+
+
+def extractor_for(scenario):
+    p = scenario.params
+    return FeatureExtractor(scenario.intrinsics, scenario.desired_features(),
+                            p['feature_extractor.threshold'], p['feature_extractor.min_area'])
+
+
+def visible_poses(scenario, count, seed, margin=12.0):
+    """Random robot states from which every landmark point is in the image, ``margin`` px inside."""
+    rng = np.random.default_rng(seed)
+    half = np.array([scenario.intrinsics.height, scenario.intrinsics.width]) / 2.0 - margin
+    poses = []
+    while len(poses) < count:
+        state = rng.uniform([-0.5, -2.0, -0.4, -0.6], [3.5, 1.0, 0.4, 0.6])
+        features, depth = measure_features(scenario, state)
+        if np.all(depth > 0.5) and np.all(np.abs(features) < half):
+            poses.append(state)
+    return poses
+
+
+def errors_at(scenario, poses, radius=RADIUS, noise=0.0, blur=0, seed=0):
+    """Max feature error (px) and max relative depth error per pose, each from a fresh extractor."""
+    rng = np.random.default_rng(seed)
+    feature_err, depth_err = [], []
+    for state in poses:
+        features, depth = measure_features(scenario, state)
+        mono, depth_image = render(features, depth, scenario.intrinsics, radius, noise, blur, rng)
+        result = extractor_for(scenario).extract(mono, depth_image)
+        assert result.ok, result.status
+        assert result.status == 'ok' and result.blob_count == len(features)
+        feature_err.append(np.abs(result.features - features).max())
+        depth_err.append(np.abs(result.depths / depth - 1.0).max())
+    return max(feature_err), max(depth_err)
+
+
+@pytest.mark.parametrize('radius, bound', [(2.0, 0.02), (4.0, 0.01), (8.0, 0.01)])
+def test_exact_features_recovered_at_random_poses(scenario, radius, bound):
+    feature_err, depth_err = errors_at(scenario, visible_poses(scenario, 40, seed=1), radius)
+    print(f'radius {radius} px: max feature error {feature_err:.4f} px, max depth error {depth_err:.1e}')
+    # measured: 0.0091 px (r = 2), 0.0037 px (r = 4), 0.0016 px (r = 8)
+    assert feature_err < bound
+    assert depth_err < 1e-6                         # float32 depth image
+
+
+def test_noise_and_blur_keep_the_error_small(scenario):
+    poses = visible_poses(scenario, 60, seed=2)
+    feature_err, depth_err = errors_at(scenario, poses, noise=10.0, blur=3, seed=3)
+    print(f'noise 10, blur 3: max feature error {feature_err:.3f} px')
+    # measured 0.09 px over 200 poses (max); bound with margin, well below half a pixel
+    assert feature_err < 0.25
+    assert depth_err < 1e-6
+
+
+def test_order_is_kept_along_a_closed_loop_run(scenario):
+    run = run_closed_loop(scenario, max_steps=20)
+    states = [record.state for record in run.steps] + [run.final_state]
+    assert len(states) == 21
+    extractor = extractor_for(scenario)
+    for k, state in enumerate(states):
+        features, depth = measure_features(scenario, state)
+        result = extractor.extract(*render(features, depth, scenario.intrinsics, RADIUS))
+        assert result.ok, f'step {k}: {result.status}'
+        np.testing.assert_allclose(result.features, features, atol=0.01, err_msg=f'step {k}')
+        np.testing.assert_allclose(result.depths, depth, rtol=1e-6, err_msg=f'step {k}')
+        if k == 0:
+            # from now on the order can only come from tracking: a scrambled S* would mislead it
+            extractor.desired = extractor.desired[[2, 0, 3, 1]]
+
+
+def test_order_falls_back_to_the_pattern_when_tracking_is_lost(scenario):
+    extractor = extractor_for(scenario)
+    near, far = visible_poses(scenario, 2, seed=4)
+    for state in (near, far, near):
+        features, depth = measure_features(scenario, state)
+        result = extractor.extract(*render(features, depth, scenario.intrinsics, RADIUS))
+        assert result.ok, result.status
+        np.testing.assert_allclose(result.features, features, atol=0.01)
+
+
+def test_assignment_never_returns_a_wrong_order_as_unambiguous():
+    """Random 3-D landmarks seen from random poses: the S* pattern gives the right order or 'ambiguous'."""
+    rng = np.random.default_rng(5)
+    right = ambiguous = 0
+    for _ in range(4):
+        points = np.column_stack((rng.uniform(4.8, 5.6, 6), rng.uniform(-0.5, 0.5, 6),
+                                  rng.uniform(0.1, 0.9, 6)))
+        sc = load_scenario(None, [START, f'landmark.points:={points.ravel().tolist()}'])
+        desired = sc.desired_features()
+        for _ in range(600):
+            state = rng.uniform([-2.0, -3.0, -1.2, -1.0], [4.0, 3.0, 1.2, 1.0])
+            features, depth = measure_features(sc, state)
+            if np.any(depth < 0.3) or np.any(np.abs(features) > [235.0, 315.0]):
+                continue
+            perm, unambiguous = assign(desired, features)
+            if unambiguous:
+                assert np.array_equal(perm, np.arange(6)), state
+                right += 1
+            else:
+                ambiguous += 1
+    assert right > 20 and ambiguous > 0
+
+
+def test_three_blobs_is_not_ok(scenario):
+    features, depth = measure_features(scenario, scenario.initial_state)
+    mono, depth_image = render(features[:3], depth[:3], scenario.intrinsics, RADIUS)
+    result = extractor_for(scenario).extract(mono, depth_image)
+    assert not result.ok
+    assert result.status == 'found 3 blobs, expected 4'
+    assert result.blob_count == 3
+    assert np.all(np.isnan(result.features)) and np.all(np.isnan(result.depths))
+
+
+def test_missing_depth_is_not_ok(scenario):
+    features, depth = measure_features(scenario, scenario.initial_state)
+    mono, depth_image = render(features, depth, scenario.intrinsics, RADIUS)
+    extractor = extractor_for(scenario)
+    result = extractor.extract(mono, np.full_like(depth_image, np.nan))
+    assert not result.ok and result.status == 'no depth at blob 0'
+    u, v = np.rint(scenario.intrinsics.to_pixels(features[2])).astype(int)
+    depth_image[v - 6:v + 7, u - 6:u + 7] = np.nan       # point 2 has no depth reading
+    result = extractor.extract(mono, depth_image)
+    assert not result.ok and result.status == 'no depth at blob 2'
+    assert np.all(np.isnan(result.features))
+
+
+def test_unusable_images_are_not_ok(scenario):
+    features, depth = measure_features(scenario, scenario.initial_state)
+    mono, depth_image = render(features, depth, scenario.intrinsics, RADIUS)
+    extractor = extractor_for(scenario)
+    cases = [
+        (mono[:240, :320], depth_image, 'wrong image size: got 320x240, expected 640x480'),
+        (mono, depth_image[:, :600], 'wrong depth image size: got 600x480, expected 640x480'),
+        (np.dstack([mono] * 3), depth_image, 'wrong image size: got shape (480, 640, 3), expected 640x480'),
+        (mono.astype(np.float32), depth_image, 'image must be mono8 (uint8); got float32'),
+        (mono, np.zeros(mono.shape, np.uint16), 'depth image must be floating point (m); got uint16'),
+    ]
+    for image, depth_arg, status in cases:
+        result = extractor.extract(image, depth_arg)
+        assert not result.ok and result.status == status
+
+
+def test_blob_on_the_border_is_not_ok(scenario):
+    features, depth = measure_features(scenario, scenario.initial_state)
+    features = features.copy()
+    features[1] = [0.0, scenario.intrinsics.width / 2.0 - 1.0]     # 1 px from the left edge
+    result = extractor_for(scenario).extract(*render(features, depth, scenario.intrinsics, RADIUS))
+    assert not result.ok and 'touches the image border' in result.status
+
+
+def test_extractor_rejects_bad_parameters(scenario):
+    with pytest.raises(ConfigError, match='feature_extractor.threshold'):
+        FeatureExtractor(scenario.intrinsics, scenario.desired_features(), threshold=255)
+    with pytest.raises(ConfigError, match='feature_extractor.min_area'):
+        FeatureExtractor(scenario.intrinsics, scenario.desired_features(), min_area=0)
+
+
+def test_render_draws_anti_aliased_discs_and_their_depth(scenario):
+    intr = scenario.intrinsics
+    features = np.array([[10.3, -20.7], [-50.0, 60.25], [0.0, 400.0], [5.0, 5.0]])
+    depth = np.array([2.0, 3.0, 2.0, -1.0])        # point 2 is outside the image, point 3 behind
+    mono, depth_image = render(features, depth, intr, 5.0)
+    assert mono.dtype == np.uint8 and mono.shape == (480, 640)
+    assert depth_image.dtype == np.float32 and depth_image.shape == (480, 640)
+    # exact pixel coverage: the grey levels of a disc sum to 255 times its area
+    assert abs(mono.astype(float).sum() / 255.0 - 2 * np.pi * 25.0) < 0.5
+    for (u, v), z in zip(intr.to_pixels(features[:2]), depth[:2]):
+        patch = (slice(int(v) - 7, int(v) + 9), slice(int(u) - 7, int(u) + 9))
+        assert mono[int(round(v)), int(round(u))] == 255
+        assert np.all(depth_image[patch][mono[patch] > 0] == np.float32(z))
+    # depth wherever a disc touches a pixel (also where the coverage rounds to grey level 0)
+    assert np.all(np.isfinite(depth_image[mono > 0]))
+    assert np.count_nonzero(np.isfinite(depth_image)) < 1.05 * np.count_nonzero(mono)
+    # nearer discs hide farther ones in the depth image
+    _, overlap = render(np.array([[0.0, 0.0], [0.0, 3.0]]), np.array([1.0, 4.0]), intr, 5.0)
+    u, v = intr.to_pixels([0.0, 1.5])
+    assert overlap[int(v), int(u)] == np.float32(1.0)
+
+
+def test_render_noise_and_blur(scenario):
+    intr = scenario.intrinsics
+    features, depth = measure_features(scenario, scenario.initial_state)
+    clean, _ = render(features, depth, intr, RADIUS)
+    blurred, _ = render(features, depth, intr, RADIUS, blur=5)
+    assert np.count_nonzero(blurred) > np.count_nonzero(clean)
+    assert abs(int(blurred.astype(int).sum()) - int(clean.astype(int).sum())) < 0.01 * clean.sum()
+    noisy, _ = render(features, depth, intr, RADIUS, noise_std=10.0, rng=np.random.default_rng(0))
+    background = noisy[clean == 0].astype(float)
+    assert 3.0 < background.mean() < 5.0           # |N(0, 10)| clipped at 0: mean 10 / sqrt(2 pi)
+    with pytest.raises(ValueError, match='odd'):
+        render(features, depth, intr, RADIUS, blur=4)
+
+
+def test_extractor_throughput_640x480():
+    """Images per second on 640x480 mono8 (median of 5 runs); a later issue wants >= 500."""
+    sc = load_scenario(None, [START])
+    extractor = extractor_for(sc)
+    images = []
+    for state in [sc.initial_state, *visible_poses(sc, 3, seed=6)]:
+        features, depth = measure_features(sc, state)
+        images.append(render(features, depth, sc.intrinsics, RADIUS, 10.0, 3, np.random.default_rng(7)))
+    # the goal view (S* spans ~160 px) and a spread pattern across most of the image
+    goal = sc.desired_features()
+    images.append(render(goal, np.full(4, 1.0), sc.intrinsics, RADIUS))
+    images.append(render(goal * [2.6, 3.6], np.full(4, 1.0), sc.intrinsics, RADIUS))
+    rates = []
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(40):
+            for mono, depth_image in images:
+                extractor.reset()
+                assert extractor.extract(mono, depth_image).ok
+        rates.append(40 * len(images) / (time.perf_counter() - start))
+    rate = float(np.median(rates))
+    print(f'feature extraction: {rate:.0f} images/s (640x480 mono8, median of 5 runs)')
+    assert rate > 250.0     # loose: the suite may share the machine; see the report for the figure

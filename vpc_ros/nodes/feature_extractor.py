@@ -1,0 +1,137 @@
+"""feature_extractor node: the landmark features S and depths from a camera and its depth image.
+
+Subscribes ``camera/image_raw`` (mono8) and ``camera/depth/image_raw`` (32FC1 m,
+or 16UC1 mm), sensor data QoS, and pairs them by exact header stamp (the last
+UNPAIRED of each wait for their partner).  Each pair goes through
+vpc_ros.vision.FeatureExtractor (the scenario's intrinsics, landmark and S*
+give the expected number and pattern of the points).  Publishes ``features``
+(geometry_msgs/PoseArray, the README mapping, stamp of the images, sensor data
+QoS) only when the extraction is ok, and ``feature_extractor/status``
+(diagnostic_msgs/DiagnosticArray, reliable) for every pair: level OK or WARN,
+message 'ok' or why not, values blob_count, extraction_ms, unpaired_dropped.
+"""
+
+import sys
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
+from vpc_ros.nodes.messages import features_message, stamp_key
+from vpc_ros.nodes.node_main import run_node
+from vpc_ros.nodes.parameters import declare_scenario
+from vpc_ros.vision.extractor import FeatureExtractor
+
+UNPAIRED = 5        # images kept per topic while waiting for the other image of the same stamp
+_DTYPES = {'mono8': 'u1', '8UC1': 'u1', '32FC1': 'f4', '16UC1': 'u2'}
+
+
+def image_to_array(msg, encodings):
+    """(H, W) numpy array of a sensor_msgs/Image in one of ``encodings``.
+
+    Honours ``step`` (row stride, bytes) and ``is_bigendian``; the result is
+    native-endian and contiguous.  ValueError if the encoding or data size is wrong.
+    """
+    if msg.encoding not in encodings:
+        raise ValueError(f'unsupported encoding {msg.encoding!r}, expected {" or ".join(encodings)}')
+    dtype = np.dtype(_DTYPES[msg.encoding]).newbyteorder('>' if msg.is_bigendian else '<')
+    row = msg.width * dtype.itemsize
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if msg.height == 0 or msg.width == 0 or msg.step < row or data.size < msg.step * (msg.height - 1) + row:
+        raise ValueError(f'{msg.encoding} image {msg.width}x{msg.height} with step {msg.step} '
+                         f'does not fit its {data.size} data bytes')
+    array = np.ndarray((msg.height, msg.width), dtype, buffer=data, strides=(msg.step, dtype.itemsize))
+    return np.ascontiguousarray(array, dtype=dtype.newbyteorder('='))
+
+
+def image_to_mono8(msg):
+    """Camera image (H, W) uint8 (mono8 or 8UC1)."""
+    return image_to_array(msg, ('mono8', '8UC1'))
+
+
+def depth_to_metres(msg):
+    """Depth image (H, W) float32 in m, NaN where there is none (16UC1: mm, 0 = none)."""
+    depth = image_to_array(msg, ('32FC1', '16UC1'))
+    if depth.dtype == np.uint16:
+        return np.where(depth > 0, depth * np.float32(1e-3), np.float32(np.nan)).astype(np.float32)
+    return depth
+
+
+class FeatureExtractorNode(Node):
+    """Pairs image and depth by stamp, extracts, publishes; see the module docstring."""
+
+    NAME = 'feature_extractor'
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NAME, **kwargs)
+        self.scenario = sc = declare_scenario(self)
+        p = sc.params
+        self.extractor = FeatureExtractor(sc.intrinsics, sc.desired_features(),
+                                          p['feature_extractor.threshold'], p['feature_extractor.min_area'])
+        self.pending = ({}, {})            # unpaired image / depth messages by stamp (ns), oldest first
+        self.unpaired_dropped = 0
+        self.pub_features = self.create_publisher(PoseArray, 'features', qos_profile_sensor_data)
+        self.pub_status = self.create_publisher(DiagnosticArray, 'feature_extractor/status', 10)
+        self.create_subscription(Image, 'camera/image_raw', lambda m: self.on_image(0, m),
+                                 qos_profile_sensor_data)
+        self.create_subscription(Image, 'camera/depth/image_raw', lambda m: self.on_image(1, m),
+                                 qos_profile_sensor_data)
+        self.get_logger().info(f'{len(sc.landmark)} landmark points, threshold '
+                               f'{self.extractor.threshold}, min area {self.extractor.min_area} px')
+
+    def on_image(self, which, msg):
+        """Image (which 0) or depth (1) message: process it with its partner, or keep it waiting."""
+        key = stamp_key(msg.header.stamp)
+        partner = self.pending[1 - which].pop(key, None)
+        if partner is None:
+            waiting = self.pending[which]
+            waiting[key] = msg
+            if len(waiting) > UNPAIRED:
+                del waiting[next(iter(waiting))]
+                self.unpaired_dropped += 1
+            return
+        self.process(*((msg, partner) if which == 0 else (partner, msg)))
+
+    def process(self, image, depth):
+        """Extract from one image pair; publish the features (if ok) and the status."""
+        start = time.perf_counter()
+        result, arrays = None, []
+        for topic, convert, msg in (('camera/image_raw', image_to_mono8, image),
+                                    ('camera/depth/image_raw', depth_to_metres, depth)):
+            try:
+                arrays.append(convert(msg))
+            except ValueError as exc:
+                message = f'{topic}: {exc}'
+                break
+        else:
+            result = self.extractor.extract(*arrays)
+            message = result.status
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        ok = result is not None and result.ok
+        stamp = image.header.stamp
+        if ok:
+            self.pub_features.publish(features_message(result.features, result.depths, stamp))
+        else:
+            self.get_logger().warning(f'no features at t = {stamp.sec}.{stamp.nanosec:09d}: {message}',
+                                      throttle_duration_sec=2.0)
+        status = DiagnosticStatus(level=DiagnosticStatus.OK if ok else DiagnosticStatus.WARN,
+                                  name=self.NAME, message=message, hardware_id='camera')
+        status.values = [KeyValue(key='blob_count', value=str(result.blob_count if result else 0)),
+                         KeyValue(key='extraction_ms', value=f'{elapsed_ms:.3f}'),
+                         KeyValue(key='unpaired_dropped', value=str(self.unpaired_dropped))]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp
+        self.pub_status.publish(array)
+
+
+def main(args=None):
+    """Entry point of the feature_extractor executable."""
+    return run_node(FeatureExtractorNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

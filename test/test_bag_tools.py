@@ -28,7 +28,7 @@ from vpc_ros.tools.trajectory_file import PREDICTION_COLUMNS, columns, read_csv,
 
 DOMAIN_ID = random.randint(100, 200)
 N_MESSAGES = 20
-PROBE_TOPICS = ('odom', 'camera/image_raw', 'features/ground_truth', '/clock')
+PROBE_TOPICS = ('odom', 'camera/image_raw', 'features/ground_truth', 'clock')   # in the probe namespace
 
 
 def ros_env():
@@ -125,7 +125,7 @@ def ros():
         namespace = f'/vpc_probe_{uuid.uuid4().hex[:12]}'
         node = Node('probe', namespace=namespace, context=context)
         types = {'odom': 'nav_msgs/msg/Odometry', 'camera/image_raw': 'sensor_msgs/msg/Image',
-                 'features/ground_truth': 'geometry_msgs/msg/PoseArray', '/clock': 'rosgraph_msgs/msg/Clock'}
+                 'features/ground_truth': 'geometry_msgs/msg/PoseArray', 'clock': 'rosgraph_msgs/msg/Clock'}
         pubs = {}
         for topic, maker in MAKERS.items():
             qos = qos_profile_sensor_data if topic in ('camera/image_raw', 'features/ground_truth') \
@@ -221,6 +221,45 @@ def test_recorder_records_every_message_into_a_ros2_bag(ros, tmp_path, storage):
             ['best_effort' if best_effort else 'reliable']
 
 
+def test_recorder_listed_topic_with_reliable_then_best_effort_publishers(ros, tmp_path):
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+
+    from vpc_ros.tools.bag_recorder import BagRecorder
+
+    context, probe = ros['context'], ros['node']
+    recorder_node = Node('recorder_listed', context=context)
+    executor = MultiThreadedExecutor(context=context)
+    executor.add_node(recorder_node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    topic = f'{ros["namespace"]}/features'
+    reliable = probe.create_publisher(type(make_features(0)), topic, QoSProfile(depth=10))
+    best_effort = None
+    try:
+        with BagRecorder(recorder_node, tmp_path / 'bag', topics=[topic]) as recorder:
+            wait_for(lambda: recorder.matched_publishers(topic) == 1, 20.0, 'the reliable publisher')
+            # a reliable reader cannot match this one: the recorder subscribes again, best effort
+            best_effort = probe.create_publisher(type(make_features(0)), topic, qos_profile_sensor_data)
+            wait_for(lambda: recorder.matched_publishers(topic) == 2 and best_effort.get_subscription_count(),
+                     20.0, 'the recorder to match both publishers')
+            for i in range(N_MESSAGES):
+                reliable.publish(make_features(i))
+                best_effort.publish(make_features(100 + i))
+            wait_for(lambda: recorder.counts[topic] >= 2 * N_MESSAGES, 20.0, 'both publishers\' messages')
+        assert recorder.counts == {topic: 2 * N_MESSAGES}          # the listed topic only
+    finally:
+        for pub in (reliable, best_effort):
+            if pub is not None:
+                probe.destroy_publisher(pub)
+        executor.shutdown()
+        spinner.join(timeout=10)
+        recorder_node.destroy_node()
+    ids = sorted(message_id(m) for _, m in read_bag(tmp_path / 'bag')[topic])
+    assert ids == [*range(N_MESSAGES), *range(100, 100 + N_MESSAGES)]
+
+
 def write_run_bag(path, scenario, run, stamped=False, pan_topic='pan_velocity', with_status=True):
     """The bag the nodes would record for a run, written directly with rosbags.
 
@@ -236,17 +275,30 @@ def write_run_bag(path, scenario, run, stamped=False, pan_topic='pan_velocity', 
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, Float64MultiArray
 
+    from rosbags.serde import SerdeError
+
     typestore = get_typestore(Stores.ROS2_JAZZY)
     dt_ns = round(scenario.delta_t * 1e9)
+
+    def wire_bytes(msg, type_name):
+        """CDR of a message as it travels: rclpy's serialize_message may append up to 8 spare bytes."""
+        data = serialize_message(msg)
+        while True:
+            try:
+                typestore.deserialize_cdr(data, type_name)
+                return data
+            except SerdeError:
+                data = data[:-4]
+
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         conns = {}
 
         def write(topic, msg, t_ns):
             cls = type(msg)
+            type_name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
             if topic not in conns:
-                type_name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
                 conns[topic] = writer.add_connection(topic, type_name, typestore=typestore)
-            writer.write(conns[topic], t_ns, serialize_message(msg))
+            writer.write(conns[topic], t_ns, wire_bytes(msg, type_name))
 
         def publish_state(k, state):
             t = k * dt_ns
@@ -281,7 +333,8 @@ def write_run_bag(path, scenario, run, stamped=False, pan_topic='pan_velocity', 
             write(f'/{pan_topic}', Float64(data=wp) if pan_topic == 'pan_velocity'
                   else Float64MultiArray(data=[wp]), t)
             if with_status:
-                values = {'stamp': repr(t / 1e9), 'cost': repr(r.cost), 'terminal_error': repr(r.terminal_error),
+                values = {'stamp': repr(t / 1e9), 'cost': repr(r.cost),
+                          'terminal_error': repr(r.terminal_error),
                           'terminal_feasible': '' if r.terminal_feasible is None
                           else str(bool(r.terminal_feasible)).lower(),
                           'iterations': str(r.iterations), 'solve_time_ms': repr(r.solve_time_ms),
@@ -346,7 +399,7 @@ def test_bag_to_tables_reproduces_vpc_run(omega08_run, tmp_path, stamped, pan_to
         assert np.all(np.isnan(table['cost']))
 
 
-def test_bag_table_stops_at_convergence(omega08_run, tmp_path):
+def test_bag_table_stops_where_vpc_run_would(omega08_run, tmp_path):
     scenario, run = omega08_run
     errors = [rec.feature_error for rec in run.steps]
     threshold = 0.5 * (errors[2] + errors[3])          # reached at step 3, as vpc_run would stop
@@ -357,6 +410,10 @@ def test_bag_table_stops_at_convergence(omega08_run, tmp_path):
     assert list(table['k']) == [0, 1, 2, 3] and list(table['status'][-1:]) == ['final']
     assert np.isnan(table['v'][-1]) and set(predictions['k']) == {0, 1, 2}
     assert summarise(converging, table)['converged']
+    limited = load_scenario(resolve_config('omega08'), ['run.max_steps:=4'])
+    table, _ = bag_to_tables(bag, limited)              # vpc_run --max-steps 4 stops there too
+    assert list(table['k']) == [0, 1, 2, 3, 4] and np.isnan(table['v'][-1])
+    assert summarise(limited, table)['steps'] == 4
 
 
 def test_vpc_plot_writes_the_vpc_run_record(omega08_run, tmp_path, capsys):

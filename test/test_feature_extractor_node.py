@@ -11,6 +11,8 @@ import time
 import numpy as np
 import pytest
 
+from vpc_ros.nodes.qos import RELIABLE  # lockstep configs: reliable camera streams
+
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.vision import render
@@ -73,9 +75,9 @@ class Probe:
         self.node = FeatureExtractorNode(context=self.context)
         self.probe = Node('probe', context=self.context)
         self.features, self.status = [], []
-        self.pub_image = self.probe.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+        self.pub_image = self.probe.create_publisher(Image, 'camera/image_raw', RELIABLE)
         self.pub_depth = self.probe.create_publisher(Image, 'camera/depth/image_raw',
-                                                     qos_profile_sensor_data)
+                                                     RELIABLE)
         self.probe.create_subscription(PoseArray, 'features', self.features.append, qos_profile_sensor_data)
         self.probe.create_subscription(DiagnosticArray, 'feature_extractor/status', self.status.append, 10)
         for node in (self.node, self.probe):
@@ -255,8 +257,8 @@ def test_executable_serves_features_and_stops_on_sigint(ros_env, scenario):
     executor.add_node(node)
     received = []
     try:
-        pub_image = node.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
-        pub_depth = node.create_publisher(Image, 'camera/depth/image_raw', qos_profile_sensor_data)
+        pub_image = node.create_publisher(Image, 'camera/image_raw', RELIABLE)
+        pub_depth = node.create_publisher(Image, 'camera/depth/image_raw', RELIABLE)
         node.create_subscription(PoseArray, 'features', received.append, qos_profile_sensor_data)
         image, depth, features, _ = rendered_pair(scenario, 7_000_000_000)
         deadline = time.monotonic() + 30.0

@@ -16,7 +16,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
@@ -24,6 +23,7 @@ from visualization_msgs.msg import MarkerArray
 from vpc_ros.core.closed_loop import make_solver, measure_features, sense_obstacles
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.nodes.messages import PAN_JOINT, features_message, to_time, yaw_quaternion
+from vpc_ros.nodes.qos import RELIABLE
 from vpc_ros.nodes.obstacle_sensor import ObstacleSensorNode, circles_from_message, obstacles_message
 from vpc_ros.nodes.vpc_controller import VPCControllerNode
 
@@ -105,7 +105,7 @@ def test_controller_publishes_the_core_solution(ros):
     for msg_type, topic in ((Twist, 'cmd_vel'), (Float64, 'pan_velocity'),
                             (DiagnosticArray, 'vpc/status'), (PathMsg, 'vpc/predicted_path')):
         probe.listen(msg_type, topic)
-    pub_f = probe.node.create_publisher(PoseArray, 'features/ground_truth', qos_profile_sensor_data)
+    pub_f = probe.node.create_publisher(PoseArray, 'features/ground_truth', RELIABLE)
     pub_j = probe.node.create_publisher(JointState, 'joint_states', 10)
     pub_o = probe.node.create_publisher(MarkerArray, 'obstacles', 10)
     for pub in (pub_f, pub_j, pub_o):
@@ -138,7 +138,7 @@ def test_controller_stops_on_a_wrong_feature_count(ros):
     probe = Probe(node)
     probe.listen(Twist, 'cmd_vel')
     probe.listen(DiagnosticArray, 'vpc/status')
-    pub_f = probe.node.create_publisher(PoseArray, 'features/ground_truth', qos_profile_sensor_data)
+    pub_f = probe.node.create_publisher(PoseArray, 'features/ground_truth', RELIABLE)
     pub_j = probe.node.create_publisher(JointState, 'joint_states', 10)
     for pub in (pub_f, pub_j):
         probe.wait_matched(pub)

@@ -18,12 +18,12 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
 from vpc_ros.nodes.messages import features_message, stamp_key
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
+from vpc_ros.nodes.qos import stream_qos
 from vpc_ros.vision.extractor import FeatureExtractor
 
 UNPAIRED = 5        # images kept per topic while waiting for the other image of the same stamp
@@ -74,12 +74,12 @@ class FeatureExtractorNode(Node):
                                           p['feature_extractor.threshold'], p['feature_extractor.min_area'])
         self.pending = ({}, {})            # unpaired image / depth messages by stamp (ns), oldest first
         self.unpaired_dropped = 0
-        self.pub_features = self.create_publisher(PoseArray, 'features', qos_profile_sensor_data)
+        self.pub_features = self.create_publisher(PoseArray, 'features', stream_qos(p))
         self.pub_status = self.create_publisher(DiagnosticArray, 'feature_extractor/status', 10)
         self.create_subscription(Image, 'camera/image_raw', lambda m: self.on_image(0, m),
-                                 qos_profile_sensor_data)
+                                 stream_qos(p))
         self.create_subscription(Image, 'camera/depth/image_raw', lambda m: self.on_image(1, m),
-                                 qos_profile_sensor_data)
+                                 stream_qos(p))
         self.get_logger().info(f'{len(sc.landmark)} landmark points, threshold '
                                f'{self.extractor.threshold}, min area {self.extractor.min_area} px')
 

@@ -16,7 +16,6 @@ import numpy as np
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64, Float64MultiArray
@@ -28,6 +27,7 @@ from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JO
                                     features_message, to_time, yaw_quaternion)
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
+from vpc_ros.nodes.qos import stream_qos
 from vpc_ros.vision.renderer import render
 
 MODES = ('lockstep', 'realtime')
@@ -64,15 +64,17 @@ class SimulatorNode(Node):
         self.last_command_wall = [-np.inf, -np.inf]
         self.rng = np.random.default_rng(0)
         self.published_wall = None
+        self.connected_since = None
 
         reliable = 10
+        stream = stream_qos(p)
         self.pub_clock = self.create_publisher(Clock, '/clock', reliable)
         self.pub_odom = self.create_publisher(Odometry, 'odom', reliable)
         self.pub_joint = self.create_publisher(JointState, 'joint_states', reliable)
-        self.pub_image = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
-        self.pub_depth = self.create_publisher(Image, 'camera/depth/image_raw', qos_profile_sensor_data)
-        self.pub_info = self.create_publisher(CameraInfo, 'camera/camera_info', qos_profile_sensor_data)
-        self.pub_truth = self.create_publisher(PoseArray, 'features/ground_truth', qos_profile_sensor_data)
+        self.pub_image = self.create_publisher(Image, 'camera/image_raw', stream)
+        self.pub_depth = self.create_publisher(Image, 'camera/depth/image_raw', stream)
+        self.pub_info = self.create_publisher(CameraInfo, 'camera/camera_info', stream)
+        self.pub_truth = self.create_publisher(PoseArray, 'features/ground_truth', stream)
         twist = TwistStamped if p['enable_stamped_cmd_vel'] else Twist
         self.create_subscription(twist, 'cmd_vel', self.on_cmd_vel, reliable)
         self.create_subscription(Float64, 'pan_velocity', lambda m: self.on_pan(m.data), reliable)
@@ -118,9 +120,9 @@ class SimulatorNode(Node):
         self._received(1)
 
     def _received(self, which):
-        self.fresh[which] = True
         self.last_command_wall[which] = time.monotonic()
-        if self.mode == 'lockstep' and all(self.fresh) and self.published_wall is not None:
+        self.fresh[which] = True
+        if self.mode == 'lockstep' and self.published_wall is not None and all(self.fresh):
             self.advance(self.command)
 
     # -- stepping ----------------------------------------------------------------------
@@ -148,16 +150,29 @@ class SimulatorNode(Node):
         self.advance(command)
 
     def on_lockstep_watch(self):
-        """Publish step 0 once someone listens; re-publish a step nobody answered."""
+        """Publish step 0 once the whole chain is connected; warn when no answer comes."""
         if self.published_wall is None:
-            listening = self.pub_image.get_subscription_count() or self.pub_truth.get_subscription_count()
-            if listening and self.count_publishers('cmd_vel'):
-                self.publish_step()
+            if self.chain_connected():
+                if self.connected_since is None:
+                    self.connected_since = time.monotonic()
+                elif time.monotonic() - self.connected_since > 0.3:     # let endpoints match
+                    self.publish_step()
             return
-        if time.monotonic() - self.published_wall > self.scenario.params['simulator.lockstep_timeout']:
-            self.get_logger().info(f'no command for step {self.k} yet; publishing it again',
-                                   throttle_duration_sec=5.0)
-            self.publish_step()
+        waited = time.monotonic() - self.published_wall
+        if waited > self.scenario.params['simulator.lockstep_timeout']:
+            self.get_logger().warning(f'no command for step {self.k} after {waited:.1f} s; waiting '
+                                      '(is vpc_controller running?)', throttle_duration_sec=5.0)
+
+    def chain_connected(self):
+        """True when something consumes the camera and commands come back (lockstep start)."""
+        count_sub, count_pub = self.count_subscribers, self.count_publishers
+        features_wanted = count_sub('features') > 0
+        return ((count_sub('features/ground_truth') > 0 or features_wanted)
+                and (count_pub('features') > 0 or not features_wanted)
+                and count_sub('joint_states') > 0
+                and (count_pub('obstacles') > 0 or not self.scenario.settings.obstacle_enabled)
+                and count_pub('cmd_vel') > 0
+                and (count_pub('pan_velocity') > 0 or count_pub('pan_controller/commands') > 0))
 
     def publish_step(self):
         """Publish everything for the current step k."""

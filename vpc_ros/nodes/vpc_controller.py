@@ -19,7 +19,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
@@ -30,6 +29,7 @@ from vpc_ros.nodes.messages import (BASE_FRAME, PAN_JOINT, features_from_message
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.obstacle_sensor import circles_from_message
 from vpc_ros.nodes.parameters import declare_scenario
+from vpc_ros.nodes.qos import stream_qos
 
 KEEP = 20  # stamps kept while waiting for the matching messages
 
@@ -46,14 +46,14 @@ class VPCControllerNode(Node):
         self.s_star = sc.desired_features()
         self.need_obstacles = sc.settings.obstacle_enabled
         self.features, self.pan, self.obstacles = {}, {}, {}
-        self.answered = {}                       # stamp -> command, for repeated feature messages
+        self.answered = {}                       # stamp -> command published for it
         self.stamped = sc.params['enable_stamped_cmd_vel']
         self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
         self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
         self.pub_path = self.create_publisher(Path, 'vpc/predicted_path', 10)
         self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
         topic = 'features/ground_truth' if sc.params['controller.use_ground_truth'] else 'features'
-        self.create_subscription(PoseArray, topic, self.on_features, qos_profile_sensor_data)
+        self.create_subscription(PoseArray, topic, self.on_features, stream_qos(sc.params))
         self.create_subscription(JointState, 'joint_states', self.on_joint_state, 10)
         self.create_subscription(MarkerArray, 'obstacles', self.on_obstacles, 10)
         self.get_logger().info(
@@ -64,8 +64,7 @@ class VPCControllerNode(Node):
 
     def on_features(self, msg):
         key = stamp_key(msg.header.stamp)
-        if key in self.answered:                 # the simulator published this step again
-            self.publish_command(self.answered[key], msg.header.stamp)
+        if key in self.answered:                 # a duplicate delivery: answered already
             return
         self.features[key] = msg
         self.try_solve()

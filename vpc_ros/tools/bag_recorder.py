@@ -9,7 +9,7 @@ receive time on the node clock (ns; simulated time when the node uses sim time).
 Storage: MCAP, Jazzy's default.  One self-describing, indexed file (the message
 definitions travel inside it), written sequentially in chunks (cheap per message,
 no database transactions), which `ros2 bag`, rosbags and MCAP viewers all read.
-``storage='sqlite3'`` writes the older default instead.
+``storage='sqlite3'`` writes the older default instead (one database file).
 
 QoS, as `ros2 bag record` chooses it: reliable when every publisher is reliable,
 best effort as soon as one is not (a reliable reader would not match it);
@@ -21,6 +21,7 @@ import importlib
 import os
 import sys
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -121,9 +122,10 @@ class BagRecorder:
     topics: names to record (relative names are resolved by the node), or None for
     every topic; exclude: names never recorded.  Spin the node in any executor
     (MultiThreadedExecutor included): the callbacks share one mutually exclusive
-    group, so each topic is written in the order received, and a lock guards the
-    writer against :meth:`close` and the discovery timer.  :attr:`counts` gives
-    the messages written per topic; :meth:`close` stops and flushes the bag.
+    group, so each topic is written in the order received, and only one thread of
+    the recorder's own touches the bag (the sqlite3 storage requires it; the
+    executor never waits on the disk).  :attr:`counts` gives the messages written
+    per topic; :meth:`close` stops, writes what is queued and flushes the bag.
     """
 
     def __init__(self, node, out_dir, topics=None, exclude=(), storage='mcap', poll_period=0.25,
@@ -135,11 +137,18 @@ class BagRecorder:
         self._exclude = {node.resolve_topic_name(t) for t in exclude}
         self._depth = depth
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()                # subscriptions, connections, order of writes
+        self._count_lock = threading.Lock()
+        self._io = ThreadPoolExecutor(max_workers=1, thread_name_prefix='bag_writer')
         self._writer = Writer(out_dir, version=BAG_VERSION, storage_plugin=STORAGES[storage])
-        self._writer.open()
+        try:
+            self._io.submit(self._writer.open).result()
+        except BaseException:
+            self._io.shutdown()
+            raise
         self.path = Path(out_dir)
         self._connections, self._counts, self._subs, self._types, self._skipped = {}, {}, {}, {}, set()
+        self._open, self._error = True, None
         self._group = MutuallyExclusiveCallbackGroup()
         self._discover()
         self._timer = node.create_timer(poll_period, self._discover, MutuallyExclusiveCallbackGroup(),
@@ -148,7 +157,7 @@ class BagRecorder:
     @property
     def counts(self):
         """{topic: messages written}."""
-        with self._lock:
+        with self._count_lock:
             return dict(self._counts)
 
     @property
@@ -165,7 +174,7 @@ class BagRecorder:
 
     def _discover(self):
         with self._lock:
-            if self._writer is None:
+            if not self._open:
                 return
             for topic, types in self._node.get_topic_names_and_types():
                 if topic in self._exclude or (self._wanted is not None and topic not in self._wanted):
@@ -189,36 +198,48 @@ class BagRecorder:
                     self._skipped.add(topic)
                     self._node.get_logger().warning(f'not recording {topic}: {exc}')
                 return
-            self._connections[topic] = self._writer.add_connection(
-                topic, type_name, typestore=self._typestore,
-                offered_qos_profiles=[bag_qos(p) for p in profiles])
-            self._counts[topic], self._types[topic] = 0, type_name
+            self._connections[topic] = self._io.submit(
+                self._writer.add_connection, topic, type_name, typestore=self._typestore,
+                offered_qos_profiles=[bag_qos(p) for p in profiles]).result()
+            with self._count_lock:
+                self._counts[topic] = 0
+            self._types[topic] = type_name
         else:
             msg_class = message_class(type_name)
             self._node.destroy_subscription(current[0])
         qos = subscription_qos(profiles, self._depth)
-        sub = self._node.create_subscription(msg_class, topic, lambda data, t=topic: self._write(t, data),
+        sub = self._node.create_subscription(msg_class, topic, lambda data, t=topic: self._receive(t, data),
                                              qos, callback_group=self._group, raw=True)
         self._subs[topic] = (sub, qos.reliability == ReliabilityPolicy.BEST_EFFORT)
 
-    def _write(self, topic, data):
-        with self._lock:
-            if self._writer is None:
-                return
-            self._writer.write(self._connections[topic], self._node.get_clock().now().nanoseconds, data)
+    def _receive(self, topic, data):
+        with self._lock:                             # stamps and queue in one order
+            if self._open:
+                self._io.submit(self._store, topic, self._node.get_clock().now().nanoseconds, data)
+
+    def _store(self, topic, stamp, data):
+        try:
+            self._writer.write(self._connections[topic], stamp, data)
+        except Exception as exc:                      # reported by close()
+            self._error = self._error or exc
+            return
+        with self._count_lock:
             self._counts[topic] += 1
 
     def close(self):
-        """Stop recording and write the bag's index and metadata.yaml; idempotent."""
+        """Stop recording, write the queued messages, the index and metadata.yaml; idempotent."""
         with self._lock:
-            if self._writer is None:
+            if not self._open:
                 return
+            self._open = False
             self._node.destroy_timer(self._timer)
             for sub, _ in self._subs.values():
                 self._node.destroy_subscription(sub)
             self._subs.clear()
-            writer, self._writer = self._writer, None
-            writer.close()
+        self._io.submit(self._writer.close).result()
+        self._io.shutdown()
+        if self._error is not None:
+            raise RuntimeError(f'bag {self.path}: a message could not be written: {self._error}')
 
     def __enter__(self):
         return self

@@ -20,9 +20,10 @@
   ``base_link`` at k) moved to the world with the step-k pose; x_c, y_c (m), theta_c
   (rad). The Path holds no base positions: x_r, y_r of predictions are empty (NaN).
 
-The table ends, like vpc_run's, with the last state and no input: the first step whose
-feature error is below ``run.convergence_threshold`` (the run is over there), else the
-last odometry of the bag.
+The table ends, like vpc_run's, with the last state and no input: at the first step whose
+feature error is below ``run.convergence_threshold`` or after ``run.max_steps`` steps
+(vpc_run stops there; ``stop_at_convergence=False`` keeps going), else at the last
+odometry of the bag.
 """
 
 import bisect
@@ -203,7 +204,7 @@ def bag_rows(bag_path, scenario, namespace='', stop_at_convergence=True):
     desired = scenario.desired_features()
     theta = np.unwrap([yaw(odom[s][1].orientation) for s in stamps])
     theta += 2.0 * np.pi * np.round((scenario.initial_state[2] - theta[0]) / (2.0 * np.pi))
-    threshold = scenario.params['run.convergence_threshold']
+    threshold, max_steps = scenario.params['run.convergence_threshold'], scenario.params['run.max_steps']
     rows, preds = [], []
     for j, stamp in enumerate(stamps):
         t = stamp / 1e9
@@ -213,7 +214,7 @@ def bag_rows(bag_path, scenario, namespace='', stop_at_convergence=True):
                  pan_angle.get(stamp, math.nan)]
         s = features.get(stamp, np.full((n_points, 2), np.nan))
         error = float(np.linalg.norm(s - desired)) if s.shape == desired.shape else math.nan
-        if j == len(stamps) - 1 or (stop_at_convergence and error < threshold):
+        if j == len(stamps) - 1 or (stop_at_convergence and (error < threshold or j == max_steps)):
             rows.append([t, k, *state, '', '', '', *s.reshape(-1), error, *[''] * 8, 'final'])
             break
         q = inputs.get(stamp)

@@ -74,12 +74,13 @@ class FeatureExtractorNode(Node):
                                           p['feature_extractor.threshold'], p['feature_extractor.min_area'])
         self.pending = ({}, {})            # unpaired image / depth messages by stamp (ns), oldest first
         self.unpaired_dropped = 0
-        self.pub_features = self.create_publisher(PoseArray, 'features', stream_qos(p))
-        self.pub_status = self.create_publisher(DiagnosticArray, 'feature_extractor/status', 10)
+        # subscriptions before publishers: a publisher in the graph means this node listens
         self.create_subscription(Image, 'camera/image_raw', lambda m: self.on_image(0, m),
                                  stream_qos(p))
         self.create_subscription(Image, 'camera/depth/image_raw', lambda m: self.on_image(1, m),
                                  stream_qos(p))
+        self.pub_features = self.create_publisher(PoseArray, 'features', stream_qos(p))
+        self.pub_status = self.create_publisher(DiagnosticArray, 'feature_extractor/status', 10)
         self.get_logger().info(f'{len(sc.landmark)} landmark points, threshold '
                                f'{self.extractor.threshold}, min area {self.extractor.min_area} px')
 

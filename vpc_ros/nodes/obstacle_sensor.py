@@ -54,8 +54,9 @@ class ObstacleSensorNode(Node):
     def __init__(self):
         super().__init__('obstacle_sensor')
         self.scenario = declare_scenario(self)
-        self.pub = self.create_publisher(MarkerArray, 'obstacles', 10)
+        # subscriptions before publishers: a publisher in the graph means this node listens
         self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+        self.pub = self.create_publisher(MarkerArray, 'obstacles', 10)
         self.seen = set()
 
     def on_odom(self, msg):

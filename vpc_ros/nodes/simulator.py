@@ -164,15 +164,30 @@ class SimulatorNode(Node):
                                       '(is vpc_controller running?)', throttle_duration_sec=5.0)
 
     def chain_connected(self):
-        """True when something consumes the camera and commands come back (lockstep start)."""
-        count_sub, count_pub = self.count_subscribers, self.count_publishers
-        features_wanted = count_sub('features') > 0
-        return ((count_sub('features/ground_truth') > 0 or features_wanted)
-                and (count_pub('features') > 0 or not features_wanted)
-                and count_sub('joint_states') > 0
-                and (count_pub('obstacles') > 0 or not self.scenario.settings.obstacle_enabled)
-                and count_pub('cmd_vel') > 0
-                and (count_pub('pan_velocity') > 0 or count_pub('pan_controller/commands') > 0))
+        """True when the controller (the node publishing cmd_vel) and what it reads are up.
+
+        Nodes create their subscriptions before their publishers, so a publisher in
+        the graph means its node listens.  Read from the graph, by node, so that
+        passive listeners (a bag recorder) do not stand in for the controller; but
+        every subscription the graph shows must be matched, so a recorder started
+        first misses nothing.
+        """
+        def nodes(infos):
+            return {(i.node_name, i.node_namespace) for i in infos}
+
+        controllers = nodes(self.get_publishers_info_by_topic('cmd_vel'))
+        pan = nodes(self.get_publishers_info_by_topic('pan_velocity')) | nodes(
+            self.get_publishers_info_by_topic('pan_controller/commands'))
+        readers = nodes(self.get_subscriptions_info_by_topic('features'))
+        truth = nodes(self.get_subscriptions_info_by_topic('features/ground_truth'))
+        wants_extracted = bool(controllers & readers)
+        # every subscription in the graph (a recorder's too) is matched to our publishers
+        matched = all(pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
+                      for pub in self.publishers)
+        return bool(matched and controllers & pan
+                    and (wants_extracted or controllers & truth)
+                    and (self.count_publishers('features') or not wants_extracted)
+                    and (self.count_publishers('obstacles') or not self.scenario.settings.obstacle_enabled))
 
     def publish_step(self):
         """Publish everything for the current step k."""

@@ -48,14 +48,15 @@ class VPCControllerNode(Node):
         self.features, self.pan, self.obstacles = {}, {}, {}
         self.answered = {}                       # stamp -> command published for it
         self.stamped = sc.params['enable_stamped_cmd_vel']
-        self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
-        self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
-        self.pub_path = self.create_publisher(Path, 'vpc/predicted_path', 10)
-        self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
+        # subscriptions before publishers: a publisher in the graph means this node listens
         topic = 'features/ground_truth' if sc.params['controller.use_ground_truth'] else 'features'
         self.create_subscription(PoseArray, topic, self.on_features, stream_qos(sc.params))
         self.create_subscription(JointState, 'joint_states', self.on_joint_state, 10)
         self.create_subscription(MarkerArray, 'obstacles', self.on_obstacles, 10)
+        self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
+        self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
+        self.pub_path = self.create_publisher(Path, 'vpc/predicted_path', 10)
+        self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
         self.get_logger().info(
             f'VPC Np = {sc.settings.prediction_horizon}, Nc = {sc.settings.control_horizon}, '
             f'model {sc.model_name}, features from {topic}')

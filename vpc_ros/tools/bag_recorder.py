@@ -120,7 +120,9 @@ class BagRecorder:
     """Record topics of ``node``'s graph into the rosbag2 folder ``out_dir`` (must not exist).
 
     topics: names to record (relative names are resolved by the node), or None for
-    every topic; exclude: names never recorded.  Spin the node in any executor
+    every topic; exclude: names never recorded; declared: {topic: (type name, rclpy
+    QoSProfile)} subscribed at once, before any publisher exists, so that nothing a
+    late-starting publisher sends is missed.  Spin the node in any executor
     (MultiThreadedExecutor included): the callbacks share one mutually exclusive
     group, so each topic is written in the order received, and only one thread of
     the recorder's own touches the bag (the sqlite3 storage requires it; the
@@ -129,7 +131,7 @@ class BagRecorder:
     """
 
     def __init__(self, node, out_dir, topics=None, exclude=(), storage='mcap', poll_period=0.25,
-                 depth=100):
+                 depth=100, declared=None):
         if storage not in STORAGES:
             raise ValueError(f'storage must be one of {", ".join(STORAGES)}; got {storage!r}')
         self._node = node
@@ -150,6 +152,9 @@ class BagRecorder:
         self._connections, self._counts, self._subs, self._types, self._skipped = {}, {}, {}, {}, set()
         self._open, self._error = True, None
         self._group = MutuallyExclusiveCallbackGroup()
+        with self._lock:
+            for topic, (type_name, qos) in (declared or {}).items():
+                self._subscribe(node.resolve_topic_name(topic), full_type_name(type_name), [qos], None)
         self._discover()
         self._timer = node.create_timer(poll_period, self._discover, MutuallyExclusiveCallbackGroup(),
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))

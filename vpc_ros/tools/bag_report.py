@@ -145,8 +145,14 @@ def _first_between(items, lo, hi):
 
 
 def _inputs(steps, cmds, pans, statuses):
-    """{stamp ns: (v, omega_r, omega_p)}; steps: [(stamp, bag position)] sorted by stamp."""
-    if statuses and len(cmds) == len(statuses) == len(pans):
+    """{stamp ns: (v, omega_r, omega_p)}; steps: [(stamp, bag position)] sorted by stamp.
+
+    The controller publishes one command pair and one status per solve, on reliable
+    topics, so the i-th of each belong together (a recording that stops mid-solve
+    leaves the last ones unpaired).  Without statuses: the first command after the
+    step's odometry, in bag order.
+    """
+    if statuses:
         answers = {}
         for (_, stamp, _), (_, c), (_, p) in zip(statuses, cmds, pans):
             answers.setdefault(stamp, (*c, p))

@@ -30,13 +30,11 @@ from vpc_ros.tools.run import resolve_config
 NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'vpc_controller')
 
 
-def start_nodes(config, overrides, logs, env, ground_truth):
-    """Start the four node processes; returns {name: Popen}."""
+def start_nodes(names, config, overrides, logs, env, ground_truth):
+    """Start the node processes ``names``; returns {name: Popen}."""
     procs = {}
     extra = [a for o in overrides for a in ('-p', o)]
-    for name in NODES:
-        if ground_truth and name == 'feature_extractor':
-            continue
+    for name in names:
         args = [sys.executable, '-m', f'vpc_ros.nodes.{name}', '--ros-args', '--params-file', str(config),
                 *extra]
         if name != 'simulator':                   # the simulator owns /clock and keeps its own time
@@ -64,8 +62,40 @@ def stop_nodes(procs, grace=10.0):
     return {name: proc.returncode for name, proc in procs.items()}
 
 
-def monitor(scenario, bag_path, procs, timeout):
-    """Record the run until convergence, the step limit, a dead node or the timeout."""
+def interface_topics(scenario):
+    """{topic: (type, QoS)} of the README's ROS 2 interface, recorded from the first message."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from vpc_ros.nodes.qos import stream_qos
+
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    stream = stream_qos(scenario.params)
+    twist = 'geometry_msgs/msg/TwistStamped' if scenario.params['enable_stamped_cmd_vel'] \
+        else 'geometry_msgs/msg/Twist'
+    return {
+        '/clock': ('rosgraph_msgs/msg/Clock', reliable),
+        'odom': ('nav_msgs/msg/Odometry', reliable),
+        'joint_states': ('sensor_msgs/msg/JointState', reliable),
+        'camera/image_raw': ('sensor_msgs/msg/Image', stream),
+        'camera/depth/image_raw': ('sensor_msgs/msg/Image', stream),
+        'camera/camera_info': ('sensor_msgs/msg/CameraInfo', stream),
+        'features/ground_truth': ('geometry_msgs/msg/PoseArray', stream),
+        'features': ('geometry_msgs/msg/PoseArray', stream),
+        'feature_extractor/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
+        'obstacles': ('visualization_msgs/msg/MarkerArray', reliable),
+        'cmd_vel': (twist, reliable),
+        'pan_velocity': ('std_msgs/msg/Float64', reliable),
+        'vpc/predicted_path': ('nav_msgs/msg/Path', reliable),
+        'vpc/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
+    }
+
+
+def monitor(scenario, bag_path, launch, timeout, ground_truth):
+    """Record a run: start recording, ``launch(names)`` the nodes, stop at the end.
+
+    The run ends at convergence, the step limit, a dead node or the timeout.
+    Returns (reason, recorder, exit codes of the nodes).
+    """
     import rclpy
     from geometry_msgs.msg import PoseArray
     from rclpy.qos import qos_profile_sensor_data
@@ -75,7 +105,7 @@ def monitor(scenario, bag_path, procs, timeout):
 
     rclpy.init()
     node = rclpy.create_node('vpc_demo_monitor')
-    recorder = BagRecorder(node, bag_path)
+    recorder = BagRecorder(node, bag_path, declared=interface_topics(scenario))
     s_star = scenario.desired_features()
     dt = scenario.delta_t
     state = {'error': None, 'step': -1}
@@ -87,8 +117,18 @@ def monitor(scenario, bag_path, procs, timeout):
 
     node.create_subscription(PoseArray, 'features/ground_truth', on_truth, qos_profile_sensor_data)
     p = scenario.params
+    # Nothing may be missed: the nodes start after the recorder subscribed, and the
+    # simulator (which drives the run) only once the recorder matched the others.
+    procs = launch([n for n in NODES[1:] if n != 'feature_extractor' or not ground_truth])
+    outputs = ['cmd_vel', 'pan_velocity', 'vpc/status', 'vpc/predicted_path', 'obstacles']
+    if not ground_truth:
+        outputs += ['features', 'feature_extractor/status']
+    deadline = time.monotonic() + 60.0
+    while not all(recorder.matched_publishers(t) for t in outputs) and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    procs.update(launch(['simulator']))
     started = time.monotonic()
-    reason, shown = 'timeout', -1
+    reason, shown, tty = 'timeout', -1, sys.stderr.isatty()
     try:
         while time.monotonic() - started < timeout:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -98,8 +138,9 @@ def monitor(scenario, bag_path, procs, timeout):
                 break
             if state['error'] is not None and state['step'] != shown:
                 shown = state['step']
-                print(f'\rstep {shown:4d}  error {state["error"]:8.2f} px', end='', file=sys.stderr,
-                      flush=True)
+                if tty or shown % 10 == 0:
+                    print(f'{chr(13) if tty else ""}step {shown:4d}  error {state["error"]:8.2f} px',
+                          end='' if tty else '\n', file=sys.stderr, flush=True)
                 if state['error'] < p['run.convergence_threshold']:
                     reason = 'converged'
                     break
@@ -111,11 +152,13 @@ def monitor(scenario, bag_path, procs, timeout):
         while time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
     finally:
+        codes = stop_nodes(procs)
         recorder.close()
         node.destroy_node()
         rclpy.try_shutdown()
-        print(file=sys.stderr)
-    return reason, recorder
+        if tty:
+            print(file=sys.stderr)
+    return reason, recorder, codes
 
 
 def parse_args(argv):
@@ -154,11 +197,9 @@ def main(argv=None):
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env = dict(os.environ)
     print(f'vpc_demo: {config.stem} on ROS_DOMAIN_ID={domain}, recording to {bag}', file=sys.stderr)
-    procs = start_nodes(config, args.overrides, logs, env, args.ground_truth)
-    try:
-        reason, recorder = monitor(scenario, bag, procs, args.timeout)
-    finally:
-        codes = stop_nodes(procs)
+    reason, recorder, codes = monitor(
+        scenario, bag, lambda names: start_nodes(names, config, args.overrides, logs, env, args.ground_truth),
+        args.timeout, args.ground_truth)
     from vpc_ros.tools.bag_report import write_report
 
     summary = write_report(bag, scenario, out)

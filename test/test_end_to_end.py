@@ -1,0 +1,77 @@
+"""End to end: the four nodes as separate processes over DDS, in lockstep, against vpc_run.
+
+vpc_demo brings the nodes up on an isolated domain, records the bag and
+computes the report from it; the headless runner computes the same closed
+loop without ROS.  The wrappers must add no drift: with the exact features
+the trajectories agree to round-off, with the OpenCV feature extractor to
+well under a millimetre.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from vpc_ros.core.closed_loop import run_closed_loop
+from vpc_ros.core.scenario import load_scenario
+from vpc_ros.tools.run import resolve_config, run_rows
+from vpc_ros.tools.trajectory_file import columns, read_csv, trajectory_header
+
+BIN = Path(sys.executable).parent
+STATE = ('x_r', 'y_r', 'theta_r', 'theta_p')
+INPUTS = ('v', 'omega_r', 'omega_p')
+
+
+@pytest.fixture(scope='module')
+def headless():
+    scenario = load_scenario(resolve_config('omega07'))
+    run = run_closed_loop(scenario)
+    rows, _ = run_rows(run)
+    return scenario, columns(trajectory_header(len(scenario.landmark)), rows)
+
+
+def demo(tmp_path, *extra):
+    out = tmp_path / 'demo'
+    result = subprocess.run([str(BIN / 'vpc_demo'), 'omega07', '--out', str(out), '--timeout', '240',
+                             *extra], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return out, json.loads((out / 'summary.json').read_text()), read_csv(out / 'trajectory.csv')
+
+
+def assert_same_run(table, reference, tol_state, tol_input):
+    assert len(table['k']) == len(reference['k'])
+    for name in STATE:
+        np.testing.assert_allclose(table[name], reference[name], atol=tol_state, err_msg=name)
+    for name in INPUTS:
+        np.testing.assert_allclose(table[name][:-1], reference[name][:-1], atol=tol_input, err_msg=name)
+
+
+def test_demo_with_exact_features_equals_the_headless_run(tmp_path, headless):
+    scenario, reference = headless
+    out, summary, table = demo(tmp_path, '--ground-truth')
+    assert summary['converged'] and not summary['collision']
+    assert summary['min_obstacle_clearance_m'] >= scenario.settings.safety_distance - 1e-6
+    assert_same_run(table, reference, tol_state=1e-9, tol_input=1e-9)
+    # the bag is a rosbag2 folder whose metadata ros2 bag reads
+    meta = yaml.safe_load((out / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    steps = summary['steps']
+    for topic in ('/odom', '/joint_states', '/camera/image_raw', '/features/ground_truth', '/cmd_vel',
+                  '/pan_velocity', '/vpc/status', '/vpc/predicted_path', '/obstacles', '/clock'):
+        assert counts.get(topic, 0) >= steps, (topic, counts.get(topic))
+    for node in ('simulator', 'obstacle_sensor', 'vpc_controller'):
+        log = (out / 'logs' / f'{node}.log').read_text()
+        assert 'Traceback' not in log, log
+
+
+def test_demo_with_the_feature_extractor_reaches_the_goal_without_drift(tmp_path, headless):
+    scenario, reference = headless
+    _, summary, table = demo(tmp_path)
+    assert summary['converged'] and not summary['collision']
+    assert summary['min_obstacle_clearance_m'] >= scenario.settings.safety_distance - 1e-6
+    # sub-pixel extraction error only: states within 1 mm / 1 mrad, inputs within 1e-3
+    assert_same_run(table, reference, tol_state=1e-3, tol_input=1e-3)

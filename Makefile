@@ -17,7 +17,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # variable; an inherited value would skip that step for our venv.
 unexport _ROS_WHEELS_BOOTSTRAP_COMPLETE
 
-.PHONY: venv test reproduce clean
+.PHONY: venv test demo reproduce clean
 
 venv: $(STAMP)
 
@@ -34,6 +34,9 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 
 test: venv
 	$(VPY) -m pytest -q test
+
+demo: venv
+	$(VENV)/bin/vpc_demo omega07 --out out/demo
 
 reproduce: venv
 	$(VENV)/bin/vpc_table1 --out docs

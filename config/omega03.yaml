@@ -7,7 +7,7 @@
   ros__parameters:
     sampling_time: 0.5          # s
     robot:
-      initial_pose: [0.0, -1.5, 0.0, 0.3]   # [x_r, y_r, theta_r, theta_p] world (m, rad)
+      initial_pose: [4.3, -1.0, 3.14, -2.18]   # [x_r, y_r, theta_r, theta_p] world (m, rad)
       delta_rp: 0.1                # m, pan axis ahead of O_r
       camera_offset: [0.05, 0.0]   # m, [c_x, c_y] in the pan frame
       camera_height: 0.5           # m
@@ -22,7 +22,7 @@
       # four corners of a 0.4 m square, 5 m ahead of the world origin (x, y, z in m)
       points: [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7]
     goal:
-      camera_pose: [4.0, 0.0, 0.0]   # [x_c, y_c, theta_c]: S* is the landmark seen from here
+      camera_pose: [3.5, -1.0, 0.588]   # [x_c, y_c, theta_c]: S* is the landmark seen from here
     vpc:
       prediction_horizon: 40
       control_horizon: 40

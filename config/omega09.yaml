@@ -24,7 +24,7 @@
     goal:
       camera_pose: [4.0, 0.0, 0.0]   # [x_c, y_c, theta_c]: S* is the landmark seen from here
     obstacles:
-      circles: [1.5, -1.0, 0.2, 2.9, -0.35, 0.2]   # [x, y, r, ...] world (m)
+      circles: [1.7, -0.8, 0.3, 2.4, -0.8, 0.3]   # [x, y, r, ...] world (m)
       sensor_range: 1.0         # m, <= 0: every obstacle known
     vpc:
       prediction_horizon: 10

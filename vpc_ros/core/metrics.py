@@ -41,7 +41,7 @@ def summarise(scenario, table):
     feats = np.column_stack([table[f'{a}{j + 1}'] for j in range(n_points) for a in 'XY'])
     feats = feats.reshape(len(errors), n_points, 2)
     s_min, s_max = np.asarray(scenario.settings.s_min), np.asarray(scenario.settings.s_max)
-    in_bounds = bool(np.all((feats >= s_min) & (feats <= s_max)))
+    in_bounds = bool(np.all((feats >= s_min - 1e-6) & (feats <= s_max + 1e-6)))   # 1e-6 px: round-off
     clearance = None
     if len(scenario.obstacles):
         xy = np.column_stack((table['x_r'], table['y_r']))

@@ -15,7 +15,7 @@ import os
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.legend_handler import HandlerPatch
-from matplotlib.patches import Circle, Rectangle
+from matplotlib.patches import Circle, Polygon, Rectangle
 
 DPI = 120
 ROBOT = '#0b2a6f'
@@ -99,8 +99,12 @@ def top_view(scenario, trajectory, predictions, title=''):
     landmark = np.asarray(scenario.landmark, dtype=float).reshape(-1, 3)
     ax.plot(landmark[:, 0], landmark[:, 1], 'o', color='red', ms=4, label='landmark')
     gx, gy, gth = scenario.goal_pose
-    ax.plot(gx, gy, marker=(3, 0, np.degrees(gth) - 90.0), color='red', ms=12, ls='',
-            label='goal camera pose')
+    # an isosceles triangle pointing along theta_c (an equilateral marker would be ambiguous)
+    ahead, side = np.array([np.cos(gth), np.sin(gth)]), np.array([-np.sin(gth), np.cos(gth)])
+    tip = np.array([gx, gy]) + 0.12 * ahead
+    back = np.array([gx, gy]) - 0.06 * ahead
+    ax.add_patch(Polygon([tip, back + 0.06 * side, back - 0.06 * side], closed=True, color='red',
+                         label='goal camera pose'))
 
     st = scenario.settings
     obstacles = np.asarray(scenario.obstacles if scenario.obstacles is not None else [], float).reshape(-1, 3)

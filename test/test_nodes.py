@@ -66,7 +66,8 @@ class Probe:
 
 
 def test_obstacle_sensor_reports_circles_in_range_in_the_robot_frame(ros):
-    ros('--params-file', CONFIG / 'omega09.yaml')          # two circles, 1 m range
+    ros('--params-file', CONFIG / 'omega09.yaml',           # 1 m range, two circles:
+        '-p', 'obstacles.circles:=[1.5, -1.0, 0.2, 2.9, -0.35, 0.2]')
     node = ObstacleSensorNode()
     probe = Probe(node)
     probe.listen(MarkerArray, 'obstacles')

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from vpc_ros.core.problem import VPCProblem, expand_controls
-from vpc_ros.core.solver import VPCResult
+from vpc_ros.core.solver import VPCResult, violations
 
 
 class FiniteDifferenceSLSQP:
@@ -68,15 +68,12 @@ class FiniteDifferenceSLSQP:
         self._previous = u.reshape(n_c, 3)
         ev = self.problem.evaluate(u, *args, derivatives=False)
         g = self._constraints(ev)
-        term = max(0.0, ev.terminal_error - st.terminal_threshold) if st.terminal_enabled else 0.0
-        occ = max(0.0, -float(min(ev.lower_margin.min(), ev.upper_margin.min()))) \
-            if st.occultation_enabled else 0.0
-        obs = max(0.0, -float(ev.clearance.min())) if st.obstacle_enabled and ev.clearance.size else 0.0
+        term, occ, obs, depth = violations(st, ev)
         feasible = bool(term <= 1e-6) if st.terminal_enabled else None
         return VPCResult(
             command=expand_controls(u, 1)[0].copy(), sequence=u.reshape(n_c, 3).copy(),
             prediction=ev.prediction, cost=ev.cost, terminal_error=ev.terminal_error,
             terminal_feasible=feasible, occultation_violation=occ, obstacle_violation=obs,
-            depth_violation=max(0.0, -float(ev.depth_margin.min())), iterations=int(res.nit),
+            depth_violation=depth, iterations=int(res.nit),
             solve_time_ms=1e3 * (time.perf_counter() - start),
             status='solved' if res.success and g.min() >= -1e-6 else f'slsqp: {res.message}')

@@ -82,7 +82,6 @@ class Evaluation:
     clearance: np.ndarray
     depth_margin: np.ndarray
     d_residual: np.ndarray = None
-    d_terminal: np.ndarray = None
     d_features: np.ndarray = None
     d_clearance: np.ndarray = None
     d_depth: np.ndarray = None
@@ -118,9 +117,6 @@ class VPCProblem:
             d_feat = reduce_jacobian(pred.d_features, n_c)                # (Np, Nv, 2, 3Nc)
             ev.d_features = d_feat
             ev.d_residual = d_feat.reshape(residual.size, -1)
-            d_term = d_feat[-1].reshape(term.size, -1)
-            ev.d_terminal = term @ d_term / term_norm if term_norm > 1e-12 \
-                else np.zeros(d_term.shape[1])
             d_xy = reduce_jacobian(pred.d_base_xy, n_c)                   # (Np, 2, 3Nc)
             unit = delta / np.maximum(dist, 1e-12)[..., None]
             ev.d_clearance = np.einsum('opa,pan->opn', unit, d_xy)        # (No, Np, 3Nc)

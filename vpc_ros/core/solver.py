@@ -62,6 +62,22 @@ class VPCResult:
     status: str
 
 
+def violations(settings, ev):
+    """Largest violation of each constraint of an Evaluation (0 when met or disabled).
+
+    Returns (terminal px, occultation px, obstacle m, depth m).
+    """
+    st = settings
+    term = max(0.0, ev.terminal_error - st.terminal_threshold) if st.terminal_enabled else 0.0
+    occ = 0.0
+    if st.occultation_enabled:
+        occ = max(0.0, -float(min(ev.lower_margin.min(), ev.upper_margin.min())))
+    obs = 0.0
+    if st.obstacle_enabled and ev.clearance.size:
+        obs = max(0.0, -float(ev.clearance.min()))
+    return term, occ, obs, max(0.0, -float(ev.depth_margin.min()))
+
+
 class VPCSolver:
     """Receding-horizon VPC: keeps the warm start between calls."""
 
@@ -96,17 +112,7 @@ class VPCSolver:
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
 
     def _violations(self, ev):
-        """Largest violation of each constraint: terminal, occultation (px), obstacle, depth (m)."""
-        st = self.settings
-        term = max(0.0, ev.terminal_error - st.terminal_threshold) if st.terminal_enabled else 0.0
-        occ = 0.0
-        if st.occultation_enabled:
-            occ = max(0.0, -float(min(ev.lower_margin.min(), ev.upper_margin.min())))
-        obs = 0.0
-        if st.obstacle_enabled and ev.clearance.size:
-            obs = max(0.0, -float(ev.clearance.min()))
-        depth = max(0.0, -float(ev.depth_margin.min()))
-        return term, occ, obs, depth
+        return violations(self.settings, ev)
 
     def _merit(self, ev, rho):
         w = self._WEIGHTS

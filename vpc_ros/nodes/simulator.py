@@ -59,7 +59,8 @@ class SimulatorNode(Node):
         self.upper = np.asarray(sc.settings.bounds.upper, dtype=float)
         self.state = np.array(sc.initial_state, dtype=float)
         self.k = 0
-        self.command = np.zeros(3)           # [v, omega_r, omega_p] held over the period
+        self.command = np.zeros(3)           # latest [v, omega_r, omega_p] received
+        self.applied = np.zeros(3)           # what was applied over the last period
         self.fresh = [False, False]          # base / pan command received since step k published
         self.last_command_wall = [-np.inf, -np.inf]
         self.rng = np.random.default_rng(0)
@@ -130,6 +131,7 @@ class SimulatorNode(Node):
     def advance(self, command):
         """Apply ``command`` over one period, then publish step k+1."""
         self.state = step(self.state, command, self.scenario.delta_t)
+        self.applied = np.array(command, dtype=float)
         self.k += 1
         self.publish_step()
 
@@ -202,9 +204,9 @@ class SimulatorNode(Node):
         odom.pose.pose.position.x, odom.pose.pose.position.y = float(x), float(y)
         q = odom.pose.pose.orientation
         q.x, q.y, q.z, q.w = yaw_quaternion(float(theta))
-        odom.twist.twist.linear.x, odom.twist.twist.angular.z = float(self.command[0]), float(self.command[1])
+        odom.twist.twist.linear.x, odom.twist.twist.angular.z = float(self.applied[0]), float(self.applied[1])
         self.pub_odom.publish(odom)
-        joint = JointState(name=[PAN_JOINT], position=[float(pan)], velocity=[float(self.command[2])])
+        joint = JointState(name=[PAN_JOINT], position=[float(pan)], velocity=[float(self.applied[2])])
         joint.header.stamp = stamp
         self.pub_joint.publish(joint)
         features, depth = measure_features(sc, self.state)

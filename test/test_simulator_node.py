@@ -1,0 +1,116 @@
+"""The simulator node with a probe acting as the controller, over real DDS.
+
+Expected states come from the exact kinematics (vpc_ros.core.kinematics.step)
+and the exact projection, computed independently of the node.
+"""
+
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+from test_nodes import CONFIG, Probe, ros  # noqa: F401  (fixture)
+from vpc_ros.core.closed_loop import measure_features
+from vpc_ros.core.kinematics import step
+from vpc_ros.core.scenario import load_scenario
+from vpc_ros.nodes.messages import features_from_message, quaternion_yaw
+from vpc_ros.nodes.qos import RELIABLE
+from vpc_ros.nodes.simulator import SimulatorNode
+
+
+def pose_of(odom, reference_yaw=0.0):
+    """[x, y, yaw] of an odometry, yaw unwrapped to within pi of ``reference_yaw``."""
+    p = odom.pose.pose
+    yaw = quaternion_yaw(p.orientation)
+    yaw += 2.0 * np.pi * np.round((reference_yaw - yaw) / (2.0 * np.pi))
+    return np.array([p.position.x, p.position.y, yaw])
+
+
+class Controller(Probe):
+    """The probe subscribes to the camera side and publishes commands, as vpc_controller does."""
+
+    def __init__(self, node, stamped=False, pan_array=False):
+        super().__init__(node)
+        for msg_type, topic, qos in ((Odometry, 'odom', 10), (JointState, 'joint_states', 10),
+                                     (PoseArray, 'features/ground_truth', RELIABLE),
+                                     (Image, 'camera/image_raw', RELIABLE),
+                                     (Image, 'camera/depth/image_raw', RELIABLE),
+                                     (CameraInfo, 'camera/camera_info', RELIABLE)):
+            self.listen(msg_type, topic, qos)
+        self.stamped = stamped
+        self.cmd = self.node.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel', 10)
+        self.pan_array = pan_array
+        self.pan = self.node.create_publisher(Float64MultiArray if pan_array else Float64,
+                                              'pan_controller/commands' if pan_array else 'pan_velocity',
+                                              10)
+
+    def send(self, v, w, wp):
+        twist = Twist()
+        twist.linear.x, twist.angular.z = v, w
+        self.cmd.publish(TwistStamped(twist=twist) if self.stamped else twist)
+        self.pan.publish(Float64MultiArray(data=[wp]) if self.pan_array else Float64(data=wp))
+
+
+def test_lockstep_step_is_the_exact_kinematics(ros):
+    ros('--params-file', CONFIG / 'omega03.yaml')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = SimulatorNode()
+    probe = Controller(node)
+    probe.spin_until(lambda: probe.inbox['odom'] and probe.inbox['features/ground_truth']
+                     and probe.inbox['camera/depth/image_raw'] and probe.inbox['camera/camera_info'])
+    state0 = scenario.initial_state
+    np.testing.assert_allclose(pose_of(probe.inbox['odom'][0], state0[2]), state0[:3], atol=1e-12)
+    features, depth = features_from_message(probe.inbox['features/ground_truth'][0])
+    exact_f, exact_z = measure_features(scenario, state0)
+    np.testing.assert_allclose(features, exact_f, atol=1e-9)
+    np.testing.assert_allclose(depth, exact_z, atol=1e-12)
+    image = probe.inbox['camera/image_raw'][0]
+    assert (image.encoding, image.width, image.height) == ('mono8', 640, 480)
+    assert probe.inbox['camera/camera_info'][0].k[0] == scenario.intrinsics.focal_length
+    # v = 1.0 m/s is outside [0, 0.4]: saturated to 0.4, then integrated exactly over T_s
+    probe.send(1.0, 0.05, -0.02)
+    probe.spin_until(lambda: len(probe.inbox['odom']) >= 2 and len(probe.inbox['joint_states']) >= 2)
+    expected = step(state0, [0.4, 0.05, -0.02], scenario.delta_t)
+    np.testing.assert_allclose(pose_of(probe.inbox['odom'][1], expected[2]), expected[:3], atol=1e-12)
+    assert abs(probe.inbox['joint_states'][1].position[0] - expected[3]) < 1e-12
+    stamp = probe.inbox['odom'][1].header.stamp
+    assert stamp.sec * 1e9 + stamp.nanosec == round(scenario.delta_t * 1e9)
+    node.destroy_node()
+
+
+def test_stamped_commands_and_forward_command_pan(ros):
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'enable_stamped_cmd_vel:=true')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = SimulatorNode()
+    probe = Controller(node, stamped=True, pan_array=True)
+    probe.spin_until(lambda: probe.inbox['odom'])
+    probe.send(0.2, float('nan'), 0.07)          # NaN rejected: treated as zero
+    probe.spin_until(lambda: len(probe.inbox['odom']) >= 2)
+    expected = step(scenario.initial_state, [0.2, 0.0, 0.07], scenario.delta_t)
+    np.testing.assert_allclose(pose_of(probe.inbox['odom'][1], expected[2]), expected[:3], atol=1e-12)
+    node.destroy_node()
+
+
+def test_realtime_watchdog_stops_the_robot(ros):
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.mode:=realtime',
+        '-p', 'sampling_time:=0.05', '-p', 'simulator.command_timeout:=0.3')
+    node = SimulatorNode()
+    probe = Controller(node)
+    probe.spin_until(lambda: probe.inbox['odom'])
+    probe.send(0.4, 0.0, 0.0)
+    sent = time.monotonic()
+    probe.spin_until(lambda: time.monotonic() - sent > 1.2)
+    odoms = probe.inbox['odom']
+    moving = [o for o in odoms if o.twist.twist.linear.x > 0]
+    assert moving, 'the command was never applied'
+    # after the watchdog fired, the base stands still: the last odometries carry the same pose
+    last = [pose_of(o) for o in odoms[-5:]]
+    assert all(o.twist.twist.linear.x == 0.0 for o in odoms[-5:])
+    np.testing.assert_allclose(last, [last[0]] * 5, atol=1e-12)
+    travelled = np.linalg.norm(last[-1][:2] - pose_of(odoms[0])[:2])
+    # 0.4 m/s for at most the timeout (0.3 s) plus one period of hold
+    assert 0.0 < travelled <= 0.4 * (0.3 + 2 * 0.05) + 1e-9
+    node.destroy_node()

@@ -8,6 +8,7 @@ differences.
 """
 
 import numpy as np
+from ros_probe import ros  # noqa: F401  (the rclpy fixture of the node tests)
 from hypothesis import settings
 from scipy.integrate import solve_ivp
 

@@ -4,22 +4,16 @@ The probe publishes the node's inputs and waits (spinning, no fixed sleeps)
 for its outputs; expected values come from the core, computed independently.
 """
 
-import os
-import random
-import time
-from pathlib import Path
 
 import numpy as np
-import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist
 from nav_msgs.msg import Odometry, Path as PathMsg
-from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
+from ros_probe import CONFIG, Probe
 from vpc_ros.core.closed_loop import make_solver, measure_features, sense_obstacles
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.nodes.messages import PAN_JOINT, features_message, to_time, yaw_quaternion
@@ -27,42 +21,6 @@ from vpc_ros.nodes.qos import RELIABLE
 from vpc_ros.nodes.obstacle_sensor import ObstacleSensorNode, circles_from_message, obstacles_message
 from vpc_ros.nodes.vpc_controller import VPCControllerNode
 
-os.environ.setdefault('ROS_DOMAIN_ID', str(random.randrange(100, 200)))
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
-
-
-@pytest.fixture
-def ros():
-    """rclpy initialised with the given --ros-args; yields a starter, shuts down after."""
-    def start(*ros_args):
-        rclpy.init(args=['--ros-args', *map(str, ros_args)])
-    yield start
-    rclpy.try_shutdown()
-
-
-class Probe:
-    """A node collecting messages per topic, spun with the node under test."""
-
-    def __init__(self, node_under_test):
-        self.node = rclpy.create_node(f'probe_{random.randrange(1 << 30)}')
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(node_under_test)
-        self.executor.add_node(self.node)
-        self.inbox = {}
-
-    def listen(self, msg_type, topic, qos=10):
-        self.inbox[topic] = []
-        self.node.create_subscription(msg_type, topic, self.inbox[topic].append, qos)
-
-    def spin_until(self, condition, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while not condition():
-            assert time.monotonic() < deadline, 'timed out waiting for the node'
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def wait_matched(self, publisher, timeout=10.0):
-        self.spin_until(lambda: publisher.get_subscription_count() > 0, timeout)
 
 
 def test_obstacle_sensor_reports_circles_in_range_in_the_robot_frame(ros):

@@ -12,7 +12,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from test_nodes import CONFIG, Probe, ros  # noqa: F401  (fixture)
+from ros_probe import CONFIG, Probe
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.kinematics import step
 from vpc_ros.core.scenario import load_scenario

@@ -98,8 +98,9 @@ def test_problem_jacobians_equal_finite_differences(name, n_c):
         return lambda uu: getattr(problem.evaluate(uu, feats, depth, state[3], obs, False), key)
 
     n = 3 * n_c
-    for key, analytic in (('residual', ev.d_residual), ('clearance', ev.d_clearance), ('lower_margin', ev.d_features),
-                          ('upper_margin', -ev.d_features), ('depth_margin', ev.d_depth)):
+    for key, analytic in (('residual', ev.d_residual), ('clearance', ev.d_clearance),
+                          ('lower_margin', ev.d_features), ('upper_margin', -ev.d_features),
+                          ('depth_margin', ev.d_depth)):
         fd = central_difference(field(key), u, 1e-6).reshape(np.shape(analytic))
         assert_jacobian_close(analytic, fd, n, 1e-5, f'{name} Nc={n_c} {key}')
 

@@ -112,3 +112,44 @@ def test_controller_stops_on_a_wrong_feature_count(ros):
     assert status.level == DiagnosticStatus.ERROR
     assert 'got 3 features, expected 4' in status.message
     node.destroy_node()
+
+
+def test_controller_stops_when_features_go_stale_and_resumes(ros):
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'controller.use_ground_truth:=true',
+        '-p', 'use_sim_time:=true', '-p', 'controller.feature_timeout:=1.0')
+    from rosgraph_msgs.msg import Clock
+
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = VPCControllerNode()
+    probe = Probe(node)
+    probe.listen(Twist, 'cmd_vel')
+    probe.listen(DiagnosticArray, 'vpc/status')
+    pub_c = probe.node.create_publisher(Clock, '/clock', 10)
+    pub_f = probe.node.create_publisher(PoseArray, 'features/ground_truth', RELIABLE)
+    pub_j = probe.node.create_publisher(JointState, 'joint_states', 10)
+    for pub in (pub_c, pub_f, pub_j):
+        probe.wait_matched(pub)
+
+    def send(t):
+        stamp = to_time(t)
+        pub_c.publish(Clock(clock=stamp))
+        features, depth, _, joint = _controller_inputs(scenario, stamp)
+        pub_j.publish(joint)
+        pub_f.publish(features_message(features, depth, stamp))
+
+    def statuses():
+        return [s.status[0] for s in probe.inbox['vpc/status']]
+
+    send(10.0)
+    probe.spin_until(lambda: statuses())
+    assert statuses()[0].level != DiagnosticStatus.ERROR and probe.inbox['cmd_vel'][0].linear.x > 0
+    # simulated time runs on without features: beyond the timeout the controller stops
+    pub_c.publish(Clock(clock=to_time(11.5)))
+    probe.spin_until(lambda: any('features older than 1.0 s' in s.message for s in statuses()))
+    assert probe.inbox['cmd_vel'][-1].linear.x == 0.0 and probe.inbox['cmd_vel'][-1].angular.z == 0.0
+    # good data again: it solves again
+    count = len(statuses())
+    send(12.0)
+    probe.spin_until(lambda: any(s.level != DiagnosticStatus.ERROR for s in statuses()[count:]))
+    assert probe.inbox['cmd_vel'][-1].linear.x > 0
+    node.destroy_node()

@@ -9,7 +9,9 @@ localisation: obstacles come in the robot frame.  S* is the landmark seen
 from `goal.camera_pose` (teach by showing, computed once at start) unless
 `goal.desired_features` gives it explicitly.  A feature set it cannot use
 (wrong count, non-finite values or depths) makes it publish zero velocity and
-say why in the status.
+say why in the status, as it does while the newest features are older than
+`controller.feature_timeout` (on the node clock: simulated time under
+use_sim_time); it resumes with the next good feature set.
 """
 
 import sys
@@ -24,6 +26,7 @@ from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
 from vpc_ros.core.closed_loop import make_solver
+from vpc_ros.core.scenario import ConfigError
 from vpc_ros.nodes.messages import (BASE_FRAME, PAN_JOINT, features_from_message, path_message,
                                     stamp_key, to_seconds)
 from vpc_ros.nodes.node_main import run_node
@@ -57,6 +60,14 @@ class VPCControllerNode(Node):
         self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
         self.pub_path = self.create_publisher(Path, 'vpc/predicted_path', 10)
         self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
+        self.feature_timeout = sc.params['controller.feature_timeout']
+        if not self.feature_timeout > 0:
+            raise ConfigError(f'parameter controller.feature_timeout must be > 0; got {self.feature_timeout}')
+        self.latest_stamp = None                 # stamp of the newest feature message
+        self.stale = False
+        # on the node clock: with use_sim_time it only advances with the simulation, so a
+        # lockstep simulator waiting for a command never makes the features look stale
+        self.create_timer(self.feature_timeout / 4.0, self.check_staleness)
         self.get_logger().info(
             f'VPC Np = {sc.settings.prediction_horizon}, Nc = {sc.settings.control_horizon}, '
             f'model {sc.model_name}, features from {topic}')
@@ -64,6 +75,9 @@ class VPCControllerNode(Node):
     # -- inputs ------------------------------------------------------------------------
 
     def on_features(self, msg):
+        if self.latest_stamp is None or stamp_key(msg.header.stamp) > stamp_key(self.latest_stamp):
+            self.latest_stamp = msg.header.stamp
+            self.stale = False
         key = stamp_key(msg.header.stamp)
         if key in self.answered:                 # a duplicate delivery: answered already
             return
@@ -131,6 +145,18 @@ class VPCControllerNode(Node):
             'solve_time_ms': result.solve_time_ms, 'feature_error': error,
             'obstacles_seen': len(obstacles), 'occultation_violation': result.occultation_violation,
             'obstacle_violation': result.obstacle_violation})
+
+    def check_staleness(self):
+        """Zero velocity while the newest features are older than controller.feature_timeout."""
+        if self.latest_stamp is None:
+            return
+        now = self.get_clock().now()
+        age = now.nanoseconds * 1e-9 - to_seconds(self.latest_stamp)
+        if age > self.feature_timeout:
+            if not self.stale:
+                self.get_logger().warning(f'features {age:.2f} s old (> controller.feature_timeout)')
+            self.stale = True
+            self.stop(now.to_msg(), f'features older than {self.feature_timeout} s ({age:.2f} s)')
 
     def stop(self, stamp, why):
         """Publish zero velocity and an ERROR status saying why."""

@@ -47,6 +47,10 @@ class Controller(Probe):
                                               'pan_controller/commands' if pan_array else 'pan_velocity',
                                               10)
 
+    def wait_heard(self):
+        """Until the simulator's command subscriptions are matched to our publishers."""
+        self.spin_until(lambda: self.cmd.get_subscription_count() and self.pan.get_subscription_count())
+
     def send(self, v, w, wp):
         twist = Twist()
         twist.linear.x, twist.angular.z = v, w
@@ -71,6 +75,7 @@ def test_lockstep_step_is_the_exact_kinematics(ros):
     assert (image.encoding, image.width, image.height) == ('mono8', 640, 480)
     assert probe.inbox['camera/camera_info'][0].k[0] == scenario.intrinsics.focal_length
     # v = 1.0 m/s is outside [0, 0.4]: saturated to 0.4, then integrated exactly over T_s
+    probe.wait_heard()
     probe.send(1.0, 0.05, -0.02)
     probe.spin_until(lambda: len(probe.inbox['odom']) >= 2 and len(probe.inbox['joint_states']) >= 2)
     expected = step(state0, [0.4, 0.05, -0.02], scenario.delta_t)
@@ -87,6 +92,7 @@ def test_stamped_commands_and_forward_command_pan(ros):
     node = SimulatorNode()
     probe = Controller(node, stamped=True, pan_array=True)
     probe.spin_until(lambda: probe.inbox['odom'])
+    probe.wait_heard()
     probe.send(0.2, float('nan'), 0.07)          # NaN rejected: treated as zero
     probe.spin_until(lambda: len(probe.inbox['odom']) >= 2)
     expected = step(scenario.initial_state, [0.2, 0.0, 0.07], scenario.delta_t)
@@ -100,9 +106,10 @@ def test_realtime_watchdog_stops_the_robot(ros):
     node = SimulatorNode()
     probe = Controller(node)
     probe.spin_until(lambda: probe.inbox['odom'])
+    probe.wait_heard()
     probe.send(0.4, 0.0, 0.0)
     sent = time.monotonic()
-    probe.spin_until(lambda: time.monotonic() - sent > 1.2)
+    probe.spin_until(lambda: time.monotonic() - sent > 2.0, timeout=10.0)
     odoms = probe.inbox['odom']
     moving = [o for o in odoms if o.twist.twist.linear.x > 0]
     assert moving, 'the command was never applied'

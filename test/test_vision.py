@@ -1,6 +1,5 @@
 """Renderer and feature extractor with real OpenCV: exact features in, extracted features out."""
 
-import time
 
 import numpy as np
 import pytest
@@ -208,28 +207,3 @@ def test_render_noise_and_blur(scenario):
     assert 3.0 < background.mean() < 5.0           # |N(0, 10)| clipped at 0: mean 10 / sqrt(2 pi)
     with pytest.raises(ValueError, match='odd'):
         render(features, depth, intr, RADIUS, blur=4)
-
-
-def test_extractor_throughput_640x480():
-    """Images per second on 640x480 mono8 (median of 5 runs); a later issue wants >= 500."""
-    sc = load_scenario(None, [START])
-    extractor = extractor_for(sc)
-    images = []
-    for state in [sc.initial_state, *visible_poses(sc, 3, seed=6)]:
-        features, depth = measure_features(sc, state)
-        images.append(render(features, depth, sc.intrinsics, RADIUS, 10.0, 3, np.random.default_rng(7)))
-    # the goal view (S* spans ~160 px) and a spread pattern across most of the image
-    goal = sc.desired_features()
-    images.append(render(goal, np.full(4, 1.0), sc.intrinsics, RADIUS))
-    images.append(render(goal * [2.6, 3.6], np.full(4, 1.0), sc.intrinsics, RADIUS))
-    rates = []
-    for _ in range(5):
-        start = time.perf_counter()
-        for _ in range(40):
-            for mono, depth_image in images:
-                extractor.reset()
-                assert extractor.extract(mono, depth_image).ok
-        rates.append(40 * len(images) / (time.perf_counter() - start))
-    rate = float(np.median(rates))
-    print(f'feature extraction: {rate:.0f} images/s (640x480 mono8, median of 5 runs)')
-    assert rate > 250.0     # loose: the suite may share the machine; see the report for the figure

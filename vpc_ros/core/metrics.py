@@ -52,7 +52,7 @@ def summarise(scenario, table):
     reachable = np.asarray(table['terminal_error'], dtype=float)[stepped] \
         <= scenario.settings.terminal_threshold
     first_reachable = int(np.argmax(reachable)) if reachable.any() else None
-    seen = np.asarray(table['obstacles_seen'], dtype=float)[stepped]
+    seen = np.nan_to_num(np.asarray(table['obstacles_seen'], dtype=float)[stepped])   # NaN: no status
     inputs = np.column_stack([np.asarray(table[c], dtype=float)[stepped]
                               for c in ('v', 'omega_r', 'omega_p')])
     bounds = scenario.settings.bounds

@@ -17,6 +17,9 @@ from vpc_ros.core.prediction import MODEL_NAMES
 from vpc_ros.core.problem import InputBounds, VPCSettings
 
 
+SIMULATOR_MODES = ('lockstep', 'realtime')
+
+
 class ConfigError(ValueError):
     """A bad scenario file or parameter value; the message names the parameter."""
 
@@ -241,7 +244,20 @@ def build_scenario(params):
     for name in ('vpc.local_model_substeps', 'vpc.max_iterations', 'run.max_steps'):
         if p[name] < 1:
             raise ConfigError(f'parameter {name} must be >= 1; got {p[name]}')
-    for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance',
+    if p['simulator.mode'] not in SIMULATOR_MODES:
+        raise ConfigError(f"parameter simulator.mode must be one of {', '.join(SIMULATOR_MODES)}; "
+                          f"got {p['simulator.mode']!r}")
+    blur = p['simulator.image_blur']
+    if blur < 0 or (blur and blur % 2 == 0):
+        raise ConfigError(f'parameter simulator.image_blur must be 0 or an odd number; got {blur}')
+    for name in ('simulator.command_timeout', 'simulator.lockstep_timeout', 'simulator.marker_radius'):
+        _positive(p, name)
+    if not p['controller.feature_timeout'] >= 2.0 * delta_t:
+        raise ConfigError(f"parameter controller.feature_timeout must be >= 2 x sampling_time "
+                          f"({2.0 * delta_t} s); got {p['controller.feature_timeout']}")
+    if not np.isfinite(p['obstacles.sensor_range']):
+        raise ConfigError('parameter obstacles.sensor_range must be a finite number (<= 0: unlimited)')
+    for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance', 'simulator.image_noise',
                  'vpc.occultation_constraint.margin', 'run.forward_stop_speed'):
         _positive(p, name, allow_zero=True)
     for name in ('robot.camera_height', 'camera.focal_length', 'vpc.terminal_constraint.threshold',

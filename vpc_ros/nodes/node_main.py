@@ -10,7 +10,12 @@ from vpc_ros.core.scenario import ConfigError
 
 def run_node(node_class, args=None):
     """Build ``node_class()`` and spin it; returns the exit code (2 on a bad configuration)."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as exc:             # rcl could not parse --ros-args (e.g. a params file)
+        reason = str(exc).splitlines()[0].split(', at ')[0]
+        print(f'{node_class.NAME}: error: {reason}', file=sys.stderr)
+        return 2
     try:
         node = node_class()
     except ConfigError as exc:

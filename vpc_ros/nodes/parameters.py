@@ -1,6 +1,6 @@
 """Declaring the scenario parameters (vpc_ros.core.scenario.SCHEMA) on a node.
 
-Every node declares the parameters it uses with a ParameterDescriptor (type,
+Every node declares the whole schema with ParameterDescriptors (type,
 description with unit, read-only: a change needs a restart) so that the same
 scenario YAML configures every node and `ros2 param describe` documents them.
 Values are then validated by the core exactly as `vpc_run` does.
@@ -55,6 +55,17 @@ def declare(node, names):
     return values
 
 
+ROS_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
+
+
 def declare_scenario(node):
-    """Declare every schema parameter and build the validated Scenario (ConfigError if bad)."""
+    """Declare every schema parameter and build the validated Scenario (ConfigError if bad).
+
+    A parameter given to the node (params file or -p) that is not in the schema is an
+    error, as in vpc_run: ROS would silently ignore a misspelt name.
+    """
+    given = getattr(node, '_parameter_overrides', {})   # what rcl parsed for this node
+    unknown = sorted(set(given) - set(SCHEMA) - ROS_PARAMETERS)
+    if unknown:
+        raise ConfigError(f'unknown parameter {unknown[0]!r} (see the README for the list)')
     return build_scenario(declare(node, SCHEMA))

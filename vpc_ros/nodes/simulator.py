@@ -22,16 +22,12 @@ from std_msgs.msg import Float64, Float64MultiArray
 
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.kinematics import step
-from vpc_ros.core.scenario import ConfigError
 from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JOINT,
                                     features_message, to_time, yaw_quaternion)
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import stream_qos
 from vpc_ros.vision.renderer import render
-
-MODES = ('lockstep', 'realtime')
-
 
 class SimulatorNode(Node):
     """Wires the exact plant to topics; see the module docstring."""
@@ -43,18 +39,6 @@ class SimulatorNode(Node):
         self.scenario = sc = declare_scenario(self)
         p = sc.params
         self.mode = p['simulator.mode']
-        if self.mode not in MODES:
-            raise ConfigError(f'parameter simulator.mode must be one of {", ".join(MODES)}; '
-                              f'got {self.mode!r}')
-        for name in ('simulator.command_timeout', 'simulator.lockstep_timeout'):
-            if not p[name] > 0:
-                raise ConfigError(f'parameter {name} must be > 0; got {p[name]}')
-        if p['simulator.image_noise'] < 0 or p['simulator.marker_radius'] <= 0:
-            raise ConfigError('parameters simulator.image_noise must be >= 0 and '
-                              'simulator.marker_radius > 0')
-        blur = p['simulator.image_blur']
-        if blur < 0 or (blur and blur % 2 == 0):
-            raise ConfigError(f'parameter simulator.image_blur must be 0 or an odd number; got {blur}')
         self.lower = np.asarray(sc.settings.bounds.lower, dtype=float)
         self.upper = np.asarray(sc.settings.bounds.upper, dtype=float)
         self.state = np.array(sc.initial_state, dtype=float)
@@ -154,11 +138,14 @@ class SimulatorNode(Node):
     def on_lockstep_watch(self):
         """Publish step 0 once the whole chain is connected; warn when no answer comes."""
         if self.published_wall is None:
-            if self.chain_connected():
-                if self.connected_since is None:
-                    self.connected_since = time.monotonic()
-                elif time.monotonic() - self.connected_since > 0.3:     # let endpoints match
-                    self.publish_step()
+            # connected for a moment: links between the other nodes (extractor -> controller),
+            # which the simulator cannot see matched, have had time to match too
+            if not self.chain_connected():
+                self.connected_since = None
+            elif self.connected_since is None:
+                self.connected_since = time.monotonic()
+            elif time.monotonic() - self.connected_since > 0.5:
+                self.publish_step()
             return
         waited = time.monotonic() - self.published_wall
         if waited > self.scenario.params['simulator.lockstep_timeout']:

@@ -26,7 +26,6 @@ from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
 from vpc_ros.core.closed_loop import make_solver
-from vpc_ros.core.scenario import ConfigError
 from vpc_ros.nodes.messages import (BASE_FRAME, PAN_JOINT, features_from_message, path_message,
                                     stamp_key, to_seconds)
 from vpc_ros.nodes.node_main import run_node
@@ -60,9 +59,7 @@ class VPCControllerNode(Node):
         self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
         self.pub_path = self.create_publisher(Path, 'vpc/predicted_path', 10)
         self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
-        self.feature_timeout = sc.params['controller.feature_timeout']
-        if not self.feature_timeout > 0:
-            raise ConfigError(f'parameter controller.feature_timeout must be > 0; got {self.feature_timeout}')
+        self.feature_timeout = sc.params['controller.feature_timeout']   # >= 2 T_s (checked)
         self.latest_stamp = None                 # stamp of the newest feature message
         self.stale = False
         # on the node clock: with use_sim_time it only advances with the simulation, so a

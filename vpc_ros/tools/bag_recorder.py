@@ -149,7 +149,7 @@ class BagRecorder:
             self._io.shutdown()
             raise
         self.path = Path(out_dir)
-        self._connections, self._counts, self._subs, self._types, self._skipped = {}, {}, {}, {}, set()
+        self._connections, self._counts, self._subs, self._skipped = {}, {}, {}, set()
         self._open, self._error = True, None
         self._group = MutuallyExclusiveCallbackGroup()
         with self._lock:
@@ -164,12 +164,6 @@ class BagRecorder:
         """{topic: messages written}."""
         with self._count_lock:
             return dict(self._counts)
-
-    @property
-    def topic_types(self):
-        """{topic: type name} of the recorded topics."""
-        with self._lock:
-            return dict(self._types)
 
     def matched_publishers(self, topic):
         """Publishers the recorder's subscription to ``topic`` is connected to (0 if none)."""
@@ -208,7 +202,6 @@ class BagRecorder:
                 offered_qos_profiles=[bag_qos(p) for p in profiles]).result()
             with self._count_lock:
                 self._counts[topic] = 0
-            self._types[topic] = type_name
         else:
             msg_class = message_class(type_name)
             self._node.destroy_subscription(current[0])

@@ -38,12 +38,12 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
 from vpc_ros.core.metrics import summarise
+from vpc_ros.nodes.messages import PAN_JOINT, quaternion_yaw, stamp_key
 from vpc_ros.tools.trajectory_file import PREDICTION_COLUMNS, columns, trajectory_header, write_csv
 
 TOPICS = {'odom': 'odom', 'joints': 'joint_states', 'truth': 'features/ground_truth', 'features': 'features',
           'cmd': 'cmd_vel', 'pan': 'pan_velocity', 'pan_array': 'pan_controller/commands',
           'status': 'vpc/status', 'path': 'vpc/predicted_path'}
-PAN_JOINT = 'pan_joint'
 STATUS_NAME = 'vpc_controller'
 _FEASIBLE = {'true': 1, '1': 1, 'false': 0, '0': 0}
 
@@ -84,22 +84,12 @@ def read_bag(path, topics=None):
     return dict(out)
 
 
-def stamp_ns(stamp):
-    """builtin_interfaces/Time to ns."""
-    return int(stamp.sec) * 10**9 + int(stamp.nanosec)
-
-
-def yaw(q):
-    """Rotation about z (rad) of a quaternion with x, y, z, w."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 def heading(q):
     """Heading (rad) of the viewing axis of an orientation: its x axis, or z for an optical frame (x down)."""
     x, y, z, w = q.x, q.y, q.z, q.w
     if abs(2.0 * (x * z - w * y)) > 0.5:                       # x axis mostly vertical: optical frame
         return math.atan2(2.0 * (y * z - w * x), 2.0 * (x * z + w * y))
-    return yaw(q)
+    return quaternion_yaw(q)
 
 
 def _topic(namespace, name):
@@ -115,7 +105,7 @@ def _status(msg):
     try:
         stamp = round(float(values['stamp']) * 1e9)
     except (KeyError, ValueError):
-        stamp = stamp_ns(msg.header.stamp)
+        stamp = stamp_key(msg.header.stamp)
     return stamp, values, st.message
 
 
@@ -174,17 +164,17 @@ def bag_rows(bag_path, scenario, namespace='', stop_at_convergence=True):
         by_topic[topic].append((pos, msg))
     odom = {}
     for pos, m in by_topic[names['odom']]:
-        odom.setdefault(stamp_ns(m.header.stamp), (pos, m.pose.pose))
+        odom.setdefault(stamp_key(m.header.stamp), (pos, m.pose.pose))
     if not odom:
         raise BagError(f'no {names["odom"]} messages in bag {bag_path}')
     pan_angle = {}
     for _, m in by_topic[names['joints']]:
         if PAN_JOINT in list(m.name):
-            pan_angle.setdefault(stamp_ns(m.header.stamp), float(m.position[list(m.name).index(PAN_JOINT)]))
+            pan_angle.setdefault(stamp_key(m.header.stamp), float(m.position[list(m.name).index(PAN_JOINT)]))
     features = {}
     for key in ('truth', 'features'):
         for _, m in by_topic[names[key]]:
-            features.setdefault(stamp_ns(m.header.stamp),
+            features.setdefault(stamp_key(m.header.stamp),
                                 np.array([[p.position.x, p.position.y] for p in m.poses], dtype=float))
     cmds = [(pos, (float(getattr(m, 'twist', m).linear.x), float(getattr(m, 'twist', m).angular.z)))
             for pos, m in by_topic[names['cmd']]]
@@ -201,14 +191,14 @@ def bag_rows(bag_path, scenario, namespace='', stop_at_convergence=True):
     paths = {}
     path_msgs = by_topic[names['path']]
     for i, (_, m) in enumerate(path_msgs):
-        stamp = stamp_ns(m.header.stamp)
+        stamp = stamp_key(m.header.stamp)
         if stamp not in odom and len(path_msgs) == len(statuses):
             stamp = statuses[i][1]
         paths.setdefault(stamp, m)
 
     n_points, dt = len(scenario.landmark), scenario.delta_t
     desired = scenario.desired_features()
-    theta = np.unwrap([yaw(odom[s][1].orientation) for s in stamps])
+    theta = np.unwrap([quaternion_yaw(odom[s][1].orientation) for s in stamps])
     theta += 2.0 * np.pi * np.round((scenario.initial_state[2] - theta[0]) / (2.0 * np.pi))
     threshold, max_steps = scenario.params['run.convergence_threshold'], scenario.params['run.max_steps']
     rows, preds = [], []

@@ -147,9 +147,16 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
                 if shown >= p['run.max_steps']:
                     reason = 'step limit'
                     break
-        # let the last messages of the final step reach the bag
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
+        # let the bag catch up with what the monitor saw: steps 0..shown of the simulator's
+        # topics and the answers to steps 0..shown-1 (one status per answered step)
+        def recorded():
+            counts = recorder.counts
+            return (all(counts.get(t, 0) >= shown + 1 for t in ('/odom', '/joint_states',
+                                                                 '/features/ground_truth'))
+                    and counts.get('/vpc/status', 0) >= shown)
+
+        end = time.monotonic() + 5.0
+        while not recorded() and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
     finally:
         codes = stop_nodes(procs)
@@ -200,16 +207,23 @@ def main(argv=None):
     reason, recorder, codes = monitor(
         scenario, bag, lambda names: start_nodes(names, config, args.overrides, logs, env, args.ground_truth),
         args.timeout, args.ground_truth)
-    from vpc_ros.tools.bag_report import write_report
+    from vpc_ros.tools.bag_report import BagError, write_report
 
-    summary = write_report(bag, scenario, out)
     crashed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+    for name in crashed:
+        lines = (logs / f'{name}.log').read_text(encoding='utf-8').strip().splitlines()
+        print(f'vpc_demo: {name} exited with {crashed[name]}: {lines[-1] if lines else "(no output)"}',
+              file=sys.stderr)
+    try:
+        summary = write_report(bag, scenario, out)
+    except BagError as exc:
+        print(f'vpc_demo: error: {exc}', file=sys.stderr)
+        return 2 if 2 in crashed.values() else 1
     verdict = 'converged' if summary['converged'] else 'did not converge'
     print(f'{config.stem}: {reason}; {verdict} in {summary["steps"]} steps, final error '
           f'{summary["final_feature_error_px"]:.2f} px; {sum(recorder.counts.values())} messages '
           f'recorded -> {out}')
     if crashed:
-        print(f'vpc_demo: node(s) exited with errors: {crashed} (see {logs})', file=sys.stderr)
         return 1
     return 0
 

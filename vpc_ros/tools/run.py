@@ -137,6 +137,9 @@ def main(argv=None):
         print(f'vpc_run: error: {exc}', file=sys.stderr)
         return 2
     out = args.out or os.path.join('out', path.stem)
+    if Path(out).exists() and not Path(out).is_dir():
+        print(f'vpc_run: error: --out {out} exists and is not a folder', file=sys.stderr)
+        return 2
     max_steps = scenario.params['run.max_steps']
     progress = None if args.quiet else _printer(scenario, max_steps, sys.stderr)
     run = run_closed_loop(scenario, progress=progress)

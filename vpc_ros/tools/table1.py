@@ -50,9 +50,9 @@ CLAIMS = {
                 lambda s, all_s, sc: s['converged'] and s['terminal_feasible_at_start'] and _clear(s, sc)),
     'omega08': ('terminal constraint violated at the start, still converges avoiding the obstacles, '
                 'more forward stops than Omega_7',
-                lambda s, all_s, sc: s['converged'] and s['terminal_feasible_at_start'] is False
-                and _clear(s, sc) and 'omega07' in all_s
-                and s['forward_stops'] > all_s['omega07']['forward_stops']),
+                lambda s, all_s, sc: None if 'omega07' not in all_s else (
+                    s['converged'] and s['terminal_feasible_at_start'] is False and _clear(s, sc)
+                    and s['forward_stops'] > all_s['omega07']['forward_stops'])),
     'omega09': ('terminal constraint violated at the start; obstacles discovered late and avoided; converges',
                 lambda s, all_s, sc: s['converged'] and s['terminal_feasible_at_start'] is False
                 and _clear(s, sc) and s['obstacles_seen_at_start'] < len(sc.obstacles)),
@@ -118,9 +118,11 @@ def write_report(out, summaries, scenarios, seconds):
         if name not in summaries:
             continue
         text, check = CLAIMS[name]
-        ok = bool(check(summaries[name], summaries, scenarios[name]))
-        reproduced += ok
-        lines.append(f'| Omega_{int(name[-2:])} | {text} | {"yes" if ok else "**no**"} |')
+        ok = check(summaries[name], summaries, scenarios[name])
+        reproduced += bool(ok)
+        verdict = 'not checked (needs Omega_7 in the same run)' if ok is None else \
+            'yes' if ok else '**no**'
+        lines.append(f'| Omega_{int(name[-2:])} | {text} | {verdict} |')
     lines += ['', f'{reproduced} of {len(summaries)} reported behaviours reproduced. '
               'Columns: "Terminal feasible at start" is the solver\'s verdict on constraint (8) at '
               'k = 0 (- when disabled); "First step goal reachable" is the first step whose '
@@ -128,7 +130,7 @@ def write_report(out, summaries, scenarios, seconds):
               'enabled; "Min clearance" is centre distance minus r_o + r_r over the run (the '
               'safety distance d_s = 0.1 m must be kept); forward stops count the times v fell '
               'below run.forward_stop_speed and rose again.',
-              '', f'Wall time of the ten runs: {seconds:.0f} s.', '', '## Figures', '']
+              '', f'Wall time of the {len(summaries)} runs: {seconds:.0f} s.', '', '## Figures', '']
     for name in CONFIGS:
         if name in summaries:
             lines.append(f'### Omega_{int(name[-2:])}')

@@ -1,0 +1,50 @@
+"""Feature extraction throughput on 640x480 mono8 images (images/s, median of 5 runs).
+
+    .venv/bin/python benchmarks/extractor_bench.py
+
+Images: the start view of omega07 and three random visible views with noise 10 and
+blur 3, the goal view, and a pattern spread over most of the image; the extractor
+is reset before each image, so every one pays the full pattern match.
+"""
+
+import time
+
+import numpy as np
+
+from vpc_ros.core.closed_loop import measure_features
+from vpc_ros.core.scenario import load_scenario
+from vpc_ros.tools.run import resolve_config
+from vpc_ros.vision import FeatureExtractor, render
+
+
+def main():
+    """Print the throughput."""
+    sc = load_scenario(resolve_config('omega07'))
+    p = sc.params
+    extractor = FeatureExtractor(sc.intrinsics, sc.desired_features(), p['feature_extractor.threshold'],
+                                 p['feature_extractor.min_area'])
+    rng = np.random.default_rng(6)
+    states = [sc.initial_state] + [sc.initial_state + rng.normal(0.0, [0.3, 0.3, 0.05, 0.05])
+                                   for _ in range(3)]
+    images = []
+    for state in states:
+        features, depth = measure_features(sc, state)
+        images.append(render(features, depth, sc.intrinsics, 4.0, 10.0, 3, np.random.default_rng(7)))
+    goal = sc.desired_features()
+    images.append(render(goal, np.full(len(goal), 1.0), sc.intrinsics, 4.0))
+    images.append(render(goal * [2.6, 3.6], np.full(len(goal), 1.0), sc.intrinsics, 4.0))
+    rates = []
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(40):
+            for mono, depth_image in images:
+                extractor.reset()
+                if not extractor.extract(mono, depth_image).ok:
+                    raise SystemExit('extraction failed on a benchmark image')
+        rates.append(40 * len(images) / (time.perf_counter() - start))
+    print(f'feature extraction: {np.median(rates):.0f} images/s (640x480 mono8, median of 5 runs, '
+          f'min {min(rates):.0f}, max {max(rates):.0f})')
+
+
+if __name__ == '__main__':
+    main()

@@ -19,6 +19,7 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -98,6 +99,7 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
     """
     import rclpy
     from geometry_msgs.msg import PoseArray
+    from rclpy.executors import MultiThreadedExecutor
     from rclpy.qos import qos_profile_sensor_data
 
     from vpc_ros.nodes.messages import features_from_message
@@ -105,15 +107,21 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
 
     rclpy.init()
     node = rclpy.create_node('vpc_demo_monitor')
+    # the recorder must keep up with every topic: spin in a thread of its own, all callbacks
+    # taken as they come, while this thread watches the run
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, name='recorder', daemon=True)
     recorder = BagRecorder(node, bag_path, declared=interface_topics(scenario))
+    spinner.start()
     s_star = scenario.desired_features()
     dt = scenario.delta_t
-    state = {'error': None, 'step': -1}
+    latest = [None]                       # (step, feature error px), replaced atomically
 
     def on_truth(msg):
         feats, _ = features_from_message(msg)
-        state['step'] = int(round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) / dt))
-        state['error'] = float(np.linalg.norm(feats - s_star))
+        latest[0] = (int(round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) / dt)),
+                     float(np.linalg.norm(feats - s_star)))
 
     node.create_subscription(PoseArray, 'features/ground_truth', on_truth, qos_profile_sensor_data)
     p = scenario.params
@@ -125,23 +133,23 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
         outputs += ['features', 'feature_extractor/status']
     deadline = time.monotonic() + 60.0
     while not all(recorder.matched_publishers(t) for t in outputs) and time.monotonic() < deadline:
-        rclpy.spin_once(node, timeout_sec=0.05)
+        time.sleep(0.02)
     procs.update(launch(['simulator']))
     started = time.monotonic()
     reason, shown, tty = 'timeout', -1, sys.stderr.isatty()
     try:
         while time.monotonic() - started < timeout:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            time.sleep(0.02)
             dead = [n for n, proc in procs.items() if proc.poll() is not None]
             if dead:
                 reason = f'node(s) {", ".join(dead)} exited'
                 break
-            if state['error'] is not None and state['step'] != shown:
-                shown = state['step']
+            if latest[0] is not None and latest[0][0] != shown:
+                shown, error = latest[0]
                 if tty or shown % 10 == 0:
-                    print(f'{chr(13) if tty else ""}step {shown:4d}  error {state["error"]:8.2f} px',
+                    print(f'{chr(13) if tty else ""}step {shown:4d}  error {error:8.2f} px',
                           end='' if tty else '\n', file=sys.stderr, flush=True)
-                if state['error'] < p['run.convergence_threshold']:
+                if error < p['run.convergence_threshold']:
                     reason = 'converged'
                     break
                 if shown >= p['run.max_steps']:
@@ -157,10 +165,12 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
 
         end = time.monotonic() + 5.0
         while not recorded() and time.monotonic() < end:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            time.sleep(0.02)
     finally:
         codes = stop_nodes(procs)
         recorder.close()
+        executor.shutdown()
+        spinner.join(timeout=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
         if tty:

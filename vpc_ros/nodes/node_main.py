@@ -26,6 +26,11 @@ def run_node(node_class, args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # SIGINT landing inside a message take surfaces as a RuntimeError from the C
+        # layer; once the context is shut down by the signal, that is a clean stop
+        if rclpy.ok():
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -29,6 +29,12 @@ def sinc_derivative(u):
     return np.where(small, -u / 3.0 + u**3 / 30.0, exact)
 
 
+def robot_to_world(state, xy):
+    """Points (..., 2) in the robot frame of ``state`` [x_r, y_r, theta_r, ...] to the world (m)."""
+    c, s = np.cos(state[2]), np.sin(state[2])
+    return np.asarray(xy, dtype=float) @ np.array([[c, s], [-s, c]]) + np.asarray(state[:2], dtype=float)
+
+
 def step(state, q, delta_t):
     """Exact state after one period of constant input.
 

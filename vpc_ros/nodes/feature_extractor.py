@@ -15,12 +15,12 @@ import sys
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
-from vpc_ros.nodes.messages import features_message, stamp_key
+from vpc_ros.nodes.messages import features_message, stamp_key, status_message
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import stream_qos
@@ -119,14 +119,11 @@ class FeatureExtractorNode(Node):
         else:
             self.get_logger().warning(f'no features at t = {stamp.sec}.{stamp.nanosec:09d}: {message}',
                                       throttle_duration_sec=2.0)
-        status = DiagnosticStatus(level=DiagnosticStatus.OK if ok else DiagnosticStatus.WARN,
-                                  name=self.NAME, message=message, hardware_id='camera')
-        status.values = [KeyValue(key='blob_count', value=str(result.blob_count if result else 0)),
-                         KeyValue(key='extraction_ms', value=f'{elapsed_ms:.3f}'),
-                         KeyValue(key='unpaired_dropped', value=str(self.unpaired_dropped))]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = stamp
-        self.pub_status.publish(array)
+        level = DiagnosticStatus.OK if ok else DiagnosticStatus.WARN
+        self.pub_status.publish(status_message(
+            self.NAME, level, message, stamp,
+            {'blob_count': result.blob_count if result else 0, 'extraction_ms': f'{elapsed_ms:.3f}',
+             'unpaired_dropped': self.unpaired_dropped}, hardware_id='camera'))
 
 
 def main(args=None):

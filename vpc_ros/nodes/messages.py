@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from nav_msgs.msg import Path
 
@@ -75,4 +76,13 @@ def path_message(camera_pose, stamp, frame=BASE_FRAME):
         (pose.pose.orientation.x, pose.pose.orientation.y, pose.pose.orientation.z,
          pose.pose.orientation.w) = yaw_quaternion(float(theta))
         msg.poses.append(pose)
+    return msg
+
+
+def status_message(name, level, message, stamp, values, hardware_id='vpc_ros'):
+    """DiagnosticArray with one DiagnosticStatus; ``values`` {key: value}, None as ''."""
+    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
+    status.values = [KeyValue(key=k, value='' if v is None else str(v)) for k, v in values.items()]
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = stamp
     return msg

@@ -17,7 +17,7 @@ use_sim_time); it resumes with the next good feature set.
 import sys
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
@@ -27,7 +27,7 @@ from visualization_msgs.msg import MarkerArray
 
 from vpc_ros.core.closed_loop import make_solver
 from vpc_ros.nodes.messages import (BASE_FRAME, PAN_JOINT, features_from_message, path_message,
-                                    stamp_key, to_seconds)
+                                    stamp_key, status_message, to_seconds)
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.obstacle_sensor import circles_from_message
 from vpc_ros.nodes.parameters import declare_scenario
@@ -176,13 +176,8 @@ class VPCControllerNode(Node):
         self.pub_pan.publish(Float64(data=float(command[2])))
 
     def publish_status(self, level, message, stamp, values):
-        status = DiagnosticStatus(level=level, name='vpc_controller', message=message,
-                                  hardware_id='vpc_ros')
-        values = {'stamp': to_seconds(stamp), **values}
-        status.values = [KeyValue(key=k, value='' if v is None else str(v)) for k, v in values.items()]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = stamp
-        self.pub_status.publish(msg)
+        self.pub_status.publish(status_message(self.NAME, level, message, stamp,
+                                               {'stamp': to_seconds(stamp), **values}))
 
 
 def main(args=None):

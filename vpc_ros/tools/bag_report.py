@@ -37,6 +37,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
+from vpc_ros.core.kinematics import robot_to_world
 from vpc_ros.core.metrics import summarise
 from vpc_ros.nodes.messages import PAN_JOINT, quaternion_yaw, stamp_key
 from vpc_ros.tools.trajectory_file import PREDICTION_COLUMNS, columns, trajectory_header, write_csv
@@ -226,13 +227,10 @@ def _prediction_rows(k, state, path, horizon):
     poses = [p.pose for p in path.poses]
     if len(poses) == horizon + 1:
         poses = poses[1:]                     # the current camera pose came first
-    c, s = math.cos(state[2]), math.sin(state[2])
     theta_c = np.unwrap([heading(p.orientation) for p in poses]) + state[2] if poses else []
-    rows = []
-    for p, (pose, th) in enumerate(zip(poses, theta_c)):
-        x, y = pose.position.x, pose.position.y
-        rows.append([k, p + 1, '', '', state[0] + c * x - s * y, state[1] + s * x + c * y, float(th)])
-    return rows
+    world = robot_to_world(state, [[p.position.x, p.position.y] for p in poses]).reshape(-1, 2)
+    return [[k, p + 1, '', '', float(x), float(y), float(th)]
+            for p, ((x, y), th) in enumerate(zip(world, theta_c))]
 
 
 def bag_to_tables(bag_path, scenario, namespace='', stop_at_convergence=True):

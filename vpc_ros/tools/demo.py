@@ -102,7 +102,7 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.qos import qos_profile_sensor_data
 
-    from vpc_ros.nodes.messages import features_from_message
+    from vpc_ros.nodes.messages import features_from_message, to_seconds
     from vpc_ros.tools.bag_recorder import BagRecorder
 
     rclpy.init()
@@ -120,7 +120,7 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
 
     def on_truth(msg):
         feats, _ = features_from_message(msg)
-        latest[0] = (int(round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) / dt)),
+        latest[0] = (int(round(to_seconds(msg.header.stamp) / dt)),
                      float(np.linalg.norm(feats - s_star)))
 
     node.create_subscription(PoseArray, 'features/ground_truth', on_truth, qos_profile_sensor_data)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from vpc_ros.core.closed_loop import run_closed_loop
+from vpc_ros.core.kinematics import robot_to_world
 from vpc_ros.core.metrics import summarise
 from vpc_ros.core.scenario import ConfigError, load_scenario
 from vpc_ros.tools.trajectory_file import PREDICTION_COLUMNS, columns, trajectory_header, write_csv
@@ -44,12 +45,6 @@ def resolve_config(name):
     raise ConfigError(f'config {name!r} is neither a file nor a shipped scenario (omega01 ... omega10)')
 
 
-def _world(state, xy):
-    """Points (n, 2) in the robot frame of ``state`` to the world frame."""
-    c, s = np.cos(state[2]), np.sin(state[2])
-    return xy @ np.array([[c, s], [-s, c]]) + state[:2]
-
-
 def run_rows(run):
     """trajectory.csv and predictions.csv rows of a :class:`~vpc_ros.core.closed_loop.Run`."""
     dt = run.scenario.delta_t
@@ -61,8 +56,8 @@ def run_rows(run):
                      rec.feature_error, r.cost, r.terminal_error, feasible, r.occultation_violation,
                      r.obstacle_violation, rec.obstacles_seen, r.iterations, r.solve_time_ms,
                      r.status])
-        base = _world(rec.state, r.prediction.base_xy)
-        cam = _world(rec.state, r.prediction.camera_pose[:, :2])
+        base = robot_to_world(rec.state, r.prediction.base_xy)
+        cam = robot_to_world(rec.state, r.prediction.camera_pose[:, :2])
         theta_c = r.prediction.camera_pose[:, 2] + rec.state[2]
         for p in range(len(base)):
             preds.append([rec.k, p + 1, *base[p], *cam[p], theta_c[p]])

@@ -3,8 +3,10 @@
 At each step k the plant state gives the measured features S(k) and depths
 (the paper assumes a depth sensor), the sensor gives the obstacles within
 range in the robot frame, the solver returns Q(k), and the plant advances
-exactly over one sampling period.  The loop stops when ||S - S*|| falls below
-``run.convergence_threshold`` or after ``run.max_steps`` steps.
+exactly over one sampling period.  The controller is the guarded one of
+:mod:`vpc_ros.core.safety` (fallback, recovery, stop) unless another is given.
+The loop stops when ||S - S*|| falls below ``run.convergence_threshold`` or
+after ``run.max_steps`` steps.
 """
 
 from dataclasses import dataclass, field
@@ -14,6 +16,7 @@ import numpy as np
 from vpc_ros.core.camera import project, world_to_camera
 from vpc_ros.core.kinematics import step
 from vpc_ros.core.prediction import make_model
+from vpc_ros.core.safety import SafeController, planning_settings
 from vpc_ros.core.solver import VPCSolver
 
 
@@ -41,11 +44,20 @@ def sense_obstacles(obstacles, sensor_range, state, with_indices=False):
     return (local, index) if with_indices else local
 
 
-def make_solver(scenario):
-    """The VPC solver configured by the scenario, aiming at its S*."""
+def make_solver(scenario, settings=None):
+    """The VPC solver configured by the scenario (or ``settings``), aiming at its S*."""
     model = make_model(scenario.model_name, scenario.mounting, scenario.intrinsics,
                        scenario.delta_t, scenario.local_substeps)
-    return VPCSolver(model, scenario.settings, scenario.desired_features())
+    return VPCSolver(model, settings or scenario.settings, scenario.desired_features())
+
+
+def make_controller(scenario):
+    """The guarded controller: SafeController on the scenario's constraints, around a VPCSolver.
+
+    The solver plans with the constraints tightened (:func:`~vpc_ros.core.safety.planning_settings`).
+    """
+    solver = make_solver(scenario, planning_settings(scenario.settings))
+    return SafeController(solver, scenario.delta_t, scenario.settings)
 
 
 @dataclass
@@ -75,11 +87,12 @@ class Run:
 def run_closed_loop(scenario, max_steps=None, progress=None, solver=None):
     """Run the loop; ``progress(record)`` is called after each step (e.g. to print).
 
-    ``solver``: anything with VPCSolver's ``solve`` (default: the scenario's VPCSolver).
+    ``solver``: anything with VPCSolver's ``solve`` (default: the scenario's guarded
+    controller, :func:`make_controller`; a bare VPCSolver runs unguarded).
     """
     max_steps = max_steps or scenario.params['run.max_steps']
     threshold = scenario.params['run.convergence_threshold']
-    solver = solver or make_solver(scenario)
+    solver = solver or make_controller(scenario)
     run = Run(scenario, scenario.desired_features())
     state = np.array(scenario.initial_state, dtype=float)
     for k in range(max_steps + 1):

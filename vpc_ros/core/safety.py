@@ -1,0 +1,439 @@
+"""The guarded controller: a VPC solver wrapped in checks, a fallback, a recovery and a stop.
+
+:class:`SafeController` has the solver's interface, ``solve(features, depth,
+theta_p, obstacles) -> GuardedResult`` (obstacles [x, y, r] in the robot frame
+at k, m), and is what the headless loop and the vpc_controller node run.  The
+solver plans with the obstacle, depth and occultation constraints tightened by
+PLANNING_MARGIN (1e-5 m, 1e-3 px, :func:`planning_settings`); the guard checks
+the true ones.  Every control step ends in one of four modes:
+
+- ``vpc``: the solver's result is used when its command and plan are finite and
+  within the input bounds and its predicted horizon meets the obstacle (10),
+  depth and, when enabled, occultation (9) constraints to CONSTRAINT_TOLERANCE
+  (1e-6 m or px), checked here on the returned prediction.  An infeasible
+  terminal constraint (8) alone is accepted (the paper's Omega_8 drives on),
+  and so is the solver's ``constraints_violated`` when only the planning
+  margin is violated.
+- ``fallback``: when the solver fails (``qp_failed``, a violated constraint, a
+  non-finite or out-of-bound input, a malformed result, an exception), the
+  previous accepted plan shifted by one step (its last input repeated) is
+  re-evaluated with the current measurements (``solver.problem.evaluate``)
+  and applied if it still meets the same constraints and the bounds; it
+  becomes the solver's warm start.  At most Np fallbacks in a row.
+- ``recovery``: O_r inside a sensed obstacle's safety zone, |(x, y)| <
+  d_s + r_o + r_r by more than ZONE_TOLERANCE (1e-6 m), with the obstacle
+  constraint enabled (eq. 10 cannot hold at k, the solver is not asked).
+  Clearance depends only on O_r, so turning in place changes nothing, and
+  v >= 0 forbids reversing.  A motion direction m (unit, robot frame) is
+  usable when it moves away from every violated centre c_i, m . c_i / |c_i|
+  <= -kappa (kappa: half the best value any direction reaches), and its
+  straight segment to EXIT_MARGIN (0.01 m) outside the violated zones enters
+  no other sensed zone (nor goes deeper into one).  If the forward direction
+  (or, when v may be negative, the backward one) is usable, the robot drives
+  straight (omega_r = 0) at most RECOVERY_SPEED (a quarter) of the v bound, in
+  equal steps that end exactly EXIT_MARGIN outside: along a straight line from
+  O_r with m . c_i < 0 the distance to c_i grows monotonically.  Otherwise it
+  turns in place (v = 0) toward the usable direction reached soonest within
+  the omega_r bounds (directions every 0.5 deg).  The pan velocity is zero, so
+  the camera turns with the base (the landmark may leave the image).  The
+  solver's warm start is reset; the VPC resumes once O_r is outside every
+  zone.  Recovery needs 0 within the v, omega_r and pan bounds; no way out
+  (surrounded, or every exit crosses another zone) is a stop.
+- ``stop``: the zero command, when no fallback is possible, the inputs are
+  unusable (non-finite features, obstacles or pan angle, depths <= 0) or no
+  recovery exists.  The stop is exactly zero even if a bound excludes zero.
+  The solver keeps its warm start (the robot stands, so the unshifted plan is
+  the right guess) unless it is non-finite or out of bounds.
+
+A final guard turns any other command that is non-finite or outside the input
+bounds into a stop.  The result keeps every field of VPCResult (cost, terminal
+error, prediction and violations describe the applied plan, against the true
+constraints) and adds ``mode``, ``reason`` (one line) and ``solver_status``.
+``status`` is the solver's status in mode ``vpc`` and ``'<mode>: <reason>'``
+otherwise (``'stopped: <reason>'``), the text the node publishes.
+"""
+
+import time
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from vpc_ros.core.prediction import Prediction
+from vpc_ros.core.solver import VPCResult
+
+CONSTRAINT_TOLERANCE = 1e-6   # m (obstacle, depth) or px (occultation), as the solver's status
+ZONE_TOLERANCE = CONSTRAINT_TOLERANCE   # m: O_r deeper inside a safety zone triggers recovery
+EXIT_MARGIN = 0.01            # m: recovery ends this far outside the violated zones
+RECOVERY_SPEED = 0.25         # fraction of the v bound used while driving out of a zone
+HEADINGS = 720                # candidate motion directions of the recovery (0.5 deg)
+PLANNING_MARGIN = 1e-5        # m added to d_s and vpc.min_depth for the solver (planning_settings)
+PLANNING_MARGIN_PX = 1e-3     # px by which the solver's S_min/S_max are tightened
+
+
+@dataclass
+class GuardedResult(VPCResult):
+    """A VPCResult plus the guard's decision.
+
+    mode: 'vpc', 'fallback', 'recovery' or 'stop'; reason: one line; solver_status:
+    the solver's own status (None when it did not run).  The numbers (cost,
+    terminal_error, violations, prediction) describe the applied plan: the
+    solver's, the shifted previous plan, or the recovery / stop command held over Np.
+    """
+
+    mode: str = 'vpc'
+    reason: str = ''
+    solver_status: object = None
+
+
+def planning_settings(settings):
+    """The settings the solver plans with: obstacle, depth and occultation constraints tightened.
+
+    d_s and vpc.min_depth grow by PLANNING_MARGIN (m), S_min/S_max shrink by PLANNING_MARGIN_PX.
+    The SQP meets its constraints to about 1e-6 and sometimes stops a few 1e-6
+    short; planning against tightened constraints lets the guard check the
+    true ones to CONSTRAINT_TOLERANCE without rejecting such plans.
+    """
+    return replace(settings, safety_distance=settings.safety_distance + PLANNING_MARGIN,
+                   min_depth=settings.min_depth + PLANNING_MARGIN,
+                   s_min=tuple(np.asarray(settings.s_min, dtype=float) + PLANNING_MARGIN_PX),
+                   s_max=tuple(np.asarray(settings.s_max, dtype=float) - PLANNING_MARGIN_PX))
+
+
+def _first_line(text):
+    lines = str(text).strip().splitlines()
+    return lines[0] if lines else ''
+
+
+def _worst(values):
+    """(index tuple, value) of the smallest entry, NaN counting as the smallest."""
+    flat = np.where(np.isnan(values), -np.inf, values)
+    index = np.unravel_index(int(np.argmin(flat)), flat.shape)
+    return index, float(values[index])
+
+
+def safety_clearance(obstacles, settings, xy=(0.0, 0.0)):
+    """Clearance (No,) m of point xy to each circle's safety zone: distance - (d_s + r_o + r_r)."""
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    dist = np.linalg.norm(obstacles[:, :2] - np.asarray(xy, dtype=float), axis=1)
+    return dist - (settings.safety_distance + obstacles[:, 2] + settings.robot_radius)
+
+
+class SafeController:
+    """A VPC solver behind checks, fallback, recovery and stop (module docstring).
+
+    solver: a VPCSolver (``solve``, ``settings``, ``problem.evaluate``, ``reset``,
+    ``_previous``); delta_t: sampling period T_s (s); settings: defaults to
+    ``solver.settings``; max_fallbacks: consecutive fallbacks allowed (default Np).
+    """
+
+    def __init__(self, solver, delta_t, settings=None, max_fallbacks=None):
+        self.solver = solver
+        self.settings = settings if settings is not None else solver.settings
+        self.delta_t = float(delta_t)
+        st = self.settings
+        self.lower = np.asarray(st.bounds.lower, dtype=float)
+        self.upper = np.asarray(st.bounds.upper, dtype=float)
+        self.max_fallbacks = st.prediction_horizon if max_fallbacks is None else max_fallbacks
+        self._plan = None          # (Nc, 3) plan whose first input was applied at the last step
+        self._fallbacks = 0
+
+    def reset(self):
+        """Forget the previous plan and the solver's warm start."""
+        self._plan = None
+        self._fallbacks = 0
+        self.solver.reset()
+
+    # -- checks ----------------------------------------------------------------------------
+
+    def in_bounds(self, q):
+        """True when every input of q (..., 3) is finite and within the bounds."""
+        q = np.asarray(q, dtype=float)
+        return bool(q.size and q.shape[-1] == 3 and np.all(np.isfinite(q))
+                    and np.all(q >= self.lower) and np.all(q <= self.upper))
+
+    def margins(self, prediction, obstacles):
+        """Constraint margins of a predicted horizon against the true settings (>= 0 when met).
+
+        Returns {'depth': (Np, Nv) m, 'obstacle': (No, Np) m, 'occultation': (Np, Nv, 2) px},
+        the last two empty when their constraint is disabled; obstacles (No, 3) in the
+        robot frame at k.
+        """
+        st = self.settings
+        xy = np.asarray(prediction.base_xy, dtype=float)
+        feats = np.asarray(prediction.features, dtype=float)
+        out = {'depth': np.asarray(prediction.depth, dtype=float) - st.min_depth,
+               'obstacle': np.zeros((0, len(xy))), 'occultation': np.zeros((0, 1, 2))}
+        if st.obstacle_enabled and len(obstacles):
+            delta_s = st.safety_distance + obstacles[:, 2] + st.robot_radius
+            out['obstacle'] = (np.linalg.norm(xy[None] - obstacles[:, None, :2], axis=-1)
+                               - delta_s[:, None])
+        if st.occultation_enabled:
+            out['occultation'] = np.minimum(feats - np.asarray(st.s_min), np.asarray(st.s_max) - feats)
+        return out
+
+    def prediction_problem(self, prediction, obstacles):
+        """Why a predicted horizon breaks the obstacle, depth or occultation constraint; None if not.
+
+        Tolerance CONSTRAINT_TOLERANCE; non-finite values count as violations.
+        """
+        n_p = self.settings.prediction_horizon
+        xy = np.asarray(prediction.base_xy, dtype=float)
+        feats = np.asarray(prediction.features, dtype=float)
+        if (xy.shape != (n_p, 2) or feats.shape[:1] != (n_p,)
+                or np.shape(prediction.depth)[:1] != (n_p,)):
+            return f'a prediction of the wrong shape (base path {xy.shape}, expected ({n_p}, 2))'
+        if not (np.all(np.isfinite(feats)) and np.all(np.isfinite(xy))):
+            return 'non-finite predicted features or base path'
+        m = self.margins(prediction, obstacles)
+        tol = CONSTRAINT_TOLERANCE
+        if not np.all(m['depth'] >= -tol):
+            (p, j), value = _worst(m['depth'])
+            return f'landmark point {j} {-value:.3g} m closer than vpc.min_depth at step {p + 1}'
+        if not np.all(m['obstacle'] >= -tol):
+            (i, p), value = _worst(m['obstacle'])
+            return f'obstacle {i} safety zone entered by {-value:.3g} m at step {p + 1}'
+        if not np.all(m['occultation'] >= -tol):
+            (p, j, _), value = _worst(m['occultation'])
+            return f'feature {j} {-value:.3g} px outside S_min/S_max at step {p + 1}'
+        return None
+
+    def violations(self, prediction, obstacles):
+        """(occultation px, obstacle m, depth m): largest violation of each, 0 when met, NaN if unknown."""
+        margins, out = self.margins(prediction, obstacles), []
+        for name in ('occultation', 'obstacle', 'depth'):
+            worst = _worst(margins[name])[1] if margins[name].size else 0.0
+            out.append(float('nan') if np.isnan(worst) else max(0.0, -worst))
+        return tuple(out)
+
+    def _solver_problem(self, result, obstacles):
+        """Why the solver's result cannot be applied; None when it can."""
+        st = self.settings
+        command = np.asarray(result.command, dtype=float)
+        plan = np.asarray(result.sequence, dtype=float)
+        if result.status == 'qp_failed':
+            return 'qp_failed'
+        if command.shape != (3,) or not np.all(np.isfinite(command)):
+            return f'returned a non-finite command ({result.status})'
+        if plan.shape != (st.control_horizon, 3) or not np.all(np.isfinite(plan)):
+            return f'returned a malformed plan of shape {plan.shape} ({result.status})'
+        if not (self.in_bounds(command) and self.in_bounds(plan)):
+            return f'returned inputs outside the input bounds ({result.status})'
+        if not np.array_equal(command, plan[0]):
+            return 'returned a command that is not the first input of its plan'
+        detail = self.prediction_problem(result.prediction, obstacles)
+        return f'{result.status}: predicts {detail}' if detail else None
+
+    # -- results ---------------------------------------------------------------------------
+
+    def _evaluate(self, plan, args):
+        """Evaluation of a plan (Nc, 3) for the measurements, or None if that fails."""
+        if args is None:
+            return None
+        try:
+            return self.solver.problem.evaluate(plan, *args, derivatives=False)
+        except Exception:                      # a broken model or inputs: nothing to report
+            return None
+
+    def _result(self, mode, reason, plan, ev, obstacles, start, solver_status=None, iterations=0):
+        """A GuardedResult for a plan (Nc, 3) and its evaluation (None: unknown)."""
+        st = self.settings
+        plan = np.asarray(plan, dtype=float).reshape(st.control_horizon, 3)
+        nan = float('nan')
+        if ev is None:
+            nv = len(self.solver.problem.s_star) if hasattr(self.solver, 'problem') else 0
+            prediction = Prediction(np.zeros((0, nv, 2)), np.zeros((0, nv)), np.zeros((0, 2)),
+                                    np.zeros((0, 3)))
+            cost = term_error = nan
+            feasible, viol = None, (nan, nan, nan)
+        else:
+            prediction, cost, term_error = ev.prediction, float(ev.cost), float(ev.terminal_error)
+            viol = self.violations(prediction, obstacles)
+            feasible = bool(term_error <= st.terminal_threshold + 1e-6) if st.terminal_enabled else None
+        word = 'stopped' if mode == 'stop' else mode
+        return GuardedResult(
+            command=plan[0].copy(), sequence=plan.copy(), prediction=prediction, cost=cost,
+            terminal_error=term_error, terminal_feasible=feasible, occultation_violation=viol[0],
+            obstacle_violation=viol[1], depth_violation=viol[2], iterations=iterations,
+            solve_time_ms=1e3 * (time.perf_counter() - start), status=f'{word}: {reason}',
+            mode=mode, reason=reason, solver_status=solver_status)
+
+    def _stop(self, reason, args, start, solver_status=None, iterations=0):
+        self._plan = None
+        self._fallbacks = 0
+        previous = getattr(self.solver, '_previous', None)
+        if previous is not None and not self.in_bounds(previous):
+            self.solver.reset()                # a broken warm start; a sound one is kept:
+        zero = np.zeros((self.settings.control_horizon, 3))   # (the robot stands: the unshifted
+        obstacles = args[3] if args else np.zeros((0, 3))      # warm start is the right guess)
+        return self._result('stop', reason, zero, self._evaluate(zero, args), obstacles, start,
+                            solver_status, iterations)
+
+    # -- the control step ------------------------------------------------------------------
+
+    def solve(self, features, depth, theta_p, obstacles=()):
+        """One guarded control step; same arguments as VPCSolver.solve (obstacles in the robot frame)."""
+        start = time.perf_counter()
+        try:
+            args = (np.asarray(features, dtype=float), np.asarray(depth, dtype=float), float(theta_p),
+                    np.asarray(obstacles, dtype=float).reshape(-1, 3))
+        except (TypeError, ValueError) as exc:
+            args = None
+            result = self._stop(f'malformed measurements: {_first_line(exc)}', args, start)
+        else:
+            result = self._step(args, start)
+        if result.mode != 'stop' and not self.in_bounds(result.command):
+            result = self._stop(f'final guard: {result.mode} command {list(result.command)} is '
+                                f'non-finite or outside the input bounds', args, start)
+        return result
+
+    def _step(self, args, start):
+        st = self.settings
+        features, depth, theta_p, obstacles = args
+        if not (np.all(np.isfinite(obstacles)) and np.all(obstacles[:, 2] >= 0)):
+            return self._stop('non-finite obstacle or negative radius', args, start)
+        if st.obstacle_enabled and len(obstacles):
+            clearance = safety_clearance(obstacles, st)
+            if np.any(clearance < -ZONE_TOLERANCE):
+                return self._recover(obstacles, clearance, args, start)
+        if not (np.all(np.isfinite(features)) and np.all(np.isfinite(depth)) and np.isfinite(theta_p)):
+            return self._stop('non-finite feature, depth or pan angle', args, start)
+        if np.any(depth <= 0):
+            return self._stop('a landmark point at non-positive depth', args, start)
+        result, status, iterations = None, None, 0
+        try:
+            result = self.solver.solve(features, depth, theta_p, obstacles)
+            status, iterations = result.status, int(result.iterations)
+            why = self._solver_problem(result, obstacles)
+        except Exception as exc:               # the guard's purpose: no solver fault escapes
+            why = f'raised {type(exc).__name__}: {_first_line(exc)}'
+        if why is None:
+            self._plan = np.array(result.sequence, dtype=float)
+            self._fallbacks = 0
+            values = {f.name: getattr(result, f.name) for f in fields(VPCResult)}
+            occ, obs, dep = self.violations(result.prediction, obstacles)   # against the true d_s ...
+            values.update(occultation_violation=occ, obstacle_violation=obs, depth_violation=dep,
+                          solve_time_ms=1e3 * (time.perf_counter() - start))
+            reason = str(status)
+            if status == 'constraints_violated':
+                reason += ' (planning margin only: the constraints hold)'
+            return GuardedResult(**values, mode='vpc', reason=reason, solver_status=status)
+        plan, ev, refused = self._shifted_plan(args)
+        if plan is None:
+            return self._stop(f'solver {why}; no fallback: {refused}', args, start, status, iterations)
+        self._plan = plan
+        self._fallbacks += 1
+        if hasattr(self.solver, '_previous'):
+            self.solver._previous = plan.copy()        # warm start: the plan being executed
+        return self._result('fallback', f'solver {why}; previous plan shifted by one step '
+                            f'({self._fallbacks} in a row)', plan, ev, obstacles, start, status,
+                            iterations)
+
+    def _shifted_plan(self, args):
+        """(plan, evaluation, None) of the previous plan shifted by one step, or (None, None, why not)."""
+        if self._plan is None:
+            return None, None, 'no previous plan'
+        if self._fallbacks >= self.max_fallbacks:
+            return None, None, f'{self._fallbacks} fallbacks in a row, the previous plan is used up'
+        plan = np.vstack((self._plan[1:], self._plan[-1:]))
+        if not self.in_bounds(plan):
+            return None, None, 'the previous plan is outside the input bounds'
+        ev = self._evaluate(plan, args)
+        if ev is None:
+            return None, None, 'the previous plan cannot be evaluated'
+        problem = self.prediction_problem(ev.prediction, args[3])
+        if problem:
+            return None, None, f'the shifted previous plan predicts {problem}'
+        return plan, ev, None
+
+    # -- recovery from inside a safety zone --------------------------------------------------
+
+    def _recover(self, obstacles, clearance, args, start):
+        """Recovery (or stop) for O_r inside safety zones (clearance (No,) m)."""
+        self._plan = None
+        self._fallbacks = 0
+        self.solver.reset()
+        inside = np.flatnonzero(clearance < -ZONE_TOLERANCE)
+        where = 'inside the safety zone of obstacle ' + ', '.join(
+            f'{i} (clearance {clearance[i]:.3f} m)' for i in inside)
+        if not self.in_bounds(np.zeros(3)):
+            return self._stop(f'{where}; recovery needs 0 within the v, omega_r and pan velocity '
+                              f'bounds', args, start)
+        command, how = recovery_command(obstacles, inside, self.settings, self.delta_t)
+        if command is None:
+            return self._stop(f'{where}; {how}', args, start)
+        plan = np.tile(command, (self.settings.control_horizon, 1))
+        return self._result('recovery', f'{where}: {how}', plan, self._evaluate(plan, args), obstacles,
+                            start)
+
+
+def _exit_length(m, centres, radii):
+    """Distance along unit m from O_r until the point is outside every circle (centres, radii)."""
+    b = centres @ m
+    disc = b**2 - np.einsum('ij,ij->i', centres, centres) + radii**2
+    return float(np.max(b + np.sqrt(np.maximum(disc, 0.0)), initial=0.0))
+
+
+def _segment_clearance(m, length, centres, radii):
+    """Least clearance (No,) to circles (centres, radii) along the segment from O_r to length * m."""
+    s = np.clip(centres @ m, 0.0, length)
+    return np.linalg.norm(s[:, None] * m - centres, axis=1) - radii
+
+
+def recovery_command(obstacles, inside, settings, delta_t):
+    """(command [v, omega_r, 0], what it does) out of the safety zones ``inside``; (None, why) if none.
+
+    obstacles (No, 3) in the robot frame at k (O_r at the origin, heading +x);
+    inside: indices of the zones that hold O_r; the bounds hold 0.  A motion
+    direction m is usable when it moves away from every violated centre
+    (m . c_i / |c_i| <= -kappa) and the straight segment until EXIT_MARGIN
+    outside them nowhere gets closer to another zone's centre than O_r is now
+    when that zone is entered (a zone not entered stays not entered).
+    """
+    lo, hi = settings.bounds.lower, settings.bounds.upper
+    radii = settings.safety_distance + obstacles[:, 2] + settings.robot_radius
+    centres = obstacles[:, :2]
+    others = np.setdiff1d(np.arange(len(obstacles)), inside)
+    now = np.minimum(np.linalg.norm(centres[others], axis=1) - radii[others], 0.0)
+    dist = np.linalg.norm(centres[inside], axis=1)
+    units = centres[inside][dist > 1e-9] / dist[dist > 1e-9, None]   # a centre at O_r: any way is out
+    angles = 2.0 * np.pi * np.arange(HEADINGS) / HEADINGS
+    grid = np.column_stack((np.cos(angles), np.sin(angles)))
+    away = np.min(-(grid @ units.T), axis=1, initial=1.0)              # (HEADINGS,)
+    best = float(away.max())
+    if best <= 0.0:
+        return None, 'surrounded: no direction moves away from every violated zone'
+    kappa = 0.5 * best
+
+    def exit_segment(m):
+        """(length to EXIT_MARGIN outside the violated zones, whether the way avoids the others)."""
+        length = _exit_length(m, centres[inside], radii[inside] + EXIT_MARGIN)
+        seg = _segment_clearance(m, length, centres[others], radii[others])
+        return length, bool(np.all(seg >= now - 1e-12))
+
+    # motions the v bound allows: (sign of v, bound, heading offset of the motion)
+    motions = [(s, b, off) for s, b, off in ((1.0, hi[0], 0.0), (-1.0, lo[0], np.pi)) if s * b > 0]
+    for sign, bound, _ in motions:          # drive straight if the current direction leads out
+        m = np.array([sign, 0.0])
+        if float(np.min(-(units @ m), initial=1.0)) >= kappa:
+            length, clear = exit_segment(m)
+            if clear:       # even steps that end exactly EXIT_MARGIN outside
+                steps = np.ceil(length / (RECOVERY_SPEED * abs(bound) * delta_t) - 1e-9)
+                speed = length / (max(steps, 1.0) * delta_t)
+                word = 'forward' if sign > 0 else 'backward'
+                return np.array([sign * speed, 0.0, 0.0]), f'driving {word} out at {speed:.3f} m/s'
+    best_time, best_turn = np.inf, None     # else turn in place toward the quickest way out
+    for m, angle, value in zip(grid, angles, away):
+        if value < 1.5 * kappa or not exit_segment(m)[1]:
+            continue
+        for _, _, offset in motions:
+            phi = (angle - offset + np.pi) % (2.0 * np.pi) - np.pi     # heading change in (-pi, pi]
+            for turn in (phi, phi - np.copysign(2.0 * np.pi, phi)):
+                rate = hi[1] if turn > 0 else -lo[1]
+                if rate > 0 and abs(turn) / rate < best_time:
+                    best_time, best_turn = abs(turn) / rate, turn
+    if best_turn is None:
+        return None, 'no way out: every exit crosses another safety zone or needs a forbidden turn'
+    rate = hi[1] if best_turn > 0 else -lo[1]
+    omega = np.copysign(min(abs(best_turn) / delta_t, rate), best_turn)
+    return (np.array([0.0, omega, 0.0]),
+            f'turning in place by {np.degrees(best_turn):+.1f} deg toward the way out')

@@ -14,7 +14,7 @@ from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
 from ros_probe import CONFIG, Probe
-from vpc_ros.core.closed_loop import make_solver, measure_features, sense_obstacles
+from vpc_ros.core.closed_loop import make_controller, measure_features, sense_obstacles
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.nodes.messages import PAN_JOINT, features_message, to_time, yaw_quaternion
 from vpc_ros.nodes.qos import RELIABLE
@@ -76,12 +76,15 @@ def test_controller_publishes_the_core_solution(ros):
     pub_f.publish(features_message(features, depth, stamp))
     probe.spin_until(lambda: probe.inbox['cmd_vel'] and probe.inbox['pan_velocity']
                      and probe.inbox['vpc/status'] and probe.inbox['vpc/predicted_path'])
-    expected = make_solver(scenario).solve(features, depth, scenario.initial_state[3], seen)
+    expected = make_controller(scenario).solve(features, depth, scenario.initial_state[3], seen)
+    assert expected.mode == 'vpc', expected.status
     cmd, pan = probe.inbox['cmd_vel'][0], probe.inbox['pan_velocity'][0]
     np.testing.assert_allclose([cmd.linear.x, cmd.angular.z, pan.data], expected.command, atol=1e-9)
     status = probe.inbox['vpc/status'][0].status[0]
     values = {kv.key: kv.value for kv in status.values}
     assert float(values['stamp']) == 0.0 and int(values['iterations']) == expected.iterations
+    assert status.level == DiagnosticStatus.OK and values['mode'] == 'vpc'
+    assert status.message == expected.status
     assert abs(float(values['cost']) - expected.cost) <= 1e-6 * expected.cost
     path = probe.inbox['vpc/predicted_path'][0]
     assert len(path.poses) == scenario.settings.prediction_horizon

@@ -1,0 +1,372 @@
+"""Robustness of the VPC on the two-obstacle scene: randomised starts and noisy measurements.
+
+    .venv/bin/python benchmarks/robustness_study.py [--runs 100] [--seed 0] [--jobs 2]
+        [--config omega07] [--conditions noisy,exact] [--feature-noise 1.0] [--depth-noise 0.05]
+        [--max-steps N] [-p name:=value ...] [--json FILE]
+
+Every run starts from a pose drawn uniformly in START_REGION (world frame:
+x_r in [-0.5, 0.5] m, y_r in [-2, -1] m, theta_r in [-0.4, 0.4] rad, theta_p in
+[-0.4, 1.0] rad); a draw is rejected, and counted, when a landmark point is
+outside the image or less than ``vpc.min_depth`` in front of the camera
+('view'), or when O_r is inside a safety zone, clearance < d_s ('safety').
+Run i draws its start from the generator seeded (seed, i), so results do not
+depend on --jobs.
+
+Conditions, on the same starts: 'noisy' feeds the controller features with
+Gaussian noise of --feature-noise px (each coordinate, each step) and depths
+times (1 + N(0, --depth-noise)); 'exact' feeds the exact measurements.  The
+plant, the obstacle sensing and every reported figure stay exact.
+
+Per run: converged (||S - S*|| < run.convergence_threshold, exact features),
+steps, final feature error (px), least clearance (m) to the obstacles along the
+sampling instants and along the executed arcs (centre distance minus r_o + r_r;
+the arcs sampled ARC_SAMPLES times per period), collision (the arc clearance
+< 0: the discs overlap), safety zone entered (clearance at the sampling
+instants, where constraint (10) applies, below d_s by more than 1 um), forward
+stops (as in summary.json), steps whose solve
+failed ('qp_failed' or 'constraints_violated') and whether the landmark left
+the image.  Success = converged without collision.  Prints a table per
+condition; --json writes the summary and every run.
+"""
+
+import argparse
+import json
+import multiprocessing
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from solver_bench import machine  # noqa: E402
+
+from vpc_ros.core.closed_loop import make_solver, measure_features, run_closed_loop  # noqa: E402
+from vpc_ros.core.kinematics import step  # noqa: E402
+from vpc_ros.core.metrics import forward_stops  # noqa: E402
+from vpc_ros.core.scenario import ConfigError, build_scenario, load_params  # noqa: E402
+from vpc_ros.tools.run import resolve_config  # noqa: E402
+
+# Uniform start region (world frame): name -> (low, high), m or rad.
+START_REGION = {'x_r': (-0.5, 0.5), 'y_r': (-2.0, -1.0), 'theta_r': (-0.4, 0.4), 'theta_p': (-0.4, 1.0)}
+ARC_SAMPLES = 10            # clearance samples per sampling period (both ends included)
+ZONE_TOLERANCE = 1e-6       # m: clearance below d_s by more than this counts as entering the zone
+FAILED_STATUSES = ('qp_failed', 'constraints_violated')
+CONDITIONS = ('noisy', 'exact')
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr, exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f'{self.prog}: error: {message}\n')
+
+
+class NoisyMeasurements:
+    """Solver wrapper: noisy features and depths to the controller, the real solver behind.
+
+    features (Nv, 2) px get N(0, feature_sigma) on each coordinate; depths (Nv,)
+    m are multiplied by (1 + N(0, depth_sigma)).  Any other attribute is the
+    wrapped solver's.
+    """
+
+    def __init__(self, solver, feature_sigma, depth_sigma, rng):
+        self.solver = solver
+        self.feature_sigma = float(feature_sigma)
+        self.depth_sigma = float(depth_sigma)
+        self.rng = rng
+
+    def solve(self, features, depth, theta_p, obstacles=()):
+        features = np.asarray(features, dtype=float)
+        depth = np.asarray(depth, dtype=float)
+        noisy_features = features + self.rng.normal(0.0, self.feature_sigma, features.shape)
+        noisy_depth = depth * (1.0 + self.rng.normal(0.0, self.depth_sigma, depth.shape))
+        return self.solver.solve(noisy_features, noisy_depth, theta_p, obstacles)
+
+    def __getattr__(self, name):
+        return getattr(self.solver, name)
+
+
+def clearances(obstacles, robot_radius, xy):
+    """Centre distance minus r_o + r_r (m) of positions xy (..., 2) to every obstacle: (..., No)."""
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    dist = np.linalg.norm(np.asarray(xy, dtype=float)[..., None, :] - obstacles[:, :2], axis=-1)
+    return dist - obstacles[:, 2] - robot_radius
+
+
+def start_problem(scenario, state):
+    """Why a start state [x_r, y_r, theta_r, theta_p] is rejected: 'view', 'safety', or None."""
+    features, depth = measure_features(scenario, state)
+    s_min, s_max = scenario.intrinsics.image_bounds()
+    if np.any(depth < scenario.settings.min_depth) or np.any(features < s_min) or np.any(features > s_max):
+        return 'view'
+    if len(scenario.obstacles):
+        cl = clearances(scenario.obstacles, scenario.settings.robot_radius, state[:2])
+        if cl.min() < scenario.settings.safety_distance:
+            return 'safety'
+    return None
+
+
+def draw_start(scenario, rng, region=START_REGION, max_draws=10000):
+    """The first acceptable uniform draw in ``region`` and the count of rejected draws by reason."""
+    low = np.array([r[0] for r in region.values()])
+    high = np.array([r[1] for r in region.values()])
+    rejected = Counter()
+    for _ in range(max_draws):
+        state = rng.uniform(low, high)
+        why = start_problem(scenario, state)
+        if why is None:
+            return state, rejected
+        rejected[why] += 1
+    raise RuntimeError(f'no acceptable start in {max_draws} draws of the region {region}')
+
+
+def arc_clearance(obstacles, robot_radius, states, commands, delta_t, final_state, samples=ARC_SAMPLES):
+    """Least clearance (m) over the executed motion, or None without obstacles.
+
+    states (n, 4) before each step and commands (n, 3) applied over delta_t (s);
+    every arc is sampled at ``samples`` + 1 instants, ends included (samples = 0:
+    the states at the sampling instants only), and the final state is included,
+    so a run of zero steps is its start state.
+    """
+    if not len(np.asarray(obstacles).reshape(-1, 3)):
+        return None
+    states = np.asarray(states, dtype=float).reshape(-1, 4)
+    commands = np.asarray(commands, dtype=float).reshape(-1, 3)
+    xy = [np.asarray(final_state, dtype=float)[None, :2]]
+    if len(states):
+        times = np.linspace(0.0, delta_t, samples + 1) if samples else [0.0]
+        xy += [step(states, commands, t)[:, :2] for t in times]
+    return float(clearances(obstacles, robot_radius, np.vstack(xy)).min())
+
+
+def with_start(params, start):
+    """The scenario of ``params`` starting from ``start`` [x_r, y_r, theta_r, theta_p]."""
+    return build_scenario({**params, 'robot.initial_pose': [float(v) for v in start]})
+
+
+def run_record(scenario, run):
+    """The per-run figures of a finished closed loop (see the module docstring)."""
+    st = scenario.settings
+    states = np.array([rec.state for rec in run.steps]).reshape(-1, 4)
+    commands = np.array([rec.result.command for rec in run.steps]).reshape(-1, 3)
+    clearance = arc_clearance(scenario.obstacles, st.robot_radius, states, commands, scenario.delta_t,
+                              run.final_state)
+    at_steps = arc_clearance(scenario.obstacles, st.robot_radius, states, commands, scenario.delta_t,
+                             run.final_state, samples=0)
+    s_min, s_max = scenario.intrinsics.image_bounds()
+    seen = [rec.features for rec in run.steps] + [run.final_features]
+    view_lost = any(np.any(f < s_min) or np.any(f > s_max) for f in seen)
+    statuses = Counter(rec.result.status for rec in run.steps)
+    return {
+        'converged': bool(run.converged),
+        'steps': len(run.steps),
+        'final_feature_error_px': float(np.linalg.norm(run.final_features - run.desired)),
+        'min_clearance_m': at_steps,
+        'min_arc_clearance_m': clearance,
+        'collision': bool(clearance is not None and clearance < 0.0),
+        'safety_zone_entered': bool(at_steps is not None and at_steps < st.safety_distance - ZONE_TOLERANCE),
+        'forward_stops': forward_stops(commands[:, 0], scenario.params['run.forward_stop_speed']),
+        'failed_solves': sum(statuses[s] for s in FAILED_STATUSES),
+        'view_lost': bool(view_lost),
+        'statuses': dict(statuses),
+    }
+
+
+_WORKER = {}
+
+
+def _init_worker(config, overrides):
+    path = resolve_config(config)
+    _WORKER['params'] = load_params(path, overrides)
+
+
+def run_start(index, seed, conditions, feature_noise, depth_noise, max_steps=None):
+    """Run ``index``: draw its start, run every condition; a dict per run (worker side)."""
+    params = _WORKER['params']
+    base = with_start(params, params['robot.initial_pose'])
+    rng = np.random.default_rng([seed, index])
+    start, rejected = draw_start(base, rng)
+    scenario = with_start(params, start)
+    noise_seed = int(rng.integers(2**63))
+    out = {'index': index, 'start': start.tolist(), 'rejected': dict(rejected), 'noise_seed': noise_seed,
+           'conditions': {}}
+    for condition in conditions:
+        solver = make_solver(scenario)
+        if condition == 'noisy':
+            solver = NoisyMeasurements(solver, feature_noise, depth_noise, np.random.default_rng(noise_seed))
+        started = time.perf_counter()
+        run = run_closed_loop(scenario, max_steps=max_steps, solver=solver)
+        record = run_record(scenario, run)
+        record['wall_s'] = time.perf_counter() - started
+        out['conditions'][condition] = record
+    return out
+
+
+def _run_start(job):
+    return run_start(*job)
+
+
+def summarise(records, safety_distance):
+    """Aggregate figures of one condition over its per-run records."""
+    n = len(records)
+    converged = np.array([r['converged'] for r in records])
+    collision = np.array([r['collision'] for r in records])
+    clear = [r['min_clearance_m'] for r in records if r['min_clearance_m'] is not None]
+    arc = [r['min_arc_clearance_m'] for r in records if r['min_arc_clearance_m'] is not None]
+    steps = np.array([r['steps'] for r in records])
+    final = np.array([r['final_feature_error_px'] for r in records])
+    stops = np.array([r['forward_stops'] for r in records])
+    return {
+        'runs': n,
+        'success_rate': float(np.mean(converged & ~collision)),
+        'converged': int(converged.sum()),
+        'collisions': int(collision.sum()),
+        'safety_zone_entered': int(sum(r['safety_zone_entered'] for r in records)),
+        'min_clearance_m': float(min(clear)) if clear else None,
+        'median_min_clearance_m': float(np.median(clear)) if clear else None,
+        'min_arc_clearance_m': float(min(arc)) if arc else None,
+        'safety_distance_m': safety_distance,
+        'steps_median': float(np.median(steps)),
+        'steps_max': int(steps.max()),
+        'final_error_px_median': float(np.median(final)),
+        'final_error_px_p95': float(np.percentile(final, 95)),
+        'final_error_px_max': float(final.max()),
+        'forward_stops_mean': float(stops.mean()),
+        'forward_stops_max': int(stops.max()),
+        'runs_with_failed_solves': int(sum(r['failed_solves'] > 0 for r in records)),
+        'view_lost': int(sum(r['view_lost'] for r in records)),
+        'wall_s_per_run': float(np.mean([r['wall_s'] for r in records])),
+    }
+
+
+def run_study(config='omega07', runs=100, seed=0, jobs=1, conditions=CONDITIONS, feature_noise=1.0,
+              depth_noise=0.05, max_steps=None, overrides=(), progress=None):
+    """Run the study; returns {'runs': [...], 'summary': {condition: {...}}, 'rejected': {...}}."""
+    overrides = list(overrides)
+    jobs_list = [(i, seed, tuple(conditions), feature_noise, depth_noise, max_steps) for i in range(runs)]
+    results = []
+    if jobs > 1:
+        with multiprocessing.get_context('fork').Pool(jobs, _init_worker, (config, overrides)) as pool:
+            for result in pool.imap(_run_start, jobs_list):
+                results.append(result)
+                if progress:
+                    progress(result)
+    else:
+        _init_worker(config, overrides)
+        for job in jobs_list:
+            results.append(run_start(*job))
+            if progress:
+                progress(results[-1])
+    safety_distance = _scenario_params(config, overrides)['vpc.safety_distance']
+    rejected = Counter()
+    for r in results:
+        rejected.update(r['rejected'])
+    summary = {c: summarise([r['conditions'][c] for r in results], safety_distance)
+               for c in conditions}
+    return {'runs': results, 'summary': summary, 'rejected': dict(rejected),
+            'draws': runs + sum(rejected.values())}
+
+
+def _scenario_params(config, overrides):
+    return load_params(resolve_config(config), list(overrides))
+
+
+HEADER = (f'{"condition":9s} {"runs":>4s} {"success":>7s} {"conv":>4s} {"coll":>4s} {"in d_s":>6s} '
+          f'{"clear m":>7s} {"arc m":>7s} {"steps med/max":>13s} {"final px med/p95/max":>20s} '
+          f'{"stops mean/max":>14s} {"fail":>4s} {"lost":>4s} {"s/run":>6s}')
+
+
+def table_row(condition, s):
+    """One printed line of the table for a condition summary."""
+    clear = '-' if s['min_clearance_m'] is None else f'{s["min_clearance_m"]:.3f}'
+    arc = '-' if s['min_arc_clearance_m'] is None else f'{s["min_arc_clearance_m"]:.3f}'
+    final = (f'{s["final_error_px_median"]:.2f}/{s["final_error_px_p95"]:.2f}/'
+             f'{s["final_error_px_max"]:.1f}')
+    return (f'{condition:9s} {s["runs"]:4d} {100 * s["success_rate"]:6.0f}% {s["converged"]:4d} '
+            f'{s["collisions"]:4d} {s["safety_zone_entered"]:6d} {clear:>7s} {arc:>7s} '
+            f'{s["steps_median"]:>6.0f}/{s["steps_max"]:<6d} {final:>20s} '
+            f'{s["forward_stops_mean"]:>9.2f}/{s["forward_stops_max"]:<4d} '
+            f'{s["runs_with_failed_solves"]:4d} {s["view_lost"]:4d} {s["wall_s_per_run"]:6.1f}')
+
+
+def parse_args(argv):
+    parser = OneLineParser(prog='robustness_study', description=__doc__.split('\n\n')[0])
+    parser.add_argument('--runs', type=int, default=100, help='number of starts (default 100)')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--jobs', type=int, default=2, help='worker processes (default 2)')
+    parser.add_argument('--config', default='omega07', help='params file or shipped scene (default omega07)')
+    parser.add_argument('--conditions', default=','.join(CONDITIONS), help='noisy, exact or both')
+    parser.add_argument('--feature-noise', type=float, default=1.0, help='feature noise std (px)')
+    parser.add_argument('--depth-noise', type=float, default=0.05, help='relative depth noise std')
+    parser.add_argument('--max-steps', type=int, help='closed-loop step limit (default run.max_steps)')
+    parser.add_argument('-p', dest='overrides', action='append', default=[], metavar='NAME:=VALUE',
+                        help='override a parameter, ROS syntax; repeatable')
+    parser.add_argument('--json', help='write the summary and every run to this file')
+    args = parser.parse_args(argv)
+    conditions = [c for c in args.conditions.split(',') if c]
+    if not conditions or any(c not in CONDITIONS for c in conditions):
+        parser.error(f'--conditions must be a comma list of {", ".join(CONDITIONS)}; got {args.conditions!r}')
+    args.conditions = conditions
+    for name in ('runs', 'jobs'):
+        if getattr(args, name) < 1:
+            parser.error(f'--{name} must be >= 1; got {getattr(args, name)}')
+    if args.max_steps is not None and args.max_steps < 1:
+        parser.error(f'--max-steps must be >= 1; got {args.max_steps}')
+    for name in ('feature_noise', 'depth_noise'):
+        value = getattr(args, name)
+        if not np.isfinite(value) or value < 0:
+            parser.error(f'--{name.replace("_", "-")} must be a finite number >= 0; got {value}')
+    if args.json and Path(args.json).is_dir():
+        parser.error(f'--json {args.json} is a folder')
+    try:
+        params = _scenario_params(args.config, args.overrides)
+        with_start(params, params['robot.initial_pose'])
+    except ConfigError as exc:
+        parser.error(str(exc))
+    return args
+
+
+def main(argv=None):
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    started = time.perf_counter()
+    done = []
+
+    def progress(result):
+        done.append(result)
+        if len(done) % 10 == 0 or len(done) == args.runs:
+            print(f'  {len(done)}/{args.runs} starts, {time.perf_counter() - started:.0f} s', file=sys.stderr,
+                  flush=True)
+
+    study = run_study(args.config, args.runs, args.seed, args.jobs, args.conditions, args.feature_noise,
+                      args.depth_noise, args.max_steps, args.overrides, progress)
+    wall = time.perf_counter() - started
+    region = ', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in START_REGION.items())
+    rejected = ', '.join(f'{n} {why}' for why, n in sorted(study['rejected'].items())) or 'none'
+    print(f'machine: {machine()}')
+    print(f'{args.config}: {args.runs} starts ({region}); {study["draws"]} draws, rejected: {rejected}')
+    print(f'noise (noisy): features {args.feature_noise:g} px, depth {100 * args.depth_noise:g} %; '
+          f'seed {args.seed}; {args.jobs} jobs; {wall:.0f} s')
+    print(HEADER)
+    print('-' * len(HEADER))
+    for condition, summary in study['summary'].items():
+        print(table_row(condition, summary))
+    d_s = next(iter(study['summary'].values()))['safety_distance_m']
+    print(f'success: converged without collision; conv: converged; coll: robot and obstacle discs\n'
+          f'overlap on an executed arc; in d_s: clearance at a sampling instant < d_s = {d_s:g} m;\n'
+          f'clear / arc: least clearance of all runs at the sampling instants / along the arcs;\n'
+          f'final: ||S - S*|| at the end; stops: forward stops; fail: a solve failed; lost: the landmark\n'
+          f'left the image (counts are runs)',
+          flush=True)
+    if args.json:
+        out = {'config': args.config, 'overrides': args.overrides, 'seed': args.seed, 'jobs': args.jobs,
+               'feature_noise_px': args.feature_noise, 'depth_noise': args.depth_noise,
+               'start_region': START_REGION, 'arc_samples': ARC_SAMPLES, 'wall_s': wall, **study}
+        Path(args.json).write_text(json.dumps(out, indent=1) + '\n', encoding='utf-8')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

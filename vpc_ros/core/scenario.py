@@ -106,17 +106,22 @@ def _flatten(tree, prefix=''):
     return out
 
 
-def read_params_file(path):
-    """Flat {name: value} from a ROS 2 params file (all sections merged, ``/**`` first)."""
+def read_yaml_file(path):
+    """The parsed YAML of a params file; ConfigError (one line) if it cannot be read or parsed."""
     try:
         with open(path, encoding='utf-8') as stream:
-            doc = yaml.safe_load(stream)
+            return yaml.safe_load(stream)
     except OSError as exc:
         raise ConfigError(f'cannot read params file {path}: {exc.strerror}') from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f' at line {mark.line + 1}' if mark else ''
         raise ConfigError(f'params file {path} is not valid YAML{where}') from None
+
+
+def read_params_file(path):
+    """Flat {name: value} from a ROS 2 params file (all sections merged, ``/**`` first)."""
+    doc = read_yaml_file(path)
     if not isinstance(doc, dict):
         raise ConfigError(f'params file {path}: expected a "/**:" section with ros__parameters')
     flat = {}
@@ -217,7 +222,7 @@ def _list_of(params, name, length=None, multiple=None):
 def _bounds(params, name):
     lo, hi = _list_of(params, name, 2)
     if not lo <= hi:
-        raise ConfigError(f'parameter {name} must be [min, max] with min <= max; got {[lo, hi]}')
+        raise ConfigError(f'parameter {name} must be [min, max] with min <= max; got [{lo}, {hi}]')
     return lo, hi
 
 

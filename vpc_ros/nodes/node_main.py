@@ -5,11 +5,36 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
-from vpc_ros.core.scenario import ConfigError
+from vpc_ros.core.scenario import ConfigError, parse_override, read_yaml_file
+
+
+def check_ros_args(args):
+    """ConfigError (one line) for a bad ``--params-file`` or ``-p`` after ``--ros-args``.
+
+    Bad: a file that cannot be read or is not YAML, an override that is not
+    ``name:=value`` with a YAML value.  rcl reports these too, but on two lines;
+    the structure of a params file stays rcl's to judge (nested namespaces).
+    """
+    args = list(sys.argv if args is None else args)
+    ros = False
+    for flag, value in zip(args, args[1:] + [None]):
+        if flag == '--ros-args':
+            ros = True
+        elif flag == '--':
+            ros = False
+        elif ros and value is not None and flag == '--params-file':
+            read_yaml_file(value)
+        elif ros and value is not None and flag in ('-p', '--param'):
+            parse_override(value)
 
 
 def run_node(node_class, args=None):
     """Build ``node_class()`` and spin it; returns the exit code (2 on a bad configuration)."""
+    try:
+        check_ros_args(args)
+    except ConfigError as exc:
+        print(f'{node_class.NAME}: error: {exc}', file=sys.stderr)
+        return 2
     try:
         rclpy.init(args=args)
     except RuntimeError as exc:             # rcl could not parse --ros-args (e.g. a params file)

@@ -1,8 +1,8 @@
 """Robustness of the VPC on the two-obstacle scene: randomised starts and noisy measurements.
 
     .venv/bin/python benchmarks/robustness_study.py [--runs 100] [--seed 0] [--jobs 2]
-        [--config omega07] [--conditions noisy,exact] [--feature-noise 1.0] [--depth-noise 0.05]
-        [--max-steps N] [-p name:=value ...] [--json FILE]
+        [--config omega07] [--conditions noisy,exact] [--controller guarded] [--feature-noise 1.0]
+        [--depth-noise 0.05] [--max-steps N] [-p name:=value ...] [--json FILE]
 
 Every run starts from a pose drawn uniformly in START_REGION (world frame:
 x_r in [-0.5, 0.5] m, y_r in [-2, -1] m, theta_r in [-0.4, 0.4] rad, theta_p in
@@ -15,18 +15,22 @@ depend on --jobs.
 Conditions, on the same starts: 'noisy' feeds the controller features with
 Gaussian noise of --feature-noise px (each coordinate, each step) and depths
 times (1 + N(0, --depth-noise)); 'exact' feeds the exact measurements.  The
-plant, the obstacle sensing and every reported figure stay exact.
+plant, the obstacle sensing and every reported figure stay exact.  The
+controller is the closed loop's default, the guarded one (make_controller:
+fallback, recovery, stop), or with --controller bare the VPC solver alone
+(make_solver).
 
 Per run: converged (||S - S*|| < run.convergence_threshold, exact features),
-steps, final feature error (px), least clearance (m) to the obstacles along the
+steps, final feature error (px), least clearance (m) to the obstacles at the
 sampling instants and along the executed arcs (centre distance minus r_o + r_r;
 the arcs sampled ARC_SAMPLES times per period), collision (the arc clearance
 < 0: the discs overlap), safety zone entered (clearance at the sampling
 instants, where constraint (10) applies, below d_s by more than 1 um), forward
-stops (as in summary.json), steps whose solve
-failed ('qp_failed' or 'constraints_violated') and whether the landmark left
-the image.  Success = converged without collision.  Prints a table per
-condition; --json writes the summary and every run.
+stops (as in summary.json), steps per guard mode (vpc, fallback, recovery,
+stop), steps whose solver status was 'qp_failed' or
+'constraints_violated', and whether the landmark left the image.  Success =
+converged without collision.  Prints a table per condition; --json writes the
+summary and every run.
 """
 
 import argparse
@@ -43,7 +47,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from solver_bench import machine  # noqa: E402
 
-from vpc_ros.core.closed_loop import make_solver, measure_features, run_closed_loop  # noqa: E402
+from vpc_ros.core.closed_loop import (make_controller, make_solver, measure_features,  # noqa: E402
+                                      run_closed_loop)
 from vpc_ros.core.kinematics import step  # noqa: E402
 from vpc_ros.core.metrics import forward_stops  # noqa: E402
 from vpc_ros.core.scenario import ConfigError, build_scenario, load_params  # noqa: E402
@@ -55,6 +60,8 @@ ARC_SAMPLES = 10            # clearance samples per sampling period (both ends i
 ZONE_TOLERANCE = 1e-6       # m: clearance below d_s by more than this counts as entering the zone
 FAILED_STATUSES = ('qp_failed', 'constraints_violated')
 CONDITIONS = ('noisy', 'exact')
+CONTROLLERS = {'guarded': make_controller, 'bare': make_solver}
+MODES = ('vpc', 'fallback', 'recovery', 'stop')
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -159,7 +166,8 @@ def run_record(scenario, run):
     s_min, s_max = scenario.intrinsics.image_bounds()
     seen = [rec.features for rec in run.steps] + [run.final_features]
     view_lost = any(np.any(f < s_min) or np.any(f > s_max) for f in seen)
-    statuses = Counter(rec.result.status for rec in run.steps)
+    statuses = Counter(getattr(rec.result, 'solver_status', rec.result.status) for rec in run.steps)
+    modes = Counter(getattr(rec.result, 'mode', 'vpc') for rec in run.steps)
     return {
         'converged': bool(run.converged),
         'steps': len(run.steps),
@@ -170,8 +178,9 @@ def run_record(scenario, run):
         'safety_zone_entered': bool(at_steps is not None and at_steps < st.safety_distance - ZONE_TOLERANCE),
         'forward_stops': forward_stops(commands[:, 0], scenario.params['run.forward_stop_speed']),
         'failed_solves': sum(statuses[s] for s in FAILED_STATUSES),
+        'modes': {m: modes[m] for m in MODES},
         'view_lost': bool(view_lost),
-        'statuses': dict(statuses),
+        'solver_statuses': {str(k): v for k, v in statuses.items()},
     }
 
 
@@ -183,7 +192,7 @@ def _init_worker(config, overrides):
     _WORKER['params'] = load_params(path, overrides)
 
 
-def run_start(index, seed, conditions, feature_noise, depth_noise, max_steps=None):
+def run_start(index, seed, conditions, feature_noise, depth_noise, max_steps=None, controller='guarded'):
     """Run ``index``: draw its start, run every condition; a dict per run (worker side)."""
     params = _WORKER['params']
     base = with_start(params, params['robot.initial_pose'])
@@ -194,7 +203,7 @@ def run_start(index, seed, conditions, feature_noise, depth_noise, max_steps=Non
     out = {'index': index, 'start': start.tolist(), 'rejected': dict(rejected), 'noise_seed': noise_seed,
            'conditions': {}}
     for condition in conditions:
-        solver = make_solver(scenario)
+        solver = CONTROLLERS[controller](scenario)
         if condition == 'noisy':
             solver = NoisyMeasurements(solver, feature_noise, depth_noise, np.random.default_rng(noise_seed))
         started = time.perf_counter()
@@ -237,16 +246,19 @@ def summarise(records, safety_distance):
         'forward_stops_mean': float(stops.mean()),
         'forward_stops_max': int(stops.max()),
         'runs_with_failed_solves': int(sum(r['failed_solves'] > 0 for r in records)),
+        **{f'runs_with_{m}': int(sum(r['modes'][m] > 0 for r in records)) for m in MODES[1:]},
+        **{f'{m}_steps': int(sum(r['modes'][m] for r in records)) for m in MODES},
         'view_lost': int(sum(r['view_lost'] for r in records)),
         'wall_s_per_run': float(np.mean([r['wall_s'] for r in records])),
     }
 
 
 def run_study(config='omega07', runs=100, seed=0, jobs=1, conditions=CONDITIONS, feature_noise=1.0,
-              depth_noise=0.05, max_steps=None, overrides=(), progress=None):
+              depth_noise=0.05, max_steps=None, overrides=(), progress=None, controller='guarded'):
     """Run the study; returns {'runs': [...], 'summary': {condition: {...}}, 'rejected': {...}}."""
     overrides = list(overrides)
-    jobs_list = [(i, seed, tuple(conditions), feature_noise, depth_noise, max_steps) for i in range(runs)]
+    jobs_list = [(i, seed, tuple(conditions), feature_noise, depth_noise, max_steps, controller)
+                 for i in range(runs)]
     results = []
     if jobs > 1:
         with multiprocessing.get_context('fork').Pool(jobs, _init_worker, (config, overrides)) as pool:
@@ -275,8 +287,8 @@ def _scenario_params(config, overrides):
 
 
 HEADER = (f'{"condition":9s} {"runs":>4s} {"success":>7s} {"conv":>4s} {"coll":>4s} {"in d_s":>6s} '
-          f'{"clear m":>7s} {"arc m":>7s} {"steps med/max":>13s} {"final px med/p95/max":>20s} '
-          f'{"stops mean/max":>14s} {"fail":>4s} {"lost":>4s} {"s/run":>6s}')
+          f'{"clear m":>7s} {"arc m":>6s} {"steps":>7s} {"final px":>17s} {"fwd stops":>9s} '
+          f'{"fb/rec/stop":>11s} {"lost":>4s}')
 
 
 def table_row(condition, s):
@@ -285,11 +297,18 @@ def table_row(condition, s):
     arc = '-' if s['min_arc_clearance_m'] is None else f'{s["min_arc_clearance_m"]:.3f}'
     final = (f'{s["final_error_px_median"]:.2f}/{s["final_error_px_p95"]:.2f}/'
              f'{s["final_error_px_max"]:.1f}')
+    guard = f'{s["runs_with_fallback"]}/{s["runs_with_recovery"]}/{s["runs_with_stop"]}'
     return (f'{condition:9s} {s["runs"]:4d} {100 * s["success_rate"]:6.0f}% {s["converged"]:4d} '
-            f'{s["collisions"]:4d} {s["safety_zone_entered"]:6d} {clear:>7s} {arc:>7s} '
-            f'{s["steps_median"]:>6.0f}/{s["steps_max"]:<6d} {final:>20s} '
-            f'{s["forward_stops_mean"]:>9.2f}/{s["forward_stops_max"]:<4d} '
-            f'{s["runs_with_failed_solves"]:4d} {s["view_lost"]:4d} {s["wall_s_per_run"]:6.1f}')
+            f'{s["collisions"]:4d} {s["safety_zone_entered"]:6d} {clear:>7s} {arc:>6s} '
+            f'{s["steps_median"]:>3.0f}/{s["steps_max"]:<3d} {final:>17s} '
+            f'{s["forward_stops_mean"]:>4.1f}/{s["forward_stops_max"]:<4d} {guard:>11s} {s["view_lost"]:4d}')
+
+
+LEGEND = """success: converged without collision; conv: converged; coll: robot and obstacle discs overlap
+on an executed arc; in d_s: clearance at a sampling instant < d_s = {d_s:g} m; clear / arc: least
+clearance of all runs at the sampling instants / along the arcs; steps: median/max; final px:
+||S - S*|| at the end, median/p95/max; fwd stops: mean/max per run; fb/rec/stop: runs where the
+guard fell back / recovered / stopped; lost: runs where the landmark left the image"""
 
 
 def parse_args(argv):
@@ -299,6 +318,8 @@ def parse_args(argv):
     parser.add_argument('--jobs', type=int, default=2, help='worker processes (default 2)')
     parser.add_argument('--config', default='omega07', help='params file or shipped scene (default omega07)')
     parser.add_argument('--conditions', default=','.join(CONDITIONS), help='noisy, exact or both')
+    parser.add_argument('--controller', choices=sorted(CONTROLLERS), default='guarded',
+                        help='guarded (the closed loop default) or bare (the VPC solver alone)')
     parser.add_argument('--feature-noise', type=float, default=1.0, help='feature noise std (px)')
     parser.add_argument('--depth-noise', type=float, default=0.05, help='relative depth noise std')
     parser.add_argument('--max-steps', type=int, help='closed-loop step limit (default run.max_steps)')
@@ -341,27 +362,25 @@ def main(argv=None):
                   flush=True)
 
     study = run_study(args.config, args.runs, args.seed, args.jobs, args.conditions, args.feature_noise,
-                      args.depth_noise, args.max_steps, args.overrides, progress)
+                      args.depth_noise, args.max_steps, args.overrides, progress, args.controller)
     wall = time.perf_counter() - started
     region = ', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in START_REGION.items())
     rejected = ', '.join(f'{n} {why}' for why, n in sorted(study['rejected'].items())) or 'none'
     print(f'machine: {machine()}')
     print(f'{args.config}: {args.runs} starts ({region}); {study["draws"]} draws, rejected: {rejected}')
-    print(f'noise (noisy): features {args.feature_noise:g} px, depth {100 * args.depth_noise:g} %; '
-          f'seed {args.seed}; {args.jobs} jobs; {wall:.0f} s')
+    print(f'controller {args.controller}; noise (noisy): features {args.feature_noise:g} px, depth '
+          f'{100 * args.depth_noise:g} %; seed {args.seed}; {args.jobs} jobs; {wall:.0f} s')
     print(HEADER)
     print('-' * len(HEADER))
     for condition, summary in study['summary'].items():
         print(table_row(condition, summary))
     d_s = next(iter(study['summary'].values()))['safety_distance_m']
-    print(f'success: converged without collision; conv: converged; coll: robot and obstacle discs\n'
-          f'overlap on an executed arc; in d_s: clearance at a sampling instant < d_s = {d_s:g} m;\n'
-          f'clear / arc: least clearance of all runs at the sampling instants / along the arcs;\n'
-          f'final: ||S - S*|| at the end; stops: forward stops; fail: a solve failed; lost: the landmark\n'
-          f'left the image (counts are runs)',
-          flush=True)
+    print(LEGEND.format(d_s=d_s))
+    print('; '.join(f'{c}: {v["wall_s_per_run"]:.1f} s per run, {v["runs_with_failed_solves"]} runs with a '
+                    f'failed solve' for c, v in study['summary'].items()), flush=True)
     if args.json:
         out = {'config': args.config, 'overrides': args.overrides, 'seed': args.seed, 'jobs': args.jobs,
+               'controller': args.controller,
                'feature_noise_px': args.feature_noise, 'depth_noise': args.depth_noise,
                'start_region': START_REGION, 'arc_samples': ARC_SAMPLES, 'wall_s': wall, **study}
         Path(args.json).write_text(json.dumps(out, indent=1) + '\n', encoding='utf-8')

@@ -32,6 +32,7 @@ setup(
             'feature_extractor = vpc_ros.nodes.feature_extractor:main',
             'obstacle_sensor = vpc_ros.nodes.obstacle_sensor:main',
             'vpc_controller = vpc_ros.nodes.vpc_controller:main',
+            'fault_injector = vpc_ros.nodes.fault_injector:main',
             'vpc_demo = vpc_ros.tools.demo:main',
             'vpc_echo = vpc_ros.tools.echo:main',
             'vpc_plot = vpc_ros.tools.plot_bag:main',

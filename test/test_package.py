@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-EXECUTABLES = ('simulator', 'feature_extractor', 'obstacle_sensor', 'vpc_controller', 'vpc_demo',
-               'vpc_echo', 'vpc_plot', 'vpc_run', 'vpc_table1')
+EXECUTABLES = ('simulator', 'feature_extractor', 'obstacle_sensor', 'vpc_controller', 'fault_injector',
+               'vpc_demo', 'vpc_echo', 'vpc_plot', 'vpc_run', 'vpc_table1')
 
 
 @pytest.fixture
@@ -105,6 +105,7 @@ def test_console_scripts_installed_in_venv_bin():
         'feature_extractor': 'vpc_ros.nodes.feature_extractor:main',
         'obstacle_sensor': 'vpc_ros.nodes.obstacle_sensor:main',
         'vpc_controller': 'vpc_ros.nodes.vpc_controller:main',
+        'fault_injector': 'vpc_ros.nodes.fault_injector:main',
         'vpc_demo': 'vpc_ros.tools.demo:main',
         'vpc_echo': 'vpc_ros.tools.echo:main',
         'vpc_plot': 'vpc_ros.tools.plot_bag:main',

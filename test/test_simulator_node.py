@@ -7,6 +7,7 @@ and the exact projection, computed independently of the node.
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -35,6 +36,7 @@ class Controller(Probe):
     def __init__(self, node, stamped=False, pan_array=False):
         super().__init__(node)
         for msg_type, topic, qos in ((Odometry, 'odom', 10), (JointState, 'joint_states', 10),
+                                     (DiagnosticArray, 'simulator/status', 10),
                                      (PoseArray, 'features/ground_truth', RELIABLE),
                                      (Image, 'camera/image_raw', RELIABLE),
                                      (Image, 'camera/depth/image_raw', RELIABLE),
@@ -100,6 +102,38 @@ def test_stamped_commands_and_forward_command_pan(ros):
     node.destroy_node()
 
 
+def test_lockstep_publishes_an_unanswered_step_again(ros):
+    """A lost message or a restarted controller: step k comes again, unchanged, until answered."""
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.lockstep_timeout:=0.3')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = SimulatorNode()
+    probe = Controller(node)
+    probe.spin_until(lambda: len(probe.inbox['odom']) >= 3 and len(probe.inbox['features/ground_truth']) >= 3
+                     and len(probe.inbox['simulator/status']) >= 2)
+    odoms = probe.inbox['odom']
+    assert all(o.header.stamp == odoms[0].header.stamp for o in odoms)          # still step 0
+    state0 = scenario.initial_state
+    for o in odoms:
+        np.testing.assert_allclose(pose_of(o, state0[2]), state0[:3], atol=1e-12)
+    exact_f, _ = measure_features(scenario, state0)
+    for m in probe.inbox['features/ground_truth']:
+        np.testing.assert_allclose(features_from_message(m)[0], exact_f, atol=1e-9)
+    status = probe.inbox['simulator/status'][0].status[0]
+    assert status.level == status.WARN and status.name == 'simulator'
+    assert status.message.startswith('no base and pan command for step 0 within simulator.lockstep_timeout')
+    assert 'published again' in status.message
+    assert {kv.key: kv.value for kv in status.values}['step'] == '0'
+    # the answer, however late, is applied to step 0: one exact step, then step 1
+    probe.wait_heard()
+    probe.send(0.3, -0.05, 0.04)
+    probe.spin_until(lambda: any(o.header.stamp != odoms[0].header.stamp for o in probe.inbox['odom']))
+    step1 = next(o for o in probe.inbox['odom'] if o.header.stamp != odoms[0].header.stamp)
+    expected = step(state0, [0.3, -0.05, 0.04], scenario.delta_t)
+    np.testing.assert_allclose(pose_of(step1, expected[2]), expected[:3], atol=1e-12)
+    assert step1.header.stamp.sec * 1e9 + step1.header.stamp.nanosec == round(scenario.delta_t * 1e9)
+    node.destroy_node()
+
+
 def test_realtime_watchdog_stops_the_robot(ros):
     ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.mode:=realtime',
         '-p', 'sampling_time:=0.05', '-p', 'simulator.command_timeout:=0.3')
@@ -120,4 +154,14 @@ def test_realtime_watchdog_stops_the_robot(ros):
     travelled = np.linalg.norm(last[-1][:2] - pose_of(odoms[0])[:2])
     # 0.4 m/s for at most the timeout (0.3 s) plus one period of hold
     assert 0.0 < travelled <= 0.4 * (0.3 + 2 * 0.05) + 1e-9
+    # every step run with zero velocity by the watchdog is reported on simulator/status
+    reported = {round(float({kv.key: kv.value for kv in m.status[0].values}['stamp']) / 0.05)
+                for m in probe.inbox['simulator/status']}
+    assert all('watchdog: base and pan command older than simulator.command_timeout' in m.status[0].message
+               for m in probe.inbox['simulator/status'])
+    stopped = {round((o.header.stamp.sec + o.header.stamp.nanosec * 1e-9) / 0.05) - 1 for o in odoms
+               if o.twist.twist.linear.x == 0.0 and o.header.stamp != odoms[0].header.stamp}
+    assert stopped and stopped <= reported, (stopped - reported)
+    assert not reported & {round((o.header.stamp.sec + o.header.stamp.nanosec * 1e-9) / 0.05) - 1
+                           for o in moving}
     node.destroy_node()

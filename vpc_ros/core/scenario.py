@@ -78,7 +78,7 @@ SCHEMA = {
                         'lockstep (advance when the commands for the step arrive) or realtime'),
     'simulator.command_timeout': P('double', 0.5, 's', 'realtime watchdog: stop when commands are older'),
     'simulator.lockstep_timeout': P('double', 5.0, 's',
-                                    'lockstep: warn when no command answered the step within this'),
+                                    'lockstep: publish a step again when no command answered it within this'),
     'simulator.image_noise': P('double', 0.0, 'grey levels', 'std of Gaussian pixel noise'),
     'simulator.image_blur': P('int', 0, 'px', 'Gaussian blur kernel size (odd; 0 = none)'),
     'simulator.marker_radius': P('double', 4.0, 'px', 'radius of the discs drawn for landmark points'),
@@ -87,6 +87,15 @@ SCHEMA = {
     'controller.feature_timeout': P('double', 1.0, 's', 'stop when the last features are older'),
     'controller.use_ground_truth': P('bool', False, '',
                                      'subscribe to features/ground_truth instead of features'),
+    'fault_injector.drop_probability': P('double', 0.0, '', 'probability of dropping a feature message'),
+    'fault_injector.pixel_noise_std': P('double', 0.0, 'px', 'std of the Gaussian noise added to X and Y'),
+    'fault_injector.depth_noise_fraction': P('double', 0.0, '',
+                                             'std of the relative Gaussian depth noise (0.05: 5 %)'),
+    'fault_injector.delay_steps': P('int', 0, 'steps',
+                                    'the features delivered at step k are those of step k - delay_steps'),
+    'fault_injector.nan_steps': P('int[]', [], 'steps', 'steps k whose X and Y are replaced by NaN'),
+    'fault_injector.short_steps': P('int[]', [], 'steps', 'steps k whose last point is removed'),
+    'fault_injector.seed': P('int', 0, '', 'seed of the random faults (drops, noise)'),
     'run.max_steps': P('int', 400, 'steps', 'closed-loop step limit'),
     'run.convergence_threshold': P('double', 1.0, 'px', 'converged when the norm of S - S* falls below this'),
     'run.forward_stop_speed': P('double', 0.02, 'm/s',
@@ -260,6 +269,7 @@ def build_scenario(params):
     if not p['controller.feature_timeout'] >= 2.0 * delta_t:
         raise ConfigError(f"parameter controller.feature_timeout must be >= 2 x sampling_time "
                           f"({2.0 * delta_t} s); got {p['controller.feature_timeout']}")
+    _check_faults(p)
     if not np.isfinite(p['obstacles.sensor_range']):
         raise ConfigError('parameter obstacles.sensor_range must be a finite number (<= 0: unlimited)')
     for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance', 'simulator.image_noise',
@@ -315,6 +325,21 @@ def build_scenario(params):
     _check_visible(scenario, 'goal.camera_pose', pose_matrix(goal, mounting.height))
     _check_visible(scenario, 'robot.initial_pose', mounting.camera_matrix(initial))
     return scenario
+
+
+def _check_faults(p):
+    """The fault_injector.* parameters (see vpc_ros.core.faults)."""
+    drop = p['fault_injector.drop_probability']
+    if not 0.0 <= drop <= 1.0:
+        raise ConfigError(f'parameter fault_injector.drop_probability must be in [0, 1]; got {drop}')
+    for name in ('fault_injector.pixel_noise_std', 'fault_injector.depth_noise_fraction'):
+        _positive(p, name, allow_zero=True)
+    for name in ('fault_injector.delay_steps', 'fault_injector.seed'):
+        if p[name] < 0:
+            raise ConfigError(f'parameter {name} must be >= 0; got {p[name]}')
+    for name in ('fault_injector.nan_steps', 'fault_injector.short_steps'):
+        if any(k < 0 for k in p[name]):
+            raise ConfigError(f'parameter {name} must list steps >= 0; got {p[name]}')
 
 
 def _check_visible(scenario, name, camera_matrix):

@@ -5,7 +5,13 @@ the synthetic camera (mono8 image, 32FC1 depth, camera_info) and the exact
 features (features/ground_truth).  Applies the latest cmd_vel and pan command
 over [t_k, t_k+1) (saturated to the robot's bounds, NaN/Inf rejected).  Modes
 (`simulator.mode`): lockstep advances when the commands answering step k have
-arrived; realtime advances on a wall-clock timer with a command watchdog.
+arrived, and publishes step k again (same state and stamp) when they have not
+come within `simulator.lockstep_timeout` (a lost message, a restarted
+controller; the controller answers a stamp once, so a late answer is never
+taken for the next step); realtime advances on a wall-clock timer, and its
+watchdog applies zero base and/or pan velocity over a step whose last command
+is older than `simulator.command_timeout`.  Both say so on simulator/status
+(DiagnosticArray, WARN, stamp t_k of the step concerned).
 The simulator keeps its own clock: it publishes /clock and never uses sim time.
 """
 
@@ -13,6 +19,7 @@ import sys
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -23,7 +30,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.kinematics import step
 from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JOINT,
-                                    features_message, to_time, yaw_quaternion)
+                                    features_message, status_message, to_time, yaw_quaternion)
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import stream_qos
@@ -60,6 +67,7 @@ class SimulatorNode(Node):
         self.pub_depth = self.create_publisher(Image, 'camera/depth/image_raw', stream)
         self.pub_info = self.create_publisher(CameraInfo, 'camera/camera_info', stream)
         self.pub_truth = self.create_publisher(PoseArray, 'features/ground_truth', stream)
+        self.pub_status = self.create_publisher(DiagnosticArray, 'simulator/status', reliable)
         twist = TwistStamped if p['enable_stamped_cmd_vel'] else Twist
         self.create_subscription(twist, 'cmd_vel', self.on_cmd_vel, reliable)
         self.create_subscription(Float64, 'pan_velocity', lambda m: self.on_pan(m.data), reliable)
@@ -122,21 +130,23 @@ class SimulatorNode(Node):
     def on_realtime_tick(self):
         timeout = self.scenario.params['simulator.command_timeout']
         now = time.monotonic()
+        base, pan = (now - self.last_command_wall[i] > timeout for i in (0, 1))
         command = self.command.copy()
-        if now - self.last_command_wall[0] > timeout:
+        if base:
             command[:2] = 0.0
-        if now - self.last_command_wall[1] > timeout:
+        if pan:
             command[2] = 0.0
         if self.published_wall is None:
             self.publish_step()
             return
-        if np.any(command != self.command):
-            self.get_logger().warning('commands older than simulator.command_timeout: stopping',
-                                      throttle_duration_sec=2.0)
+        if base or pan:
+            which = 'base and pan' if base and pan else 'base' if base else 'pan'
+            self.report(f'watchdog: {which} command older than simulator.command_timeout ({timeout} s); '
+                        f'zero velocity over step {self.k}', base_stopped=base, pan_stopped=pan)
         self.advance(command)
 
     def on_lockstep_watch(self):
-        """Publish step 0 once the whole chain is connected; warn when no answer comes."""
+        """Publish step 0 once the whole chain is connected; then publish an unanswered step again."""
         if self.published_wall is None:
             # connected for a moment: links between the other nodes (extractor -> controller),
             # which the simulator cannot see matched, have had time to match too
@@ -147,10 +157,20 @@ class SimulatorNode(Node):
             elif time.monotonic() - self.connected_since > 0.5:
                 self.publish_step()
             return
-        waited = time.monotonic() - self.published_wall
-        if waited > self.scenario.params['simulator.lockstep_timeout']:
-            self.get_logger().warning(f'no command for step {self.k} after {waited:.1f} s; waiting '
-                                      '(is vpc_controller running?)', throttle_duration_sec=5.0)
+        timeout = self.scenario.params['simulator.lockstep_timeout']
+        if time.monotonic() - self.published_wall > timeout:
+            missing = ' and '.join(name for name, got in zip(('base', 'pan'), self.fresh) if not got)
+            self.report(f'no {missing} command for step {self.k} within simulator.lockstep_timeout '
+                        f'({timeout} s): step {self.k} published again (is vpc_controller running?)')
+            self.publish_step(again=True)
+
+    def report(self, message, **values):
+        """Log ``message`` and publish it on simulator/status (WARN) for the current step k."""
+        self.get_logger().warning(message, throttle_duration_sec=2.0)
+        t_k = self.k * self.scenario.delta_t
+        self.pub_status.publish(status_message(self.NAME, DiagnosticStatus.WARN, message, to_time(t_k),
+                                               {'stamp': t_k, 'step': self.k, **values},
+                                               hardware_id='simulator'))
 
     def chain_connected(self):
         """True when the controller (the node publishing cmd_vel) and what it reads are up.
@@ -178,11 +198,12 @@ class SimulatorNode(Node):
                     and (self.count_publishers('features') or not wants_extracted)
                     and (self.count_publishers('obstacles') or not self.scenario.settings.obstacle_enabled))
 
-    def publish_step(self):
-        """Publish everything for the current step k."""
+    def publish_step(self, again=False):
+        """Publish everything for the current step k (``again``: a repeat, commands received are kept)."""
         sc = self.scenario
         stamp = to_time(self.k * sc.delta_t)
-        self.fresh = [False, False]
+        if not again:
+            self.fresh = [False, False]
         self.published_wall = time.monotonic()
         self.pub_clock.publish(Clock(clock=stamp))
         x, y, theta, pan = self.state

@@ -1,6 +1,7 @@
 """vpc_demo: the whole system over DDS, as a launch file would bring it up.
 
     vpc_demo [CONFIG] [--out DIR] [--timeout S] [--domain-id N] [--ground-truth]
+             [--faults FILE] [--kill-controller STEP [--restart-after S]]
 
 Starts simulator, obstacle_sensor, feature_extractor and vpc_controller as
 separate processes on an isolated ROS_DOMAIN_ID (discovery kept on
@@ -8,12 +9,22 @@ localhost), records every topic to DIR/bag (rosbag2, readable by `ros2 bag
 info` / `ros2 bag play`), stops when the measured feature error falls below
 `run.convergence_threshold`, after `run.max_steps` steps or at the timeout,
 stops every process cleanly, and writes DIR/summary.json, trajectory.csv,
-predictions.csv and the figures computed from the bag, and DIR/logs/<node>.log.
+predictions.csv and the figures computed from the bag, DIR/logs/<node>.log and
+DIR/nodes.json (the exit code of every node process).
 Exit 0 when the run finished (see summary.json), 1 if a node died, 2 on a bad
 configuration.
+
+Faults: when a `fault_injector.*` parameter asks for a fault (CONFIG, the extra
+params file --faults, -p), the fault_injector node runs between the feature
+extractor (remapped to publish features/raw) and the controller.
+--kill-controller STEP kills vpc_controller (SIGKILL) once the simulator has
+published step STEP and starts it again --restart-after seconds later.  In
+lockstep a step left unanswered (a dropped message, the controller down) is
+published again after `simulator.lockstep_timeout`.
 """
 
 import argparse
+import json
 import os
 import random
 import signal
@@ -21,30 +32,54 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from vpc_ros.core.scenario import ConfigError, load_scenario
+from vpc_ros.core.faults import FaultSettings
+from vpc_ros.core.scenario import (ConfigError, build_scenario, check_type, load_params, parse_override,
+                                   read_params_file)
 from vpc_ros.tools.run import resolve_config
 
-NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'vpc_controller')
+NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'fault_injector', 'vpc_controller')
 
 
-def start_nodes(names, config, overrides, logs, env, ground_truth):
-    """Start the node processes ``names``; returns {name: Popen}."""
+def load_demo_scenario(config, faults=None, overrides=()):
+    """The scenario of CONFIG, then the params file ``faults`` (if any), then the -p overrides."""
+    params = load_params(config)
+    given = read_params_file(faults) if faults else {}
+    given.update(dict(parse_override(o) for o in overrides))
+    for name, value in given.items():
+        params[name] = check_type(name, value)
+    return build_scenario(params)
+
+
+def start_nodes(names, config, overrides, logs, env, ground_truth, faults=None, injector=False,
+                append=False):
+    """Start the node processes ``names``; returns {name: Popen}.
+
+    faults: an extra params file for every node; injector: the fault injector runs, so the
+    feature extractor publishes features/raw; append: add to the nodes' logs (a restart).
+    """
     procs = {}
     extra = [a for o in overrides for a in ('-p', o)]
+    files = [str(config)] + ([str(faults)] if faults else [])
     for name in names:
-        args = [sys.executable, '-m', f'vpc_ros.nodes.{name}', '--ros-args', '--params-file', str(config),
-                *extra]
+        args = [sys.executable, '-m', f'vpc_ros.nodes.{name}', '--ros-args',
+                *[a for f in files for a in ('--params-file', f)], *extra]
         if name != 'simulator':                   # the simulator owns /clock and keeps its own time
             args += ['-p', 'use_sim_time:=true']
         if ground_truth and name == 'vpc_controller':
             args += ['-p', 'controller.use_ground_truth:=true']
-        log = open(logs / f'{name}.log', 'w', encoding='utf-8')   # noqa: SIM115 (closed by the child)
+        if injector and name == 'feature_extractor':
+            args += ['-r', 'features:=features/raw']
+        log = open(logs / f'{name}.log', 'a' if append else 'w', encoding='utf-8')   # noqa: SIM115
+        if append:
+            log.write(f'--- vpc_demo: {name} restarted ---\n')
+            log.flush()
         procs[name] = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env)
-        log.close()
+        log.close()                               # the child has its own descriptor
     return procs
 
 
@@ -63,7 +98,7 @@ def stop_nodes(procs, grace=10.0):
     return {name: proc.returncode for name, proc in procs.items()}
 
 
-def interface_topics(scenario):
+def interface_topics(scenario, injector=False):
     """{topic: (type, QoS)} of the README's ROS 2 interface, recorded from the first message."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -73,7 +108,7 @@ def interface_topics(scenario):
     stream = stream_qos(scenario.params)
     twist = 'geometry_msgs/msg/TwistStamped' if scenario.params['enable_stamped_cmd_vel'] \
         else 'geometry_msgs/msg/Twist'
-    return {
+    topics = {
         '/clock': ('rosgraph_msgs/msg/Clock', reliable),
         'odom': ('nav_msgs/msg/Odometry', reliable),
         'joint_states': ('sensor_msgs/msg/JointState', reliable),
@@ -88,14 +123,30 @@ def interface_topics(scenario):
         'pan_velocity': ('std_msgs/msg/Float64', reliable),
         'vpc/predicted_path': ('nav_msgs/msg/Path', reliable),
         'vpc/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
+        'simulator/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
     }
+    if injector:
+        topics['features/raw'] = ('geometry_msgs/msg/PoseArray', stream)
+        topics['fault_injector/status'] = ('diagnostic_msgs/msg/DiagnosticArray', reliable)
+    return topics
 
 
-def monitor(scenario, bag_path, launch, timeout, ground_truth):
-    """Record a run: start recording, ``launch(names)`` the nodes, stop at the end.
+@dataclass
+class Restart:
+    """Kill vpc_controller (SIGKILL) once step ``kill_step`` is published; start it ``after`` s later."""
 
-    The run ends at convergence, the step limit, a dead node or the timeout.
-    Returns (reason, recorder, exit codes of the nodes).
+    kill_step: int
+    after: float
+    killed_at_step: int = None
+    restarted_at_step: int = None
+
+
+def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, restart=None):
+    """Record a run: start recording, ``launch(names, append=False)`` the nodes, stop at the end.
+
+    The run ends at convergence, the step limit, a dead node (but the controller killed
+    by ``restart``, a :class:`Restart`) or the timeout.  Returns (reason, recorder,
+    [(node, exit code)] in start order).
     """
     import rclpy
     from geometry_msgs.msg import PoseArray
@@ -112,7 +163,7 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
     executor = MultiThreadedExecutor(num_threads=2)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, name='recorder', daemon=True)
-    recorder = BagRecorder(node, bag_path, declared=interface_topics(scenario))
+    recorder = BagRecorder(node, bag_path, declared=interface_topics(scenario, injector))
     spinner.start()
     s_star = scenario.desired_features()
     dt = scenario.delta_t
@@ -127,16 +178,23 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
     p = scenario.params
     # Nothing may be missed: the nodes start after the recorder subscribed, and the
     # simulator (which drives the run) only once the recorder matched the others.
-    procs = launch([n for n in NODES[1:] if n != 'feature_extractor' or not ground_truth])
+    names = [n for n in NODES[1:] if (n != 'feature_extractor' or not ground_truth)
+             and (n != 'fault_injector' or injector)]
+    procs = launch(names)
+    started_order = list(procs.items())
     outputs = ['cmd_vel', 'pan_velocity', 'vpc/status', 'vpc/predicted_path', 'obstacles']
     if not ground_truth:
         outputs += ['features', 'feature_extractor/status']
+    if injector:
+        outputs += ['features/raw', 'fault_injector/status']
     deadline = time.monotonic() + 60.0
     while not all(recorder.matched_publishers(t) for t in outputs) and time.monotonic() < deadline:
         time.sleep(0.02)
     procs.update(launch(['simulator']))
+    started_order.append(('simulator', procs['simulator']))
     started = time.monotonic()
     reason, shown, tty = 'timeout', -1, sys.stderr.isatty()
+    killed_wall = None
     try:
         while time.monotonic() - started < timeout:
             time.sleep(0.02)
@@ -155,6 +213,16 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
                 if shown >= p['run.max_steps']:
                     reason = 'step limit'
                     break
+            if restart and restart.killed_at_step is None and shown >= restart.kill_step:
+                procs.pop('vpc_controller').kill()
+                restart.killed_at_step, killed_wall = shown, time.monotonic()
+                print(f'vpc_demo: vpc_controller killed (SIGKILL) at step {shown}', file=sys.stderr)
+            if killed_wall is not None and time.monotonic() - killed_wall >= restart.after:
+                procs.update(launch(['vpc_controller'], append=True))
+                started_order.append(('vpc_controller', procs['vpc_controller']))
+                restart.restarted_at_step, killed_wall = shown, None
+                print(f'vpc_demo: vpc_controller restarted at step {shown}', file=sys.stderr)
+
         # let the bag catch up with what the monitor saw: steps 0..shown of the simulator's
         # topics and the answers to steps 0..shown-1 (one status per answered step)
         def recorded():
@@ -167,7 +235,7 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
         while not recorded() and time.monotonic() < end:
             time.sleep(0.02)
     finally:
-        codes = stop_nodes(procs)
+        stop_nodes(procs)
         recorder.close()
         executor.shutdown()
         spinner.join(timeout=5.0)
@@ -175,7 +243,9 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth):
         rclpy.try_shutdown()
         if tty:
             print(file=sys.stderr)
-    return reason, recorder, codes
+    for _, proc in started_order:
+        proc.wait()                               # the killed controller: reaped
+    return reason, recorder, [(name, proc.returncode) for name, proc in started_order]
 
 
 def parse_args(argv):
@@ -190,7 +260,18 @@ def parse_args(argv):
                         help='controller on the exact features, no feature extractor')
     parser.add_argument('-p', dest='overrides', action='append', default=[], metavar='NAME:=VALUE',
                         help='parameter override for every node; repeatable')
-    return parser.parse_args(argv)
+    parser.add_argument('--faults', metavar='FILE',
+                        help='extra params file for every node, after CONFIG (e.g. fault_injector.* values)')
+    parser.add_argument('--kill-controller', type=int, metavar='STEP',
+                        help='SIGKILL vpc_controller once step STEP is published, then restart it')
+    parser.add_argument('--restart-after', type=float, default=2.0, metavar='S',
+                        help='seconds between the kill and the restart (default 2)')
+    args = parser.parse_args(argv)
+    if args.kill_controller is not None and args.kill_controller < 0:
+        parser.error(f'--kill-controller must be a step >= 0; got {args.kill_controller}')
+    if not args.restart_after >= 0:
+        parser.error(f'--restart-after must be >= 0 s; got {args.restart_after}')
+    return args
 
 
 def main(argv=None):
@@ -198,9 +279,15 @@ def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         config = resolve_config(args.config)
-        scenario = load_scenario(config, args.overrides)
+        faults = Path(args.faults) if args.faults else None
+        scenario = load_demo_scenario(config, faults, args.overrides)
     except ConfigError as exc:
         print(f'vpc_demo: error: {exc}', file=sys.stderr)
+        return 2
+    injector = FaultSettings.from_params(scenario.params).active
+    if injector and args.ground_truth:
+        print('vpc_demo: error: --ground-truth bypasses the fault injector (a fault_injector.* parameter '
+              'is set)', file=sys.stderr)
         return 2
     out = Path(args.out or os.path.join('out', f'demo_{config.stem}'))
     logs = out / 'logs'
@@ -214,12 +301,28 @@ def main(argv=None):
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env = dict(os.environ)
     print(f'vpc_demo: {config.stem} on ROS_DOMAIN_ID={domain}, recording to {bag}', file=sys.stderr)
-    reason, recorder, codes = monitor(
-        scenario, bag, lambda names: start_nodes(names, config, args.overrides, logs, env, args.ground_truth),
-        args.timeout, args.ground_truth)
+    restart = (Restart(args.kill_controller, args.restart_after) if args.kill_controller is not None
+               else None)
+
+    def launch(names, append=False):
+        return start_nodes(names, config, args.overrides, logs, env, args.ground_truth, faults, injector,
+                           append)
+
+    reason, recorder, codes = monitor(scenario, bag, launch, args.timeout, args.ground_truth, injector,
+                                      restart)
     from vpc_ros.tools.bag_report import BagError, write_report
 
-    crashed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+    processes, crashed = [], {}
+    for name, code in codes:
+        killed = bool(restart and name == 'vpc_controller' and restart.killed_at_step is not None
+                      and not any(p['node'] == name for p in processes))
+        processes.append({'node': name, 'exit_code': code, 'killed': killed})
+        if code not in (0, -signal.SIGINT) and not killed:
+            crashed[name] = code
+    record = {'processes': processes, 'reason': reason, 'fault_injector': injector,
+              'controller_killed_at_step': restart.killed_at_step if restart else None,
+              'controller_restarted_at_step': restart.restarted_at_step if restart else None}
+    (out / 'nodes.json').write_text(json.dumps(record, indent=2) + '\n', encoding='utf-8')
     for name in crashed:
         lines = (logs / f'{name}.log').read_text(encoding='utf-8').strip().splitlines()
         print(f'vpc_demo: {name} exited with {crashed[name]}: {lines[-1] if lines else "(no output)"}',

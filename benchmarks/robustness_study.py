@@ -1,7 +1,7 @@
 """Robustness of the VPC on the two-obstacle scene: randomised starts and noisy measurements.
 
     .venv/bin/python benchmarks/robustness_study.py [--runs 100] [--seed 0] [--jobs 2]
-        [--config omega07] [--conditions noisy,exact] [--controller guarded] [--feature-noise 1.0]
+        [--config omega07] [--conditions noisy] [--controller guarded] [--feature-noise 1.0]
         [--depth-noise 0.05] [--max-steps N] [-p name:=value ...] [--json FILE]
 
 Every run starts from a pose drawn uniformly in START_REGION (world frame:
@@ -12,9 +12,10 @@ outside the image or less than ``vpc.min_depth`` in front of the camera
 Run i draws its start from the generator seeded (seed, i), so results do not
 depend on --jobs.
 
-Conditions, on the same starts: 'noisy' feeds the controller features with
-Gaussian noise of --feature-noise px (each coordinate, each step) and depths
-times (1 + N(0, --depth-noise)); 'exact' feeds the exact measurements.  The
+Conditions, on the same starts: 'noisy' (the default) feeds the controller
+features with Gaussian noise of --feature-noise px (each coordinate, each
+step) and depths times (1 + N(0, --depth-noise)); 'exact' (--conditions
+noisy,exact adds it as a baseline) feeds the exact measurements.  The
 plant, the obstacle sensing and every reported figure stay exact.  The
 controller is the closed loop's default, the guarded one (make_controller:
 fallback, recovery, stop), or with --controller bare the VPC solver alone
@@ -317,7 +318,7 @@ def parse_args(argv):
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--jobs', type=int, default=2, help='worker processes (default 2)')
     parser.add_argument('--config', default='omega07', help='params file or shipped scene (default omega07)')
-    parser.add_argument('--conditions', default=','.join(CONDITIONS), help='noisy, exact or both')
+    parser.add_argument('--conditions', default='noisy', help='noisy (default), exact or noisy,exact')
     parser.add_argument('--controller', choices=sorted(CONTROLLERS), default='guarded',
                         help='guarded (the closed loop default) or bare (the VPC solver alone)')
     parser.add_argument('--feature-noise', type=float, default=1.0, help='feature noise std (px)')

@@ -10,8 +10,10 @@ have run.  One controller serves the whole soak, reset at every restart, as in
 a long-lived node.
 
 Figures per window of --window steps: median, p95 and max wall time per
-control step (ms; the plant step, the measurement and the controller), and
-the resident set size (RSS, MiB, from /proc/self/statm).  A run keeps every
+control step (ms; the plant step, the measurement and the controller), the
+median CPU time of this process per step (ms, time.process_time: insensitive
+to other processes on the machine), and the resident set size (RSS, MiB,
+from /proc/self/statm).  A run keeps every
 step record (with its predictions) until it ends, so RSS inside a run follows
 the run's length; the leak indicator is therefore RSS *between runs*: at each
 restart the finished run is dropped, freed heap pages are returned to the
@@ -20,8 +22,8 @@ the last such reading, and its largest RSS at any step.
 
 Verdict: memory grows when the between-run RSS of the last window exceeds the
 first by more than --memory-bound MiB, or its least-squares slope does over
-the soak; step time grows when the last window's median exceeds the first's
-by more than --time-ratio, or the fitted median does.  Prints a table and the
+the soak; step time grows when the last window's median CPU time per step
+exceeds the first's by more than --time-ratio, or the fitted median does.  Prints a table and the
 verdict; --json writes the figures.
 """
 
@@ -73,10 +75,10 @@ def fit_slope(x, y):
     return float(np.polyfit(x, y, 1)[0])
 
 
-def verdict(windows, memory_bound=20.0, time_ratio=1.5):
+def verdict(windows, memory_bound=20.0, time_ratio=1.5, time_key='cpu_median_ms'):
     """Growth figures and verdicts from the window rows (see the module docstring)."""
     ends = np.array([w['end_step'] for w in windows], dtype=float)
-    medians = np.array([w['median_ms'] for w in windows])
+    medians = np.array([w[time_key] for w in windows])
     rows = [(w['end_step'], w['rss_between_runs_mib']) for w in windows
             if w['rss_between_runs_mib'] is not None]
     mem_x = [r[0] for r in rows]
@@ -104,21 +106,24 @@ def verdict(windows, memory_bound=20.0, time_ratio=1.5):
 def soak(params, steps=10000, window=1000, seed=0, progress=None):
     """Run the soak on flat scenario ``params``; returns {'windows': [...], 'runs': n, ...}.
 
-    Window rows: start_step, end_step, median_ms, p95_ms, max_ms, rss_between_runs_mib
-    (None when no run ended in the window), rss_max_mib, runs_ended.
+    Window rows: start_step, end_step, median_ms, p95_ms, max_ms (wall), cpu_median_ms,
+    rss_between_runs_mib (None when no run ended in the window), rss_max_mib,
+    runs_ended.  Also the raw figures: step_ms and step_cpu_ms (every step's wall
+    and CPU time, ms) and rss_between_runs ({steps done when a run ended: RSS MiB}).
     """
     rng = np.random.default_rng(seed)
     base = with_start(params, params['robot.initial_pose'])
     controller = make_controller(base)
-    times, rss_step, between = [], [], {}
+    times, cpu, rss_step, between = [], [], [], {}
     runs = converged = 0
     clock = {}
 
     def on_step(_record):
-        now = time.perf_counter()
+        now, now_cpu = time.perf_counter(), time.process_time()
         times.append(1e3 * (now - clock['last']))
+        cpu.append(1e3 * (now_cpu - clock['last_cpu']))
         rss_step.append(rss_mib())
-        clock['last'] = now
+        clock['last'], clock['last_cpu'] = now, now_cpu
 
     started = time.perf_counter()
     while len(times) < steps:
@@ -127,7 +132,7 @@ def soak(params, steps=10000, window=1000, seed=0, progress=None):
         if hasattr(controller, 'reset'):
             controller.reset()
         budget = min(steps - len(times), params['run.max_steps'])
-        clock['last'] = time.perf_counter()
+        clock['last'], clock['last_cpu'] = time.perf_counter(), time.process_time()
         run = run_closed_loop(scenario, max_steps=budget, progress=on_step, solver=controller)
         runs += 1
         converged += bool(run.converged)
@@ -143,12 +148,13 @@ def soak(params, steps=10000, window=1000, seed=0, progress=None):
         ended = [k for k in between if lo < k <= hi]
         windows.append({'start_step': lo, 'end_step': hi, 'median_ms': float(np.median(t)),
                         'p95_ms': float(np.percentile(t, 95)), 'max_ms': float(t.max()),
+                        'cpu_median_ms': float(np.median(cpu[lo:hi])),
                         'rss_between_runs_mib': between[max(ended)] if ended else None,
                         'rss_max_mib': float(max(rss_step[lo:hi])), 'runs_ended': len(ended)})
     return {'steps': steps, 'window': window, 'runs': runs, 'converged_runs': converged,
             'wall_s': time.perf_counter() - started, 'malloc_trim': release_free_memory(),
             'peak_rss_mib': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            'windows': windows}
+            'windows': windows, 'step_ms': times, 'step_cpu_ms': cpu, 'rss_between_runs': between}
 
 
 def parse_args(argv):
@@ -162,7 +168,8 @@ def parse_args(argv):
     parser.add_argument('--memory-bound', type=float, default=20.0,
                         help='MiB of between-run RSS growth that counts as growing (default 20)')
     parser.add_argument('--time-ratio', type=float, default=1.5,
-                        help='last / first window median step time that counts as growing (default 1.5)')
+                        help='last / first window median CPU time per step that counts as growing '
+                        '(default 1.5)')
     parser.add_argument('--json', help='write the figures to this file')
     args = parser.parse_args(argv)
     if args.window < 1 or args.steps < 2 * args.window:
@@ -197,24 +204,25 @@ def main(argv=None):
     print(f'machine: {machine()}')
     print(f'{args.config}: {args.steps} control steps in {result["runs"]} runs '
           f'({result["converged_runs"]} converged), {result["wall_s"]:.0f} s')
-    header = (f'{"steps":>13s} {"median ms":>9s} {"p95 ms":>8s} {"max ms":>8s} {"RSS between runs MiB":>20s} '
-              f'{"RSS max MiB":>11s} {"runs":>4s}')
+    header = (f'{"steps":>13s} {"median ms":>9s} {"p95 ms":>8s} {"max ms":>8s} {"CPU ms":>7s} '
+              f'{"RSS between runs MiB":>20s} {"RSS max MiB":>11s} {"runs":>4s}')
     print(header)
     print('-' * len(header))
     for w in result['windows']:
         between = '-' if w['rss_between_runs_mib'] is None else f'{w["rss_between_runs_mib"]:.1f}'
         print(f'{w["start_step"]:>6d}-{w["end_step"]:<6d} {w["median_ms"]:9.1f} {w["p95_ms"]:8.1f} '
-              f'{w["max_ms"]:8.1f} {between:>20s} {w["rss_max_mib"]:11.1f} {w["runs_ended"]:4d}')
+              f'{w["max_ms"]:8.1f} {w["cpu_median_ms"]:7.1f} {between:>20s} {w["rss_max_mib"]:11.1f} '
+              f'{w["runs_ended"]:4d}')
     print(f'memory: between-run RSS {v["rss_growth_mib"]:+.1f} MiB first to last window, fit '
           f'{v["rss_slope_mib_per_1000_steps"]:+.2f} MiB per 1000 steps; peak RSS '
           f'{result["peak_rss_mib"]:.0f} MiB -> {"GROWS" if v["memory_grows"] else "no growth"} '
           f'(bound {args.memory_bound:g} MiB)')
-    print(f'step time: last / first window median {v["time_ratio_last_first"]:.2f}, fit '
+    print(f'CPU time per step: last / first window median {v["time_ratio_last_first"]:.2f}, fit '
           f'{v["time_slope_ms_per_1000_steps"]:+.2f} ms per 1000 steps (ratio {v["time_fit_ratio"]:.2f}) '
           f'-> {"GROWS" if v["time_grows"] else "no growth"} (bound {args.time_ratio:g}x)', flush=True)
     if args.json:
         out = {'machine': machine(), 'config': args.config, 'overrides': args.overrides, 'seed': args.seed,
-               **result}
+               **{k: v for k, v in result.items() if k not in ('step_ms', 'step_cpu_ms')}}
         Path(args.json).write_text(json.dumps(out, indent=1) + '\n', encoding='utf-8')
     return 0
 

@@ -55,20 +55,39 @@ def step(state, q, delta_t):
     return out
 
 
+def hold_last(n_p, n_c):
+    """Free-input index of each of the Np steps when the last of Nc inputs repeats (eq. 6)."""
+    return np.minimum(np.arange(n_p), n_c - 1)
+
+
+def block_index(n_p, n_c, n_blocks):
+    """Free-input index of each step for ``n_blocks`` equal blocks over the first Nc steps.
+
+    The last block also covers the steps after Nc (they repeat the last input).
+    """
+    return np.minimum(np.arange(n_p) * n_blocks // n_c, n_blocks - 1)
+
+
 class Rollout:
     """Base and pan states over a horizon, with exact derivatives.
 
     Built from the initial state and the per-step inputs Q(0..Np-1) (shape
-    (Np, 3)).  Attributes (p = 1..Np in rows 0..Np-1):
+    (Np, 3)).  Derivatives are taken with respect to the free inputs U(0..m-1)
+    that drive the steps, Q(j) = U(free[j]) with ``free`` a non-decreasing index
+    from 0 (e.g. :func:`hold_last` for a control horizon, :func:`block_index`
+    for move blocking; default: one free input per step, d / d Q(j)).
+    Attributes (p = 1..Np in rows 0..Np-1):
 
     - ``xy`` (Np, 2): base positions (m).
     - ``theta_r``, ``theta_p`` (Np,): base heading and pan angle (rad).
-    - ``dxy_dq`` (Np, 2, Np, 3): d xy(p) / d Q(j), zero for j >= p.
-    - ``dtheta`` (Np, Np): d theta_r(p) / d omega_r(j) = d theta_p(p) / d
-      omega_p(j) = delta_t for j < p, else 0.
+    - ``dxy_dq`` (Np, 2, m, 3): d xy(p) / d U(i), zero when U(i) acts after p.
+    - ``dtheta`` (Np, m): d theta_r(p) / d omega_r of U(i) = d theta_p(p) / d
+      omega_p of U(i) (s): delta_t times the number of steps j < p driven by U(i).
+
+    Cost O(Np m): the steps of one free input are summed with cumulative sums.
     """
 
-    def __init__(self, state0, q, delta_t, derivatives=True):
+    def __init__(self, state0, q, delta_t, derivatives=True, free=None):
         q = np.asarray(q, dtype=float)
         n = q.shape[0]
         v, w, wp = q[:, 0], q[:, 1], q[:, 2]
@@ -86,19 +105,35 @@ class Rollout:
         self.delta_t = delta_t
         if not derivatives:
             return
-        # Row r holds step p = r + 1, which depends on Q(j) for j <= r.
-        mask = np.tril(np.ones((n, n)))
-        self.dtheta = delta_t * mask
+        free = np.arange(n) if free is None else np.asarray(free)
+        m = int(free[-1]) + 1
+        if free.shape != (n,) or free[0] != 0 or np.any(np.diff(free) < 0) or np.any(np.diff(free) > 1):
+            raise ValueError(f'free must be a non-decreasing index from 0 over the {n} steps')
+        # Step j's chord depends on its own inputs (dinc_*); turning at step j also rotates
+        # every later chord j+1..r about xy(j): lever xy(r) - xy(j) (rows of xy are after
+        # each step).  U(i) drives steps first(i)..last(i); up to step r it contributes the
+        # sum over j = first(i)..min(r, last(i)) of those terms.
         unit = np.stack((cos_h, sin_h), axis=1)
         perp = np.stack((-sin_h, cos_h), axis=1)
         dinc_dv = delta_t * half_sinc[:, None] * unit
         dinc_dw = (v * delta_t * delta_t / 2.0 * sinc_derivative(a / 2.0))[:, None] * unit \
             + (chord * delta_t / 2.0)[:, None] * perp
-        # Turning at step j rotates every later chord: lever = xy(p) - xy(j + 1).
-        lever = self.xy[:, None, :] - self.xy[None, :, :]  # (row of p, j, 2)
-        lever_perp = np.stack((-lever[..., 1], lever[..., 0]), axis=-1)
-        d = np.zeros((n, 2, n, 3))
-        d[:, :, :, 0] = (mask[:, :, None] * dinc_dv[None, :, :]).transpose(0, 2, 1)
-        dw = mask[:, :, None] * (dinc_dw[None, :, :] + delta_t * lever_perp)
-        d[:, :, :, 1] = dw.transpose(0, 2, 1)
+        first = np.searchsorted(free, np.arange(m))
+        last = np.append(first[1:] - 1, n - 1)
+        rows = np.arange(n)[:, None]
+        until = np.minimum(rows, last[None, :])                                 # (Np, m)
+        driven = rows >= first[None, :]
+        count = np.where(driven, until - first[None, :] + 1, 0).astype(float)
+
+        def summed(x):                                     # (Np, m, 2): sum of x(j) over U(i)'s steps
+            c = np.vstack((np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)))
+            return np.where(driven[..., None], c[until + 1] - c[first][None], 0.0)
+
+        sum_lever = count[..., None] * self.xy[:, None, :] - summed(self.xy)
+        sum_dw = summed(dinc_dw)
+        d = np.zeros((n, 2, m, 3))
+        d[:, :, :, 0] = summed(dinc_dv).transpose(0, 2, 1)
+        d[:, 0, :, 1] = sum_dw[..., 0] - delta_t * sum_lever[..., 1]
+        d[:, 1, :, 1] = sum_dw[..., 1] + delta_t * sum_lever[..., 0]
         self.dxy_dq = d
+        self.dtheta = delta_t * count

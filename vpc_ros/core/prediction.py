@@ -12,8 +12,10 @@ x forward, y left, origin O_r), so the controller needs no localisation.
 - ``closed_form``: eq. (19), the exact 3-DOF solution, rewritten with
   ``v T sinc(omega_r T / 2)`` so that it is continuous through omega_r = 0.
 
-All three return exact derivatives of the predicted features and base
-positions with respect to every input Q(j).
+All three return exact derivatives of the predicted features, depths and
+base positions with respect to the free inputs U(0..m-1) that drive the
+steps, Q(j) = U(free[j]) (see kinematics.Rollout; for a control horizon Nc,
+free = hold_last(Np, Nc)).  The global model's derivatives cost O(Np m Nv).
 """
 
 from dataclasses import dataclass
@@ -32,8 +34,9 @@ class Prediction:
 
     features (Np, Nv, 2) px; depth (Np, Nv) m; base_xy (Np, 2) m and
     camera_pose (Np, 3) [x_c, y_c, theta_c] in the robot frame at k;
-    d_features (Np, Nv, 2, Np, 3), d_depth (Np, Nv, Np, 3) and d_base_xy
-    (Np, 2, Np, 3): derivatives with respect to Q(j) (None when not requested).
+    d_features (Np, Nv, 2, m, 3), d_depth (Np, Nv, m, 3) and d_base_xy
+    (Np, 2, m, 3): derivatives with respect to the m free inputs U(i) (None
+    when not requested).
     """
 
     features: np.ndarray
@@ -55,18 +58,20 @@ class PredictionModel:
         self.f = float(intrinsics.focal_length)
         self.delta_t = float(delta_t)
 
-    def _rollout(self, theta_p, q, derivatives):
-        rollout = Rollout((0.0, 0.0, 0.0, theta_p), q, self.delta_t, derivatives)
+    def _rollout(self, theta_p, q, derivatives, free):
+        rollout = Rollout((0.0, 0.0, 0.0, theta_p), q, self.delta_t, derivatives, free)
         states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
         return rollout, self.mounting.camera_pose(states)
 
-    def predict(self, features, depth, theta_p, q, derivatives=True):
-        """Predict over len(q) steps; see the module docstring for units and frames."""
+    def predict(self, features, depth, theta_p, q, derivatives=True, free=None):
+        """Predict over len(q) steps; derivatives with respect to the free inputs indexed
+        by ``free`` (default: one per step); see the module docstring for units and frames."""
         q = np.asarray(q, dtype=float)
-        rollout, cam = self._rollout(theta_p, q, derivatives)
+        free = np.arange(q.shape[0]) if free is None else np.asarray(free)
+        rollout, cam = self._rollout(theta_p, q, derivatives, free)
         feats, z, d_feats, d_z = self._features(np.asarray(features, float),
                                                 np.asarray(depth, float), float(theta_p), q,
-                                                rollout, cam, derivatives)
+                                                rollout, cam, derivatives, free)
         return Prediction(feats, z, rollout.xy, cam, d_feats, d_z,
                           rollout.dxy_dq if derivatives else None)
 
@@ -74,16 +79,17 @@ class PredictionModel:
         """Features and their derivatives from metric F_c coordinates.
 
         x (Nv,) is constant over the planar motion; y, z (Np, Nv); dy, dz
-        (Np, Nv, Np, 3) or None.
+        (Np, Nv, m, 3) or None.
         """
         feats = np.stack((self.f * x / z, self.f * y / z), axis=-1)
         if dy is None:
             return feats, None
-        big_x, big_y = feats[..., 0], feats[..., 1]
-        d = np.empty(z.shape + (2,) + dz.shape[2:])
-        d[:, :, 0] = -(big_x / z)[..., None, None] * dz
-        d[:, :, 1] = (self.f * dy - big_y[..., None, None] * dz) / z[..., None, None]
-        return feats, d
+        shape = dz.shape
+        dy, dz = dy.reshape(z.shape + (-1,)), dz.reshape(z.shape + (-1,))     # long inner axis
+        inv_z = (1.0 / z)[..., None]
+        d_x = -(feats[..., 0, None] * inv_z) * dz
+        d_y = (self.f * inv_z) * dy - (feats[..., 1, None] * inv_z) * dz
+        return feats, np.stack((d_x, d_y), axis=2).reshape(z.shape + (2,) + shape[2:])
 
 
 class GlobalModel(PredictionModel):
@@ -91,7 +97,7 @@ class GlobalModel(PredictionModel):
 
     name = 'global'
 
-    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives):
+    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives, free):
         m = self.mounting
         p_cam0 = back_project(features, depth, self.f)                      # H_i/c(t1)^-1
         h0 = m.camera_matrix(np.array([0.0, 0.0, 0.0, theta_p]))
@@ -106,28 +112,39 @@ class GlobalModel(PredictionModel):
         if not derivatives:
             feats, _ = self._project_metric(x, y, z, None, None)
             return feats, z, None, None
-        # Planar chain rule: rel = P - c(p); z = rel . e(theta_c), y = rel . e_perp(theta_c).
+        # Planar chain rule.  With the camera centre c(p) and heading theta_c(p) in the
+        # robot frame at k, a point's coordinates are z = (P - c) . e(theta_c) and
+        # y = (P - c) . e_perp(theta_c), so for every point
+        #     dz = -e . dc + y dtheta_c,   dy = -e_perp . dc - z dtheta_c:
+        # the derivatives of all points at p combine the same three rows
+        # G(p) = [-e . dc, -e_perp . dc, dtheta_c] (3 x 3m, inputs flattened to
+        # [v, omega_r, omega_p] per free input), one small matrix product per p.
+        n_p, nv = z.shape
+        n_free = rollout.dtheta.shape[1]
         th_r, th_c = rollout.theta_r, cam[:, 2]
         e = np.stack((np.cos(th_c), np.sin(th_c)), axis=1)                    # (Np, 2)
         e_perp = np.stack((-e[:, 1], e[:, 0]), axis=1)
         dc_dthp = m.c_x * e_perp - m.c_y * e                                  # (Np, 2)
         dc_dthr = m.delta_rp * np.stack((-np.sin(th_r), np.cos(th_r)), axis=1) + dc_dthp
-        # d(z, y)/d theta_r and d theta_p at fixed world point (Np, Nv)
-        dz_dthr = -(e * dc_dthr).sum(1)[:, None] + y
-        dy_dthr = -(e_perp * dc_dthr).sum(1)[:, None] - z
-        dz_dthp = -(e * dc_dthp).sum(1)[:, None] + y
-        dy_dthp = -(e_perp * dc_dthp).sum(1)[:, None] - z
-        # through the base position: dz/dxy = -e, dy/dxy = -e_perp
-        nv = len(x)
-        dz = np.repeat(-np.einsum('pa,pajk->pjk', e, rollout.dxy_dq)[:, None], nv, axis=1)
-        dy = np.repeat(-np.einsum('pa,pajk->pjk', e_perp, rollout.dxy_dq)[:, None], nv, axis=1)
-        dz[..., 1] += dz_dthr[..., None] * rollout.dtheta[:, None, :]
-        dy[..., 1] += dy_dthr[..., None] * rollout.dtheta[:, None, :]
-        dz[..., 2] += dz_dthp[..., None] * rollout.dtheta[:, None, :]
-        dy[..., 2] += dy_dthp[..., None] * rollout.dtheta[:, None, :]
-        feats, d = self._project_metric(x, y, z, dy, dz)
-        return feats, z, d, dz
-
+        d_thr = np.zeros((n_p, 3 * n_free))
+        d_thp = np.zeros((n_p, 3 * n_free))
+        d_thr[:, 1::3] = rollout.dtheta                                        # d theta_r / d omega_r
+        d_thp[:, 2::3] = rollout.dtheta                                        # d theta_p / d omega_p
+        d_c = (rollout.dxy_dq.reshape(n_p, 2, -1) + dc_dthr[:, :, None] * d_thr[:, None]
+               + dc_dthp[:, :, None] * d_thp[:, None])                       # (Np, 2, 3m)
+        g = np.stack((-(e[:, :, None] * d_c).sum(1), -(e_perp[:, :, None] * d_c).sum(1),
+                      d_thr + d_thp), axis=1)                                 # (Np, 3, 3m)
+        ones, zeros = np.ones_like(z), np.zeros_like(z)
+        c_z = np.stack((ones, zeros, y), axis=-1)                             # dz = c_z G
+        c_y = np.stack((zeros, ones, -z), axis=-1)                            # dy = c_y G
+        feats, _ = self._project_metric(x, y, z, None, None)
+        inv_z = (1.0 / z)[..., None]
+        c_big_x = -(feats[..., 0, None] * inv_z) * c_z                        # X = f x / z
+        c_big_y = (self.f * inv_z) * c_y - (feats[..., 1, None] * inv_z) * c_z  # Y = f y / z
+        coef = np.stack((c_big_x, c_big_y), axis=2).reshape(n_p, 2 * nv, 3)
+        shape = (n_p, nv, n_free, 3)
+        d_feats = np.matmul(coef, g).reshape(n_p, nv, 2, n_free, 3)
+        return feats, z, d_feats, np.matmul(c_z, g).reshape(shape)
 
 class ClosedFormModel(PredictionModel):
     """Eq. (19), exact for constant inputs over each sampling period.
@@ -146,7 +163,7 @@ class ClosedFormModel(PredictionModel):
 
     name = 'closed_form'
 
-    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives):
+    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives, free):
         m, t = self.mounting, self.delta_t
         n, nv = q.shape[0], features.shape[0]
         x = features[:, 0] * depth / self.f
@@ -155,12 +172,14 @@ class ClosedFormModel(PredictionModel):
         th_p = theta_p
         ys, zs = np.empty((n, nv)), np.empty((n, nv))
         if derivatives:
-            dy_cur = np.zeros((nv, n, 3))
-            dz_cur = np.zeros((nv, n, 3))
-            dthp_cur = np.zeros((n, 3))
-            dys, dzs = np.empty((n, nv, n, 3)), np.empty((n, nv, n, 3))
+            n_free = int(free[-1]) + 1
+            dy_cur = np.zeros((nv, n_free, 3))
+            dz_cur = np.zeros((nv, n_free, 3))
+            dthp_cur = np.zeros((n_free, 3))
+            dys, dzs = np.empty((n, nv, n_free, 3)), np.empty((n, nv, n_free, 3))
         for k in range(n):
             v, w, wp = q[k]
+            i = free[k]                             # the free input driving step k
             big_a = (w + wp) * t
             b = w * t / 2.0
             th_p2 = th_p + wp * t
@@ -185,15 +204,15 @@ class ClosedFormModel(PredictionModel):
                 dz2_db = -dell_db * cb + ell * sb
                 dy2_db = dell_db * sb + ell * cb
                 sk = t * sinc(b)
-                new_dz[:, k, 0] += -sk * cb
-                new_dy[:, k, 0] += sk * sb
-                new_dz[:, k, 1] += dz2_da * t + dz2_db * t / 2.0
-                new_dy[:, k, 1] += dy2_da * t + dy2_db * t / 2.0
-                new_dz[:, k, 2] += dz2_da * t + dz2_dthp2 * t
-                new_dy[:, k, 2] += dy2_da * t + dy2_dthp2 * t
+                new_dz[:, i, 0] += -sk * cb
+                new_dy[:, i, 0] += sk * sb
+                new_dz[:, i, 1] += dz2_da * t + dz2_db * t / 2.0
+                new_dy[:, i, 1] += dy2_da * t + dy2_db * t / 2.0
+                new_dz[:, i, 2] += dz2_da * t + dz2_dthp2 * t
+                new_dy[:, i, 2] += dy2_da * t + dy2_dthp2 * t
                 dz_cur, dy_cur = new_dz, new_dy
                 dthp_cur = dthp_cur.copy()
-                dthp_cur[k, 2] = t
+                dthp_cur[i, 2] += t
                 dys[k], dzs[k] = dy_cur, dz_cur
             y, z, th_p = y2, z2, th_p2
             ys[k], zs[k] = y, z
@@ -219,7 +238,7 @@ class LocalModel(PredictionModel):
             raise ValueError('vpc.local_model_substeps must be >= 1')
         self.substeps = int(substeps)
 
-    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives):
+    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives, free):
         m, f = self.mounting, self.f
         n, nv = q.shape[0], features.shape[0]
         h = self.delta_t / self.substeps
@@ -227,11 +246,13 @@ class LocalModel(PredictionModel):
         th_p = theta_p
         out = np.empty((n, nv, 3))
         if derivatives:
-            ds = np.zeros((nv, 3, n, 3))
-            dthp = np.zeros((n, 3))
-            d_out = np.empty((n, nv, 3, n, 3))
+            n_free = int(free[-1]) + 1
+            ds = np.zeros((nv, 3, n_free, 3))
+            dthp = np.zeros((n_free, 3))
+            d_out = np.empty((n, nv, 3, n_free, 3))
         for k in range(n):
             qk = q[k]
+            i = free[k]                             # the free input driving step k
             for _ in range(self.substeps):
                 jr = m.robot_jacobian(th_p)
                 vy, vz, ox = jr @ qk
@@ -259,9 +280,9 @@ class LocalModel(PredictionModel):
                     a_thp = g @ dgam_dthp                                      # (Nv, 3)
                     ds = ds + h * (np.einsum('nab,nbjc->najc', a, ds)
                                    + a_thp[:, :, None, None] * dthp[None, None])
-                    ds[:, :, k, :] += h * b_q
+                    ds[:, :, i, :] += h * b_q
                     dthp = dthp.copy()
-                    dthp[k, 2] += h
+                    dthp[i, 2] += h
                 s = s + h * rate
                 th_p = th_p + h * qk[2]
             out[k] = s

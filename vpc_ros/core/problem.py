@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vpc_ros.core.kinematics import hold_last
+
 
 @dataclass(frozen=True)
 class InputBounds:
@@ -88,18 +90,27 @@ class Evaluation:
 
 
 class VPCProblem:
-    """Evaluates the VPC problem for one set of measurements."""
+    """Evaluates the VPC problem for one set of measurements.
 
-    def __init__(self, model, settings, desired_features):
+    ``free`` (Np,): the free input driving each predicted step (default
+    kinematics.hold_last(Np, Nc): the Nc inputs of eq. (6), the last repeated);
+    a coarser index gives a move-blocked problem on fewer variables.
+    """
+
+    def __init__(self, model, settings, desired_features, free=None):
         self.model = model
         self.settings = settings
         self.s_star = np.asarray(desired_features, dtype=float)
+        n_p = settings.prediction_horizon
+        self.free = hold_last(n_p, settings.control_horizon) if free is None else np.asarray(free)
+        self.n_free = int(self.free[-1]) + 1
 
     def evaluate(self, u, features, depth, theta_p, obstacles, derivatives=True):
-        """Evaluate at free inputs u (Nc, 3); obstacles (No, 3) in the robot frame."""
+        """Evaluate at free inputs u (m, 3); obstacles (No, 3) in the robot frame."""
         st = self.settings
-        n_p, n_c = st.prediction_horizon, st.control_horizon
-        pred = self.model.predict(features, depth, theta_p, expand_controls(u, n_p), derivatives)
+        n_p = st.prediction_horizon
+        q = np.asarray(u, dtype=float).reshape(-1, 3)[self.free]
+        pred = self.model.predict(features, depth, theta_p, q, derivatives, self.free)
         err = pred.features - self.s_star                                # (Np, Nv, 2)
         residual = err.reshape(-1)
         term = err[-1].reshape(-1)
@@ -114,11 +125,11 @@ class VPCProblem:
         ev = Evaluation(pred, residual, float(residual @ residual), term_norm, lower, upper,
                         clearance, pred.depth - st.min_depth)
         if derivatives:
-            d_feat = reduce_jacobian(pred.d_features, n_c)                # (Np, Nv, 2, 3Nc)
-            ev.d_features = d_feat
-            ev.d_residual = d_feat.reshape(residual.size, -1)
-            d_xy = reduce_jacobian(pred.d_base_xy, n_c)                   # (Np, 2, 3Nc)
+            n = 3 * self.n_free
+            ev.d_features = pred.d_features.reshape(pred.features.shape + (n,))   # (Np, Nv, 2, 3Nc)
+            ev.d_residual = ev.d_features.reshape(residual.size, n)
+            d_xy = pred.d_base_xy.reshape(n_p, 2, n)
             unit = delta / np.maximum(dist, 1e-12)[..., None]
             ev.d_clearance = np.einsum('opa,pan->opn', unit, d_xy)        # (No, Np, 3Nc)
-            ev.d_depth = reduce_jacobian(pred.d_depth, n_c)                # (Np, Nv, 3Nc)
+            ev.d_depth = pred.d_depth.reshape(pred.depth.shape + (n,))     # (Np, Nv, 3Nc)
         return ev

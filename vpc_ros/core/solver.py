@@ -4,8 +4,8 @@ Each iteration linearises the predicted features, base positions and
 constraints around the current free inputs U and solves the quadratic
 sub-problem
 
-    min_d  g'd + 1/2 d'Hd + rho s_t        H = 2/Np J'J (Gauss-Newton), g = 2/Np J'r
-    s.t.   lb - U <= d <= ub - U, |d| <= trust region      input bounds (hard)
+    min_d  g'd + 1/2 d'(H + lambda D)d + rho s_t      H = 2/Np J'J (Gauss-Newton), g = 2/Np J'r
+    s.t.   lb - U <= d <= ub - U                          input bounds (hard)
            h_t + grad(h_t) d <= s_t, s_t >= 0              terminal (8), elastic
            S_min <= S_hat + dS d <= S_max                  occultation (9)
            clearance + grad(clearance) d >= 0               obstacles (10)
@@ -16,9 +16,11 @@ it cannot be met the solver returns the best inputs that respect the bounds,
 the occultation and the obstacles, and reports the violation.  If the hard
 sub-problem is infeasible (e.g. the robot already inside a safety zone) the
 occultation and obstacle rows become elastic too and the violation is
-reported.  Steps are globalised by a box trust region |d| <= radius * (ub -
-lb), accepted on the ratio of actual to predicted decrease of the l1 merit
-function.  The cost is scaled by 1/Np internally; reported costs are J of
+reported.  Steps are globalised by Levenberg-Marquardt damping lambda D (D
+= the mean Gauss-Newton diagonal times I), raised when the ratio of actual to
+predicted decrease of the l1 merit function is poor and lowered when it is
+good; unlike a box trust region it never makes every bound active, which
+keeps DAQP's active set small.  The cost is scaled by 1/Np internally; reported costs are J of
 eq. (6).
 """
 
@@ -27,7 +29,9 @@ from dataclasses import dataclass
 
 import daqp
 import numpy as np
+import scipy.linalg
 
+from vpc_ros.core.kinematics import block_index
 from vpc_ros.core.problem import VPCProblem, expand_controls
 
 _INF = 1e30
@@ -79,18 +83,39 @@ def violations(settings, ev):
 
 
 class VPCSolver:
-    """Receding-horizon VPC: keeps the warm start between calls."""
+    """Receding-horizon VPC: keeps the warm start between calls.
 
-    def __init__(self, model, settings, desired_features):
-        self.problem = VPCProblem(model, settings, desired_features)
+    ``free``: see VPCProblem (default: the Nc inputs of the settings).  Without a
+    previous plan (the first step, or after reset()) the problem is first solved
+    move-blocked, on COARSE_FACTOR times fewer free inputs (recursively), and
+    that plan, expanded, is the initial guess: from zero inputs the full problem
+    needs many more, and more expensive, iterations.
+    """
+
+    COARSE_FACTOR = 4
+
+    def __init__(self, model, settings, desired_features, free=None):
+        self.problem = VPCProblem(model, settings, desired_features, free)
         self.settings = settings
-        self._lb = np.tile(np.asarray(settings.bounds.lower, float), settings.control_horizon)
-        self._ub = np.tile(np.asarray(settings.bounds.upper, float), settings.control_horizon)
+        m = self.problem.n_free
+        self._lb = np.tile(np.asarray(settings.bounds.lower, float), m)
+        self._ub = np.tile(np.asarray(settings.bounds.upper, float), m)
         self._previous = None
+        self._working = {}       # constraint group -> rows active in the last QP
+        self._seed = None        # the expanded coarse plan of a cold start
+        self._coarse = None
+        if m > self.COARSE_FACTOR:
+            blocks = -(-m // self.COARSE_FACTOR)
+            coarse_free = block_index(settings.prediction_horizon, settings.control_horizon, blocks)
+            self._coarse = VPCSolver(model, settings, desired_features, coarse_free)
+            # the coarse input driving the first step of each of our free inputs
+            self._expand = coarse_free[np.searchsorted(self.problem.free, np.arange(m))]
 
     def reset(self):
         """Forget the warm start (next solve starts from zero inputs)."""
         self._previous = None
+        self._seed = None
+        self._working = {}
 
     def warm_start(self):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.
@@ -100,15 +125,20 @@ class VPCSolver:
         """
         if self._previous is None:
             return [np.clip(np.zeros(self._lb.size), self._lb, self._ub)]
+        if self._previous is self._seed:             # a coarse plan for this very measurement
+            return [np.clip(self._seed.reshape(-1), self._lb, self._ub)]
         shifted = np.vstack((self._previous[1:], self._previous[-1:]))
         return [np.clip(u.reshape(-1), self._lb, self._ub) for u in (shifted, self._previous)]
 
     # -- merit and violations -------------------------------------------------------------
     # Each constraint group enters the l1 merit as rho * weight * (largest violation).
 
-    _MU = 1e-3  # Levenberg-Marquardt damping relative to the mean GN diagonal
+    _MU = 1e-6  # least Levenberg-Marquardt damping lambda, relative to the mean GN diagonal
+    _MAX_DAMPING = 1e12
     _CUT_BACKOFF = 1e-3  # terminal cuts aim at (1 - this) * delta_tc
     _MAX_CUTS = 12
+    _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
+    _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
 
     def _violations(self, ev):
@@ -123,7 +153,7 @@ class VPCSolver:
     def _groups(self, ev):
         """Linearised constraint groups except the terminal one: (name, rows (m, n), lower, upper)."""
         st = self.settings
-        n = 3 * st.control_horizon
+        n = 3 * self.problem.n_free
         groups = []
         if st.occultation_enabled:
             groups.append(('occultation', ev.d_features.reshape(-1, n),
@@ -137,98 +167,75 @@ class VPCSolver:
 
     # -- the QP sub-problem ---------------------------------------------------------------
 
-    @staticmethod
-    def _screen(group, box_lo, box_hi):
-        """Drop the rows that no step inside the box [box_lo, box_hi] can make active.
-
-        Exact for the linearised sub-problem: the range of rows @ d over the box is
-        [pos @ box_lo + neg @ box_hi, pos @ box_hi + neg @ box_lo].  The merit and
-        the reported violations still use every row.
-        """
-        name, rows, low, up = group
-        pos, neg = np.maximum(rows, 0.0), np.minimum(rows, 0.0)
-        keep = (pos @ box_hi + neg @ box_lo > up) | (pos @ box_lo + neg @ box_hi < low)
-        return name, rows[keep], low[keep], up[keep]
-
-    def _qp(self, u, ev, rho, radius, elastic):
+    def _qp(self, u, ev, rho, damping, elastic):
         """Solve the sub-problem at u; returns (d, predicted merit decrease, terminal slack).
 
-        ``radius`` is the trust region: |d_i| <= radius * (ub_i - lb_i).  The
+        ``damping`` is lambda, relative to the mean Gauss-Newton diagonal.  The
         terminal constraint enters with its Gauss-Newton model ||e_N + J_N d||
         <= delta_tc + s_t, a convex cone, by outer tangent planes
         e_hat' (e_N + J_N d) <= delta_tc + s_t added until the model holds
-        (Kelley cutting planes, a few QPs).  With ``elastic`` every other group
-        gets a slack too (one per group, bounding its largest violation).
-        d is None when the QP fails.
+        (Kelley cutting planes).  The other rows enter by constraint generation:
+        the QP starts with the rows violated or active at d = 0 and those in the
+        working set of the previous QP, and every row the step violates is added
+        before re-solving, so the result solves the full linearised sub-problem.
+        With ``elastic`` every other group gets a slack too (one per group,
+        bounding its largest violation).  d is None when the QP fails.
         """
         st = self.settings
         n = u.size
         n_p = st.prediction_horizon
         jac = ev.d_residual
         hess = (2.0 / n_p) * (jac.T @ jac)
-        hess[np.diag_indices(n)] += self._MU * (1.0 + np.trace(hess) / n)
+        damped = hess.copy()
+        damped[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
         grad = (2.0 / n_p) * (jac.T @ ev.residual)
-        reach = radius * (self._ub - self._lb)
-        box_lo, box_hi = np.maximum(self._lb - u, -reach), np.minimum(self._ub - u, reach)
-        groups = [self._screen(g, box_lo, box_hi) for g in self._groups(ev)]
+        groups = self._groups(ev)
         soft = (['terminal'] if st.terminal_enabled else []) + (
             [g[0] for g in groups] if elastic else [])
-        nx = n + len(soft)
-        a_rows, lo, hi = [], [], []
+        qp = _OuterApproximation(damped, grad, self._lb - u, self._ub - u,
+                                 [rho * self._WEIGHTS[s] for s in soft])
+        chosen = []
         for name, rows, low, up in groups:
-            if name not in soft:
-                a_rows.append(np.hstack((rows, np.zeros((rows.shape[0], len(soft))))))
-                lo.append(low)
-                hi.append(up)
-                continue
-            k = n + soft.index(name)
-            for sign, bound in ((1.0, up), (-1.0, -low)):     # rows <= up and -rows <= -low
-                keep = bound < _INF / 2
-                block = np.zeros((int(keep.sum()), nx))
-                block[:, :n] = sign * rows[keep]
-                block[:, k] = -1.0
-                a_rows.append(block)
-                lo.append(np.full(block.shape[0], -_INF))
-                hi.append(bound[keep])
-        h_full = np.zeros((nx, nx))
-        h_full[:n, :n] = hess
-        f_full = np.zeros(nx)
-        f_full[:n] = grad
-        for i, name in enumerate(soft):
-            pen = rho * self._WEIGHTS[name]
-            h_full[n + i, n + i] = 1e-6 * pen
-            f_full[n + i] = pen
-        bounds_lo = np.concatenate((box_lo, np.zeros(len(soft))))
-        bounds_hi = np.concatenate((box_hi, np.full(len(soft), _INF)))
+            pick = (low >= -self._ROW_TOL) | (up <= self._ROW_TOL)
+            remembered = self._working.get(name)
+            if remembered is not None and remembered.size == pick.size:
+                pick |= remembered
+            chosen.append(pick)
+            qp.add_rows(rows[pick], low[pick], up[pick], soft.index(name) if name in soft else None)
         e_n, j_n = None, None
         if st.terminal_enabled:
             j_n = ev.d_features[-1].reshape(-1, n)
             e_n = ev.residual[-j_n.shape[0]:]
-        cuts = [e_n / max(ev.terminal_error, 1e-12)] if e_n is not None else []
-        # cuts aim slightly inside the cone so that the loop ends after a few QPs
-        target = st.terminal_threshold * (1.0 - self._CUT_BACKOFF)
-        lam = None
-        for _ in range(self._MAX_CUTS):
-            cut_rows = [np.concatenate((c @ j_n, -np.eye(1, len(soft), 0)[0])) for c in cuts]
-            a_full = np.vstack(a_rows + [np.array(cut_rows).reshape(-1, nx)])
-            blower = np.concatenate([bounds_lo] + lo + [np.full(len(cuts), -_INF)])
-            bupper = np.concatenate([bounds_hi] + hi + [np.array([target - c @ e_n for c in cuts])])
-            # warm start DAQP with the previous active set (new cut inactive)
-            start = None if lam is None else np.append(lam, 0.0)
-            x, _, flag, info = daqp.solve(h_full, f_full, np.ascontiguousarray(a_full), bupper,
-                                          blower, np.zeros(bupper.size, dtype=np.int32),
-                                          dual_start=start)
-            if flag not in _DAQP_OPTIMAL:
+            qp.add_cut(e_n / max(ev.terminal_error, 1e-12), j_n, e_n,
+                       st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
+        cuts = 1
+        while True:
+            d, slacks = qp.solve()
+            if d is None:
                 return None, 0.0, 0.0
-            d, lam = np.asarray(x[:n]), info['lam']
-            if e_n is None:
+            added = False
+            for (name, rows, low, up), pick in zip(groups, chosen):
+                lin = rows @ d
+                give = slacks[soft.index(name)] if name in soft else 0.0
+                new = ~pick & ((lin > up + give + self._ROW_TOL) | (lin < low - give - self._ROW_TOL))
+                if new.any():
+                    pick |= new
+                    qp.add_rows(rows[new], low[new], up[new], soft.index(name) if name in soft else None)
+                    added = True
+            if e_n is not None and cuts < self._MAX_CUTS:
+                w = e_n + j_n @ d
+                norm = float(np.linalg.norm(w))
+                if norm > st.terminal_threshold + slacks[0]:
+                    qp.add_cut(w / norm, j_n, e_n, st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
+                    cuts += 1
+                    added = True
+            if not added:
                 break
-            w = e_n + j_n @ d
-            norm = float(np.linalg.norm(w))
-            if norm <= st.terminal_threshold + x[n]:
-                break
-            cuts.append(w / norm)
-        slack = float(x[n]) if e_n is not None else 0.0
+        # rows active at the solution start the next QP
+        for (name, rows, low, up), pick in zip(groups, chosen):
+            lin = rows @ d
+            self._working[name] = pick & ((lin >= up - self._ACTIVE_TOL) | (lin <= low + self._ACTIVE_TOL))
+        slack = float(slacks[0]) if e_n is not None else 0.0
         # predicted decrease of the merit: Gauss-Newton cost, GN terminal cone, linearised rows
         now = self._merit(ev, rho) - ev.cost / n_p
         after = 0.0
@@ -249,16 +256,16 @@ class VPCSolver:
         the safety zones, so a newly sensed obstacle across the previous plan
         does not trap the solver in an infeasible start.  Returns (u, evaluation, rho).
         """
-        candidates = [(u, self.problem.evaluate(u, *args)) for u in self.warm_start()]
+        candidates = [(u, self.problem.evaluate(u, *args, derivatives=False)) for u in self.warm_start()]
         rho = 10.0 * (1.0 + np.sqrt(candidates[0][1].cost / self.settings.prediction_horizon))
         for u, ev in list(candidates):
             if self._violations(ev)[2] > 0:
                 brake = u.reshape(-1, 3).copy()
                 brake[:, 0] = np.clip(0.0, self.settings.bounds.lower[0], self.settings.bounds.upper[0])
                 brake = brake.reshape(-1)
-                candidates.append((brake, self.problem.evaluate(brake, *args)))
-        u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
-        return u, ev, rho
+                candidates.append((brake, self.problem.evaluate(brake, *args, derivatives=False)))
+        u, _ = min(candidates, key=lambda c: self._merit(c[1], rho))
+        return u, self.problem.evaluate(u, *args), rho
 
     def solve(self, features, depth, theta_p, obstacles=()):
         """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, pan angle (rad).
@@ -267,18 +274,21 @@ class VPCSolver:
         """
         start = time.perf_counter()
         st = self.settings
-        n_c = st.control_horizon
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
         args = (features, depth, theta_p, obstacles)
+        self._seed = None
+        if self._previous is None and self._coarse is not None:
+            self._coarse.reset()
+            self._seed = self._previous = self._coarse.solve(*args).sequence[self._expand]
         u, ev, rho = self._initial_guess(args)
         status = 'max_iterations'
         iterations = 0
-        radius = 1.0
+        damping = self._MU
         rho_max = 1e3 * rho
         for iterations in range(1, st.max_iterations + 1):
-            d, decrease, slack = self._qp(u, ev, rho, radius, elastic=False)
+            d, decrease, slack = self._qp(u, ev, rho, damping, elastic=False)
             if d is None:
-                d, decrease, slack = self._qp(u, ev, rho, radius, elastic=True)
+                d, decrease, slack = self._qp(u, ev, rho, damping, elastic=True)
             if d is None:
                 status = 'qp_failed'
                 break
@@ -292,15 +302,14 @@ class VPCSolver:
             trial_u = np.clip(u + d, self._lb, self._ub)
             trial = self.problem.evaluate(trial_u, *args)
             ratio = (merit0 - self._merit(trial, rho)) / decrease
-            step = float(np.max(np.abs(d) / (self._ub - self._lb)))
-            if ratio < 0.1:
-                radius = 0.5 * step
-            elif ratio > 0.75 and step > 0.99 * radius:
-                radius = min(1.0, 2.0 * radius)
+            if ratio < 0.25:
+                damping *= 10.0
+            elif ratio > 0.75:
+                damping = max(self._MU, damping / 3.0)
             if ratio > 1e-4:
                 u, ev = trial_u, trial
-            if radius < 1e-9:
-                status = 'solved'
+            if damping > self._MAX_DAMPING:
+                status = 'solved'                # no step of any length decreases the merit
                 break
         term, occ, obs, depth = self._violations(ev)
         if status == 'solved':
@@ -308,14 +317,81 @@ class VPCSolver:
                 status = 'constraints_violated'
             elif term > 1e-6:
                 status = 'terminal_infeasible'
-        self._previous = u.reshape(n_c, 3).copy()
+        self._previous = u.reshape(-1, 3).copy()
         feasible = None
         if st.terminal_enabled:
             feasible = bool(ev.terminal_error <= st.terminal_threshold + 1e-6)
         return VPCResult(
-            command=expand_controls(u, 1)[0].copy(), sequence=u.reshape(n_c, 3).copy(),
+            command=expand_controls(u, 1)[0].copy(), sequence=u.reshape(-1, 3).copy(),
             prediction=ev.prediction, cost=ev.cost, terminal_error=ev.terminal_error,
             terminal_feasible=feasible, occultation_violation=occ, obstacle_violation=obs,
             depth_violation=depth,
             iterations=iterations, solve_time_ms=1e3 * (time.perf_counter() - start),
             status=status)
+
+
+class _OuterApproximation:
+    """A convex QP grown row by row, solved by DAQP in least-distance form.
+
+        min 1/2 d'Hd + g'd + sum_i w_i s_i   s.t.  box_lo <= d <= box_hi, s >= 0,
+                                                  rows: low <= a'd (- s_i) <= up
+
+    H = R'R is factorised once with LAPACK; with d = R^-1 (y - v), v = R^-T g,
+    the QP becomes min 1/2 ||y||^2 over rows A R^-1, which DAQP solves without
+    factorising again.  Rows added later only cost their product with R^-1, and
+    each solve starts from the active set at d = 0 (the previous iterate).
+    """
+
+    def __init__(self, hess, grad, box_lo, box_hi, slack_weights):
+        n, k = hess.shape[0], len(slack_weights)
+        self.n, self.nx = n, n + k
+        weights = np.asarray(slack_weights, dtype=float)
+        # slacks: tiny quadratic term keeps the problem strictly convex
+        r_d = scipy.linalg.cholesky(hess)
+        self.r_inv = np.zeros((self.nx, self.nx))
+        self.r_inv[:n, :n] = scipy.linalg.lapack.dtrtri(r_d)[0]
+        self.r_inv[n:, n:] = np.diag(1.0 / np.sqrt(1e-6 * weights)) if k else np.zeros((0, 0))
+        self.v = self.r_inv.T @ np.concatenate((grad, weights))
+        self.rows = [self.r_inv]                                              # simple bounds
+        self.low = [np.concatenate((box_lo, np.zeros(k)))]
+        self.up = [np.concatenate((box_hi, np.full(k, _INF)))]
+
+    def add_rows(self, rows, low, up, slack=None):
+        """Rows low <= rows @ d <= up; with ``slack`` (its index) relaxed by that slack."""
+        if not len(rows):
+            return
+        if slack is None:
+            full = np.zeros((len(rows), self.nx))
+            full[:, :self.n] = rows
+            self._append(full, low, up)
+            return
+        for sign, bound in ((1.0, up), (-1.0, -low)):        # rows - s <= up, -rows - s <= -low
+            keep = bound < _INF / 2
+            full = np.zeros((int(keep.sum()), self.nx))
+            full[:, :self.n] = sign * rows[keep]
+            full[:, self.n + slack] = -1.0
+            self._append(full, np.full(len(full), -_INF), bound[keep])
+
+    def add_cut(self, direction, j_n, e_n, target):
+        """Terminal tangent plane direction' (e_n + j_n d) <= target + s_0."""
+        row = np.zeros((1, self.nx))
+        row[0, :self.n] = direction @ j_n
+        row[0, self.n] = -1.0
+        self._append(row, np.array([-_INF]), np.array([target - direction @ e_n]))
+
+    def _append(self, full, low, up):
+        self.rows.append(full @ self.r_inv)
+        self.low.append(np.asarray(low, dtype=float))
+        self.up.append(np.asarray(up, dtype=float))
+
+    def solve(self):
+        """(d, slacks), or (None, None) when DAQP reports no optimum."""
+        m = np.vstack(self.rows)
+        offset = m @ self.v
+        low, up = np.concatenate(self.low) + offset, np.concatenate(self.up) + offset
+        y, _, flag, _ = daqp.solve(np.eye(self.nx), np.zeros(self.nx), m, up, low,
+                                   np.zeros(len(up), dtype=np.int32), primal_start=self.v)
+        if flag not in _DAQP_OPTIMAL:
+            return None, None
+        x = self.r_inv @ (np.asarray(y) - self.v)
+        return x[:self.n], x[self.n:]

@@ -24,6 +24,7 @@ keeps DAQP's active set small.  The cost is scaled by 1/Np internally; reported 
 eq. (6).
 """
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -87,9 +88,10 @@ class VPCSolver:
 
     ``free``: see VPCProblem (default: the Nc inputs of the settings).  Without a
     previous plan (the first step, or after reset()) the problem is first solved
-    move-blocked, on COARSE_FACTOR times fewer free inputs (recursively), and
-    that plan, expanded, is the initial guess: from zero inputs the full problem
-    needs many more, and more expensive, iterations.
+    move-blocked, on COARSE_FACTOR times fewer free inputs (recursively down to
+    at most COARSE_FACTOR inputs, solved first without the terminal
+    constraint), and that plan, expanded, is the initial guess: from zero
+    inputs the full problem needs many more, and more expensive, iterations.
     """
 
     COARSE_FACTOR = 4
@@ -110,6 +112,12 @@ class VPCSolver:
             self._coarse = VPCSolver(model, settings, desired_features, coarse_free)
             # the coarse input driving the first step of each of our free inputs
             self._expand = coarse_free[np.searchsorted(self.problem.free, np.arange(m))]
+        elif settings.terminal_enabled:
+            # the coarsest level starts from the plan that minimises the cost alone: it
+            # already brings the features near S*, where the terminal constraint is easy
+            self._coarse = VPCSolver(model, dataclasses.replace(settings, terminal_enabled=False),
+                                     desired_features, self.problem.free)
+            self._expand = np.arange(m)
 
     def reset(self):
         """Forget the warm start (next solve starts from zero inputs)."""
@@ -136,7 +144,7 @@ class VPCSolver:
     _MU = 1e-6  # least Levenberg-Marquardt damping lambda, relative to the mean GN diagonal
     _MAX_DAMPING = 1e12
     _CUT_BACKOFF = 1e-3  # terminal cuts aim at (1 - this) * delta_tc
-    _MAX_CUTS = 12
+    _MAX_CUTS = 6    # cutting planes per QP: the SQP iterations refine the rest
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
     _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
@@ -167,7 +175,7 @@ class VPCSolver:
 
     # -- the QP sub-problem ---------------------------------------------------------------
 
-    def _qp(self, u, ev, rho, damping, elastic):
+    def _qp(self, u, ev, rho, damping, elastic, correction=None):
         """Solve the sub-problem at u; returns (d, predicted merit decrease, terminal slack).
 
         ``damping`` is lambda, relative to the mean Gauss-Newton diagonal.  The
@@ -179,7 +187,13 @@ class VPCSolver:
         working set of the previous QP, and every row the step violates is added
         before re-solving, so the result solves the full linearised sub-problem.
         With ``elastic`` every other group gets a slack too (one per group,
-        bounding its largest violation).  d is None when the QP fails.
+        bounding its largest violation).  ``correction`` = (trial evaluation at
+        u + d0, d0) makes it the second-order correction of step d0: the
+        constraint values are those at the trial, shifted back by their
+        linearisation, c(u + d0) + A (d - d0), so that the corrected step
+        follows the curvature of the constraints (against the Maratos effect:
+        a good step rejected because it slightly violates a curved constraint).
+        d is None when the QP fails.
         """
         st = self.settings
         n = u.size
@@ -190,6 +204,16 @@ class VPCSolver:
         damped[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
         grad = (2.0 / n_p) * (jac.T @ ev.residual)
         groups = self._groups(ev)
+        e_n, j_n = None, None
+        if st.terminal_enabled:
+            j_n = ev.d_features[-1].reshape(-1, n)
+            e_n = ev.residual[-j_n.shape[0]:]
+        if correction is not None:
+            trial, d0 = correction
+            groups = [(name, rows, low + rows @ d0, up + rows @ d0)
+                      for (name, rows, _, _), (_, _, low, up) in zip(groups, self._groups(trial))]
+            if e_n is not None:
+                e_n = trial.residual[-j_n.shape[0]:] - j_n @ d0
         soft = (['terminal'] if st.terminal_enabled else []) + (
             [g[0] for g in groups] if elastic else [])
         qp = _OuterApproximation(damped, grad, self._lb - u, self._ub - u,
@@ -202,13 +226,11 @@ class VPCSolver:
                 pick |= remembered
             chosen.append(pick)
             qp.add_rows(rows[pick], low[pick], up[pick], soft.index(name) if name in soft else None)
-        e_n, j_n = None, None
-        if st.terminal_enabled:
-            j_n = ev.d_features[-1].reshape(-1, n)
-            e_n = ev.residual[-j_n.shape[0]:]
-            qp.add_cut(e_n / max(ev.terminal_error, 1e-12), j_n, e_n,
-                       st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
-        cuts = 1
+        target = st.terminal_threshold * (1.0 - self._CUT_BACKOFF)
+        cuts = []
+        if e_n is not None:
+            cuts.append(e_n / max(float(np.linalg.norm(e_n)), 1e-12))
+            qp.add_cut(cuts[-1], j_n, e_n, target)
         while True:
             d, slacks = qp.solve()
             if d is None:
@@ -222,12 +244,12 @@ class VPCSolver:
                     pick |= new
                     qp.add_rows(rows[new], low[new], up[new], soft.index(name) if name in soft else None)
                     added = True
-            if e_n is not None and cuts < self._MAX_CUTS:
+            if e_n is not None and len(cuts) < self._MAX_CUTS:
                 w = e_n + j_n @ d
                 norm = float(np.linalg.norm(w))
                 if norm > st.terminal_threshold + slacks[0]:
-                    qp.add_cut(w / norm, j_n, e_n, st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
-                    cuts += 1
+                    cuts.append(w / norm)
+                    qp.add_cut(cuts[-1], j_n, e_n, target)
                     added = True
             if not added:
                 break
@@ -236,11 +258,17 @@ class VPCSolver:
             lin = rows @ d
             self._working[name] = pick & ((lin >= up - self._ACTIVE_TOL) | (lin <= low + self._ACTIVE_TOL))
         slack = float(slacks[0]) if e_n is not None else 0.0
-        # predicted decrease of the merit: Gauss-Newton cost, GN terminal cone, linearised rows
+        # predicted decrease of the merit: Gauss-Newton cost, GN terminal cone (or, when the
+        # cuts stopped short of it, the cuts the QP saw: a lower bound that keeps the decrease
+        # consistent with the QP), linearised rows
         now = self._merit(ev, rho) - ev.cost / n_p
         after = 0.0
         if e_n is not None:
-            after += rho * max(0.0, float(np.linalg.norm(e_n + j_n @ d)) - st.terminal_threshold)
+            w = e_n + j_n @ d
+            seen = float(np.linalg.norm(w))
+            if seen > st.terminal_threshold + slack + self._ROW_TOL:
+                seen = max(float(c @ w) for c in cuts)
+            after += rho * max(0.0, seen - st.terminal_threshold)
         for name, rows, low, up in groups:
             lin = rows @ d
             excess = np.maximum(np.maximum(lin - up, low - lin), 0.0)
@@ -286,15 +314,22 @@ class VPCSolver:
         damping = self._MU
         rho_max = 1e3 * rho
         for iterations in range(1, st.max_iterations + 1):
-            d, decrease, slack = self._qp(u, ev, rho, damping, elastic=False)
+            elastic = False
+            d, decrease, slack = self._qp(u, ev, rho, damping, elastic)
             if d is None:
-                d, decrease, slack = self._qp(u, ev, rho, damping, elastic=True)
+                elastic = True
+                d, decrease, slack = self._qp(u, ev, rho, damping, elastic)
             if d is None:
                 status = 'qp_failed'
                 break
-            if slack > 1e-9 and rho < rho_max:
-                rho = min(rho_max, 10.0 * rho)   # steering: the linearised constraints cannot be met
-                continue
+            # steering: the step leaves the linearised terminal constraint violated; raise
+            # the penalty while that makes the step meet it better
+            while slack > 1e-9 and rho < rho_max:
+                higher = min(rho_max, 10.0 * rho)
+                d2, decrease2, slack2 = self._qp(u, ev, higher, damping, elastic)
+                if d2 is None or slack2 > 0.9 * slack:
+                    break
+                rho, d, decrease, slack = higher, d2, decrease2, slack2
             merit0 = self._merit(ev, rho)
             if decrease <= st.tolerance * (1.0 + abs(merit0)):
                 status = 'solved'
@@ -302,6 +337,16 @@ class VPCSolver:
             trial_u = np.clip(u + d, self._lb, self._ub)
             trial = self.problem.evaluate(trial_u, *args)
             ratio = (merit0 - self._merit(trial, rho)) / decrease
+            if ratio < 0.25 and self._merit(trial, rho) - trial.cost / st.prediction_horizon > \
+                    merit0 - ev.cost / st.prediction_horizon:
+                # the constraint violation grew: try the second-order correction of the step
+                d2, _, _ = self._qp(u, ev, rho, damping, elastic=False, correction=(trial, d))
+                if d2 is not None:
+                    trial2_u = np.clip(u + d2, self._lb, self._ub)
+                    trial2 = self.problem.evaluate(trial2_u, *args)
+                    ratio2 = (merit0 - self._merit(trial2, rho)) / decrease
+                    if ratio2 > ratio:
+                        trial_u, trial, ratio = trial2_u, trial2, ratio2
             if ratio < 0.25:
                 damping *= 10.0
             elif ratio > 0.75:

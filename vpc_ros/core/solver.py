@@ -104,6 +104,7 @@ class VPCSolver:
         self._ub = np.tile(np.asarray(settings.bounds.upper, float), m)
         self._previous = None
         self._working = {}       # constraint group -> rows active in the last QP
+        self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
         self._seed = None        # the expanded coarse plan of a cold start
         self._coarse = None
         if m > self.COARSE_FACTOR:
@@ -124,6 +125,7 @@ class VPCSolver:
         self._previous = None
         self._seed = None
         self._working = {}
+        self._terminal_multiplier = 0.0
 
     def warm_start(self):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.
@@ -143,8 +145,8 @@ class VPCSolver:
 
     _MU = 1e-6  # least Levenberg-Marquardt damping lambda, relative to the mean GN diagonal
     _MAX_DAMPING = 1e12
-    _CUT_BACKOFF = 1e-3  # terminal cuts aim at (1 - this) * delta_tc
-    _MAX_CUTS = 6    # cutting planes per QP: the SQP iterations refine the rest
+    _CUT_BACKOFF = 1e-2  # terminal cuts aim at (1 - this) * delta_tc: room for its curvature
+    _MAX_CUTS = 1    # cutting planes per QP: the SQP iterations refine the rest
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
     _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
@@ -200,14 +202,20 @@ class VPCSolver:
         n_p = st.prediction_horizon
         jac = ev.d_residual
         hess = (2.0 / n_p) * (jac.T @ jac)
-        damped = hess.copy()
-        damped[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
-        grad = (2.0 / n_p) * (jac.T @ ev.residual)
-        groups = self._groups(ev)
         e_n, j_n = None, None
         if st.terminal_enabled:
             j_n = ev.d_features[-1].reshape(-1, n)
             e_n = ev.residual[-j_n.shape[0]:]
+            if self._terminal_multiplier > 0.0 and ev.terminal_error > 1e-9:
+                # curvature of the terminal constraint ||e_N|| in the Lagrangian (Gauss-Newton
+                # part, weighted by its multiplier in the last QP): steps then follow the cone
+                unit = e_n / ev.terminal_error
+                proj = j_n - np.outer(unit, unit @ j_n)
+                hess = hess + (self._terminal_multiplier / ev.terminal_error) * (proj.T @ proj)
+        damped = hess.copy()
+        damped[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
+        grad = (2.0 / n_p) * (jac.T @ ev.residual)
+        groups = self._groups(ev)
         if correction is not None:
             trial, d0 = correction
             groups = [(name, rows, low + rows @ d0, up + rows @ d0)
@@ -258,6 +266,8 @@ class VPCSolver:
             lin = rows @ d
             self._working[name] = pick & ((lin >= up - self._ACTIVE_TOL) | (lin <= low + self._ACTIVE_TOL))
         slack = float(slacks[0]) if e_n is not None else 0.0
+        if correction is None:
+            self._terminal_multiplier = qp.cut_multiplier()
         # predicted decrease of the merit: Gauss-Newton cost, GN terminal cone (or, when the
         # cuts stopped short of it, the cuts the QP saw: a lower bound that keeps the decrease
         # consistent with the QP), linearised rows
@@ -384,13 +394,18 @@ class _OuterApproximation:
     H = R'R is factorised once with LAPACK; with d = R^-1 (y - v), v = R^-T g,
     the QP becomes min 1/2 ||y||^2 over rows A R^-1, which DAQP solves without
     factorising again.  Rows added later only cost their product with R^-1, and
-    each solve starts from the active set at d = 0 (the previous iterate).
+    each solve starts from the active set at d = 0 (the previous iterate).  The
+    objective is divided by the mean diagonal of H so that the rows A R^-1 are
+    of order one for DAQP's zero and pivot tolerances; multipliers are reported
+    in the original scale.
     """
 
     def __init__(self, hess, grad, box_lo, box_hi, slack_weights):
         n, k = hess.shape[0], len(slack_weights)
         self.n, self.nx = n, n + k
-        weights = np.asarray(slack_weights, dtype=float)
+        self.scale = float(np.trace(hess)) / n
+        hess, grad = hess / self.scale, grad / self.scale
+        weights = np.asarray(slack_weights, dtype=float) / self.scale
         # slacks: tiny quadratic term keeps the problem strictly convex
         r_d = scipy.linalg.cholesky(hess)
         self.r_inv = np.zeros((self.nx, self.nx))
@@ -400,6 +415,9 @@ class _OuterApproximation:
         self.rows = [self.r_inv]                                              # simple bounds
         self.low = [np.concatenate((box_lo, np.zeros(k)))]
         self.up = [np.concatenate((box_hi, np.full(k, _INF)))]
+        self.duals = None
+        self.count = self.nx          # rows so far (the simple bounds)
+        self.cuts = []                # indices of the terminal cut rows
 
     def add_rows(self, rows, low, up, slack=None):
         """Rows low <= rows @ d <= up; with ``slack`` (its index) relaxed by that slack."""
@@ -422,9 +440,17 @@ class _OuterApproximation:
         row = np.zeros((1, self.nx))
         row[0, :self.n] = direction @ j_n
         row[0, self.n] = -1.0
+        self.cuts.append(self.count)
         self._append(row, np.array([-_INF]), np.array([target - direction @ e_n]))
 
+    def cut_multiplier(self):
+        """Sum of the terminal cuts' multipliers at the last solution (0 before any)."""
+        if self.duals is None or not self.cuts:
+            return 0.0
+        return self.scale * float(np.abs(self.duals[self.cuts]).sum())
+
     def _append(self, full, low, up):
+        self.count += len(full)
         self.rows.append(full @ self.r_inv)
         self.low.append(np.asarray(low, dtype=float))
         self.up.append(np.asarray(up, dtype=float))
@@ -434,9 +460,14 @@ class _OuterApproximation:
         m = np.vstack(self.rows)
         offset = m @ self.v
         low, up = np.concatenate(self.low) + offset, np.concatenate(self.up) + offset
-        y, _, flag, _ = daqp.solve(np.eye(self.nx), np.zeros(self.nx), m, up, low,
-                                   np.zeros(len(up), dtype=np.int32), primal_start=self.v)
+        if self.duals is None:     # first solve: the active set at d = 0
+            start = {'primal_start': self.v}
+        else:                      # later ones: the previous active set, added rows inactive
+            start = {'dual_start': np.concatenate((self.duals, np.zeros(len(up) - len(self.duals))))}
+        y, _, flag, info = daqp.solve(np.eye(self.nx), np.zeros(self.nx), m, up, low,
+                                      np.zeros(len(up), dtype=np.int32), **start)
         if flag not in _DAQP_OPTIMAL:
             return None, None
+        self.duals = np.asarray(info['lam'])
         x = self.r_inv @ (np.asarray(y) - self.v)
         return x[:self.n], x[self.n:]

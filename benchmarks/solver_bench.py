@@ -1,14 +1,27 @@
 """Solve time per control step: the project solver next to a finite-difference SLSQP reference.
 
-    .venv/bin/python benchmarks/solver_bench.py [--configs omega03,omega06,omega07]
-        [--reference omega03,omega06,omega07] [--repeats 3] [--reference-repeats 1] [--json FILE]
+    .venv/bin/python benchmarks/solver_bench.py [--configs omega01,...] [--reference omega03,...]
+        [--repeats 3] [--reference-repeats 1] [--scaling-steps 20] [--no-scaling] [--no-pipeline]
+        [--json FILE]
 
-Each configuration runs its whole closed loop (every step counted, the cold
-first step included); the per-run median, p95 and max of the solve time are
-taken, then the median over the repeats.  The reference solves the same
-problem (same model, constraints and warm start) with SciPy SLSQP and forward
-finite-difference gradients, in the same process, so both see the same
-machine load.  Prints a table; --json writes the figures.
+configs: each configuration of Table 1 runs its whole closed loop (exact plant,
+every step counted, the cold first step included), `--repeats` times; per run
+the median, p95 and max of the wall-clock solve time are taken, then the median
+over the runs.  The reference (SciPy SLSQP with forward finite-difference
+gradients, same model, constraints and warm start) runs in the same process
+on the same machine, so both see the same load.  Outcomes are compared too:
+converged, least obstacle clearance (against d_s), features inside the image
+bounds when the occultation constraint is on.
+
+scaling: the Omega_7 scene (terminal constraint and two obstacles) with Np in
+10, 20, 40, 60, 100 and Nc in 1, 10, Np: the median solve time (and time per
+SQP iteration) over the warm steps 1..`--scaling-steps` of the closed loop,
+and per Nc the log-log slope of time against Np (1 = linear).
+
+pipeline: image stamp to cmd_vel over DDS with the Omega_6 settings and the
+feature extractor's throughput (benchmarks/pipeline_bench.py).
+
+Prints the tables; --json writes every figure.
 """
 
 import argparse
@@ -26,8 +39,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reference_solver import FiniteDifferenceSLSQP  # noqa: E402
 
 from vpc_ros.core.closed_loop import make_solver, run_closed_loop  # noqa: E402
-from vpc_ros.core.scenario import load_scenario  # noqa: E402
+from vpc_ros.core.scenario import ConfigError, load_scenario  # noqa: E402
 from vpc_ros.tools.run import resolve_config, run_summary  # noqa: E402
+
+ALL_CONFIGS = [f'omega{i:02d}' for i in range(1, 11)]
+SCALING_NP = (10, 20, 40, 60, 100)
 
 
 def machine():
@@ -41,64 +57,148 @@ def machine():
     return f'{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}'
 
 
+def run_figures(scenario, solver, max_steps=None):
+    """One closed loop with ``solver``: solve-time statistics (ms) and outcomes."""
+    run = run_closed_loop(scenario, max_steps=max_steps, solver=solver)
+    times = np.array([rec.result.solve_time_ms for rec in run.steps])
+    summary = run_summary(run)
+    return {'median_ms': float(np.median(times)), 'p95_ms': float(np.percentile(times, 95)),
+            'max_ms': float(times.max()), 'first_ms': float(times[0]), 'steps': summary['steps'],
+            'converged': summary['converged'],
+            'min_obstacle_clearance_m': summary['min_obstacle_clearance_m'],
+            'features_in_bounds': (summary['features_in_bounds_always']
+                                   if scenario.settings.occultation_enabled else None),
+            'statuses': sorted({rec.result.status for rec in run.steps})}
+
+
 def measure(scenario, make, repeats):
-    """Closed-loop runs with solvers from ``make()``; the median over runs of each statistic."""
-    stats = []
-    for _ in range(repeats):
-        run = run_closed_loop(scenario, solver=make())
-        times = np.array([rec.result.solve_time_ms for rec in run.steps])
-        summary = run_summary(run)
-        stats.append({'median_ms': float(np.median(times)), 'p95_ms': float(np.percentile(times, 95)),
-                      'max_ms': float(times.max()), 'converged': summary['converged'],
-                      'steps': summary['steps'],
-                      'min_obstacle_clearance_m': summary['min_obstacle_clearance_m']})
-    out = {k: float(np.median([s[k] for s in stats])) for k in ('median_ms', 'p95_ms', 'max_ms')}
-    out['converged'] = all(s['converged'] for s in stats)
-    out['steps'] = stats[0]['steps']
-    out['min_obstacle_clearance_m'] = stats[0]['min_obstacle_clearance_m']
+    """``repeats`` closed loops with fresh solvers from ``make()``; medians of the statistics."""
+    runs = [run_figures(scenario, make()) for _ in range(repeats)]
+    out = {k: float(np.median([r[k] for r in runs])) for k in ('median_ms', 'p95_ms', 'max_ms', 'first_ms')}
+    # outcomes must hold in every run
+    out['converged'] = all(r['converged'] for r in runs)
+    clearances = [r['min_obstacle_clearance_m'] for r in runs if r['min_obstacle_clearance_m'] is not None]
+    out['min_obstacle_clearance_m'] = min(clearances) if clearances else None
+    bounds = [r['features_in_bounds'] for r in runs]
+    out['features_in_bounds'] = None if bounds[0] is None else all(bounds)
+    out['steps'] = int(np.median([r['steps'] for r in runs]))
+    out['statuses'] = sorted({s for r in runs for s in r['statuses']})
     return out
 
 
 def reference_factory(scenario):
     project = make_solver(scenario)
-    return lambda: FiniteDifferenceSLSQP(project.problem.model, scenario.settings,
-                                         project.problem.s_star)
+    return lambda: FiniteDifferenceSLSQP(project.problem.model, scenario.settings, project.problem.s_star)
 
 
-def main(argv=None):
+def outcome_ok(entry, scenario):
+    """Converged, clearance >= d_s (1e-6 m), features in bounds where the occultation constraint is on."""
+    d_s = scenario.settings.safety_distance
+    clear = entry['min_obstacle_clearance_m']
+    return (entry['converged'] and (clear is None or clear >= d_s - 1e-6)
+            and entry['features_in_bounds'] is not False)
+
+
+def scaling(steps, repeats, base='omega07'):
+    """Per (Np, Nc): median solve time (ms) and time per SQP iteration over the warm steps 1..steps."""
+    rows = []
+    path = resolve_config(base)
+    for n_p in SCALING_NP:
+        for n_c in sorted({1, 10, n_p}):
+            scenario = load_scenario(path, [f'vpc.prediction_horizon:={n_p}', f'vpc.control_horizon:={n_c}'])
+            per_step, per_iteration = [], []
+            for _ in range(repeats):
+                run = run_closed_loop(scenario, max_steps=steps + 1, solver=make_solver(scenario))
+                warm = [rec.result for rec in run.steps[1:]]
+                per_step.append(np.median([r.solve_time_ms for r in warm]))
+                per_iteration.append(np.median([r.solve_time_ms / max(1, r.iterations) for r in warm]))
+            rows.append({'Np': n_p, 'Nc': n_c, 'median_ms': float(np.median(per_step)),
+                         'ms_per_iteration': float(np.median(per_iteration))})
+            print(f'  Np {n_p:3d}  Nc {n_c:3d}  median {rows[-1]["median_ms"]:8.2f} ms/step '
+                  f'{rows[-1]["ms_per_iteration"]:8.2f} ms/iteration', flush=True)
+    return rows
+
+
+def slopes(rows):
+    """Per fixed Nc (1 and 10): the least-squares slope of log(time) against log(Np)."""
+    out = {}
+    for n_c in (1, 10):
+        pts = [(r['Np'], r['median_ms']) for r in rows if r['Nc'] == n_c]
+        if len(pts) >= 2:
+            x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+            out[n_c] = float(np.polyfit(x, y, 1)[0])
+    return out
+
+
+def parse_args(argv):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--configs', default='omega03,omega06,omega07')
-    parser.add_argument('--reference', default='omega03,omega06,omega07',
+    parser.add_argument('--configs', default=','.join(ALL_CONFIGS))
+    parser.add_argument('--reference', default='omega03,omega06,omega07,omega08',
                         help='configurations also solved by the reference ("" for none)')
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--reference-repeats', type=int, default=1)
+    parser.add_argument('--scaling-steps', type=int, default=20)
+    parser.add_argument('--no-scaling', action='store_true')
+    parser.add_argument('--no-pipeline', action='store_true')
     parser.add_argument('--json', help='write the figures to this file')
     args = parser.parse_args(argv)
+    for name in ('repeats', 'reference_repeats', 'scaling_steps'):
+        if getattr(args, name) < 1:
+            parser.error(f'--{name.replace("_", "-")} must be >= 1')
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
     reference = [c for c in args.reference.split(',') if c]
+    names = [c for c in args.configs.split(',') if c]
+    try:
+        scenarios = {name: load_scenario(resolve_config(name)) for name in set(names) | set(reference)}
+    except (ConfigError, OSError) as exc:
+        print(f'solver_bench: {exc}', file=sys.stderr)
+        return 2
     print(f'machine: {machine()}')
     header = (f'{"config":8s} {"solver":10s} {"steps":>5s} {"median ms":>10s} {"p95 ms":>9s} '
-              f'{"max ms":>9s} {"converged":>9s} {"clearance m":>11s}')
+              f'{"max ms":>9s} {"first ms":>9s} {"converged":>9s} {"clearance m":>11s} {"in image":>8s}')
     print(header)
     print('-' * len(header))
-    result = {'machine': machine(), 'configs': {}}
-    for name in args.configs.split(','):
-        scenario = load_scenario(resolve_config(name))
+    result = {'machine': machine(), 'command': 'benchmarks/solver_bench.py ' + ' '.join(argv or sys.argv[1:]),
+              'configs': {}}
+    for name in names:
+        scenario = scenarios[name]
         entry = {'project': measure(scenario, lambda sc=scenario: make_solver(sc), args.repeats)}
         if name in reference:
             started = time.perf_counter()
             entry['reference'] = measure(scenario, reference_factory(scenario), args.reference_repeats)
             entry['reference']['wall_s'] = time.perf_counter() - started
             entry['median_ratio'] = entry['reference']['median_ms'] / entry['project']['median_ms']
+            entry['outcome_equal_or_better'] = (outcome_ok(entry['project'], scenario)
+                                                or not outcome_ok(entry['reference'], scenario))
         result['configs'][name] = entry
         for who in ('project', 'reference'):
             if who in entry:
                 e = entry[who]
                 cl = e['min_obstacle_clearance_m']
                 clear = '-' if cl is None else f'{cl:.3f}'
-                print(f'{name:8s} {who:10s} {e["steps"]:5d} {e["median_ms"]:10.1f} {e["p95_ms"]:9.1f} '
-                      f'{e["max_ms"]:9.1f} {str(e["converged"]):>9s} {clear:>11s}', flush=True)
+                inside = '-' if e['features_in_bounds'] is None else str(e['features_in_bounds'])
+                print(f'{name:8s} {who:10s} {e["steps"]:5d} {e["median_ms"]:10.2f} {e["p95_ms"]:9.2f} '
+                      f'{e["max_ms"]:9.2f} {e["first_ms"]:9.2f} {str(e["converged"]):>9s} {clear:>11s} '
+                      f'{inside:>8s}', flush=True)
         if 'median_ratio' in entry:
-            print(f'{name:8s} median ratio reference / project: {entry["median_ratio"]:.1f}x', flush=True)
+            print(f'{name:8s} median ratio reference / project: {entry["median_ratio"]:.1f}x, outcome equal '
+                  f'or better: {entry["outcome_equal_or_better"]}', flush=True)
+    if not args.no_scaling:
+        print(f'scaling (Omega_7 scene, median over warm steps 1..{args.scaling_steps}):')
+        result['scaling'] = scaling(args.scaling_steps, args.repeats)
+        result['scaling_slope'] = {f'Nc={k}': v for k, v in slopes(result['scaling']).items()}
+        for key, value in result['scaling_slope'].items():
+            print(f'  {key}: time ~ Np^{value:.2f}')
+    if not args.no_pipeline:
+        from pipeline_bench import pipeline_figures          # starts ROS 2 processes
+        print('pipeline (Omega_6 settings, over DDS):', flush=True)
+        result['pipeline'] = pipeline_figures()
+        print(f'  image stamp to cmd_vel: median {result["pipeline"]["latency_ms_median"]:.2f} ms; '
+              f'extractor {result["pipeline"]["extractor_images_per_s"]:.0f} images/s')
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + '\n', encoding='utf-8')
     return 0

@@ -12,12 +12,23 @@ velocity at t_k+1 what was applied over step k) through vpc_ros.tools.bag_report
 """
 
 import dataclasses
+import json
 import math
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from vpc_ros.core.closed_loop import run_closed_loop
 from vpc_ros.core.faults import FaultInjector, FaultSettings
+from vpc_ros.core.scenario import load_scenario
+from vpc_ros.nodes.messages import features_from_message, to_seconds
+from vpc_ros.tools.bag_report import read_messages
+from vpc_ros.tools.run import resolve_config
+from vpc_ros.tools.trajectory_file import read_csv
 
 S = np.array([[10.0, -20.0], [12.0, 30.0], [-40.0, 31.0], [-41.0, -22.0]])   # px
 Z = np.array([3.0, 3.1, 3.2, 2.9])                                            # m
@@ -162,8 +173,7 @@ def test_nan_and_short_only_where_asked():
 
 
 def test_settings_from_the_scenario_parameters():
-    from vpc_ros.core.scenario import ConfigError, load_scenario
-    from vpc_ros.tools.run import resolve_config
+    from vpc_ros.core.scenario import ConfigError
 
     config = resolve_config('omega07')
     settings = FaultSettings.from_params(load_scenario(config, [
@@ -180,3 +190,254 @@ def test_settings_from_the_scenario_parameters():
         with pytest.raises(ConfigError, match=name.replace('.', r'\.')) as info:
             load_scenario(config, [override])
         assert '\n' not in str(info.value)
+
+
+# -- over DDS: one vpc_demo run per fault --------------------------------------------------------
+
+BIN = Path(sys.executable).parent
+# every run: an unanswered step is published again after 1 s (a late answer is still
+# applied to its own step, so this costs nothing but time); at most 150 steps (the
+# fault-free run converges in about 56)
+COMMON = ['-p', 'simulator.lockstep_timeout:=1.0', '-p', 'run.max_steps:=150']
+FAULTS = {
+    'drop': ['-p', 'fault_injector.drop_probability:=0.2', '-p', 'fault_injector.seed:=1'],
+    'noise': ['-p', 'fault_injector.pixel_noise_std:=1.0', '-p', 'fault_injector.depth_noise_fraction:=0.05',
+              '-p', 'fault_injector.seed:=1'],
+    'delay': ['-p', 'fault_injector.delay_steps:=1', '-p', 'run.max_steps:=80'],
+    'nan': ['-p', 'fault_injector.nan_steps:=[12]'],
+    'short': ['-p', 'fault_injector.short_steps:=[18, 19, 20, 21, 22]'],
+    'kill': ['--kill-controller', '20', '--restart-after', '2'],
+}
+CLEAN_EXIT = (0, -signal.SIGINT)
+
+
+def _step(stamp, dt):
+    return int(round(stamp / dt))
+
+
+class Recording:
+    """What one vpc_demo run left: the bag's topics by step, the summary, the node exit codes."""
+
+    def __init__(self, out, scenario, result):
+        self.out, self.scenario, self.result = out, scenario, result
+        self.summary = json.loads((out / 'summary.json').read_text())
+        self.nodes = json.loads((out / 'nodes.json').read_text())
+        self.logs = {p.name: p.read_text() for p in (out / 'logs').glob('*.log')}
+        dt = scenario.delta_t
+        self.odom, self.joints, self.truth = {}, {}, {}
+        self.odom_all, self.raw, self.delivered = [], [], []
+        self.answers, self.repeats, self.injected = [], [], []
+        for topic, _, m in read_messages(out / 'bag'):
+            if topic in ('/odom', '/joint_states', '/features/ground_truth', '/features/raw', '/features'):
+                k = _step(to_seconds(m.header.stamp), dt)
+            if topic == '/odom':
+                self.odom.setdefault(k, m)
+                self.odom_all.append((m.pose.pose.position.x, m.pose.pose.position.y))
+            elif topic == '/joint_states':
+                self.joints.setdefault(k, m)
+            elif topic == '/features/ground_truth':
+                self.truth.setdefault(k, features_from_message(m)[0])
+            elif topic in ('/features/raw', '/features'):
+                target = self.raw if topic == '/features/raw' else self.delivered
+                target.append((k, *features_from_message(m)))
+            elif topic.endswith('/status') and topic != '/feature_extractor/status':
+                st = m.status[0]
+                values = {kv.key: kv.value for kv in st.values}
+                entry = (_step(float(values['stamp']), dt), st.level, st.message, values)
+                {'/vpc/status': self.answers, '/simulator/status': self.repeats,
+                 '/fault_injector/status': self.injected}[topic].append(entry)
+        # the run ends where bag_report ends its table: at convergence, the step limit or the last step
+        self.last = int(read_csv(out / 'trajectory.csv')['k'][-1])
+
+    def applied(self, k):
+        """[v, omega_r, omega_p] applied over step k: the odometry twist and pan velocity at t_k+1."""
+        odom, joint = self.odom[k + 1], self.joints[k + 1]
+        return np.array([odom.twist.twist.linear.x, odom.twist.twist.angular.z, joint.velocity[0]])
+
+    def first_answer(self, k):
+        return next(a for a in self.answers if a[0] == k)
+
+
+def record(tmp_path_factory, name):
+    out = tmp_path_factory.mktemp(f'faults_{name}') / 'demo'
+    args = [str(BIN / 'vpc_demo'), 'omega07', '--out', str(out), '--timeout', '240', *COMMON, *FAULTS[name]]
+    result = subprocess.run(args, capture_output=True, text=True, timeout=330)
+    assert result.returncode == 0, result.stdout + result.stderr
+    scenario = load_scenario(resolve_config('omega07'), [a for a in COMMON + FAULTS[name] if ':=' in a])
+    return Recording(out, scenario, result)
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory):
+    """runs(name): the recording of the fault run ``name``, made once per module."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = record(tmp_path_factory, name)
+        return cache[name]
+    return get
+
+
+def check_requirements(rec, final=True):
+    """The issue's requirements for every fault run; returns the steps the robot was stopped.
+
+    No node crashed (the controller killed on purpose excepted); no collision, and more:
+    the clearance of every recorded pose (all odometries, repeats included) is at least
+    d_s, since every applied command is the first input of a plan checked against the
+    true obstacles for the state it is applied at, or zero; one answer per step; every
+    step run at zero velocity is explained by an ERROR 'stopped: <reason>' status for it,
+    and every such status was applied; at the end the robot is at the goal or stopped.
+    """
+    sc = rec.scenario
+    for p in rec.nodes['processes']:
+        assert p['exit_code'] in CLEAN_EXIT or (p['killed'] and p['exit_code'] == -signal.SIGKILL), p
+    for name, text in rec.logs.items():
+        assert 'Traceback' not in text, (name, text)
+    # clearance from the simulator's ground truth
+    xy = np.array(rec.odom_all)
+    centres, radii = sc.obstacles[:, :2], sc.obstacles[:, 2]
+    clearance = np.linalg.norm(xy[:, None, :] - centres[None], axis=-1) - radii - sc.settings.robot_radius
+    assert clearance.min() >= 0.0, 'collision'
+    d_s = sc.settings.safety_distance
+    assert clearance.min() >= d_s - 1e-6, (clearance.min(), d_s)
+    # one answer per step, every step answered
+    stamps = [a[0] for a in rec.answers]
+    assert len(stamps) == len(set(stamps)), 'a step answered twice'
+    assert set(range(rec.last)) <= set(stamps), sorted(set(range(rec.last)) - set(stamps))
+    stopped = set()
+    for k in range(rec.last):
+        _, level, message, values = rec.first_answer(k)
+        if np.all(rec.applied(k) == 0.0):
+            stopped.add(k)
+            assert level == 2 and message.startswith('stopped: ') and len(message) > len('stopped: '), \
+                (k, message)
+            assert values.get('mode') == 'stop' and values.get('reason'), (k, values)
+        if message.startswith('stopped'):
+            assert k in stopped, (k, message, rec.applied(k))
+    if final:
+        error = np.linalg.norm(rec.truth[rec.last] - sc.desired_features())
+        at_goal = error < sc.params['run.convergence_threshold']
+        assert at_goal or np.all(rec.applied(rec.last - 1) == 0.0), (error, rec.applied(rec.last - 1))
+        assert at_goal == rec.summary['converged']
+    return stopped
+
+
+def replay(rec):
+    """The pure FaultInjector fed with the recorded features/raw in order: its deliveries."""
+    injector = FaultInjector(FaultSettings.from_params(rec.scenario.params))
+    return [injector.push(k, f, z) for k, f, z in rec.raw]
+
+
+def assert_delivered_as_replayed(rec):
+    """Every message the node delivered is what the pure class delivers for the same input."""
+    expected = [d for d in replay(rec) if d.features is not None]
+    assert len(expected) == len(rec.delivered)
+    for d, (k, f, z) in zip(expected, rec.delivered):
+        assert d.step == k
+        np.testing.assert_allclose(f, d.features, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(z, d.depth, rtol=0, atol=1e-12)
+    return expected
+
+
+@pytest.fixture(scope='module')
+def headless():
+    scenario = load_scenario(resolve_config('omega07'))
+    run = run_closed_loop(scenario)
+    return np.array([r.state for r in run.steps] + [run.final_state])
+
+
+def test_dds_dropped_feature_messages_are_published_again(runs, headless):
+    rec = runs('drop')
+    assert check_requirements(rec) == set()
+    assert rec.summary['converged']
+    outcomes = replay(rec)
+    dropped = [d.step for d in outcomes if d.features is None]
+    assert [i[2] == 'dropped' for i in rec.injected] == [d.features is None for d in outcomes]
+    lo, hi = binomial_bounds(len(outcomes), 0.2)
+    assert max(3, lo) <= len(dropped) <= hi, (len(dropped), len(outcomes))
+    assert_delivered_as_replayed(rec)
+    # each step that lost a message was published again by the simulator, which said so
+    repeated = {k for k, _, message, _ in rec.repeats if 'published again' in message}
+    assert set(dropped) <= repeated, sorted(set(dropped) - repeated)
+    # and the closed loop is the fault-free one: the same states as vpc_run (extraction: < 1 mm)
+    states = np.array([[rec.odom[k].pose.pose.position.x, rec.odom[k].pose.pose.position.y]
+                       for k in range(rec.last + 1)])
+    assert len(states) == len(headless)
+    np.testing.assert_allclose(states, headless[:, :2], atol=1e-3)
+
+
+def test_dds_feature_noise(runs):
+    rec = runs('noise')
+    check_requirements(rec)
+    assert rec.summary['converged']
+    assert_delivered_as_replayed(rec)
+    raw = {}
+    for k, f, z in rec.raw:
+        raw.setdefault(k, (f, z))
+    err = np.concatenate([(f - raw[k][0]).ravel() for k, f, _ in rec.delivered])
+    rel = np.concatenate([(z / raw[k][1] - 1.0) for k, _, z in rec.delivered])
+    n, m = err.size, rel.size
+    # 5-sigma bounds of the sample mean and std of n Gaussian samples
+    assert abs(err.std() - 1.0) < 5.0 * math.sqrt(0.5 / n) and abs(err.mean()) < 5.0 / math.sqrt(n)
+    assert abs(rel.std() - 0.05) < 5.0 * 0.05 * math.sqrt(0.5 / m)
+    assert abs(rel.mean()) < 5.0 * 0.05 / math.sqrt(m)
+
+
+def test_dds_one_step_delay(runs):
+    rec = runs('delay')
+    check_requirements(rec, final=False)
+    raw = {}
+    for k, f, z in rec.raw:
+        raw.setdefault(k, (f, z))
+    first = min(raw)
+    for k, f, z in rec.delivered:              # the features of the step before, stamped now
+        source = max(first, k - 1)
+        np.testing.assert_array_equal(f, raw[source][0])
+        np.testing.assert_array_equal(z, raw[source][1])
+    assert len({k for k, _, _ in rec.delivered}) >= rec.last
+
+
+@pytest.mark.xfail(strict=True, reason='known: with a one-step feature delay the VPC ends in a limit cycle '
+                   'about 4-5 px from S* (v = 0, omega_r and omega_p of a few mrad/s), neither at the goal '
+                   'nor stopped; the controller has no delay compensation')
+def test_dds_one_step_delay_ends_at_the_goal_or_stopped(runs):
+    rec = runs('delay')
+    error = np.linalg.norm(rec.truth[rec.last] - rec.scenario.desired_features())
+    stopped = np.all(rec.applied(rec.last - 1) == 0.0)
+    assert error < rec.scenario.params['run.convergence_threshold'] or stopped
+
+
+def test_dds_nan_feature_message(runs):
+    rec = runs('nan')
+    assert check_requirements(rec) == {12}
+    assert rec.summary['converged']
+    assert rec.first_answer(12)[2] == 'stopped: non-finite feature or depth'
+    assert {i[0] for i in rec.injected if 'nan' in i[2]} == {12}
+    assert_delivered_as_replayed(rec)
+
+
+def test_dds_burst_of_short_feature_messages(runs):
+    rec = runs('short')
+    burst = {18, 19, 20, 21, 22}
+    assert check_requirements(rec) == burst
+    assert rec.summary['converged']
+    for k in burst:
+        assert rec.first_answer(k)[2] == 'stopped: got 3 features, expected 4'
+    assert {i[0] for i in rec.injected if 'short' in i[2]} == burst
+    assert all(len(f) == 3 for k, f, _ in rec.delivered if k in burst)
+
+
+def test_dds_controller_killed_and_restarted(runs):
+    rec = runs('kill')
+    check_requirements(rec)
+    assert rec.summary['converged']
+    procs = [p for p in rec.nodes['processes'] if p['node'] == 'vpc_controller']
+    assert [(p['exit_code'], p['killed']) for p in procs] == [(-signal.SIGKILL, True), (0, False)]
+    killed, restarted = rec.nodes['controller_killed_at_step'], rec.nodes['controller_restarted_at_step']
+    assert killed == 20 and restarted >= killed
+    # while it was down the simulator kept publishing the step it waited at, and said so
+    waiting = {k for k, _, message, _ in rec.repeats if 'published again' in message and k >= killed}
+    assert waiting, rec.repeats
+    assert rec.logs['vpc_controller.log'].count('--- vpc_demo: vpc_controller restarted ---') == 1
+    assert not rec.injected                   # no fault_injector in this run

@@ -168,11 +168,13 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, r
     s_star = scenario.desired_features()
     dt = scenario.delta_t
     latest = [None]                       # (step, feature error px), replaced atomically
+    published = [0]                       # steps published, repeats included
 
     def on_truth(msg):
         feats, _ = features_from_message(msg)
         latest[0] = (int(round(to_seconds(msg.header.stamp) / dt)),
                      float(np.linalg.norm(feats - s_star)))
+        published[0] += 1
 
     node.create_subscription(PoseArray, 'features/ground_truth', on_truth, qos_profile_sensor_data)
     p = scenario.params
@@ -224,11 +226,14 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, r
                 print(f'vpc_demo: vpc_controller restarted at step {shown}', file=sys.stderr)
 
         # let the bag catch up with what the monitor saw: steps 0..shown of the simulator's
-        # topics and the answers to steps 0..shown-1 (one status per answered step)
+        # topics (a step published again counts again) and the answers to steps 0..shown-1
+        # (one status per answered step)
+        seen = max(shown + 1, published[0])
+
         def recorded():
             counts = recorder.counts
-            return (all(counts.get(t, 0) >= shown + 1 for t in ('/odom', '/joint_states',
-                                                                 '/features/ground_truth'))
+            return (all(counts.get(t, 0) >= seen for t in ('/odom', '/joint_states',
+                                                            '/features/ground_truth'))
                     and counts.get('/vpc/status', 0) >= shown)
 
         end = time.monotonic() + 5.0
@@ -266,18 +271,17 @@ def parse_args(argv):
                         help='SIGKILL vpc_controller once step STEP is published, then restart it')
     parser.add_argument('--restart-after', type=float, default=2.0, metavar='S',
                         help='seconds between the kill and the restart (default 2)')
-    args = parser.parse_args(argv)
-    if args.kill_controller is not None and args.kill_controller < 0:
-        parser.error(f'--kill-controller must be a step >= 0; got {args.kill_controller}')
-    if not args.restart_after >= 0:
-        parser.error(f'--restart-after must be >= 0 s; got {args.restart_after}')
-    return args
+    return parser.parse_args(argv)
 
 
 def main(argv=None):
     """Entry point of vpc_demo; returns the exit code."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
+        if args.kill_controller is not None and args.kill_controller < 0:
+            raise ConfigError(f'--kill-controller must be a step >= 0; got {args.kill_controller}')
+        if not 0.0 <= args.restart_after < float('inf'):
+            raise ConfigError(f'--restart-after must be a duration >= 0 s; got {args.restart_after}')
         config = resolve_config(args.config)
         faults = Path(args.faults) if args.faults else None
         scenario = load_demo_scenario(config, faults, args.overrides)

@@ -308,3 +308,25 @@ def test_interaction_matrix_times_robot_jacobian_is_feature_velocity(mounting, o
         # the depth obeys z_dot = -V_zc - Omega_xc y (point velocity -V - Omega x p)
         np.testing.assert_allclose(-gamma[1] - gamma[2] * feats[:, 1] * z / f, z_dot,
                                    rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize('free', ([0, 0, 0, 0, 0, 0], [0, 1, 2, 3, 3, 3], [0, 0, 1, 1, 2, 2],
+                                  [0, 1, 1, 1, 2, 3]))
+def test_rollout_derivatives_with_respect_to_free_inputs(free):
+    """Move blocking: Q(j) = U(free[j]); against central differences over U."""
+    rng = np.random.default_rng(sum(free) + len(set(free)))
+    free = np.array(free)
+    state0 = np.concatenate((rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi, 2)))
+    u = random_inputs(rng, int(free[-1]) + 1, None)
+    roll = Rollout(state0, u[free], SAMPLING_TIME, free=free)
+    fd_xy = central_difference(lambda uu: Rollout(state0, uu[free], SAMPLING_TIME, False).xy, u, 1e-6)
+    assert_jacobian_close(roll.dxy_dq, fd_xy, u.size, 1e-6, 'dxy_dq')
+    fd_thr = central_difference(lambda uu: Rollout(state0, uu[free], SAMPLING_TIME, False).theta_r, u, 1e-6)
+    np.testing.assert_allclose(roll.dtheta, fd_thr[:, :, 1], rtol=1e-6, atol=1e-9)
+
+
+def test_rollout_rejects_a_bad_free_index():
+    q = np.zeros((4, 3))
+    for free in ([1, 1, 2, 3], [0, 2, 2, 3], [0, 1, 0, 1], [0, 1, 2]):
+        with pytest.raises(ValueError, match='free'):
+            Rollout([0, 0, 0, 0], q, SAMPLING_TIME, free=free)

@@ -13,6 +13,7 @@ from hypothesis import given, settings, strategies as st
 from conftest import (OMEGA_MAX, SAMPLING_TIME, V_MAX, assert_jacobian_close, camera_position,
                       central_difference, integrate, pinhole, points_in_camera, to_robot_frame)
 from vpc_ros.core.camera import Intrinsics, Mounting
+from vpc_ros.core.kinematics import hold_last
 from vpc_ros.core.prediction import MODEL_NAMES, make_model
 
 F = 400.0
@@ -222,3 +223,27 @@ def test_model_derivatives_with_pan_offsets_at_straight_motion(name):
     pred = predict(model, exact, q, derivatives=True)
     fd_feat = central_difference(lambda qq: predict(model, exact, qq).features, q, 1e-6)
     assert_jacobian_close(pred.d_features, fd_feat, 18, 1e-5, f'{name} d_features')
+
+
+@pytest.mark.parametrize('name', MODEL_NAMES)
+@pytest.mark.parametrize('blocks', ('hold_last', 'blocked'))
+def test_model_derivatives_with_respect_to_free_inputs(name, blocks):
+    """Derivatives for a control horizon (last input held) and for move blocking, against
+    central differences of the prediction as a function of the free inputs U, Q(j) = U(free[j])."""
+    rng = np.random.default_rng(seed_of(name, blocks, 'free'))
+    model = make_model(name, MOUNTINGS[0], INTRINSICS, SAMPLING_TIME, 8)
+    n_p = 9
+    state, world, q, exact = random_scene(rng, MOUNTINGS[0], n_p)
+    free = hold_last(n_p, 4) if blocks == 'hold_last' else np.array([0, 0, 0, 1, 1, 2, 2, 2, 2])
+    m = int(free[-1]) + 1
+    u = q[:m]
+
+    def predicted(uu, derivatives=False):
+        return model.predict(exact['features0'], exact['depth0'], exact['theta_p'], uu[free], derivatives,
+                             free)
+
+    pred = predicted(u, True)
+    assert pred.d_features.shape == (n_p, len(world), 2, m, 3)
+    for key, d in (('features', pred.d_features), ('base_xy', pred.d_base_xy), ('depth', pred.d_depth)):
+        fd = central_difference(lambda uu, k=key: getattr(predicted(uu), k), u, 1e-6)
+        assert_jacobian_close(d, fd, 3 * m, 1e-5, f'{name} {blocks} d_{key}')

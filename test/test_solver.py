@@ -327,3 +327,63 @@ def test_solved_with_inactive_constraints_is_a_local_minimum(extra):
     assert best >= -1e-4 * result.cost, (
         f'a step of the projected gradient lowers J by {-best:.1f} px^2 from {result.cost:.1f} '
         f'(terminal error {result.terminal_error:.2f} px)')
+
+
+# -- the QP in least-distance form, and the cold start ---------------------------------------
+
+@pytest.mark.parametrize('seed', range(4))
+def test_least_distance_qp_equals_the_qp_solved_directly(seed):
+    """_OuterApproximation (LAPACK factorisation, DAQP on rows A R^-1, rows added later, slacks)
+    against DAQP given H, g and A directly."""
+    import daqp
+    from vpc_ros.core.solver import _OuterApproximation
+    rng = np.random.default_rng(seed)
+    n = 12
+    jac = rng.standard_normal((30, n)) * 10.0 ** rng.uniform(-2, 3)
+    hess, grad = jac.T @ jac + 1e-3 * np.eye(n), rng.standard_normal(n) * 50.0
+    lo, hi = -rng.uniform(0.1, 1.0, n), rng.uniform(0.1, 1.0, n)
+    rows, up = rng.standard_normal((6, n)), rng.uniform(-0.3, 0.3, 6)
+    soft_row, soft_up, weight = rng.standard_normal(n), -2.0, 40.0     # elastic: a'd - s <= -2
+    qp = _OuterApproximation(hess, grad, lo, hi, [weight])
+    qp.add_rows(rows[:3], np.full(3, -1e30), up[:3])
+    first, _ = qp.solve()
+    qp.add_rows(rows[3:], np.full(3, -1e30), up[3:])
+    qp.add_rows(soft_row[None], np.array([-1e30]), np.array([soft_up]), slack=0)
+    d, slacks = qp.solve()
+    # the same QP in the original variables [d, s]
+    h_full = np.zeros((n + 1, n + 1))
+    h_full[:n, :n] = hess
+    h_full[n, n] = 1e-6 * weight
+    a_full = np.vstack((np.hstack((rows, np.zeros((6, 1)))), np.append(soft_row, -1.0)[None]))
+    x, _, flag, _ = daqp.solve(h_full, np.append(grad, weight), a_full,
+                               np.concatenate((hi, [1e30], up, [soft_up])),
+                               np.concatenate((lo, [0.0], np.full(7, -1e30))),
+                               np.zeros(n + 8, dtype=np.int32))
+    assert flag == 1
+    np.testing.assert_allclose(d, x[:n], atol=1e-7)
+    np.testing.assert_allclose(slacks, x[n:], atol=1e-7)
+    assert np.all(d >= lo - 1e-9) and np.all(d <= hi + 1e-9) and np.all(rows @ d <= up + 1e-7)
+    assert first is not None
+
+
+def test_cold_start_levels_expand_exactly():
+    """The move-blocked levels of the cold start: each coarse plan, expanded, is the same
+    per-step input sequence, so the finer level starts from exactly the coarse prediction."""
+    scenario = load_scenario(None, horizons(40, 40) + ['vpc.terminal_constraint.enabled:=true'])
+    solver, _ = solver_for(scenario)
+    state = scenario.initial_state
+    feats, depth = measure(scenario, state)
+    level, sizes = solver, []
+    while level._coarse is not None:
+        coarse = level._coarse
+        sizes.append(coarse.problem.n_free)
+        u_c = np.random.default_rng(len(sizes)).uniform(-0.1, 0.1, (coarse.problem.n_free, 3))
+        fine = coarse.problem.evaluate(u_c, feats, depth, state[3], (), derivatives=False)
+        expanded = level.problem.evaluate(u_c[level._expand], feats, depth, state[3], (), derivatives=False)
+        np.testing.assert_array_equal(u_c[coarse.problem.free], u_c[level._expand][level.problem.free])
+        assert fine.cost == pytest.approx(expanded.cost, rel=1e-12)
+        level = coarse
+    # 40 -> 10 -> 3 blocks, the coarse levels without the terminal constraint
+    assert sizes == [10, 3] and not solver._coarse.settings.terminal_enabled
+    result = solver.solve(feats, depth, state[3])
+    assert result.status == 'solved' and result.terminal_feasible

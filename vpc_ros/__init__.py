@@ -12,9 +12,11 @@ threadpool_limits(limits=1, user_api='blas')
 
 
 def _keep_large_blocks_in_the_heap():
-    """glibc hands blocks above 128 KiB back to the kernel on free (mmap/munmap), so every
+    """Raise glibc's mmap and trim thresholds (other C libraries are left alone).
+
+    glibc hands blocks above 128 KiB back to the kernel on free (mmap/munmap), so every
     Jacobian-sized numpy temporary (a few hundred KiB) page-faults afresh on each use.
-    Raising the mmap and trim thresholds keeps them in the heap; other C libraries are left alone."""
+    """
     name = ctypes.util.find_library('c')
     try:
         libc = ctypes.CDLL(name)

@@ -60,22 +60,14 @@ def hold_last(n_p, n_c):
     return np.minimum(np.arange(n_p), n_c - 1)
 
 
-def block_index(n_p, n_c, n_blocks):
-    """Free-input index of each step for ``n_blocks`` equal blocks over the first Nc steps.
-
-    The last block also covers the steps after Nc (they repeat the last input).
-    """
-    return np.minimum(np.arange(n_p) * n_blocks // n_c, n_blocks - 1)
-
-
 class Rollout:
     """Base and pan states over a horizon, with exact derivatives.
 
     Built from the initial state and the per-step inputs Q(0..Np-1) (shape
     (Np, 3)).  Derivatives are taken with respect to the free inputs U(0..m-1)
     that drive the steps, Q(j) = U(free[j]) with ``free`` a non-decreasing index
-    from 0 (e.g. :func:`hold_last` for a control horizon, :func:`block_index`
-    for move blocking; default: one free input per step, d / d Q(j)).
+    from 0 (e.g. :func:`hold_last` for a control horizon, equal blocks for move
+    blocking; default: one free input per step, d / d Q(j)).
     Attributes (p = 1..Np in rows 0..Np-1):
 
     - ``xy`` (Np, 2): base positions (m).

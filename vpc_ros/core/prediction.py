@@ -64,8 +64,10 @@ class PredictionModel:
         return rollout, self.mounting.camera_pose(states)
 
     def predict(self, features, depth, theta_p, q, derivatives=True, free=None):
-        """Predict over len(q) steps; derivatives with respect to the free inputs indexed
-        by ``free`` (default: one per step); see the module docstring for units and frames."""
+        """Predict over len(q) steps (see the module docstring for units and frames).
+
+        Derivatives are with respect to the free inputs indexed by ``free`` (default: one per step).
+        """
         q = np.asarray(q, dtype=float)
         free = np.arange(q.shape[0]) if free is None else np.asarray(free)
         rollout, cam = self._rollout(theta_p, q, derivatives, free)

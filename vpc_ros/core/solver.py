@@ -32,7 +32,6 @@ import daqp
 import numpy as np
 import scipy.linalg
 
-from vpc_ros.core.kinematics import block_index
 from vpc_ros.core.problem import VPCProblem, expand_controls
 
 _INF = 1e30
@@ -87,11 +86,12 @@ class VPCSolver:
     """Receding-horizon VPC: keeps the warm start between calls.
 
     ``free``: see VPCProblem (default: the Nc inputs of the settings).  Without a
-    previous plan (the first step, or after reset()) the problem is first solved
-    move-blocked, on COARSE_FACTOR times fewer free inputs (recursively down to
-    at most COARSE_FACTOR inputs, solved first without the terminal
-    constraint), and that plan, expanded, is the initial guess: from zero
-    inputs the full problem needs many more, and more expensive, iterations.
+    previous plan (the first step, or after reset()) the initial guess comes
+    from a coarser problem: the cost alone (no terminal constraint), move-blocked
+    on COARSE_FACTOR times fewer free inputs, itself started the same way down
+    to at most COARSE_FACTOR inputs.  From zero inputs the full problem needs
+    many more, and more expensive, iterations; the cost-only plan already brings
+    the features near S*, where the terminal constraint is easy to meet.
     """
 
     COARSE_FACTOR = 4
@@ -107,18 +107,13 @@ class VPCSolver:
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
         self._seed = None        # the expanded coarse plan of a cold start
         self._coarse = None
-        if m > self.COARSE_FACTOR:
-            blocks = -(-m // self.COARSE_FACTOR)
-            coarse_free = block_index(settings.prediction_horizon, settings.control_horizon, blocks)
-            self._coarse = VPCSolver(model, settings, desired_features, coarse_free)
-            # the coarse input driving the first step of each of our free inputs
-            self._expand = coarse_free[np.searchsorted(self.problem.free, np.arange(m))]
-        elif settings.terminal_enabled:
-            # the coarsest level starts from the plan that minimises the cost alone: it
-            # already brings the features near S*, where the terminal constraint is easy
+        if m > self.COARSE_FACTOR or settings.terminal_enabled:
+            # the cold start's initial guess: the plan that minimises the cost alone (no
+            # terminal constraint) on COARSE_FACTOR times fewer, nested, blocks of our inputs
+            blocks = -(-m // self.COARSE_FACTOR) if m > self.COARSE_FACTOR else m
+            self._expand = np.arange(m) * blocks // m          # our input i -> its coarse input
             self._coarse = VPCSolver(model, dataclasses.replace(settings, terminal_enabled=False),
-                                     desired_features, self.problem.free)
-            self._expand = np.arange(m)
+                                     desired_features, self._expand[self.problem.free])
 
     def reset(self):
         """Forget the warm start (next solve starts from zero inputs)."""

@@ -399,8 +399,8 @@ def test_dds_one_step_delay(runs):
 
 
 @pytest.mark.xfail(strict=True, reason='known: with a one-step feature delay the VPC ends in a limit cycle '
-                   'about 4-5 px from S* (v = 0, omega_r and omega_p of a few mrad/s), neither at the goal '
-                   'nor stopped; the controller has no delay compensation')
+                   'about 5 px from S* (v = 0, base and pan swinging in opposite directions), neither at '
+                   'the goal nor stopped; the controller has no delay compensation')
 def test_dds_one_step_delay_ends_at_the_goal_or_stopped(runs):
     rec = runs('delay')
     error = np.linalg.norm(rec.truth[rec.last] - rec.scenario.desired_features())

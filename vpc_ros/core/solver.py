@@ -289,7 +289,9 @@ class VPCSolver:
         the safety zones, so a newly sensed obstacle across the previous plan
         does not trap the solver in an infeasible start.  Returns (u, evaluation, rho).
         """
-        candidates = [(u, self.problem.evaluate(u, *args, derivatives=False)) for u in self.warm_start()]
+        # the first candidate (the shifted plan) is nearly always the start: its derivatives now
+        candidates = [(u, self.problem.evaluate(u, *args, derivatives=i == 0))
+                      for i, u in enumerate(self.warm_start())]
         rho = 10.0 * (1.0 + np.sqrt(candidates[0][1].cost / self.settings.prediction_horizon))
         for u, ev in list(candidates):
             if self._violations(ev)[2] > 0:
@@ -297,8 +299,8 @@ class VPCSolver:
                 brake[:, 0] = np.clip(0.0, self.settings.bounds.lower[0], self.settings.bounds.upper[0])
                 brake = brake.reshape(-1)
                 candidates.append((brake, self.problem.evaluate(brake, *args, derivatives=False)))
-        u, _ = min(candidates, key=lambda c: self._merit(c[1], rho))
-        return u, self.problem.evaluate(u, *args), rho
+        u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
+        return u, (ev if ev.d_residual is not None else self.problem.evaluate(u, *args)), rho
 
     def solve(self, features, depth, theta_p, obstacles=()):
         """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, pan angle (rad).

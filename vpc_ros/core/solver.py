@@ -4,24 +4,31 @@ Each iteration linearises the predicted features, base positions and
 constraints around the current free inputs U and solves the quadratic
 sub-problem
 
-    min_d  g'd + 1/2 d'(H + lambda D)d + rho s_t      H = 2/Np J'J (Gauss-Newton), g = 2/Np J'r
-    s.t.   lb - U <= d <= ub - U                          input bounds (hard)
-           h_t + grad(h_t) d <= s_t, s_t >= 0              terminal (8), elastic
-           S_min <= S_hat + dS d <= S_max                  occultation (9)
-           clearance + grad(clearance) d >= 0               obstacles (10)
-           z_hat + dz d >= min_depth                        points in front of the camera
+    min_d  g'd + 1/2 d'(H + mu_t C + lambda D)d + rho s_t   H = 2/Np J'J (Gauss-Newton), g = 2/Np J'r
+    s.t.   lb - U <= d <= ub - U                              input bounds (hard)
+           e_hat'(e_N + J_N d) <= delta_tc + s_t, s_t >= 0    terminal (8), tangent plane, elastic
+           S_min <= S_hat + dS d <= S_max                      occultation (9)
+           clearance + grad(clearance) d >= 0                   obstacles (10)
+           z_hat + dz d >= min_depth                            points in front of the camera
 
-with DAQP (dual active-set).  The terminal constraint is always elastic: when
-it cannot be met the solver returns the best inputs that respect the bounds,
-the occultation and the obstacles, and reports the violation.  If the hard
-sub-problem is infeasible (e.g. the robot already inside a safety zone) the
-occultation and obstacle rows become elastic too and the violation is
-reported.  Steps are globalised by Levenberg-Marquardt damping lambda D (D
-= the mean Gauss-Newton diagonal times I), raised when the ratio of actual to
-predicted decrease of the l1 merit function is poor and lowered when it is
-good; unlike a box trust region it never makes every bound active, which
-keeps DAQP's active set small.  The cost is scaled by 1/Np internally; reported costs are J of
-eq. (6).
+with DAQP (dual active-set), in least-distance form after a LAPACK Cholesky
+factorisation (see _OuterApproximation).  C is the Gauss-Newton curvature of
+the terminal constraint ||e_N||, weighted by its multiplier mu_t in the
+previous QP (the Lagrangian's Hessian), so that steps follow the cone.  Rows
+enter by constraint generation (those active or violated first, then every
+row the step violates), so the sub-problem is solved exactly with only a few
+rows.  The terminal constraint is always elastic: when it cannot be met the
+solver returns the best inputs that respect the bounds, the occultation and
+the obstacles, and reports the violation.  If the hard sub-problem is
+infeasible (e.g. the robot already inside a safety zone) the occultation and
+obstacle rows become elastic too and the violation is reported.  Steps are
+globalised by Levenberg-Marquardt damping lambda D (D = the mean Gauss-Newton
+diagonal times I), raised when the ratio of actual to predicted decrease of
+the l1 merit function is poor and lowered when it is good (a box trust region
+would make every bound active and DAQP slow); a rejected step whose constraint
+violation grew gets a second-order correction first.  The iteration stops when
+the predicted decrease falls below ``tolerance`` (relative).  The cost is
+scaled by 1/Np internally; reported costs are J of eq. (6).
 """
 
 import dataclasses

@@ -192,6 +192,61 @@ def test_settings_from_the_scenario_parameters():
         assert '\n' not in str(info.value)
 
 
+
+# -- the node, in process, with a probe over DDS ------------------------------------------------
+
+def test_the_node_delivers_the_pure_class_faults_with_the_input_stamps(ros):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray
+    from ros_probe import CONFIG, Probe
+
+    from vpc_ros.nodes.fault_injector import FaultInjectorNode
+    from vpc_ros.nodes.messages import features_message, to_time
+    from vpc_ros.nodes.qos import RELIABLE
+
+    args = ['fault_injector.delay_steps:=1', 'fault_injector.nan_steps:=[2]',
+            'fault_injector.short_steps:=[3]', 'fault_injector.pixel_noise_std:=0.5',
+            'fault_injector.seed:=9']
+    ros('--params-file', CONFIG / 'omega07.yaml', *[a for o in args for a in ('-p', o)])
+    node = FaultInjectorNode()
+    probe = Probe(node)
+    probe.listen(PoseArray, 'features', RELIABLE)
+    probe.listen(DiagnosticArray, 'fault_injector/status')
+    pub = probe.node.create_publisher(PoseArray, 'features/raw', RELIABLE)
+    probe.wait_matched(pub)
+    dt = load_scenario(CONFIG / 'omega07.yaml').delta_t
+    reference = FaultInjector(FaultSettings(delay_steps=1, nan_steps=(2,), short_steps=(3,),
+                                            pixel_noise_std=0.5, seed=9))
+    for k in range(5):
+        pub.publish(features_message(S + k, Z + k, to_time(k * dt)))
+        expected = reference.push(k, S + k, Z + k)
+        probe.spin_until(lambda: len(probe.inbox['features']) > k
+                         and len(probe.inbox['fault_injector/status']) > k)
+        msg = probe.inbox['features'][k]
+        assert msg.header.stamp == to_time(k * dt) and msg.header.frame_id == 'camera_optical_frame'
+        f, z = features_from_message(msg)
+        np.testing.assert_allclose(f, expected.features, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(z, expected.depth, rtol=0, atol=1e-12)
+        assert expected.source == max(0, k - 1)
+        status = probe.inbox['fault_injector/status'][k].status[0]
+        values = {kv.key: kv.value for kv in status.values}
+        assert status.message == ', '.join(expected.faults) and status.level == status.WARN
+        assert (int(values['step']), int(values['source_step'])) == (k, expected.source)
+    assert np.all(np.isnan(features_from_message(probe.inbox['features'][2])[0]))
+    assert len(probe.inbox['features'][3].poses) == 3
+    node.destroy_node()
+
+
+def test_the_node_rejects_an_unknown_or_bad_fault_parameter(ros):
+    from ros_probe import CONFIG
+
+    from vpc_ros.core.scenario import ConfigError
+    from vpc_ros.nodes.fault_injector import FaultInjectorNode
+
+    ros('--params-file', CONFIG / 'omega07.yaml', '-p', 'fault_injector.drop_probability:=2.0')
+    with pytest.raises(ConfigError, match=r'fault_injector\.drop_probability must be in \[0, 1\]'):
+        FaultInjectorNode()
+
 # -- over DDS: one vpc_demo run per fault --------------------------------------------------------
 
 BIN = Path(sys.executable).parent

@@ -30,6 +30,7 @@ from vpc_ros.tools.bag_report import read_messages
 from vpc_ros.tools.run import resolve_config
 from vpc_ros.tools.trajectory_file import read_csv
 
+BIN = Path(sys.executable).parent
 S = np.array([[10.0, -20.0], [12.0, 30.0], [-40.0, 31.0], [-41.0, -22.0]])   # px
 Z = np.array([3.0, 3.1, 3.2, 2.9])                                            # m
 
@@ -247,9 +248,45 @@ def test_the_node_rejects_an_unknown_or_bad_fault_parameter(ros):
     with pytest.raises(ConfigError, match=r'fault_injector\.drop_probability must be in \[0, 1\]'):
         FaultInjectorNode()
 
+
+# -- vpc_demo's fault options -------------------------------------------------------------------
+
+def test_demo_faults_file_comes_between_the_config_and_the_overrides(tmp_path):
+    from vpc_ros.core.scenario import ConfigError
+    from vpc_ros.tools.demo import load_demo_scenario
+
+    faults = tmp_path / 'faults.yaml'
+    faults.write_text('/**:\n  ros__parameters:\n    fault_injector:\n      drop_probability: 0.2\n'
+                      '      seed: 4\n    simulator:\n      lockstep_timeout: 1.5\n')
+    config = resolve_config('omega07')
+    p = load_demo_scenario(config, faults, ['fault_injector.seed:=5']).params
+    assert (p['fault_injector.drop_probability'], p['fault_injector.seed'], p['simulator.lockstep_timeout']) \
+        == (0.2, 5, 1.5)
+    assert p['vpc.prediction_horizon'] == 60                     # the rest from the config
+    faults.write_text('/**:\n  ros__parameters:\n    fault_injector:\n      drop_rate: 0.2\n')
+    with pytest.raises(ConfigError, match="unknown parameter 'fault_injector.drop_rate'"):
+        load_demo_scenario(config, faults)
+
+
+@pytest.mark.parametrize('args, needle', [
+    (['--kill-controller', '-1'], '--kill-controller must be a step >= 0; got -1'),
+    (['--kill-controller', '5', '--restart-after', '-2'], '--restart-after must be a duration >= 0 s'),
+    (['--ground-truth', '-p', 'fault_injector.nan_steps:=[3]'], '--ground-truth bypasses the fault injector'),
+    (['--faults', 'MISSING'], 'cannot read params file'),
+    (['-p', 'fault_injector.drop_probability:=1.5'],
+     'parameter fault_injector.drop_probability must be in [0, 1]; got 1.5'),
+])
+def test_demo_rejects_bad_fault_options_in_one_line(args, needle, tmp_path):
+    args = [str(tmp_path / 'missing.yaml') if a == 'MISSING' else a for a in args]
+    result = subprocess.run([str(BIN / 'vpc_demo'), 'omega07', '--out', str(tmp_path / 'out'), *args],
+                            capture_output=True, text=True, timeout=120)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert lines[0].startswith('vpc_demo: error: ') and needle in lines[0], lines[0]
+    assert not (tmp_path / 'out').exists()
+
 # -- over DDS: one vpc_demo run per fault --------------------------------------------------------
 
-BIN = Path(sys.executable).parent
 # every run: an unanswered step is published again after 1 s (a late answer is still
 # applied to its own step, so this costs nothing but time); at most 150 steps (the
 # fault-free run converges in about 56)

@@ -17,8 +17,8 @@ from vpc_ros.tools.run import resolve_config
 from vpc_ros.vision import FeatureExtractor, render
 
 
-def main():
-    """Print the throughput."""
+def throughput(runs=5, rounds=40):
+    """Extraction rate on the benchmark images: {images_per_s (median of ``runs``), min, max, runs}."""
     sc = load_scenario(resolve_config('omega07'))
     p = sc.params
     extractor = FeatureExtractor(sc.intrinsics, sc.desired_features(), p['feature_extractor.threshold'],
@@ -34,16 +34,26 @@ def main():
     images.append(render(goal, np.full(len(goal), 1.0), sc.intrinsics, 4.0))
     images.append(render(goal * [2.6, 3.6], np.full(len(goal), 1.0), sc.intrinsics, 4.0))
     rates = []
-    for _ in range(5):
+    for _ in range(runs):
         start = time.perf_counter()
-        for _ in range(40):
+        for _ in range(rounds):
             for mono, depth_image in images:
                 extractor.reset()
                 if not extractor.extract(mono, depth_image).ok:
-                    raise SystemExit('extraction failed on a benchmark image')
-        rates.append(40 * len(images) / (time.perf_counter() - start))
-    print(f'feature extraction: {np.median(rates):.0f} images/s (640x480 mono8, median of 5 runs, '
-          f'min {min(rates):.0f}, max {max(rates):.0f})')
+                    raise RuntimeError('extraction failed on a benchmark image')
+        rates.append(rounds * len(images) / (time.perf_counter() - start))
+    return {'images_per_s': float(np.median(rates)), 'min': float(min(rates)), 'max': float(max(rates)),
+            'runs': runs}
+
+
+def main():
+    """Print the throughput."""
+    try:
+        rate = throughput()
+    except RuntimeError as exc:
+        raise SystemExit(str(exc)) from None
+    print(f'feature extraction: {rate["images_per_s"]:.0f} images/s (640x480 mono8, median of '
+          f'{rate["runs"]} runs, min {rate["min"]:.0f}, max {rate["max"]:.0f})')
 
 
 if __name__ == '__main__':

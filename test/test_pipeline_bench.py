@@ -1,0 +1,82 @@
+"""The pipeline benchmark: the four nodes over DDS in real time, a few steps, and its argument errors."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / 'benchmarks' / 'pipeline_bench.py'
+NODES = {'simulator', 'obstacle_sensor', 'feature_extractor', 'vpc_controller'}
+STEPS = 6
+
+
+def bench(*args, timeout=150):
+    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def positive(value):
+    return value is not None and math.isfinite(value) and value > 0
+
+
+@pytest.fixture(scope='module')
+def figures(tmp_path_factory):
+    out = tmp_path_factory.mktemp('pipeline') / 'pipeline.json'
+    result = bench('--steps', STEPS, '--repeats', 1, '--json', out)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return json.loads(out.read_text()), result.stdout
+
+
+def test_the_json_carries_the_pipeline_figures(figures):
+    fig, stdout = figures
+    for key in ('latency_ms_median', 'latency_ms_p95', 'latency_ms_max', 'publish_ms_median',
+                'solve_ms_median', 'transport_ms_median', 'extractor_images_per_s'):
+        assert positive(fig[key]), (key, fig[key])
+    assert fig['latency_ms_median'] <= fig['latency_ms_p95'] <= fig['latency_ms_max']
+    assert 0 < fig['samples'] <= STEPS
+    assert fig['samples'] + fig['unanswered_steps'] == fig['steps_counted'] <= STEPS
+    assert 'image stamp -> cmd_vel received' in stdout
+
+
+def test_every_node_ran_in_its_own_process_and_exited_cleanly(figures):
+    fig, _ = figures
+    (run,) = fig['runs']
+    assert {p['node'] for p in run['processes']} == NODES
+    for p in run['processes']:
+        assert p['exit_code'] == 0 and not p['traceback'], p
+
+
+def test_each_step_is_consistent_in_time(figures):
+    """Stamp <= features published <= cmd_vel published <= received; the solve fits inside."""
+    fig, _ = figures
+    (run,) = fig['runs']
+    assert len(run['rows']) == fig['samples']
+    stamps = [row['stamp_ns'] for row in run['rows']]
+    assert stamps == sorted(set(stamps))
+    for row in run['rows']:
+        assert math.isfinite(row['latency']) and row['publish'] > 0, row
+        assert row['publish'] <= row['latency'], row
+        if row['to_features'] is not None:
+            assert 0 < row['to_features'] < row['publish'], row
+        if row['solve'] is not None:
+            assert 0 < row['solve'] < row['publish'], row
+            assert row['transport'] == pytest.approx(row['latency'] - row['solve'])
+    # the first answered step (the cold solve) is measured with the others
+    assert run['first_step']['latency'] == run['rows'][0]['latency']
+
+
+@pytest.mark.parametrize('args, words', [
+    (['--steps', '0'], '--steps must be >= 1'),
+    (['--repeats', 'x'], 'invalid int value'),
+    (['--config', 'omega99'], 'omega99'),
+    (['--domain-id', '300'], '--domain-id must be in 0..232'),
+])
+def test_bad_arguments_are_one_line_and_exit_2(args, words):
+    result = bench(*args, timeout=60)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and lines[0].startswith('pipeline_bench: error:'), lines

@@ -9,7 +9,9 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
-os.environ.setdefault('ROS_DOMAIN_ID', str(random.randrange(100, 200)))
+from vpc_ros.tools.ros_domain import claim_domain
+
+os.environ.setdefault('ROS_DOMAIN_ID', str(claim_domain()))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 

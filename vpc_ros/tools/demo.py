@@ -26,7 +26,6 @@ published again after `simulator.lockstep_timeout`.
 import argparse
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -40,6 +39,7 @@ import numpy as np
 from vpc_ros.core.faults import FaultSettings
 from vpc_ros.core.scenario import (ConfigError, build_scenario, check_type, load_params, parse_override,
                                    read_params_file)
+from vpc_ros.tools.ros_domain import claim_domain
 from vpc_ros.tools.run import resolve_config
 
 NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'fault_injector', 'vpc_controller')
@@ -260,7 +260,8 @@ def parse_args(argv):
                         help='params YAML or shipped scenario (default omega07: two obstacles)')
     parser.add_argument('--out', help='output folder (default out/demo_<config>)')
     parser.add_argument('--timeout', type=float, default=300.0, help='wall-clock limit (s)')
-    parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a random one in 100..199)')
+    parser.add_argument('--domain-id', type=int,
+                        help='ROS_DOMAIN_ID (default: a free one in 100..199, see tools/ros_domain.py)')
     parser.add_argument('--ground-truth', action='store_true',
                         help='controller on the exact features, no feature extractor')
     parser.add_argument('-p', dest='overrides', action='append', default=[], metavar='NAME:=VALUE',
@@ -300,7 +301,7 @@ def main(argv=None):
     if bag.exists():
         import shutil
         shutil.rmtree(bag)
-    domain = args.domain_id if args.domain_id is not None else random.randrange(100, 200)
+    domain = claim_domain(args.domain_id)
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env = dict(os.environ)

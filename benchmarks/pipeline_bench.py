@@ -63,6 +63,7 @@ from extractor_bench import throughput  # noqa: E402
 
 from vpc_ros.core.scenario import ConfigError, load_scenario  # noqa: E402
 from vpc_ros.tools.demo import start_nodes, stop_nodes  # noqa: E402
+from vpc_ros.tools.ros_domain import claim_domain  # noqa: E402
 from vpc_ros.tools.run import resolve_config  # noqa: E402
 
 OVERRIDES = ('simulator.mode:=realtime', 'enable_stamped_cmd_vel:=true')
@@ -70,7 +71,6 @@ CONSUMERS = ('obstacle_sensor', 'feature_extractor', 'vpc_controller')   # start
 STATS = ('latency', 'publish', 'solve', 'transport', 'to_images', 'to_features', 'extraction')
 STALE = 'features older than'
 SYSTEM_CLOCK_WINDOW_NS = 60 * 1_000_000_000
-DOMAIN_IDS = range(100, 200)
 
 
 class PipelineError(RuntimeError):
@@ -359,7 +359,7 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
             folder = Path(logs or scratch) / f'run{repeat + 1}'
             folder.mkdir(parents=True, exist_ok=True)
             for attempt in range(5):
-                domain = domain_id if domain_id is not None else random.choice(DOMAIN_IDS)
+                domain = claim_domain(domain_id)
                 try:
                     run = run_once(path, steps, domain, folder, scenario)
                     break

@@ -27,7 +27,8 @@ def test_concurrent_processes_get_different_domains():
 
 
 def test_a_domain_is_free_again_after_its_process_exits():
-    first = subprocess.run([sys.executable, '-c', CLAIM], input='', capture_output=True, text=True, check=True)
+    first = subprocess.run([sys.executable, '-c', CLAIM], input='', capture_output=True, text=True,
+                           check=True)
     # the lock went with the process: claiming exactly that domain's lock succeeds here
     domain = int(first.stdout)
     fd = os.open(os.path.join(tempfile.gettempdir(), f'vpc_ros_domain_{domain}.lock'), os.O_RDWR)

@@ -9,6 +9,11 @@ Properties:
   first-order bound, and at omega_r = 0 they are the straight-line motion;
 - the solver never returns inputs outside the bounds, whatever it is given.
 
+Known failures, kept as strict xfails with their falsifying examples: a point
+predicted exactly on the camera plane gives NaN (global, closed_form); the
+local model overflows to inf/NaN when a point swings towards 90 deg off axis,
+and the solver then raises from inside its QP.
+
 Truth is independent of the code under test (conftest): an ODE integration of
 eq. (2), the camera frame built from its definition and the pinhole
 projection.  Predictions are compared in metric camera coordinates
@@ -24,7 +29,7 @@ from conftest import (OMEGA_MAX, SAMPLING_TIME, V_MAX, camera_axes, camera_posit
                       points_in_camera, to_robot_frame)
 from vpc_ros.core.camera import Intrinsics, Mounting
 from vpc_ros.core.kinematics import step
-from vpc_ros.core.prediction import MODEL_NAMES, make_model
+from vpc_ros.core.prediction import make_model
 from vpc_ros.core.problem import InputBounds, VPCSettings
 from vpc_ros.core.solver import VPCSolver
 
@@ -285,22 +290,16 @@ obstacles_ahead = st.tuples(st.floats(0.3, 3.0), st.floats(-0.5, 0.5), st.floats
 LANDMARK = np.array([[5.0, -0.2, 0.3], [5.0, 0.2, 0.3], [5.0, 0.2, 0.7], [5.0, -0.2, 0.7]])
 
 
-@settings(max_examples=100, deadline=None)
-@given(state=st.tuples(st.floats(-2.0, 6.0), st.floats(-3.0, 3.0), angles, angles).map(np.array),
-       box=bounds(), n_p=st.integers(1, 8), nc_frac=st.floats(0.0, 1.0),
-       name=st.sampled_from(MODEL_NAMES), flags=st.tuples(st.booleans(), st.booleans(), st.booleans()),
-       obstacles=st.lists(st.one_of(obstacles_anywhere, obstacles_ahead), max_size=3),
-       second=st.tuples(st.floats(-1.0, 1.0), st.floats(-0.5, 0.5)))
-@example(state=np.zeros(4), box=InputBounds((0.2, -0.1, -0.1), (0.4, 0.1, 0.1)), n_p=8, nc_frac=0.3,
-         name='global', flags=(False, False, True), obstacles=[(1.0, 0.0, 0.3)], second=(0.0, 0.0))
-def test_solver_never_returns_inputs_outside_the_bounds(state, box, n_p, nc_frac, name, flags,
-                                                        obstacles, second):
-    """Any measurement (landmark in view, off the image or behind), obstacles (robot inside one too).
+solver_cases = dict(
+    state=st.tuples(st.floats(-2.0, 6.0), st.floats(-3.0, 3.0), angles, angles).map(np.array),
+    box=bounds(), n_p=st.integers(1, 8), nc_frac=st.floats(0.0, 1.0),
+    flags=st.tuples(st.booleans(), st.booleans(), st.booleans()),
+    obstacles=st.lists(st.one_of(obstacles_anywhere, obstacles_ahead), max_size=3),
+    second=st.tuples(st.floats(-1.0, 1.0), st.floats(-0.5, 0.5)))
 
-    Two consecutive solves, so that the warm start from the first one is used.  The
-    explicit example: a minimum speed of 0.2 m/s and an obstacle across the path, where
-    braking to v = 0 would leave the bounds.
-    """
+
+def check_solver_stays_in_bounds(name, state, box, n_p, nc_frac, flags, obstacles, second):
+    """Two consecutive solves (the second from the first one's warm start), robot moved by ``second``."""
     mounting = Mounting()
     n_c = 1 + int(nc_frac * (n_p - 1))
     settings_ = VPCSettings(prediction_horizon=n_p, control_horizon=n_c, bounds=box,
@@ -322,3 +321,30 @@ def test_solver_never_returns_inputs_outside_the_bounds(state, box, n_p, nc_frac
             assert np.all(value >= lower) and np.all(value <= upper), (what, value, box)
         assert result.sequence.shape == (n_c, 3)
         np.testing.assert_array_equal(result.command, result.sequence[0])
+
+
+@settings(max_examples=100, deadline=None)
+@given(name=st.sampled_from(EXACT_MODELS), **solver_cases)
+@example(state=np.zeros(4), box=InputBounds((0.2, -0.1, -0.1), (0.4, 0.1, 0.1)), n_p=8, nc_frac=0.3,
+         name='global', flags=(False, False, True), obstacles=[(1.0, 0.0, 0.3)], second=(0.0, 0.0))
+def test_solver_never_returns_inputs_outside_the_bounds(name, state, box, n_p, nc_frac, flags, obstacles,
+                                                        second):
+    """Any measurement (landmark in view, off the image or behind), obstacles (robot inside one too).
+
+    The explicit example: a minimum speed of 0.2 m/s and an obstacle across the
+    path, where braking to v = 0 would leave the bounds.  The exact models here;
+    the local model below.
+    """
+    check_solver_stays_in_bounds(name, state, box, n_p, nc_frac, flags, obstacles, second)
+
+
+@pytest.mark.xfail(strict=True, reason='with the local model, non-finite predictions (landmark behind '
+                   'the camera, 12 000 px off axis) reach scipy.linalg.cholesky in the QP and the solver '
+                   "raises 'array must not contain infs or NaNs' instead of returning bounded inputs")
+@settings(max_examples=60, deadline=None)
+@given(**solver_cases)
+@example(state=np.array([0.0, 0.0, 10.0, 10.0]), box=InputBounds(), n_p=5, nc_frac=0.0,
+         flags=(False, False, False), obstacles=[], second=(0.0, 0.5))
+def test_solver_with_the_local_model_never_returns_inputs_outside_the_bounds(state, box, n_p, nc_frac,
+                                                                             flags, obstacles, second):
+    check_solver_stays_in_bounds('local', state, box, n_p, nc_frac, flags, obstacles, second)

@@ -144,7 +144,9 @@ def test_realtime_watchdog_stops_the_robot(ros):
     probe.send(0.4, 0.0, 0.0)
     sent = time.monotonic()
     probe.spin_until(lambda: time.monotonic() - sent > 2.0, timeout=10.0)
-    odoms = probe.inbox['odom']
+    odoms = list(probe.inbox['odom'])
+    # the status of a step may arrive just after its odometry: collect the stragglers
+    probe.spin_until(lambda: time.monotonic() - sent > 2.5, timeout=10.0)
     moving = [o for o in odoms if o.twist.twist.linear.x > 0]
     assert moving, 'the command was never applied'
     # after the watchdog fired, the base stands still: the last odometries carry the same pose

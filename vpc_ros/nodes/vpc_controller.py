@@ -214,12 +214,19 @@ class VPCControllerNode(Node):
             if not self.stale:
                 self.get_logger().warning(f'features {age:.2f} s old (> controller.feature_timeout)')
             self.stale = True
-            self.stop(now.to_msg(), f'features older than {self.feature_timeout} s ({age:.2f} s)')
+            self.stop(now.to_msg(), f'features older than {self.feature_timeout} s ({age:.2f} s)',
+                      answers=False)
 
-    def stop(self, stamp, why):
-        """Publish zero velocity and an ERROR status saying why."""
+    def stop(self, stamp, why, answers=True):
+        """Publish zero velocity and an ERROR status saying why.
+
+        ``answers``: the stop is the answer to the feature set stamped ``stamp`` (a later
+        delivery of it is a duplicate).  A staleness stop is not: under simulated time its
+        stamp is the current step's, whose features may still arrive and must be solved.
+        """
         self.get_logger().warning(f'stopping: {why}', throttle_duration_sec=2.0)
-        self.answered[stamp_key(stamp)] = np.zeros(3)
+        if answers:
+            self.answered[stamp_key(stamp)] = np.zeros(3)
         self.publish_command(np.zeros(3), stamp)
         self.publish_status(DiagnosticStatus.ERROR, f'stopped: {why}', stamp,
                             {'mode': 'stop', 'reason': why})

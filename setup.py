@@ -16,7 +16,7 @@ setup(
             ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         (os.path.join('share', package_name, 'config'),
-            glob(os.path.join('config', '*.yaml'))),
+            glob(os.path.join('config', '*.yaml')) + glob(os.path.join('config', '*.xml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -63,8 +63,8 @@ from extractor_bench import throughput  # noqa: E402
 
 from vpc_ros.core.scenario import ConfigError, load_scenario  # noqa: E402
 from vpc_ros.tools.demo import start_nodes, stop_nodes  # noqa: E402
-from vpc_ros.tools.ros_domain import claim_domain  # noqa: E402
-from vpc_ros.tools.run import resolve_config  # noqa: E402
+from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile  # noqa: E402
+from vpc_ros.tools.run import config_dirs, resolve_config  # noqa: E402
 
 OVERRIDES = ('simulator.mode:=realtime', 'enable_stamped_cmd_vel:=true')
 CONSUMERS = ('obstacle_sensor', 'feature_extractor', 'vpc_controller')   # started before the simulator
@@ -254,7 +254,7 @@ def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
 
     convergence_px, delta_t = scenario.params['run.convergence_threshold'], scenario.delta_t
     obstacles = scenario.settings.obstacle_enabled
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    env = dict(with_transport_profile(os.environ, config_dirs()), ROS_DOMAIN_ID=str(domain_id))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)

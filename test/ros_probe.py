@@ -9,7 +9,7 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
-from vpc_ros.tools.ros_domain import claim_domain
+from vpc_ros.tools.dds_setup import claim_domain
 
 os.environ.setdefault('ROS_DOMAIN_ID', str(claim_domain()))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -39,8 +39,8 @@ import numpy as np
 from vpc_ros.core.faults import FaultSettings
 from vpc_ros.core.scenario import (ConfigError, build_scenario, check_type, load_params, parse_override,
                                    read_params_file)
-from vpc_ros.tools.ros_domain import claim_domain
-from vpc_ros.tools.run import resolve_config
+from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile
+from vpc_ros.tools.run import config_dirs, resolve_config
 
 NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'fault_injector', 'vpc_controller')
 
@@ -261,7 +261,7 @@ def parse_args(argv):
     parser.add_argument('--out', help='output folder (default out/demo_<config>)')
     parser.add_argument('--timeout', type=float, default=300.0, help='wall-clock limit (s)')
     parser.add_argument('--domain-id', type=int,
-                        help='ROS_DOMAIN_ID (default: a free one in 100..199, see tools/ros_domain.py)')
+                        help='ROS_DOMAIN_ID (default: a free one in 100..199, see tools/dds_setup.py)')
     parser.add_argument('--ground-truth', action='store_true',
                         help='controller on the exact features, no feature extractor')
     parser.add_argument('-p', dest='overrides', action='append', default=[], metavar='NAME:=VALUE',
@@ -304,6 +304,7 @@ def main(argv=None):
     domain = claim_domain(args.domain_id)
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.update(with_transport_profile(os.environ, config_dirs()))   # this process records too
     env = dict(os.environ)
     print(f'vpc_demo: {config.stem} on ROS_DOMAIN_ID={domain}, recording to {bag}', file=sys.stderr)
     restart = (Restart(args.kill_controller, args.restart_after) if args.kill_controller is not None

@@ -6,9 +6,9 @@ import subprocess
 import sys
 import tempfile
 
-from vpc_ros.tools.ros_domain import DOMAIN_IDS, claim_domain
+from vpc_ros.tools.dds_setup import DOMAIN_IDS, PROFILE_VARIABLES, claim_domain, with_transport_profile
 
-CLAIM = ('import sys; from vpc_ros.tools.ros_domain import claim_domain; '
+CLAIM = ('import sys; from vpc_ros.tools.dds_setup import claim_domain; '
          'print(claim_domain(), flush=True); sys.stdin.read()')
 
 
@@ -40,3 +40,23 @@ def test_a_domain_is_free_again_after_its_process_exits():
 
 def test_a_requested_domain_is_used_as_given():
     assert claim_domain(42) == 42
+
+
+def test_the_transport_profile_is_set_unless_the_user_chose_one(tmp_path):
+    (tmp_path / 'fastdds_shm.xml').write_text('<profiles/>')
+    env = with_transport_profile({'PATH': '/bin'}, [tmp_path / 'missing', tmp_path])
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(tmp_path / 'fastdds_shm.xml')
+    for name in PROFILE_VARIABLES:
+        mine = {name: '/etc/my_profile.xml'}
+        assert with_transport_profile(mine, [tmp_path]) == mine
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in with_transport_profile({}, [tmp_path / 'missing'])
+
+
+def test_the_shipped_profile_is_found_and_is_fast_dds_xml():
+    import xml.etree.ElementTree as ET
+    from vpc_ros.tools.run import config_dirs
+    profile = with_transport_profile({}, config_dirs())['FASTRTPS_DEFAULT_PROFILES_FILE']
+    root = ET.parse(profile).getroot()
+    ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    sizes = [int(e.text) for e in root.iterfind('.//f:transport_descriptor/f:segment_size', ns)]
+    assert sizes and min(sizes) >= 2 * 640 * 480 * 4      # two depth images fit

@@ -9,10 +9,11 @@ Properties:
   first-order bound, and at omega_r = 0 they are the straight-line motion;
 - the solver never returns inputs outside the bounds, whatever it is given.
 
-Known failures, kept as strict xfails with their falsifying examples: a point
-predicted exactly on the camera plane gives NaN (global, closed_form); the
-local model overflows to inf/NaN when a point swings towards 90 deg off axis,
-and the solver then raises from inside its QP.
+Cases found by these tests and fixed, kept as examples: a point predicted
+exactly on the camera plane (global, closed_form) and the local model
+overflowing when a point swings towards 90 deg off axis now raise a ValueError
+that says so; the solver drops such trial steps and returns bounded inputs, or
+raises that error when no input within the bounds has a finite prediction.
 
 Truth is independent of the code under test (conftest): an ODE integration of
 eq. (2), the camera frame built from its definition and the pinhole
@@ -161,8 +162,6 @@ def test_exact_models_are_finite_and_equal_simulation(scene, name):
     np.testing.assert_allclose(pred.camera_pose, camera_pose, rtol=0, atol=METRIC_ATOL)
 
 
-@pytest.mark.xfail(strict=True, reason='a landmark point predicted exactly on the camera plane (z = 0) '
-                   'gives NaN/inf features with only a RuntimeWarning, not a clear error')
 @pytest.mark.parametrize('name', EXACT_MODELS)
 def test_point_reaching_the_camera_plane_is_finite_or_a_clear_error(name):
     """Camera on the pan axis, point 1 m ahead on the optical axis, 2 m/s for 0.5 s: z becomes 0."""
@@ -174,9 +173,6 @@ def test_point_reaching_the_camera_plane_is_finite_or_a_clear_error(name):
         assert_all_finite(pred, name)
 
 
-@pytest.mark.xfail(strict=True, reason='the local model (15) overflows to inf/NaN, with only a '
-                   'RuntimeWarning, when a point swings towards 90 deg off the optical axis, '
-                   'even for inputs within the bounds at the shipped horizon Np = 60')
 @settings(max_examples=40, deadline=None)
 @given(scene=scenes(max_steps=60))
 @example(scene=(np.array([0.0, -1.5, 0.0, 0.3]), Mounting(),
@@ -313,7 +309,11 @@ def check_solver_stays_in_bounds(name, state, box, n_p, nc_frac, flags, obstacle
         feats, depth = measured(s, mounting, LANDMARK)
         assume(np.all(np.isfinite(feats)))
         with np.errstate(all='ignore'):        # non-finite trial predictions are the solver's to reject
-            result = solver.solve(feats, depth, s[3], np.array(obstacles).reshape(-1, 3))
+            try:
+                result = solver.solve(feats, depth, s[3], np.array(obstacles).reshape(-1, 3))
+            except ValueError as exc:          # no input within the bounds has a finite prediction
+                assert 'prediction is not finite' in str(exc), exc
+                return
         assert result.status in STATUSES
         for what, value in (('command', result.command), ('sequence', result.sequence)):
             value = np.asarray(value).reshape(-1, 3)
@@ -338,9 +338,6 @@ def test_solver_never_returns_inputs_outside_the_bounds(name, state, box, n_p, n
     check_solver_stays_in_bounds(name, state, box, n_p, nc_frac, flags, obstacles, second)
 
 
-@pytest.mark.xfail(strict=True, reason='with the local model, non-finite predictions (landmark behind '
-                   'the camera, 12 000 px off axis) reach scipy.linalg.cholesky in the QP and the solver '
-                   "raises 'array must not contain infs or NaNs' instead of returning bounded inputs")
 @settings(max_examples=60, deadline=None)
 @given(**solver_cases)
 @example(state=np.array([0.0, 0.0, 10.0, 10.0]), box=InputBounds(), n_p=5, nc_frac=0.0,

@@ -67,13 +67,23 @@ class PredictionModel:
         """Predict over len(q) steps (see the module docstring for units and frames).
 
         Derivatives are with respect to the free inputs indexed by ``free`` (default: one per step).
+        Raises ValueError when the prediction is not finite: a landmark point predicted on the
+        camera plane (z = 0), or the local model's Euler integration diverging.
         """
         q = np.asarray(q, dtype=float)
         free = np.arange(q.shape[0]) if free is None else np.asarray(free)
         rollout, cam = self._rollout(theta_p, q, derivatives, free)
-        feats, z, d_feats, d_z = self._features(np.asarray(features, float),
-                                                np.asarray(depth, float), float(theta_p), q,
-                                                rollout, cam, derivatives, free)
+        with np.errstate(all='ignore'):          # non-finite results are reported below
+            feats, z, d_feats, d_z = self._features(np.asarray(features, float),
+                                                    np.asarray(depth, float), float(theta_p), q,
+                                                    rollout, cam, derivatives, free)
+        if not (np.isfinite(feats).all() and np.isfinite(z).all()
+                and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all()))):
+            finite = z[np.isfinite(z)]
+            nearest = f'{np.abs(finite).min():.3g} m' if finite.size else 'none finite'
+            raise ValueError(f'{self.name} prediction is not finite over the {len(q)} steps (a landmark '
+                             f'point on the camera plane or the integration diverging; least |depth| '
+                             f'{nearest})')
         return Prediction(feats, z, rollout.xy, cam, d_feats, d_z,
                           rollout.dxy_dq if derivatives else None)
 

@@ -217,6 +217,8 @@ class VPCSolver:
         damped = hess.copy()
         damped[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
         grad = (2.0 / n_p) * (jac.T @ ev.residual)
+        if not (np.isfinite(damped).all() and np.isfinite(grad).all()):
+            return None, 0.0, 0.0                # finite but overflowing predictions
         groups = self._groups(ev)
         if correction is not None:
             trial, d0 = correction
@@ -289,6 +291,13 @@ class VPCSolver:
 
     # -- main entry point -----------------------------------------------------------------
 
+    def _evaluate(self, u, args, derivatives=True):
+        """The evaluation at u, or None when its prediction is not finite (ValueError)."""
+        try:
+            return self.problem.evaluate(u, *args, derivatives=derivatives)
+        except ValueError:
+            return None
+
     def _initial_guess(self, args):
         """The best of the warm-start candidates and, when one crosses an obstacle, its braking twin.
 
@@ -296,16 +305,24 @@ class VPCSolver:
         the safety zones, so a newly sensed obstacle across the previous plan
         does not trap the solver in an infeasible start.  Returns (u, evaluation, rho).
         """
-        # the first candidate (the shifted plan) is nearly always the start: its derivatives now
-        candidates = [(u, self.problem.evaluate(u, *args, derivatives=i == 0))
+        # the first candidate (the shifted plan) is nearly always the start: its derivatives now;
+        # a candidate whose prediction is not finite is dropped, zero inputs are the last resort
+        candidates = [(u, self._evaluate(u, args, derivatives=i == 0))
                       for i, u in enumerate(self.warm_start())]
+        candidates = [c for c in candidates if c[1] is not None]
+        if not candidates:
+            zero = np.clip(np.zeros(self._lb.size), self._lb, self._ub)
+            # ValueError (a clear error) when even that prediction is not finite
+            candidates = [(zero, self.problem.evaluate(zero, *args))]
         rho = 10.0 * (1.0 + np.sqrt(candidates[0][1].cost / self.settings.prediction_horizon))
         for u, ev in list(candidates):
             if self._violations(ev)[2] > 0:
                 brake = u.reshape(-1, 3).copy()
                 brake[:, 0] = np.clip(0.0, self.settings.bounds.lower[0], self.settings.bounds.upper[0])
                 brake = brake.reshape(-1)
-                candidates.append((brake, self.problem.evaluate(brake, *args, derivatives=False)))
+                ev_brake = self._evaluate(brake, args, derivatives=False)
+                if ev_brake is not None:
+                    candidates.append((brake, ev_brake))
         u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
         return u, (ev if ev.d_residual is not None else self.problem.evaluate(u, *args)), rho
 
@@ -349,7 +366,10 @@ class VPCSolver:
                 status = 'solved'
                 break
             trial_u = np.clip(u + d, self._lb, self._ub)
-            trial = self.problem.evaluate(trial_u, *args)
+            trial = self._evaluate(trial_u, args)
+            if trial is None:                    # the step leaves the model's domain: shorter
+                damping *= 10.0
+                continue
             ratio = (merit0 - self._merit(trial, rho)) / decrease
             if ratio < 0.25 and self._merit(trial, rho) - trial.cost / st.prediction_horizon > \
                     merit0 - ev.cost / st.prediction_horizon:
@@ -357,8 +377,8 @@ class VPCSolver:
                 d2, _, _ = self._qp(u, ev, rho, damping, elastic=False, correction=(trial, d))
                 if d2 is not None:
                     trial2_u = np.clip(u + d2, self._lb, self._ub)
-                    trial2 = self.problem.evaluate(trial2_u, *args)
-                    ratio2 = (merit0 - self._merit(trial2, rho)) / decrease
+                    trial2 = self._evaluate(trial2_u, args)
+                    ratio2 = -np.inf if trial2 is None else (merit0 - self._merit(trial2, rho)) / decrease
                     if ratio2 > ratio:
                         trial_u, trial, ratio = trial2_u, trial2, ratio2
             if ratio < 0.25:

@@ -338,6 +338,8 @@ class Recording:
                 entry = (_step(float(values['stamp']), dt), st.level, st.message, values)
                 {'/vpc/status': self.answers, '/simulator/status': self.repeats,
                  '/fault_injector/status': self.injected}[topic].append(entry)
+        assert min(self.odom) == 0 and min(self.joints) == 0, \
+            f'the bag starts at step {min(self.odom)}: the recorder missed the first steps'
         # the run ends where bag_report ends its table: at convergence, the step limit or the last step
         self.last = int(read_csv(out / 'trajectory.csv')['k'][-1])
 
@@ -449,9 +451,10 @@ def test_dds_dropped_feature_messages_are_published_again(runs, headless):
     lo, hi = binomial_bounds(len(outcomes), 0.2)
     assert max(3, lo) <= len(dropped) <= hi, (len(dropped), len(outcomes))
     assert_delivered_as_replayed(rec)
-    # each step that lost a message was published again by the simulator, which said so
+    # each step of the run that lost a message was published again by the simulator, which said so
     repeated = {k for k, _, message, _ in rec.repeats if 'published again' in message}
-    assert set(dropped) <= repeated, sorted(set(dropped) - repeated)
+    lost = {k for k in dropped if k < rec.last}          # after the last step the nodes were stopped
+    assert lost and lost <= repeated, sorted(lost - repeated)
     # and the closed loop is the fault-free one: the same states as vpc_run (extraction: < 1 mm)
     states = np.array([[rec.odom[k].pose.pose.position.x, rec.odom[k].pose.pose.position.y]
                        for k in range(rec.last + 1)])

@@ -36,6 +36,11 @@ from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import stream_qos
 from vpc_ros.vision.renderer import render
 
+# Lockstep starts no earlier than this after the simulator came up (s): Fast DDS announces a
+# new participant in a burst, then every 3 s; a participant that missed the burst (seen on a
+# loaded machine: the bag recorder) is found 3 s later, and the simulator cannot see it before.
+DISCOVERY_PERIOD = 3.5
+
 class SimulatorNode(Node):
     """Wires the exact plant to topics; see the module docstring."""
 
@@ -57,6 +62,7 @@ class SimulatorNode(Node):
         self.rng = np.random.default_rng(0)
         self.published_wall = None
         self.connected_since = None
+        self.created = time.monotonic()
 
         reliable = 10
         stream = stream_qos(p)
@@ -154,7 +160,8 @@ class SimulatorNode(Node):
                 self.connected_since = None
             elif self.connected_since is None:
                 self.connected_since = time.monotonic()
-            elif time.monotonic() - self.connected_since > 0.5:
+            elif (time.monotonic() - self.connected_since > 0.5
+                  and time.monotonic() - self.created > DISCOVERY_PERIOD):
                 self.publish_step()
             return
         timeout = self.scenario.params['simulator.lockstep_timeout']

@@ -319,11 +319,13 @@ class Recording:
         self.odom, self.joints, self.truth = {}, {}, {}
         self.odom_all, self.raw, self.delivered = [], [], []
         self.answers, self.repeats, self.injected = [], [], []
-        for topic, _, m in read_messages(out / 'bag'):
+        self.received = {}                       # (topic, step) -> first receive time (ns)
+        for topic, ts, m in read_messages(out / 'bag'):
             if topic in ('/odom', '/joint_states', '/features/ground_truth', '/features/raw', '/features'):
                 k = _step(to_seconds(m.header.stamp), dt)
             if topic == '/odom':
                 self.odom.setdefault(k, m)
+                self.received.setdefault((topic, k), ts)
                 self.odom_all.append((m.pose.pose.position.x, m.pose.pose.position.y))
             elif topic == '/joint_states':
                 self.joints.setdefault(k, m)
@@ -336,6 +338,7 @@ class Recording:
                 st = m.status[0]
                 values = {kv.key: kv.value for kv in st.values}
                 entry = (_step(float(values['stamp']), dt), st.level, st.message, values)
+                self.received.setdefault((topic, entry[0]), ts)
                 {'/vpc/status': self.answers, '/simulator/status': self.repeats,
                  '/fault_injector/status': self.injected}[topic].append(entry)
         assert min(self.odom) == 0 and min(self.joints) == 0, \
@@ -373,7 +376,7 @@ def runs(tmp_path_factory):
     return get
 
 
-def check_requirements(rec, final=True):
+def check_requirements(rec, final=True, unrecorded=()):
     """The issue's requirements for every fault run; returns the steps the robot was stopped.
 
     No node crashed (the controller killed on purpose excepted); no collision, and more:
@@ -382,6 +385,7 @@ def check_requirements(rec, final=True):
     true obstacles for the state it is applied at, or zero; one answer per step; every
     step run at zero velocity is explained by an ERROR 'stopped: <reason>' status for it,
     and every such status was applied; at the end the robot is at the goal or stopped.
+    ``unrecorded``: steps whose answers the bag may lack; the robot must have moved over them.
     """
     sc = rec.scenario
     for p in rec.nodes['processes']:
@@ -398,9 +402,13 @@ def check_requirements(rec, final=True):
     # one answer per step, every step answered
     stamps = [a[0] for a in rec.answers]
     assert len(stamps) == len(set(stamps)), 'a step answered twice'
-    assert set(range(rec.last)) <= set(stamps), sorted(set(range(rec.last)) - set(stamps))
+    missing = set(range(rec.last)) - set(stamps)
+    assert missing <= set(unrecorded), sorted(missing - set(unrecorded))
     stopped = set()
     for k in range(rec.last):
+        if k in missing:
+            assert not np.all(rec.applied(k) == 0.0), f'step {k}: a stop without a recorded status'
+            continue
         _, level, message, values = rec.first_answer(k)
         if np.all(rec.applied(k) == 0.0):
             stopped.add(k)
@@ -525,12 +533,20 @@ def test_dds_burst_of_short_feature_messages(runs):
 
 def test_dds_controller_killed_and_restarted(runs):
     rec = runs('kill')
-    check_requirements(rec)
+    killed, restarted = rec.nodes['controller_killed_at_step'], rec.nodes['controller_restarted_at_step']
+    assert killed == 20 and restarted >= killed
+    # a process joining mid-run can be found by the bag recorder up to one DDS announcement
+    # period (3 s) late, so the first answers of the restarted controller may be missing from
+    # the bag (not from the run: the simulator got them, the robot moved, see below)
+    first = min(a[0] for a in rec.answers if a[0] >= restarted)
+    gap = set(range(restarted, first))
+    late = (rec.received[('/vpc/status', first)] - rec.received[('/odom', restarted)]) * 1e-9
+    # the restart delay, the controller's start (a few s under load) and one announcement period
+    assert late < 2.0 + 4.0 + 3.5, (late, sorted(gap))
+    check_requirements(rec, unrecorded=gap)
     assert rec.summary['converged']
     procs = [p for p in rec.nodes['processes'] if p['node'] == 'vpc_controller']
     assert [(p['exit_code'], p['killed']) for p in procs] == [(-signal.SIGKILL, True), (0, False)]
-    killed, restarted = rec.nodes['controller_killed_at_step'], rec.nodes['controller_restarted_at_step']
-    assert killed == 20 and restarted >= killed
     # while it was down the simulator kept publishing the step it waited at, and said so
     waiting = {k for k, _, message, _ in rec.repeats if 'published again' in message and k >= killed}
     assert waiting, rec.repeats

@@ -114,37 +114,40 @@ def soak(params, steps=10000, window=1000, seed=0, progress=None):
     rng = np.random.default_rng(seed)
     base = with_start(params, params['robot.initial_pose'])
     controller = make_controller(base)
-    times, cpu, rss_step, between = [], [], [], {}
+    # preallocated, so that the soak's own bookkeeping does not grow with the steps
+    times, cpu, rss_step = np.zeros(steps), np.zeros(steps), np.zeros(steps)
+    between = {}
     runs = converged = 0
-    clock = {}
+    clock = {'done': 0}
 
     def on_step(_record):
         now, now_cpu = time.perf_counter(), time.process_time()
-        times.append(1e3 * (now - clock['last']))
-        cpu.append(1e3 * (now_cpu - clock['last_cpu']))
-        rss_step.append(rss_mib())
-        clock['last'], clock['last_cpu'] = now, now_cpu
+        k = clock['done']
+        times[k] = 1e3 * (now - clock['last'])
+        cpu[k] = 1e3 * (now_cpu - clock['last_cpu'])
+        rss_step[k] = rss_mib()
+        clock['last'], clock['last_cpu'], clock['done'] = now, now_cpu, k + 1
 
     started = time.perf_counter()
-    while len(times) < steps:
+    while clock['done'] < steps:
         start, _ = draw_start(base, rng)
         scenario = with_start(params, start)
         if hasattr(controller, 'reset'):
             controller.reset()
-        budget = min(steps - len(times), params['run.max_steps'])
+        budget = min(steps - clock['done'], params['run.max_steps'])
         clock['last'], clock['last_cpu'] = time.perf_counter(), time.process_time()
         run = run_closed_loop(scenario, max_steps=budget, progress=on_step, solver=controller)
         runs += 1
         converged += bool(run.converged)
         del run
         release_free_memory()
-        between[len(times)] = rss_mib()      # RSS after the run ended, keyed by the steps done
+        between[clock['done']] = rss_mib()      # RSS after the run ended, keyed by the steps done
         if progress:
-            progress(len(times), time.perf_counter() - started)
+            progress(clock['done'], time.perf_counter() - started)
     windows = []
     for lo in range(0, steps, window):
         hi = min(lo + window, steps)
-        t = np.array(times[lo:hi])
+        t = times[lo:hi]
         ended = [k for k in between if lo < k <= hi]
         windows.append({'start_step': lo, 'end_step': hi, 'median_ms': float(np.median(t)),
                         'p95_ms': float(np.percentile(t, 95)), 'max_ms': float(t.max()),
@@ -154,7 +157,8 @@ def soak(params, steps=10000, window=1000, seed=0, progress=None):
     return {'steps': steps, 'window': window, 'runs': runs, 'converged_runs': converged,
             'wall_s': time.perf_counter() - started, 'malloc_trim': release_free_memory(),
             'peak_rss_mib': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            'windows': windows, 'step_ms': times, 'step_cpu_ms': cpu, 'rss_between_runs': between}
+            'windows': windows, 'step_ms': times.tolist(), 'step_cpu_ms': cpu.tolist(),
+            'rss_between_runs': between}
 
 
 def parse_args(argv):

@@ -17,6 +17,7 @@ from vpc_ros.core.closed_loop import make_controller, make_solver, run_closed_lo
 from vpc_ros.core.kinematics import step
 from vpc_ros.core.safety import SafeController, planning_settings
 from vpc_ros.core.scenario import load_scenario
+from vpc_ros.tools.run import resolve_config
 
 START = [0.0, -1.5, 0.0, 0.3]
 MODES = ('vpc', 'fallback', 'recovery', 'stop')
@@ -390,3 +391,38 @@ def test_nothing_out_of_bounds_or_non_finite_ever_leaves_the_guard():
         seen.add(result.mode)
         state = step(state, result.command, sc.delta_t)
     assert seen == set(MODES), seen          # every path was exercised
+
+
+# -- the stall watchdog ------------------------------------------------------------------------
+
+def test_stall_stops_after_the_timeout_without_progress_and_resumes_when_moved():
+    desired = np.zeros((1, 2))
+    stall = safety.Stall(timeout=2.0, progress=0.5, desired=desired)
+    at = [np.array([[x, 0.0]]) for x in (10.0, 9.0, 8.8, 8.6, 8.7, 8.55, 8.6)]
+    # 10 -> 9 is progress; 8.8 .. 8.55 never beat 9 - 0.5: stalled after 2 s = 4 steps of 0.5 s
+    reasons = [stall.check(f, 0.5) for f in at]
+    assert reasons[:5] == [None] * 5 and reasons[5] and 'stalled' in reasons[5]
+    assert '2.0 s' in reasons[5] and 'controller.stall_timeout' in reasons[5]
+    assert reasons[6]                       # still stopped: the error stayed within 0.5 px
+    assert stall.check(np.array([[12.0, 0.0]]), 0.5) is None     # moved away: watching again
+    assert safety.Stall(0.0, 0.5, desired).check(at[0], 0.5) is None
+
+
+def test_stall_progress_resets_the_timer():
+    stall = safety.Stall(timeout=1.0, progress=0.1, desired=np.zeros((1, 2)))
+    errors = 10.0 - 0.2 * np.arange(50)      # steady progress of 0.2 px per step
+    assert all(stall.check(np.array([[e, 0.0]]), 0.5) is None for e in errors)
+
+
+def test_guarded_loop_stops_a_stalled_robot_with_a_reason():
+    """Omega_1 ends in a local minimum: the guard stops it after controller.stall_timeout."""
+    scenario = load_scenario(resolve_config('omega01'), ['controller.stall_timeout:=10.0'])
+    run = run_closed_loop(scenario, max_steps=200)
+    stops = [rec for rec in run.steps if rec.result.mode == 'stop']
+    assert stops and all('stalled' in rec.result.reason for rec in stops)
+    first = stops[0].k
+    assert all(rec.result.mode == 'stop' for rec in run.steps[first:])    # it stays stopped
+    assert all(np.all(rec.result.command == 0.0) for rec in stops)
+    errors = [rec.feature_error for rec in run.steps[:first]]
+    # no improvement of 0.5 px over the last 10 s (20 steps) before the stop
+    assert min(errors[-20:]) > min(errors[:-20]) - 0.5

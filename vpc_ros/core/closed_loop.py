@@ -16,7 +16,7 @@ import numpy as np
 from vpc_ros.core.camera import project, world_to_camera
 from vpc_ros.core.kinematics import step
 from vpc_ros.core.prediction import make_model
-from vpc_ros.core.safety import SafeController, planning_settings
+from vpc_ros.core.safety import SafeController, Stall, planning_settings
 from vpc_ros.core.solver import VPCSolver
 
 
@@ -57,7 +57,10 @@ def make_controller(scenario):
     The solver plans with the constraints tightened (:func:`~vpc_ros.core.safety.planning_settings`).
     """
     solver = make_solver(scenario, planning_settings(scenario.settings))
-    return SafeController(solver, scenario.delta_t, scenario.settings)
+    p = scenario.params
+    return SafeController(solver, scenario.delta_t, scenario.settings,
+                          stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
+                                      scenario.desired_features()))
 
 
 @dataclass

@@ -40,8 +40,13 @@ the true ones.  Every control step ends in one of four modes:
   zone.  Recovery needs 0 within the v, omega_r and pan bounds; no way out
   (surrounded, or every exit crosses another zone) is a stop.
 - ``stop``: the zero command, when no fallback is possible, the inputs are
-  unusable (non-finite features, obstacles or pan angle, depths <= 0) or no
-  recovery exists.  The stop is exactly zero even if a bound excludes zero.
+  unusable (non-finite features, obstacles or pan angle, depths <= 0), no
+  recovery exists, or the loop has stalled (:class:`Stall`: ||S - S*|| has not
+  improved by ``controller.stall_progress`` px for ``controller.stall_timeout``
+  s: a local minimum, or a limit cycle such as the one an uncompensated
+  measurement delay causes near the goal).  A stall stop lasts until
+  ||S - S*|| moves away from its value at the stop by that much (the robot
+  or the landmark was moved).  The stop is exactly zero even if a bound excludes zero.
   The solver keeps its warm start (the robot stands, so the unshifted plan is
   the right guess) unless it is non-finite or out of bounds.
 
@@ -68,6 +73,42 @@ RECOVERY_SPEED = 0.25         # fraction of the v bound used while driving out o
 HEADINGS = 720                # candidate motion directions of the recovery (0.5 deg)
 PLANNING_MARGIN = 1e-5        # m added to d_s and vpc.min_depth for the solver (planning_settings)
 PLANNING_MARGIN_PX = 1e-3     # px by which the solver's S_min/S_max are tightened
+
+
+class Stall:
+    """Progress watchdog on the feature error ||S - S*|| (px), one call per control step.
+
+    timeout (s) <= 0 disables it; progress (px): least improvement of the best error
+    that counts; desired: S* (Nv, 2) px.
+    """
+
+    def __init__(self, timeout, progress, desired):
+        self.timeout, self.progress = float(timeout), float(progress)
+        self.desired = np.asarray(desired, dtype=float)
+        self.reset()
+
+    def reset(self):
+        self.best, self.since, self.stopped_at = np.inf, 0.0, None
+
+    def check(self, features, delta_t):
+        """The reason to stop (one line), or None; ``features`` (Nv, 2) px measured now."""
+        if self.timeout <= 0:
+            return None
+        error = float(np.linalg.norm(np.asarray(features, dtype=float) - self.desired))
+        if self.stopped_at is not None:
+            if abs(error - self.stopped_at) < self.progress:
+                return (f'stalled: ||S - S*|| = {error:.2f} px, no progress of {self.progress} px '
+                        f'in {self.timeout} s (controller.stall_timeout)')
+            self.reset()                       # moved since the stop: try again
+        if error < self.best - self.progress:
+            self.best, self.since = error, 0.0
+            return None
+        self.since += delta_t
+        if self.since < self.timeout:
+            return None
+        self.stopped_at = error
+        return (f'stalled: ||S - S*|| = {error:.2f} px, not below {self.best - self.progress:.2f} px '
+                f'for {self.timeout} s (controller.stall_timeout)')
 
 
 @dataclass
@@ -123,11 +164,13 @@ class SafeController:
 
     solver: a VPCSolver (``solve``, ``settings``, ``problem.evaluate``, ``reset``,
     ``_previous``); delta_t: sampling period T_s (s); settings: defaults to
-    ``solver.settings``; max_fallbacks: consecutive fallbacks allowed (default Np).
+    ``solver.settings``; max_fallbacks: consecutive fallbacks allowed (default Np);
+    stall: a :class:`Stall` watchdog (default none).
     """
 
-    def __init__(self, solver, delta_t, settings=None, max_fallbacks=None):
+    def __init__(self, solver, delta_t, settings=None, max_fallbacks=None, stall=None):
         self.solver = solver
+        self.stall = stall
         self.settings = settings if settings is not None else solver.settings
         self.delta_t = float(delta_t)
         st = self.settings
@@ -138,10 +181,12 @@ class SafeController:
         self._fallbacks = 0
 
     def reset(self):
-        """Forget the previous plan and the solver's warm start."""
+        """Forget the previous plan, the solver's warm start and the stall watchdog's history."""
         self._plan = None
         self._fallbacks = 0
         self.solver.reset()
+        if self.stall is not None:
+            self.stall.reset()
 
     # -- checks ----------------------------------------------------------------------------
 
@@ -299,6 +344,9 @@ class SafeController:
             return self._stop('non-finite feature, depth or pan angle', args, start)
         if np.any(depth <= 0):
             return self._stop('a landmark point at non-positive depth', args, start)
+        stalled = self.stall.check(features, self.delta_t) if self.stall is not None else None
+        if stalled:
+            return self._stop(stalled, args, start)
         result, status, iterations = None, None, 0
         try:
             result = self.solver.solve(features, depth, theta_p, obstacles)

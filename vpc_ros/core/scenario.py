@@ -85,6 +85,10 @@ SCHEMA = {
     'feature_extractor.threshold': P('int', 128, 'grey levels', 'binarisation threshold of the blobs'),
     'feature_extractor.min_area': P('int', 3, 'px', 'smaller blobs are ignored'),
     'controller.feature_timeout': P('double', 1.0, 's', 'stop when the last features are older'),
+    'controller.stall_timeout': P('double', 30.0, 's',
+                                  'stop when ||S - S*|| has not improved by controller.stall_progress '
+                                  'for this long (<= 0: never)'),
+    'controller.stall_progress': P('double', 0.5, 'px', 'least improvement of ||S - S*|| that counts'),
     'controller.use_ground_truth': P('bool', False, '',
                                      'subscribe to features/ground_truth instead of features'),
     'fault_injector.drop_probability': P('double', 0.0, '', 'probability of dropping a feature message'),
@@ -269,6 +273,7 @@ def build_scenario(params):
     if not p['controller.feature_timeout'] >= 2.0 * delta_t:
         raise ConfigError(f"parameter controller.feature_timeout must be >= 2 x sampling_time "
                           f"({2.0 * delta_t} s); got {p['controller.feature_timeout']}")
+    _positive(p, 'controller.stall_progress')
     _check_faults(p)
     if not np.isfinite(p['obstacles.sensor_range']):
         raise ConfigError('parameter obstacles.sensor_range must be a finite number (<= 0: unlimited)')

@@ -51,7 +51,7 @@ LEVELS = {'vpc': DiagnosticStatus.OK, 'fallback': DiagnosticStatus.WARN,
 LIVE = frozenset(name for name in SCHEMA if name.startswith(('vpc.', 'goal.', 'camera.', 'landmark.'))) | {
     'robot.delta_rp', 'robot.camera_offset', 'robot.camera_height', 'robot.radius',
     'robot.linear_velocity_bounds', 'robot.angular_velocity_bounds', 'robot.pan_velocity_bounds',
-    'controller.feature_timeout'}
+    'controller.feature_timeout', 'controller.stall_timeout', 'controller.stall_progress'}
 _RESTART = 'read-only: changing it needs a restart of the nodes'
 _UNUSED = 'read-only on vpc_controller: not used by this node'
 NOTES = {name: _UNUSED for name in SCHEMA if name not in LIVE} | {

@@ -534,7 +534,7 @@ def test_dds_burst_of_short_feature_messages(runs):
 def test_dds_controller_killed_and_restarted(runs):
     rec = runs('kill')
     killed, restarted = rec.nodes['controller_killed_at_step'], rec.nodes['controller_restarted_at_step']
-    assert killed == 20 and restarted >= killed
+    assert 20 <= killed <= restarted          # the demo polls: the first step >= 20 it sees
     # a process joining mid-run can be found by the bag recorder up to one DDS announcement
     # period (3 s) late, so the first answers of the restarted controller may be missing from
     # the bag (not from the run: the simulator got them, the robot moved, see below)

@@ -541,8 +541,9 @@ def test_dds_controller_killed_and_restarted(runs):
     first = min(a[0] for a in rec.answers if a[0] >= restarted)
     gap = set(range(restarted, first))
     late = (rec.received[('/vpc/status', first)] - rec.received[('/odom', restarted)]) * 1e-9
-    # the restart delay, the controller's start (a few s under load) and one announcement period
-    assert late < 2.0 + 4.0 + 3.5, (late, sorted(gap))
+    # found at all, and soon: the restart delay (2 s), the controller's start (a few s under
+    # load), the simulator's next repeat of the waiting step and one announcement period
+    assert late < 15.0, (late, sorted(gap))
     check_requirements(rec, unrecorded=gap)
     assert rec.summary['converged']
     procs = [p for p in rec.nodes['processes'] if p['node'] == 'vpc_controller']

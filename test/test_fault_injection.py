@@ -295,7 +295,7 @@ FAULTS = {
     'drop': ['-p', 'fault_injector.drop_probability:=0.2', '-p', 'fault_injector.seed:=1'],
     'noise': ['-p', 'fault_injector.pixel_noise_std:=1.0', '-p', 'fault_injector.depth_noise_fraction:=0.05',
               '-p', 'fault_injector.seed:=1'],
-    'delay': ['-p', 'fault_injector.delay_steps:=1', '-p', 'run.max_steps:=80'],
+    'delay': ['-p', 'fault_injector.delay_steps:=1', '-p', 'run.max_steps:=140'],
     'nan': ['-p', 'fault_injector.nan_steps:=[12]'],
     'short': ['-p', 'fault_injector.short_steps:=[18, 19, 20, 21, 22]'],
     'kill': ['--kill-controller', '20', '--restart-after', '2'],
@@ -489,7 +489,10 @@ def test_dds_feature_noise(runs):
 
 def test_dds_one_step_delay(runs):
     rec = runs('delay')
-    check_requirements(rec, final=False)
+    stopped = check_requirements(rec, final=False)
+    # the stall watchdog fired in the limit cycle, and said why
+    assert stopped and all(rec.first_answer(k)[2].startswith('stopped: stalled') for k in stopped), \
+        [rec.first_answer(k)[2] for k in stopped]
     raw = {}
     for k, f, z in rec.raw:
         raw.setdefault(k, (f, z))
@@ -502,8 +505,9 @@ def test_dds_one_step_delay(runs):
 
 
 @pytest.mark.xfail(strict=True, reason='known: with a one-step feature delay the VPC ends in a limit cycle '
-                   'about 5 px from S* (v = 0, base and pan swinging in opposite directions), neither at '
-                   'the goal nor stopped; the controller has no delay compensation')
+                   'about 5 px from S* (v = 0, base and pan swinging in opposite directions); the stall '
+                   'watchdog stops it (step ~119) but the delayed features still show the last motion, '
+                   'so the stop is released at the next step; no delay compensation in the controller')
 def test_dds_one_step_delay_ends_at_the_goal_or_stopped(runs):
     rec = runs('delay')
     error = np.linalg.norm(rec.truth[rec.last] - rec.scenario.desired_features())

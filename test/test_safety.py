@@ -403,9 +403,23 @@ def test_stall_stops_after_the_timeout_without_progress_and_resumes_when_moved()
     reasons = [stall.check(f, 0.5) for f in at]
     assert reasons[:5] == [None] * 5 and reasons[5] and 'stalled' in reasons[5]
     assert '2.0 s' in reasons[5] and 'controller.stall_timeout' in reasons[5]
-    assert reasons[6]                       # still stopped: the error stayed within 0.5 px
+    assert reasons[6]                       # still stopped
+    for _ in range(3):                      # at rest: the error settles at 8.6 px
+        assert stall.check(at[6], 0.5)
     assert stall.check(np.array([[12.0, 0.0]]), 0.5) is None     # moved away: watching again
     assert safety.Stall(0.0, 0.5, desired).check(at[0], 0.5) is None
+
+
+def test_stall_stop_waits_for_late_features_to_settle():
+    """Delayed features still show the robot moving after the stop: that does not release it."""
+    stall = safety.Stall(timeout=1.0, progress=0.5, desired=np.zeros((1, 2)))
+    for e in (5.0, 5.2, 4.9, 5.1):
+        stall.check(np.array([[e, 0.0]]), 0.5)
+    assert stall.stopped
+    for e in (5.1, 6.0, 6.9, 7.0, 7.05, 7.0, 7.02):   # the late features catch up, then rest
+        assert stall.check(np.array([[e, 0.0]]), 0.5), e
+    assert stall.settled == 7.0          # 6.9, 7.0, 7.05, 7.0: within 0.25 px
+    assert stall.check(np.array([[7.8, 0.0]]), 0.5) is None    # now moved by more than 0.5 px
 
 
 def test_stall_progress_resets_the_timer():

@@ -79,8 +79,13 @@ class Stall:
     """Progress watchdog on the feature error ||S - S*|| (px), one call per control step.
 
     timeout (s) <= 0 disables it; progress (px): least improvement of the best error
-    that counts; desired: S* (Nv, 2) px.
+    that counts; desired: S* (Nv, 2) px.  After a stall stop the error first settles
+    (SETTLE consecutive values within progress / 2: the robot at rest is what the
+    features show, however late they are); the stop lasts until the error then
+    moves away from that value by ``progress`` (the robot or the landmark was moved).
     """
+
+    SETTLE = 4
 
     def __init__(self, timeout, progress, desired):
         self.timeout, self.progress = float(timeout), float(progress)
@@ -88,15 +93,20 @@ class Stall:
         self.reset()
 
     def reset(self):
-        self.best, self.since, self.stopped_at = np.inf, 0.0, None
+        self.best, self.since = np.inf, 0.0
+        self.stopped, self.recent, self.settled = False, [], None
 
     def check(self, features, delta_t):
         """The reason to stop (one line), or None; ``features`` (Nv, 2) px measured now."""
         if self.timeout <= 0:
             return None
         error = float(np.linalg.norm(np.asarray(features, dtype=float) - self.desired))
-        if self.stopped_at is not None:
-            if abs(error - self.stopped_at) < self.progress:
+        if self.stopped:
+            self.recent = (self.recent + [error])[-self.SETTLE:]
+            if (self.settled is None and len(self.recent) == self.SETTLE
+                    and max(self.recent) - min(self.recent) < self.progress / 2):
+                self.settled = error
+            if self.settled is None or abs(error - self.settled) < self.progress:
                 return (f'stalled: ||S - S*|| = {error:.2f} px, no progress of {self.progress} px '
                         f'in {self.timeout} s (controller.stall_timeout)')
             self.reset()                       # moved since the stop: try again
@@ -106,7 +116,7 @@ class Stall:
         self.since += delta_t
         if self.since < self.timeout:
             return None
-        self.stopped_at = error
+        self.stopped, self.recent = True, [error]
         return (f'stalled: ||S - S*|| = {error:.2f} px, not below {self.best - self.progress:.2f} px '
                 f'for {self.timeout} s (controller.stall_timeout)')
 

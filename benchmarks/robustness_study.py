@@ -172,6 +172,7 @@ def run_record(scenario, run):
     return {
         'converged': bool(run.converged),
         'steps': len(run.steps),
+        'final_state': [float(v) for v in run.final_state],
         'final_feature_error_px': float(np.linalg.norm(run.final_features - run.desired)),
         'min_clearance_m': at_steps,
         'min_arc_clearance_m': clearance,

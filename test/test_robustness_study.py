@@ -152,7 +152,7 @@ def test_run_record_on_a_constructed_run(scene):
     assert rec['min_clearance_m'] == pytest.approx(at_steps, abs=1e-12)
     assert arc < 0 and rec['collision']             # O_r ends 0.29 m from the centre, < r_o + r_r
     assert rec['safety_zone_entered']
-    assert rec['steps'] == 7 and rec['converged'] is False
+    assert rec['steps'] == 7 and rec['converged'] is False and rec['final_state'] == list(state)
     error = np.linalg.norm(run.final_features - scene.desired_features())
     assert rec['final_feature_error_px'] == pytest.approx(error, rel=1e-12)
     assert rec['forward_stops'] == count_forward_stops(v, scene.params['run.forward_stop_speed']) == 1

@@ -504,10 +504,6 @@ def test_dds_one_step_delay(runs):
     assert len({k for k, _, _ in rec.delivered}) >= rec.last
 
 
-@pytest.mark.xfail(strict=True, reason='known: with a one-step feature delay the VPC ends in a limit cycle '
-                   'about 5 px from S* (v = 0, base and pan swinging in opposite directions); the stall '
-                   'watchdog stops it (step ~119) but the delayed features still show the last motion, '
-                   'so the stop is released at the next step; no delay compensation in the controller')
 def test_dds_one_step_delay_ends_at_the_goal_or_stopped(runs):
     rec = runs('delay')
     error = np.linalg.norm(rec.truth[rec.last] - rec.scenario.desired_features())

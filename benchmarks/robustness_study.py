@@ -263,7 +263,8 @@ def run_study(config='omega07', runs=100, seed=0, jobs=1, conditions=CONDITIONS,
                  for i in range(runs)]
     results = []
     if jobs > 1:
-        with multiprocessing.get_context('fork').Pool(jobs, _init_worker, (config, overrides)) as pool:
+        # spawn, not fork: a fork of a process running DDS threads (rclpy) can deadlock
+        with multiprocessing.get_context('spawn').Pool(jobs, _init_worker, (config, overrides)) as pool:
             for result in pool.imap(_run_start, jobs_list):
                 results.append(result)
                 if progress:

@@ -83,8 +83,12 @@ def start_nodes(names, config, overrides, logs, env, ground_truth, faults=None, 
     return procs
 
 
-def stop_nodes(procs, grace=10.0):
-    """SIGINT every process, then wait; kill what is left after ``grace`` seconds."""
+def stop_nodes(procs, grace=30.0):
+    """SIGINT every process, then wait; kill what is left after ``grace`` seconds.
+
+    A node normally exits within a second; on a loaded machine a DDS participant has taken
+    more than 10 s to shut down (once in our runs), hence the long grace.
+    """
     for proc in procs.values():
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)

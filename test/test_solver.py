@@ -387,3 +387,14 @@ def test_cold_start_levels_expand_exactly():
     assert sizes == [10, 3] and not solver._coarse.settings.terminal_enabled
     result = solver.solve(feats, depth, state[3])
     assert result.status == 'solved' and result.terminal_feasible
+
+
+def test_result_keeps_the_prediction_without_its_derivatives():
+    """A run keeps every step's result: the derivatives (about 1 MiB each at Np = 60) are not kept."""
+    scenario = load_scenario(None, horizons(20, 20))
+    solver, _ = solver_for(scenario)
+    feats, depth = measure(scenario, scenario.initial_state)
+    result = solver.solve(feats, depth, scenario.initial_state[3])
+    pred = result.prediction
+    assert pred.d_features is None and pred.d_depth is None and pred.d_base_xy is None
+    assert pred.features.shape == (20, 4, 2) and pred.base_xy.shape == (20, 2)

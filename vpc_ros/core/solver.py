@@ -50,7 +50,8 @@ class VPCResult:
     """Outcome of one VPC solve.
 
     command: Q(k) to apply [v, omega_r, omega_p]; sequence: the Nc free inputs;
-    prediction: the predicted features and base path for the sequence;
+    prediction: the predicted features and base path for the sequence (without the
+    derivatives, about 1 MiB at Np = Nc = 60, which a run's records would keep);
     cost: J of eq. (6) (px^2); terminal_error: ||S_hat(k+Np) - S*|| (px);
     terminal_feasible: terminal_error <= delta_tc (None when the constraint
     is disabled); occultation_violation (px), obstacle_violation and
@@ -402,7 +403,8 @@ class VPCSolver:
             feasible = bool(ev.terminal_error <= st.terminal_threshold + 1e-6)
         return VPCResult(
             command=expand_controls(u, 1)[0].copy(), sequence=u.reshape(-1, 3).copy(),
-            prediction=ev.prediction, cost=ev.cost, terminal_error=ev.terminal_error,
+            prediction=dataclasses.replace(ev.prediction, d_features=None, d_depth=None, d_base_xy=None),
+            cost=ev.cost, terminal_error=ev.terminal_error,
             terminal_feasible=feasible, occultation_violation=occ, obstacle_violation=obs,
             depth_violation=depth,
             iterations=iterations, solve_time_ms=1e3 * (time.perf_counter() - start),

@@ -8,7 +8,7 @@ from conftest import (assert_jacobian_close, camera_axes, central_difference, in
                       points_in_camera, to_robot_frame)
 from vpc_ros.core.camera import Intrinsics, Mounting
 from vpc_ros.core.prediction import MODEL_NAMES, make_model
-from vpc_ros.core.problem import VPCProblem, VPCSettings, expand_controls, reduce_jacobian
+from vpc_ros.core.problem import VPCProblem, VPCSettings, expand_controls
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.core.solver import VPCSolver
 
@@ -49,7 +49,7 @@ def horizons(n_p, n_c):
     return [f'vpc.prediction_horizon:={n_p}', f'vpc.control_horizon:={n_c}']
 
 
-# -- expand_controls / reduce_jacobian -----------------------------------------------------
+# -- expand_controls -----------------------------------------------------------------------
 
 def test_expand_controls_repeats_the_last_free_input():
     u = np.arange(9.0).reshape(3, 3)
@@ -61,14 +61,6 @@ def test_expand_controls_repeats_the_last_free_input():
     np.testing.assert_array_equal(expand_controls(u, 3), u)                 # Nc = Np
     np.testing.assert_array_equal(expand_controls(u[:1], 4), np.tile(u[0], (4, 1)))  # Nc = 1
     np.testing.assert_array_equal(expand_controls(u, 1), u[:1])             # first input only
-
-
-def test_reduce_jacobian_hand_computed():
-    d = np.arange(2 * 5 * 3, dtype=float).reshape(2, 5, 3)     # (outputs, Np, 3)
-    out = reduce_jacobian(d, 2)
-    expected = np.concatenate((d[:, 0, :], d[:, 1:, :].sum(axis=1)), axis=1)
-    np.testing.assert_array_equal(out, expected)
-    np.testing.assert_array_equal(reduce_jacobian(d, 5), d.reshape(2, 15))
 
 
 def problem_scene(seed, n_p=8, n_c=3):

@@ -57,13 +57,6 @@ def expand_controls(u, n_p):
     return u[np.minimum(np.arange(n_p), u.shape[0] - 1)]
 
 
-def reduce_jacobian(d, n_c):
-    """Map a derivative with respect to Q(0..Np-1) (..., Np, 3) onto the Nc free inputs (..., 3 Nc)."""
-    out = np.concatenate((d[..., :n_c - 1, :], d[..., n_c - 1:, :].sum(axis=-2, keepdims=True)),
-                         axis=-2)
-    return out.reshape(out.shape[:-2] + (3 * n_c,))
-
-
 @dataclass
 class Evaluation:
     """Cost, constraints and (optionally) their Jacobians at one U.

@@ -133,8 +133,9 @@ class VPCSolver:
     def warm_start(self):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.
 
-        Zero inputs at the first step.  The unshifted plan is the better guess
-        when the measurement did not advance (a repeated or delayed message).
+        The expanded coarse plan at a cold start; zero inputs without any plan (the
+        coarsest level).  The unshifted plan is the better guess when the measurement
+        did not advance (a repeated or delayed message).
         """
         if self._previous is None:
             return [np.clip(np.zeros(self._lb.size), self._lb, self._ub)]

@@ -6,6 +6,7 @@ for its outputs; expected values come from the core, computed independently.
 
 
 import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist
 from nav_msgs.msg import Odometry, Path as PathMsg
@@ -156,3 +157,35 @@ def test_controller_stops_when_features_go_stale_and_resumes(ros):
     probe.spin_until(lambda: any(s.level != DiagnosticStatus.ERROR for s in statuses()[count:]))
     assert probe.inbox['cmd_vel'][-1].linear.x > 0
     node.destroy_node()
+
+
+def test_a_runtime_error_from_spin_during_the_signal_shutdown_is_a_clean_stop(monkeypatch):
+    """rclpy raises RuntimeError from a message take when SIGINT lands in it, sometimes just
+    before the context reports the shutdown: run_node waits for it and exits 0; a RuntimeError
+    without a shutdown still propagates."""
+    import threading
+
+    import rclpy
+
+    from vpc_ros.nodes import node_main
+
+    class Quiet(rclpy.node.Node):
+        NAME = 'quiet'
+
+        def __init__(self):
+            super().__init__('quiet_node')
+
+    def spin_then_fail(node):
+        threading.Timer(0.2, rclpy.try_shutdown).start()      # the signal handler, a bit later
+        raise RuntimeError('Unable to convert call argument')
+
+    monkeypatch.setattr(node_main.rclpy, 'spin', spin_then_fail)
+    assert node_main.run_node(Quiet, []) == 0
+
+    def spin_fail(node):
+        raise RuntimeError('a real error')
+
+    monkeypatch.setattr(node_main.rclpy, 'spin', spin_fail)
+    monkeypatch.setattr(node_main, 'SHUTDOWN_WAIT', 0.3)
+    with pytest.raises(RuntimeError, match='a real error'):
+        node_main.run_node(Quiet, [])

@@ -1,11 +1,14 @@
 """The Jazzy main() of every vpc_ros node: init, build, spin, shut down cleanly."""
 
 import sys
+import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
 from vpc_ros.core.scenario import ConfigError, parse_override, read_yaml_file
+
+SHUTDOWN_WAIT = 2.0   # s a RuntimeError from spin may precede the signal's shutdown of the context
 
 
 def check_ros_args(args):
@@ -53,7 +56,11 @@ def run_node(node_class, args=None):
         pass
     except RuntimeError:
         # SIGINT landing inside a message take surfaces as a RuntimeError from the C
-        # layer; once the context is shut down by the signal, that is a clean stop
+        # layer, sometimes before the context reports its shutdown: once the signal has
+        # shut it down (give it a moment), that is a clean stop
+        deadline = time.monotonic() + SHUTDOWN_WAIT
+        while rclpy.ok() and time.monotonic() < deadline:
+            time.sleep(0.01)
         if rclpy.ok():
             raise
     finally:

@@ -544,7 +544,9 @@ def test_dds_controller_killed_and_restarted(runs):
     # found at all, and soon: the restart delay (2 s), the controller's start (a few s under
     # load), the simulator's next repeat of the waiting step and one announcement period
     assert late < 15.0, (late, sorted(gap))
-    check_requirements(rec, unrecorded=gap)
+    # the SIGKILL can land between the killed controller's command and its status: the
+    # robot moved over that step (checked) but the bag may lack its answer
+    check_requirements(rec, unrecorded=gap | {killed})
     assert rec.summary['converged']
     procs = [p for p in rec.nodes['processes'] if p['node'] == 'vpc_controller']
     assert [(p['exit_code'], p['killed']) for p in procs] == [(-signal.SIGKILL, True), (0, False)]

@@ -434,7 +434,8 @@ def replay(rec):
 def assert_delivered_as_replayed(rec):
     """Every message the node delivered is what the pure class delivers for the same input."""
     expected = [d for d in replay(rec) if d.features is not None]
-    assert len(expected) == len(rec.delivered)
+    # the bag may stop between the last features/raw message and its delivery
+    assert len(expected) - 1 <= len(rec.delivered) <= len(expected), (len(expected), len(rec.delivered))
     for d, (k, f, z) in zip(expected, rec.delivered):
         assert d.step == k
         np.testing.assert_allclose(f, d.features, rtol=0, atol=1e-12)
@@ -454,9 +455,12 @@ def test_dds_dropped_feature_messages_are_published_again(runs, headless):
     assert check_requirements(rec) == set()
     assert rec.summary['converged']
     outcomes = replay(rec)
-    dropped = [d.step for d in outcomes if d.features is None]
-    assert [i[2] == 'dropped' for i in rec.injected] == [d.features is None for d in outcomes]
-    lo, hi = binomial_bounds(len(outcomes), 0.2)
+    # the bag may stop between the last features/raw message and the injector's status for it
+    n = len(rec.injected)
+    assert n <= len(outcomes) <= n + 1, (n, len(outcomes))
+    dropped = [d.step for d in outcomes[:n] if d.features is None]
+    assert [i[2] == 'dropped' for i in rec.injected] == [d.features is None for d in outcomes[:n]]
+    lo, hi = binomial_bounds(n, 0.2)
     assert max(3, lo) <= len(dropped) <= hi, (len(dropped), len(outcomes))
     assert_delivered_as_replayed(rec)
     # each step of the run that lost a message was published again by the simulator, which said so

@@ -149,8 +149,7 @@ class VPCSolver:
 
     _MU = 1e-6  # least Levenberg-Marquardt damping lambda, relative to the mean GN diagonal
     _MAX_DAMPING = 1e12
-    _CUT_BACKOFF = 1e-2  # terminal cuts aim at (1 - this) * delta_tc: room for its curvature
-    _MAX_CUTS = 1    # cutting planes per QP: the SQP iterations refine the rest
+    _CUT_BACKOFF = 1e-2  # the terminal tangent plane aims at (1 - this) * delta_tc: room for curvature
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
     _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
@@ -185,10 +184,9 @@ class VPCSolver:
         """Solve the sub-problem at u; returns (d, predicted merit decrease, terminal slack).
 
         ``damping`` is lambda, relative to the mean Gauss-Newton diagonal.  The
-        terminal constraint enters with its Gauss-Newton model ||e_N + J_N d||
-        <= delta_tc + s_t, a convex cone, by outer tangent planes
-        e_hat' (e_N + J_N d) <= delta_tc + s_t added until the model holds
-        (Kelley cutting planes).  The other rows enter by constraint generation:
+        terminal constraint enters as its tangent plane at e_N,
+        e_hat' (e_N + J_N d) <= delta_tc + s_t, its curvature being in the Hessian
+        (module docstring).  The other rows enter by constraint generation:
         the QP starts with the rows violated or active at d = 0 and those in the
         working set of the previous QP, and every row the step violates is added
         before re-solving, so the result solves the full linearised sub-problem.
@@ -240,53 +238,43 @@ class VPCSolver:
                 pick |= remembered
             chosen.append(pick)
             qp.add_rows(rows[pick], low[pick], up[pick], soft.index(name) if name in soft else None)
-        target = st.terminal_threshold * (1.0 - self._CUT_BACKOFF)
-        cuts = []
+        tangent = None
         if e_n is not None:
-            cuts.append(e_n / max(float(np.linalg.norm(e_n)), 1e-12))
-            qp.add_cut(cuts[-1], j_n, e_n, target)
+            tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
+            qp.add_cut(tangent, j_n, e_n, st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
         while True:
             d, slacks = qp.solve()
             if d is None:
                 return None, 0.0, 0.0
+            lins = [rows @ d for _, rows, _, _ in groups]
             added = False
-            for (name, rows, low, up), pick in zip(groups, chosen):
-                lin = rows @ d
+            for (name, rows, low, up), pick, lin in zip(groups, chosen, lins):
                 give = slacks[soft.index(name)] if name in soft else 0.0
                 new = ~pick & ((lin > up + give + self._ROW_TOL) | (lin < low - give - self._ROW_TOL))
                 if new.any():
                     pick |= new
                     qp.add_rows(rows[new], low[new], up[new], soft.index(name) if name in soft else None)
                     added = True
-            if e_n is not None and len(cuts) < self._MAX_CUTS:
-                w = e_n + j_n @ d
-                norm = float(np.linalg.norm(w))
-                if norm > st.terminal_threshold + slacks[0]:
-                    cuts.append(w / norm)
-                    qp.add_cut(cuts[-1], j_n, e_n, target)
-                    added = True
             if not added:
                 break
         # rows active at the solution start the next QP
-        for (name, rows, low, up), pick in zip(groups, chosen):
-            lin = rows @ d
+        for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
             self._working[name] = pick & ((lin >= up - self._ACTIVE_TOL) | (lin <= low + self._ACTIVE_TOL))
         slack = float(slacks[0]) if e_n is not None else 0.0
         if correction is None:
             self._terminal_multiplier = qp.cut_multiplier()
         # predicted decrease of the merit: Gauss-Newton cost, GN terminal cone (or, when the
-        # cuts stopped short of it, the cuts the QP saw: a lower bound that keeps the decrease
-        # consistent with the QP), linearised rows
+        # step leaves the cone, the tangent plane the QP saw: a lower bound that keeps the
+        # decrease consistent with the QP), linearised rows
         now = self._merit(ev, rho) - ev.cost / n_p
         after = 0.0
         if e_n is not None:
             w = e_n + j_n @ d
             seen = float(np.linalg.norm(w))
             if seen > st.terminal_threshold + slack + self._ROW_TOL:
-                seen = max(float(c @ w) for c in cuts)
+                seen = float(tangent @ w)
             after += rho * max(0.0, seen - st.terminal_threshold)
-        for name, rows, low, up in groups:
-            lin = rows @ d
+        for (name, _, low, up), lin in zip(groups, lins):
             excess = np.maximum(np.maximum(lin - up, low - lin), 0.0)
             after += rho * self._WEIGHTS[name] * excess.max(initial=0.0)
         return d, -(grad @ d + 0.5 * d @ hess @ d) + now - after, slack
@@ -463,7 +451,7 @@ class _OuterApproximation:
             self._append(full, np.full(len(full), -_INF), bound[keep])
 
     def add_cut(self, direction, j_n, e_n, target):
-        """Terminal tangent plane direction' (e_n + j_n d) <= target + s_0."""
+        """Terminal tangent plane direction' (e_n + j_n d) <= target + s_0 (slack 0)."""
         row = np.zeros((1, self.nx))
         row[0, :self.n] = direction @ j_n
         row[0, self.n] = -1.0

@@ -33,6 +33,8 @@ class VPCSettings:
     the camera, the domain where the pinhole prediction (11) is valid.  This
     visibility condition is not in the paper; without it the optimiser can
     exploit the sign flip of points predicted behind the camera.
+    time_budget (s): no SQP iteration starts when it would end past this much
+    compute time in the control step (0: none; see VPCSolver.solve).
     """
 
     prediction_horizon: int = 40
@@ -49,6 +51,7 @@ class VPCSettings:
     min_depth: float = 0.1
     max_iterations: int = 30
     tolerance: float = 1e-5
+    time_budget: float = 0.0
 
 
 def expand_controls(u, n_p):

@@ -13,13 +13,16 @@ the true ones.  Every control step ends in one of four modes:
   (1e-6 m or px), checked here on the returned prediction.  An infeasible
   terminal constraint (8) alone is accepted (the paper's Omega_8 drives on),
   and so is the solver's ``constraints_violated`` when only the planning
-  margin is violated.
+  margin is violated, and ``time_budget`` (the solve ran out of time: its
+  current plan).  A ``cold_start`` plan is not one for this problem: refused.
 - ``fallback``: when the solver fails (``qp_failed``, a violated constraint, a
   non-finite or out-of-bound input, a malformed result, an exception), the
   previous accepted plan shifted by one step (its last input repeated) is
   re-evaluated with the current measurements (``solver.problem.evaluate``)
   and applied if it still meets the same constraints and the bounds; it
-  becomes the solver's warm start.  At most Np fallbacks in a row.
+  becomes the solver's warm start, except after ``cold_start`` or
+  ``time_budget`` (the solver goes on where it stopped).  At most Np fallbacks
+  in a row.
 - ``recovery``: O_r inside a sensed obstacle's safety zone, |(x, y)| <
   d_s + r_o + r_r by more than ZONE_TOLERANCE (1e-6 m), with the obstacle
   constraint enabled (eq. 10 cannot hold at k, the solver is not asked).
@@ -275,6 +278,8 @@ class SafeController:
             return f'returned inputs outside the input bounds ({result.status})'
         if not np.array_equal(command, plan[0]):
             return 'returned a command that is not the first input of its plan'
+        if result.status == 'cold_start':
+            return 'cold_start: the time budget ran out before its first plan for this problem'
         detail = self.prediction_problem(result.prediction, obstacles)
         return f'{result.status}: predicts {detail}' if detail else None
 
@@ -380,7 +385,7 @@ class SafeController:
             return self._stop(f'solver {why}; no fallback: {refused}', args, start, status, iterations)
         self._plan = plan
         self._fallbacks += 1
-        if hasattr(self.solver, '_previous'):
+        if hasattr(self.solver, '_previous') and status not in ('cold_start', 'time_budget'):
             self.solver._previous = plan.copy()        # warm start: the plan being executed
         return self._result('fallback', f'solver {why}; previous plan shifted by one step '
                             f'({self._fallbacks} in a row)', plan, ev, obstacles, start, status,

@@ -72,6 +72,9 @@ SCHEMA = {
     'vpc.min_depth': P('double', 0.1, 'm',
                        'predicted landmark points stay this far in front of the camera'),
     'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step'),
+    'vpc.time_budget': P('double', 0.0, 's',
+                         'compute time per control step; an unfinished solve answers with its '
+                         'current plan (status time_budget) and goes on at the next step; 0: none'),
     'enable_stamped_cmd_vel': P('bool', False, '',
                                 'cmd_vel as geometry_msgs/TwistStamped instead of Twist (Nav2 name)'),
     'simulator.mode': P('string', 'lockstep', '',
@@ -278,6 +281,7 @@ def build_scenario(params):
     if not np.isfinite(p['obstacles.sensor_range']):
         raise ConfigError('parameter obstacles.sensor_range must be a finite number (<= 0: unlimited)')
     for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance', 'simulator.image_noise',
+                 'vpc.time_budget',
                  'vpc.occultation_constraint.margin', 'run.forward_stop_speed'):
         _positive(p, name, allow_zero=True)
     for name in ('robot.camera_height', 'camera.focal_length', 'vpc.terminal_constraint.threshold',
@@ -319,7 +323,7 @@ def build_scenario(params):
         obstacle_enabled=p['vpc.obstacle_constraint.enabled'],
         safety_distance=p['vpc.safety_distance'], robot_radius=p['robot.radius'],
         min_depth=p['vpc.min_depth'],
-        max_iterations=p['vpc.max_iterations'])
+        max_iterations=p['vpc.max_iterations'], time_budget=p['vpc.time_budget'])
     scenario = Scenario(dict(p), delta_t, initial, mounting, intrinsics, landmark, goal, obstacles,
                         p['obstacles.sensor_range'], settings, p['vpc.prediction_model'],
                         p['vpc.local_model_substeps'])

@@ -56,8 +56,11 @@ class VPCResult:
     terminal_feasible: terminal_error <= delta_tc (None when the constraint
     is disabled); occultation_violation (px), obstacle_violation and
     depth_violation (m): the largest violation of each enabled constraint at
-    the predicted samples (0 when met); status: 'solved', 'max_iterations', 'terminal_infeasible',
-    'constraints_violated' or 'qp_failed'.
+    the predicted samples (0 when met); status: 'solved', 'max_iterations', 'time_budget'
+    (settings.time_budget ran out: the current iterate, constraints not guaranteed),
+    'cold_start' (it ran out in the coarse levels of a cold start: the plan is
+    the coarse one, which ignores the terminal constraint and does not meet
+    every other one), 'terminal_infeasible', 'constraints_violated' or 'qp_failed'.
     """
 
     command: np.ndarray
@@ -99,7 +102,10 @@ class VPCSolver:
     on COARSE_FACTOR times fewer free inputs, itself started the same way down
     to at most COARSE_FACTOR inputs.  From zero inputs the full problem needs
     many more, and more expensive, iterations; the cost-only plan already brings
-    the features near S*, where the terminal constraint is easy to meet.
+    the features near S*, where the terminal constraint is easy to meet.  A cold
+    start cut short by the time budget goes on at the next solve, at the level
+    where it stopped, unless its plan already meets every constraint of this
+    level (then this level goes on from it).
     """
 
     COARSE_FACTOR = 4
@@ -114,6 +120,9 @@ class VPCSolver:
         self._working = {}       # constraint group -> rows active in the last QP
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
         self._seed = None        # the expanded coarse plan of a cold start
+        self._cold_pending = False   # the coarse level ran out of time: go on with it next solve
+        self.longest_iteration = 0.0  # s, of the last solve (0: none ran)
+        self._resume_damping = None   # the damping an unfinished (time_budget) solve ended with
         self._coarse = None
         if m > self.COARSE_FACTOR or settings.terminal_enabled:
             # the cold start's initial guess: the plan that minimises the cost alone (no
@@ -127,6 +136,8 @@ class VPCSolver:
         """Forget the warm start (next solve starts from zero inputs)."""
         self._previous = None
         self._seed = None
+        self._cold_pending = False
+        self._resume_damping = None
         self._working = {}
         self._terminal_multiplier = 0.0
 
@@ -316,25 +327,49 @@ class VPCSolver:
         u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
         return u, (ev if ev.d_residual is not None else self.problem.evaluate(u, *args)), rho
 
-    def solve(self, features, depth, theta_p, obstacles=()):
+    def solve(self, features, depth, theta_p, obstacles=(), deadline=None):
         """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, pan angle (rad).
 
         obstacles: circles (No, 3) [x, y, r] (m) in the robot frame at k.
+        deadline: time.perf_counter() instant after which no iteration starts when
+        it would end later, judging by the longest iteration of this solve so far
+        (default: settings.time_budget from now; none when that is 0).  The
+        result is then the current iterate, status 'time_budget', and the next
+        solve starts from it.  The first iteration always runs, unless a coarse
+        level has run in this solve (progress is made): then it is expected to
+        take the coarse level's longest iteration times the ratio of free inputs.
         """
         start = time.perf_counter()
         st = self.settings
+        if deadline is None:
+            deadline = start + st.time_budget if st.time_budget > 0 else np.inf
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
         args = (features, depth, theta_p, obstacles)
         self._seed = None
-        if self._previous is None and self._coarse is not None:
-            self._coarse.reset()
-            self._seed = self._previous = self._coarse.solve(*args).sequence[self._expand]
+        expected = None                          # the first iteration's expected time (s)
+        if self._coarse is not None and (self._previous is None or self._cold_pending):
+            if not self._cold_pending:
+                self._coarse.reset()
+            coarse = self._coarse.solve(*args, deadline=deadline)
+            self._cold_pending = coarse.status in ('cold_start', 'time_budget')
+            self._seed = self._previous = coarse.sequence[self._expand]
+            expected = self._coarse.longest_iteration * self.problem.n_free / self._coarse.problem.n_free
         u, ev, rho = self._initial_guess(args)
-        status = 'max_iterations'
+        if self._cold_pending and max(self._violations(ev)) <= 1e-6:
+            self._cold_pending = False           # the coarse plan meets every constraint here
+        status = 'cold_start' if self._cold_pending else 'max_iterations'
         iterations = 0
-        damping = self._MU
+        damping = self._resume_damping or self._MU   # an unfinished solve goes on as it was
         rho_max = 1e3 * rho
-        for iterations in range(1, st.max_iterations + 1):
+        self.longest_iteration, began = 0.0, None
+        for iterations in range(1, 0 if self._cold_pending else st.max_iterations + 1):
+            now = time.perf_counter()
+            if began is not None:
+                self.longest_iteration = expected = max(self.longest_iteration, now - began)
+            if expected is not None and now + expected > deadline:
+                status, iterations = 'time_budget', iterations - 1
+                break
+            began = now
             elastic = False
             d, decrease, slack = self._qp(u, ev, rho, damping, elastic)
             if d is None:
@@ -380,6 +415,9 @@ class VPCSolver:
             if damping > self._MAX_DAMPING:
                 status = 'solved'                # no step of any length decreases the merit
                 break
+        if began is not None and status != 'time_budget':
+            self.longest_iteration = max(self.longest_iteration, time.perf_counter() - began)
+        self._resume_damping = damping if status in ('cold_start', 'time_budget') else None
         term, occ, obs, depth = self._violations(ev)
         if status == 'solved':
             if occ > 1e-6 or obs > 1e-6 or depth > 1e-6:

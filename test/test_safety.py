@@ -79,8 +79,8 @@ class FaultySolver:
             return replace(self.inner.solve(features, depth, theta_p, ()), status='solved')
         result = self.inner.solve(features, depth, theta_p, obstacles)
         plan = result.sequence.copy()
-        if fault == 'qp_failed':
-            return replace(result, status='qp_failed')
+        if fault in ('qp_failed', 'cold_start', 'time_budget'):
+            return replace(result, status=fault)
         if fault == 'nan':
             plan[0, 1] = np.nan
         elif fault == 'out_of_bounds':
@@ -184,6 +184,28 @@ def test_a_failure_without_a_previous_plan_stops_and_keeps_a_sound_warm_start():
     controller.solver._previous = np.full((5, 3), np.nan)
     assert controller.solve(*measure(sc, s0), s0[3], ()).mode == 'stop'
     assert controller.solver._previous is None          # a broken warm start is dropped
+
+
+def test_an_unfinished_cold_start_is_refused_and_its_iterate_kept():
+    """cold_start: the plan is the coarse levels' (no terminal constraint), not one for the
+    problem; refused, with the previous plan shifted as the fallback, while the solver keeps
+    its own unfinished iterate as the warm start.  A time_budget plan meeting the
+    constraints is used."""
+    sc = scenario()
+    controller = guarded(sc, [None, 'cold_start', 'time_budget'])
+    s0 = np.array(START)
+    first = controller.solve(*measure(sc, s0), s0[3], ())
+    s1 = integrate(s0, [first.command], sc.delta_t)[0]
+    second = controller.solve(*measure(sc, s1), s1[3], ())
+    assert second.mode == 'fallback' and 'cold_start: the time budget ran out' in second.status
+    own = controller.solver._previous
+    assert not np.array_equal(own, second.sequence)        # not overwritten by the fallback plan
+    s2 = integrate(s1, [second.command], sc.delta_t)[0]
+    third = controller.solve(*measure(sc, s2), s2[3], ())
+    assert third.mode == 'vpc' and third.status == 'time_budget'
+    assert_well_formed(second, sc)
+    controller = guarded(sc, ['cold_start'])
+    assert controller.solve(*measure(sc, s0), s0[3], ()).mode == 'stop'
 
 
 def test_fallbacks_end_when_the_plan_is_used_up():

@@ -127,6 +127,8 @@ def expect_error(names, path=None, overrides=()):
     (['vpc.terminal_constraint.threshold:=-1.0'], 'vpc.terminal_constraint.threshold'),
     (['vpc.prediction_horizon:=10.0'], 'vpc.prediction_horizon'),
     (['vpc.min_depth:=0.0'], 'vpc.min_depth'),
+    (['vpc.time_budget:=-0.01'], 'vpc.time_budget'),
+    (['vpc.time_budget:=.inf'], 'vpc.time_budget'),
     (['robot.initial_pose:=[0, 0, 0, 0]'], 'robot.initial_pose'),
 ])
 def test_bad_override_is_a_one_line_config_error(overrides, name):

@@ -7,10 +7,12 @@ from hypothesis import assume, given, settings, strategies as st
 from conftest import (assert_jacobian_close, camera_axes, central_difference, integrate, pinhole,
                       points_in_camera, to_robot_frame)
 from vpc_ros.core.camera import Intrinsics, Mounting
+from vpc_ros.core.closed_loop import make_solver, measure_features, run_closed_loop, sense_obstacles
 from vpc_ros.core.prediction import MODEL_NAMES, make_model
 from vpc_ros.core.problem import VPCProblem, VPCSettings, expand_controls
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.core.solver import VPCSolver
+from vpc_ros.tools.run import resolve_config
 
 LANDMARK = np.array([[5.0, -0.2, 0.3], [5.0, 0.2, 0.3], [5.0, 0.2, 0.7], [5.0, -0.2, 0.7]])
 
@@ -390,3 +392,68 @@ def test_result_keeps_the_prediction_without_its_derivatives():
     pred = result.prediction
     assert pred.d_features is None and pred.d_depth is None and pred.d_base_xy is None
     assert pred.features.shape == (20, 4, 2) and pred.base_xy.shape == (20, 2)
+
+
+# -- time budget ----------------------------------------------------------------------------
+
+def omega06_step0():
+    scenario = load_scenario(resolve_config('omega06'))
+    state = np.array(scenario.initial_state, dtype=float)
+    feats, depth = measure_features(scenario, state)
+    return scenario, (feats, depth, state[3], sense_obstacles(scenario.obstacles, scenario.sensor_range, state))
+
+
+def test_a_cold_start_cut_by_the_time_budget_goes_on_to_the_uninterrupted_plan():
+    """A deadline already past: one SQP iteration per solve, at the level where the cold
+    start stands (coarse levels first).  Solved again and again for the same measurement,
+    it ends where one uninterrupted solve ends, having answered 'cold_start' until its
+    plan was one for the full problem."""
+    scenario, args = omega06_step0()
+    reference = make_solver(scenario).solve(*args)
+    assert reference.status == 'solved'
+    solver = make_solver(scenario)
+    statuses = []
+    for _ in range(300):
+        result = solver.solve(*args, deadline=0.0)
+        assert result.iterations <= 1
+        statuses.append(result.status)
+        if result.status == 'solved':
+            break
+    assert statuses[-1] == 'solved', statuses
+    first_plan = statuses.index('time_budget')
+    assert first_plan > 3 and set(statuses[:first_plan]) == {'cold_start'}
+    assert set(statuses[first_plan:-1]) == {'time_budget'}
+    assert result.terminal_feasible and result.obstacle_violation == 0.0
+    assert result.cost == pytest.approx(reference.cost, rel=1e-4)
+
+
+def test_time_budget_setting_sets_the_deadline():
+    scenario, args = omega06_step0()
+    plain = make_solver(scenario).solve(*args)
+    for budget, status in (('1000.0', plain.status), ('1.0e-9', 'cold_start')):
+        sc = load_scenario(resolve_config('omega06'), [f'vpc.time_budget:={budget}'])
+        result = make_solver(sc).solve(*args)
+        assert result.status == status
+        if budget == '1000.0':               # never reached: the same solve
+            np.testing.assert_array_equal(result.sequence, plain.sequence)
+            assert result.iterations == plain.iterations
+
+
+@pytest.mark.parametrize('config', ('omega06', 'omega07'))
+def test_one_iteration_per_step_still_converges_safely(config):
+    """The real-time iteration extreme (time budget ~0): the robot stands while the cold
+    start runs, then drives on plans refined by one SQP iteration per step."""
+    scenario = load_scenario(resolve_config(config), ['vpc.time_budget:=1.0e-9'])
+    run = run_closed_loop(scenario)
+    assert run.converged
+    modes = [r.result.mode for r in run.steps]
+    first = modes.index('vpc')
+    assert first > 0 and set(modes[:first]) == {'stop'}
+    assert all('cold_start' in r.result.status for r in run.steps[:first])
+    assert all(r.result.solver_status in ('time_budget', 'solved') for r in run.steps[first:]), \
+        {r.result.status for r in run.steps[first:]}
+    xy = np.array([r.state[:2] for r in run.steps] + [run.final_state[:2]])
+    circles = scenario.obstacles
+    clearance = np.linalg.norm(xy[:, None] - circles[None, :, :2], axis=-1) - circles[None, :, 2] \
+        - scenario.settings.robot_radius
+    assert clearance.min() >= scenario.settings.safety_distance - 1e-6

@@ -1,17 +1,21 @@
 """Solve time per control step: the project solver next to a finite-difference SLSQP reference.
 
     .venv/bin/python benchmarks/solver_bench.py [--configs omega01,...] [--reference omega03,...]
-        [--repeats 3] [--reference-repeats 1] [--scaling-steps 20] [--no-scaling] [--no-pipeline]
-        [--json FILE]
+        [--time-budget 0.015] [--repeats 3] [--reference-repeats 1] [--scaling-steps 20]
+        [--no-scaling] [--no-pipeline] [--json FILE]
 
 configs: each configuration of Table 1 runs its whole closed loop (exact plant,
 every step counted, the cold first step included), `--repeats` times; per run
 the median, p95 and max of the wall-clock solve time are taken, then the median
-over the runs.  The reference (SciPy SLSQP with forward finite-difference
-gradients, same model, constraints and warm start) runs in the same process
-on the same machine, so both see the same load.  Outcomes are compared too:
-converged, least obstacle clearance (against d_s), features inside the image
-bounds when the occultation constraint is on.
+over the runs.  The project runs as the nodes run it, guarded (core/safety.py),
+twice: with ``vpc.time_budget`` = --time-budget ("project"; steps that ran out
+of it are counted: budget_steps, and cold_start_steps, those answered with a
+stop because the cold start was unfinished) and without ("no budget", the
+paper's solve to convergence at every step).  The reference (SciPy SLSQP with
+forward finite-difference gradients, same model, constraints and warm start,
+no budget) runs in the same process on the same machine, so both see the same
+load.  Outcomes are compared too: converged, least obstacle clearance (against
+d_s), features inside the image bounds when the occultation constraint is on.
 
 scaling: the Omega_7 scene (terminal constraint and two obstacles) with Np in
 10, 20, 40, 60, 100 and Nc in 1, 10, Np: the median solve time (and time per
@@ -38,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from reference_solver import FiniteDifferenceSLSQP  # noqa: E402
 
-from vpc_ros.core.closed_loop import make_solver, run_closed_loop  # noqa: E402
+from vpc_ros.core.closed_loop import make_controller, make_solver, run_closed_loop  # noqa: E402
 from vpc_ros.core.scenario import ConfigError, load_scenario  # noqa: E402
 from vpc_ros.tools.run import resolve_config, run_summary  # noqa: E402
 
@@ -68,7 +72,12 @@ def run_figures(scenario, solver, max_steps=None):
             'min_obstacle_clearance_m': summary['min_obstacle_clearance_m'],
             'features_in_bounds': (summary['features_in_bounds_always']
                                    if scenario.settings.occultation_enabled else None),
-            'statuses': sorted({rec.result.status for rec in run.steps})}
+            'statuses': sorted({getattr(rec.result, 'solver_status', None) or rec.result.status
+                                for rec in run.steps}),
+            'budget_steps': sum(getattr(rec.result, 'solver_status', rec.result.status)
+                                in ('time_budget', 'cold_start') for rec in run.steps),
+            'cold_start_steps': sum(getattr(rec.result, 'solver_status', rec.result.status) == 'cold_start'
+                                    for rec in run.steps)}
 
 
 def measure(scenario, make, repeats):
@@ -81,7 +90,8 @@ def measure(scenario, make, repeats):
     out['min_obstacle_clearance_m'] = min(clearances) if clearances else None
     bounds = [r['features_in_bounds'] for r in runs]
     out['features_in_bounds'] = None if bounds[0] is None else all(bounds)
-    out['steps'] = int(np.median([r['steps'] for r in runs]))
+    for key in ('steps', 'budget_steps', 'cold_start_steps'):
+        out[key] = int(np.median([r[key] for r in runs]))
     out['statuses'] = sorted({s for r in runs for s in r['statuses']})
     return out
 
@@ -135,6 +145,8 @@ def parse_args(argv):
     parser.add_argument('--configs', default=','.join(ALL_CONFIGS))
     parser.add_argument('--reference', default='omega03,omega06,omega07,omega08',
                         help='configurations also solved by the reference ("" for none)')
+    parser.add_argument('--time-budget', type=float, default=0.015,
+                        help='vpc.time_budget (s) of the "project" runs')
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--reference-repeats', type=int, default=1)
     parser.add_argument('--scaling-steps', type=int, default=20)
@@ -145,6 +157,8 @@ def parse_args(argv):
     for name in ('repeats', 'reference_repeats', 'scaling_steps'):
         if getattr(args, name) < 1:
             parser.error(f'--{name.replace("_", "-")} must be >= 1')
+    if not args.time_budget > 0:
+        parser.error('--time-budget must be > 0 (s)')
     return args
 
 
@@ -154,19 +168,22 @@ def main(argv=None):
     names = [c for c in args.configs.split(',') if c]
     try:
         scenarios = {name: load_scenario(resolve_config(name)) for name in set(names) | set(reference)}
+        budgeted = {name: load_scenario(resolve_config(name), [f'vpc.time_budget:={args.time_budget!r}'])
+                    for name in names}
     except (ConfigError, OSError) as exc:
         print(f'solver_bench: {exc}', file=sys.stderr)
         return 2
     print(f'machine: {machine()}')
     header = (f'{"config":8s} {"solver":10s} {"steps":>5s} {"median ms":>10s} {"p95 ms":>9s} '
               f'{"max ms":>9s} {"first ms":>9s} {"converged":>9s} {"clearance m":>11s} {"in image":>8s}')
-    print(header)
+    print(header + '  budget steps (cold start)')
     print('-' * len(header))
     result = {'machine': machine(), 'command': 'benchmarks/solver_bench.py ' + ' '.join(argv or sys.argv[1:]),
-              'configs': {}}
+              'time_budget_s': args.time_budget, 'configs': {}}
     for name in names:
         scenario = scenarios[name]
-        entry = {'project': measure(scenario, lambda sc=scenario: make_solver(sc), args.repeats)}
+        entry = {'project': measure(budgeted[name], lambda sc=budgeted[name]: make_controller(sc), args.repeats),
+                 'no_budget': measure(scenario, lambda sc=scenario: make_controller(sc), args.repeats)}
         if name in reference:
             started = time.perf_counter()
             entry['reference'] = measure(scenario, reference_factory(scenario), args.reference_repeats)
@@ -175,7 +192,7 @@ def main(argv=None):
             entry['outcome_equal_or_better'] = (outcome_ok(entry['project'], scenario)
                                                 or not outcome_ok(entry['reference'], scenario))
         result['configs'][name] = entry
-        for who in ('project', 'reference'):
+        for who in ('project', 'no_budget', 'reference'):
             if who in entry:
                 e = entry[who]
                 cl = e['min_obstacle_clearance_m']
@@ -183,7 +200,7 @@ def main(argv=None):
                 inside = '-' if e['features_in_bounds'] is None else str(e['features_in_bounds'])
                 print(f'{name:8s} {who:10s} {e["steps"]:5d} {e["median_ms"]:10.2f} {e["p95_ms"]:9.2f} '
                       f'{e["max_ms"]:9.2f} {e["first_ms"]:9.2f} {str(e["converged"]):>9s} {clear:>11s} '
-                      f'{inside:>8s}', flush=True)
+                      f'{inside:>8s}  {e["budget_steps"]} ({e["cold_start_steps"]})', flush=True)
         if 'median_ratio' in entry:
             print(f'{name:8s} median ratio reference / project: {entry["median_ratio"]:.1f}x, outcome equal '
                   f'or better: {entry["outcome_equal_or_better"]}', flush=True)

@@ -12,6 +12,8 @@ delta_t).  That form is exact and continuous through omega_r = 0, unlike the
 ``v / omega_r`` form of the paper.
 """
 
+import functools
+
 import numpy as np
 
 
@@ -52,6 +54,14 @@ def step(state, q, delta_t):
     out[..., 1] = state[..., 1] + chord * np.sin(heading)
     out[..., 2] = state[..., 2] + a
     out[..., 3] = state[..., 3] + wp * delta_t
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _lower_ones(n):
+    """(n, n) read-only: 1 where column <= row."""
+    out = np.tri(n)
+    out.flags.writeable = False
     return out
 
 
@@ -99,32 +109,27 @@ class Rollout:
             return
         free = np.arange(n) if free is None else np.asarray(free)
         m = int(free[-1]) + 1
-        if free.shape != (n,) or free[0] != 0 or np.any(np.diff(free) < 0) or np.any(np.diff(free) > 1):
+        steps = np.diff(free)
+        if free.shape != (n,) or free[0] != 0 or ((steps < 0) | (steps > 1)).any():
             raise ValueError(f'free must be a non-decreasing index from 0 over the {n} steps')
         # Step j's chord depends on its own inputs (dinc_*); turning at step j also rotates
         # every later chord j+1..r about xy(j): lever xy(r) - xy(j) (rows of xy are after
-        # each step).  U(i) drives steps first(i)..last(i); up to step r it contributes the
-        # sum over j = first(i)..min(r, last(i)) of those terms.
+        # each step).  Up to step r, U(i) contributes the sum of those terms over its
+        # steps j <= r: a cumulative sum over j of the terms of U(i)'s steps.
         unit = np.stack((cos_h, sin_h), axis=1)
         perp = np.stack((-sin_h, cos_h), axis=1)
         dinc_dv = delta_t * half_sinc[:, None] * unit
         dinc_dw = (v * delta_t * delta_t / 2.0 * sinc_derivative(a / 2.0))[:, None] * unit \
             + (chord * delta_t / 2.0)[:, None] * perp
-        first = np.searchsorted(free, np.arange(m))
-        last = np.append(first[1:] - 1, n - 1)
-        rows = np.arange(n)[:, None]
-        until = np.minimum(rows, last[None, :])                                 # (Np, m)
-        driven = rows >= first[None, :]
-        count = np.where(driven, until - first[None, :] + 1, 0).astype(float)
-
-        def summed(x):                                     # (Np, m, 2): sum of x(j) over U(i)'s steps
-            c = np.vstack((np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)))
-            return np.where(driven[..., None], c[until + 1] - c[first][None], 0.0)
-
-        sum_lever = count[..., None] * self.xy[:, None, :] - summed(self.xy)
-        sum_dw = summed(dinc_dw)
+        drives = (free[:, None] == np.arange(m)).astype(float)               # (Np, m): U(i) drives j
+        lower = _lower_ones(n)                                               # [j <= r]
+        count = lower @ drives                                               # its steps j <= r
+        terms = np.concatenate((self.xy, dinc_dw, dinc_dv), axis=1)          # (Np, 6)
+        sums = (lower @ (drives[:, :, None] * terms[:, None, :]).reshape(n, -1)).reshape(n, m, 6)
+        sum_lever = count[..., None] * self.xy[:, None, :] - sums[..., 0:2]
+        sum_dw = sums[..., 2:4]
         d = np.zeros((n, 2, m, 3))
-        d[:, :, :, 0] = summed(dinc_dv).transpose(0, 2, 1)
+        d[:, :, :, 0] = sums[..., 4:6].transpose(0, 2, 1)
         d[:, 0, :, 1] = sum_dw[..., 0] - delta_t * sum_lever[..., 1]
         d[:, 1, :, 1] = sum_dw[..., 1] + delta_t * sum_lever[..., 0]
         self.dxy_dq = d

@@ -112,15 +112,16 @@ class GlobalModel(PredictionModel):
     def _features(self, features, depth, theta_p, q, rollout, cam, derivatives, free):
         m = self.mounting
         p_cam0 = back_project(features, depth, self.f)                      # H_i/c(t1)^-1
-        h0 = m.camera_matrix(np.array([0.0, 0.0, 0.0, theta_p]))
-        states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
-        hp = m.camera_matrix(states)                                          # (Np, 4, 4)
-        rot_t = np.swapaxes(hp[:, :3, :3], 1, 2)
-        # camera k -> camera p: inverse(H_p) @ H_0, applied to the points
-        rel_rot = rot_t @ h0[:3, :3]
-        rel_trans = np.einsum('pij,pj->pi', rot_t, h0[:3, 3] - hp[:, :3, 3])
-        pts = np.einsum('pij,nj->pni', rel_rot, p_cam0) + rel_trans[:, None, :]
-        x, y, z = p_cam0[:, 0], pts[..., 1], pts[..., 2]
+        # camera k -> camera p (eq. 13) for the planar motion: x_c (down) is unchanged; on the
+        # ground plane, a point at P (robot frame at k) has z = (P - c) . e(theta_c) and
+        # y = (P - c) . e_perp(theta_c) for the camera centre c and heading theta_c
+        c0 = m.camera_pose(np.array([0.0, 0.0, 0.0, theta_p]))
+        ground = (c0[:2] + p_cam0[:, 2:3] * np.array([np.cos(c0[2]), np.sin(c0[2])])
+                  + p_cam0[:, 1:2] * np.array([-np.sin(c0[2]), np.cos(c0[2])]))   # (Nv, 2)
+        th_c = cam[:, 2]
+        cos_c, sin_c = np.cos(th_c)[:, None], np.sin(th_c)[:, None]
+        rel_x, rel_y = ground[None, :, 0] - cam[:, 0:1], ground[None, :, 1] - cam[:, 1:2]   # (Np, Nv)
+        x, y, z = p_cam0[:, 0], cos_c * rel_y - sin_c * rel_x, cos_c * rel_x + sin_c * rel_y
         if not derivatives:
             feats, _ = self._project_metric(x, y, z, None, None)
             return feats, z, None, None
@@ -133,8 +134,8 @@ class GlobalModel(PredictionModel):
         # [v, omega_r, omega_p] per free input), one small matrix product per p.
         n_p, nv = z.shape
         n_free = rollout.dtheta.shape[1]
-        th_r, th_c = rollout.theta_r, cam[:, 2]
-        e = np.stack((np.cos(th_c), np.sin(th_c)), axis=1)                    # (Np, 2)
+        th_r = rollout.theta_r
+        e = np.concatenate((cos_c, sin_c), axis=1)                            # (Np, 2)
         e_perp = np.stack((-e[:, 1], e[:, 0]), axis=1)
         dc_dthp = m.c_x * e_perp - m.c_y * e                                  # (Np, 2)
         dc_dthr = m.delta_rp * np.stack((-np.sin(th_r), np.cos(th_r)), axis=1) + dc_dthp

@@ -83,6 +83,7 @@ class Evaluation:
     d_features: np.ndarray = None
     d_clearance: np.ndarray = None
     d_depth: np.ndarray = None
+    gauss_newton: tuple = None      # (H, g) of the solver, kept with the evaluation
 
 
 class VPCProblem:

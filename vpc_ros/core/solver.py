@@ -213,8 +213,7 @@ class VPCSolver:
         st = self.settings
         n = u.size
         n_p = st.prediction_horizon
-        jac = ev.d_residual
-        hess = (2.0 / n_p) * (jac.T @ jac)
+        hess, grad = self._gauss_newton(ev)
         e_n, j_n = None, None
         if st.terminal_enabled:
             j_n = ev.d_features[-1].reshape(-1, n)
@@ -226,10 +225,10 @@ class VPCSolver:
                 proj = j_n - np.outer(unit, unit @ j_n)
                 hess = hess + (self._terminal_multiplier / ev.terminal_error) * (proj.T @ proj)
         damped = hess.copy()
-        damped[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
-        grad = (2.0 / n_p) * (jac.T @ ev.residual)
-        if not (np.isfinite(damped).all() and np.isfinite(grad).all()):
-            return None, 0.0, 0.0                # finite but overflowing predictions
+        trace = np.trace(hess)
+        if not (np.isfinite(trace) and np.isfinite(grad).all()):
+            return None, 0.0, 0.0     # finite but overflowing predictions (a non-finite entry of
+        damped.flat[::n + 1] += damping * (1.0 + trace / n)   # J'J has one on the diagonal too)
         groups = self._groups(ev)
         if correction is not None:
             trial, d0 = correction
@@ -289,6 +288,13 @@ class VPCSolver:
             excess = np.maximum(np.maximum(lin - up, low - lin), 0.0)
             after += rho * self._WEIGHTS[name] * excess.max(initial=0.0)
         return d, -(grad @ d + 0.5 * d @ hess @ d) + now - after, slack
+
+    def _gauss_newton(self, ev):
+        """(H, g) = (2/Np J'J, 2/Np J'r) of an evaluation, computed once per evaluation."""
+        if ev.gauss_newton is None:
+            jac, scale = ev.d_residual, 2.0 / self.settings.prediction_horizon
+            ev.gauss_newton = (scale * (jac.T @ jac), scale * (jac.T @ ev.residual))
+        return ev.gauss_newton
 
     # -- main entry point -----------------------------------------------------------------
 
@@ -457,13 +463,15 @@ class _OuterApproximation:
         n, k = hess.shape[0], len(slack_weights)
         self.n, self.nx = n, n + k
         self.scale = float(np.trace(hess)) / n
-        hess, grad = hess / self.scale, grad / self.scale
+        grad = grad / self.scale
         weights = np.asarray(slack_weights, dtype=float) / self.scale
         # slacks: tiny quadratic term keeps the problem strictly convex
-        r_d = scipy.linalg.cholesky(hess)
+        r_d, info = scipy.linalg.lapack.dpotrf(hess / self.scale, lower=0, clean=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f'the QP Hessian is not positive definite (dpotrf info {info})')
         self.r_inv = np.zeros((self.nx, self.nx))
         self.r_inv[:n, :n] = scipy.linalg.lapack.dtrtri(r_d)[0]
-        self.r_inv[n:, n:] = np.diag(1.0 / np.sqrt(1e-6 * weights)) if k else np.zeros((0, 0))
+        self.r_inv.flat[n * (self.nx + 1)::self.nx + 1] = 1.0 / np.sqrt(1e-6 * weights)
         self.v = self.r_inv.T @ np.concatenate((grad, weights))
         self.rows = [self.r_inv]                                              # simple bounds
         self.low = [np.concatenate((box_lo, np.zeros(k)))]

@@ -457,3 +457,21 @@ def test_one_iteration_per_step_still_converges_safely(config):
     clearance = np.linalg.norm(xy[:, None] - circles[None, :, :2], axis=-1) - circles[None, :, 2] \
         - scenario.settings.robot_radius
     assert clearance.min() >= scenario.settings.safety_distance - 1e-6
+
+
+def test_warm_start_follows_what_the_measurement_says():
+    """After its own plan: shifted when the robot moved as planned (exact plant), unshifted
+    when the message repeats; both when the plan was set from outside (the guard's fallback)."""
+    scenario, args = omega06_step0()
+    solver = make_solver(scenario)
+    result = solver.solve(*args)
+    plan = result.sequence
+    shifted = np.vstack((plan[1:], plan[-1:])).reshape(-1)
+    state = integrate(np.array(scenario.initial_state, float), [result.command], scenario.delta_t)[0]
+    moved, _ = measure_features(scenario, state)
+    (guess,) = solver.warm_start(moved)
+    np.testing.assert_array_equal(guess, shifted)
+    (guess,) = solver.warm_start(args[0])
+    np.testing.assert_array_equal(guess, plan.reshape(-1))
+    solver._previous = plan.copy()                      # the same values, set from outside
+    assert len(solver.warm_start(moved)) == 2

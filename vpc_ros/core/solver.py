@@ -117,6 +117,7 @@ class VPCSolver:
         self._lb = np.tile(np.asarray(settings.bounds.lower, float), m)
         self._ub = np.tile(np.asarray(settings.bounds.upper, float), m)
         self._previous = None
+        self._last = (None, None, None)
         self._working = {}       # constraint group -> rows active in the last QP
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
         self._seed = None        # the expanded coarse plan of a cold start
@@ -135,25 +136,35 @@ class VPCSolver:
     def reset(self):
         """Forget the warm start (next solve starts from zero inputs)."""
         self._previous = None
+        self._last = (None, None, None)   # (own plan, the measured features, its prediction at k+1)
         self._seed = None
         self._cold_pending = False
         self._resume_damping = None
         self._working = {}
         self._terminal_multiplier = 0.0
 
-    def warm_start(self):
+    def warm_start(self, features=None):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.
 
         The expanded coarse plan at a cold start; zero inputs without any plan (the
         coarsest level).  The unshifted plan is the better guess when the measurement
-        did not advance (a repeated or delayed message).
+        did not advance (the robot stood, or a repeated or delayed message).  Given
+        the measured ``features`` and this solver's own previous plan (not one set
+        from outside), only the guess they agree with: shifted when they are nearer
+        the plan's prediction one step ahead than the previous measurement.
         """
         if self._previous is None:
             return [np.clip(np.zeros(self._lb.size), self._lb, self._ub)]
         if self._previous is self._seed:             # a coarse plan for this very measurement
             return [np.clip(self._seed.reshape(-1), self._lb, self._ub)]
         shifted = np.vstack((self._previous[1:], self._previous[-1:]))
-        return [np.clip(u.reshape(-1), self._lb, self._ub) for u in (shifted, self._previous)]
+        guesses = (shifted, self._previous)
+        plan, measured, ahead = self._last
+        if features is not None and self._previous is plan:
+            features = np.asarray(features, dtype=float)
+            moved = np.linalg.norm(features - ahead) <= np.linalg.norm(features - measured)
+            guesses = guesses[:1] if moved else guesses[1:]
+        return [np.clip(u.reshape(-1), self._lb, self._ub) for u in guesses]
 
     # -- merit and violations -------------------------------------------------------------
     # Each constraint group enters the l1 merit as rho * weight * (largest violation).
@@ -315,7 +326,7 @@ class VPCSolver:
         # the first candidate (the shifted plan) is nearly always the start: its derivatives now;
         # a candidate whose prediction is not finite is dropped, zero inputs are the last resort
         candidates = [(u, self._evaluate(u, args, derivatives=i == 0))
-                      for i, u in enumerate(self.warm_start())]
+                      for i, u in enumerate(self.warm_start(args[0]))]
         candidates = [c for c in candidates if c[1] is not None]
         if not candidates:
             zero = np.clip(np.zeros(self._lb.size), self._lb, self._ub)
@@ -431,6 +442,7 @@ class VPCSolver:
             elif term > 1e-6:
                 status = 'terminal_infeasible'
         self._previous = u.reshape(-1, 3).copy()
+        self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features[0].copy())
         feasible = None
         if st.terminal_enabled:
             feasible = bool(ev.terminal_error <= st.terminal_threshold + 1e-6)

@@ -7,15 +7,17 @@
 configs: each configuration of Table 1 runs its whole closed loop (exact plant,
 every step counted, the cold first step included), `--repeats` times; per run
 the median, p95 and max of the wall-clock solve time are taken, then the median
-over the runs.  The project runs as the nodes run it, guarded (core/safety.py),
-twice: with ``vpc.time_budget`` = --time-budget ("project"; steps that ran out
-of it are counted: budget_steps, and cold_start_steps, those answered with a
-stop because the cold start was unfinished) and without ("no budget", the
-paper's solve to convergence at every step).  The reference (SciPy SLSQP with
-forward finite-difference gradients, same model, constraints and warm start,
-no budget) runs in the same process on the same machine, so both see the same
-load.  Outcomes are compared too: converged, least obstacle clearance (against
-d_s), features inside the image bounds when the occultation constraint is on.
+over the runs.  The project runs twice: as the nodes run it ("project":
+guarded, core/safety.py, with ``vpc.time_budget`` = --time-budget; the steps
+that ran out of it are counted, budget_steps, and among them cold_start_steps,
+answered without the solver's plan because the cold start was unfinished), and
+as the bare solver ("solver": no guard, no budget, every step solved to
+convergence as in the paper), which is what the reference is compared with:
+SciPy SLSQP with forward finite-difference gradients, same model, constraints
+and warm start, no guard, in the same process on the same machine, so both see
+the same load.  Outcomes are compared too: converged, least obstacle clearance
+(against d_s), features inside the image bounds when the occultation
+constraint is on.
 
 scaling: the Omega_7 scene (terminal constraint and two obstacles) with Np in
 10, 20, 40, 60, 100 and Nc in 1, 10, Np: the median solve time (and time per
@@ -183,16 +185,17 @@ def main(argv=None):
     for name in names:
         scenario = scenarios[name]
         entry = {'project': measure(budgeted[name], lambda sc=budgeted[name]: make_controller(sc), args.repeats),
-                 'no_budget': measure(scenario, lambda sc=scenario: make_controller(sc), args.repeats)}
+                 'solver': measure(scenario, lambda sc=scenario: make_solver(sc), args.repeats)}
         if name in reference:
             started = time.perf_counter()
             entry['reference'] = measure(scenario, reference_factory(scenario), args.reference_repeats)
             entry['reference']['wall_s'] = time.perf_counter() - started
-            entry['median_ratio'] = entry['reference']['median_ms'] / entry['project']['median_ms']
-            entry['outcome_equal_or_better'] = (outcome_ok(entry['project'], scenario)
-                                                or not outcome_ok(entry['reference'], scenario))
+            entry['median_ratio'] = entry['reference']['median_ms'] / entry['solver']['median_ms']
+            entry['outcome_equal_or_better'] = all(outcome_ok(entry[who], scenario)
+                                                   for who in ('project', 'solver')) \
+                or not outcome_ok(entry['reference'], scenario)
         result['configs'][name] = entry
-        for who in ('project', 'no_budget', 'reference'):
+        for who in ('project', 'solver', 'reference'):
             if who in entry:
                 e = entry[who]
                 cl = e['min_obstacle_clearance_m']
@@ -202,7 +205,7 @@ def main(argv=None):
                       f'{e["max_ms"]:9.2f} {e["first_ms"]:9.2f} {str(e["converged"]):>9s} {clear:>11s} '
                       f'{inside:>8s}  {e["budget_steps"]} ({e["cold_start_steps"]})', flush=True)
         if 'median_ratio' in entry:
-            print(f'{name:8s} median ratio reference / project: {entry["median_ratio"]:.1f}x, outcome equal '
+            print(f'{name:8s} median ratio reference / solver: {entry["median_ratio"]:.1f}x, outcome equal '
                   f'or better: {entry["outcome_equal_or_better"]}', flush=True)
     if not args.no_scaling:
         print(f'scaling (Omega_7 scene, median over warm steps 1..{args.scaling_steps}):')

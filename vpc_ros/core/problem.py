@@ -83,7 +83,8 @@ class Evaluation:
     d_features: np.ndarray = None
     d_clearance: np.ndarray = None
     d_depth: np.ndarray = None
-    gauss_newton: tuple = None      # (H, g) of the solver, kept with the evaluation
+    gauss_newton: tuple = None      # the solver's (H, g) and violations, kept with the evaluation
+    violations: tuple = None
 
 
 class VPCProblem:

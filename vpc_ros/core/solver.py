@@ -177,7 +177,9 @@ class VPCSolver:
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
 
     def _violations(self, ev):
-        return violations(self.settings, ev)
+        if ev.violations is None:                # computed once per evaluation
+            ev.violations = violations(self.settings, ev)
+        return ev.violations
 
     def _merit(self, ev, rho):
         w = self._WEIGHTS

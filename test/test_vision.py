@@ -207,3 +207,69 @@ def test_render_noise_and_blur(scenario):
     assert 3.0 < background.mean() < 5.0           # |N(0, 10)| clipped at 0: mean 10 / sqrt(2 pi)
     with pytest.raises(ValueError, match='odd'):
         render(features, depth, intr, RADIUS, blur=4)
+
+
+def reference_render(features, depth, intrinsics, marker_radius, blur=0):
+    """The renderer as first written (whole float images), noise-free: the truth for the patch renderer."""
+    import cv2
+
+    from vpc_ros.vision.renderer import disc_coverage
+
+    width, height = intrinsics.width, intrinsics.height
+    image = np.zeros((height, width), dtype=np.float32)
+    depth_image = np.full((height, width), np.nan, dtype=np.float32)
+    pixels = intrinsics.to_pixels(np.asarray(features, dtype=float).reshape(-1, 2))
+    depth = np.asarray(depth, dtype=float).reshape(-1)
+    reach = marker_radius + 1.0
+    for j in np.argsort(-depth, kind='stable'):
+        (u, v), z = pixels[j], depth[j]
+        if not (z > 0 and np.isfinite(u) and np.isfinite(v)):
+            continue
+        c0, c1 = max(int(np.floor(u - reach)), 0), min(int(np.ceil(u + reach)), width - 1)
+        r0, r1 = max(int(np.floor(v - reach)), 0), min(int(np.ceil(v + reach)), height - 1)
+        if c0 > c1 or r0 > r1:
+            continue
+        cover = disc_coverage((u, v), marker_radius, np.arange(r0, r1 + 1), np.arange(c0, c1 + 1))
+        patch = image[r0:r1 + 1, c0:c1 + 1]
+        np.maximum(patch, cover, out=patch)
+        depth_image[r0:r1 + 1, c0:c1 + 1][cover > 1e-9] = z
+    image *= 255.0
+    if blur > 1:
+        image = cv2.GaussianBlur(image, (blur, blur), 0)
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8), depth_image
+
+
+def test_render_matches_the_whole_image_reference(scenario):
+    """Random discs (overlapping, at and beyond the border, behind the camera): the same pixels."""
+    intr = scenario.intrinsics
+    rng = np.random.default_rng(11)
+    for trial in range(150):
+        n = int(rng.integers(1, 8))
+        features = rng.uniform([-260.0, -340.0], [260.0, 340.0], (n, 2))
+        if trial % 3 == 0:                              # a cluster: the discs overlap
+            features[1:] = features[0] + rng.normal(0.0, 4.0, (n - 1, 2))
+        depth = rng.uniform(-0.5, 5.0, n)
+        radius = float(rng.choice([1.0, 2.5, 4.0, 7.3]))
+        for blur in (0, 3):
+            mono, depth_image = render(features, depth, intr, radius, blur=blur)
+            ref_mono, ref_depth = reference_render(features, depth, intr, radius, blur)
+            assert mono.dtype == np.uint8 and depth_image.dtype == np.float32
+            np.testing.assert_array_equal(mono, ref_mono, err_msg=f'trial {trial}, blur {blur}')
+            np.testing.assert_array_equal(depth_image, ref_depth, err_msg=f'trial {trial}, blur {blur}')
+
+
+def test_render_noise_is_gaussian_and_drawn_per_frame(scenario):
+    intr = scenario.intrinsics
+    features, depth = measure_features(scenario, scenario.initial_state)
+    clean, _ = render(features, depth, intr, RADIUS)
+    rng = np.random.default_rng(3)
+    first, _ = render(features, depth, intr, RADIUS, noise_std=10.0, rng=rng)
+    second, _ = render(features, depth, intr, RADIUS, noise_std=10.0, rng=rng)
+    assert np.count_nonzero(first != second) > 0.5 * first.size      # a new draw for every frame
+    for noisy in (first, second):
+        background = noisy[clean == 0].astype(float)
+        # rint(N(0, 10)) clipped at 0: E[x] = 10 / sqrt(2 pi), E[x^2] = 100 / 2 (+ 1/24 from rounding)
+        assert abs(background.mean() - 10.0 / np.sqrt(2.0 * np.pi)) < 0.1
+        assert abs((background ** 2).mean() - 50.0) < 1.5
+        assert np.all(noisy[clean == 255] >= 255 - 60)
+

@@ -41,17 +41,21 @@ def render(features, depth, intrinsics, marker_radius, noise_std=0.0, blur=0, rn
     The depth image holds the point's depth on every pixel its disc touches and
     NaN elsewhere; nearer discs hide farther ones.  ``blur``: Gaussian kernel
     size (odd px, 0 = none), then Gaussian noise of ``noise_std`` grey levels
-    from ``rng`` (numpy Generator), clipped to 0..255.
+    from ``rng`` (numpy Generator, a fresh draw per call), clipped to 0..255.
+
+    Only the discs' patches are computed; the whole image is touched in floating
+    point only when it is blurred or noisy.
     """
     if blur < 0 or (blur and blur % 2 == 0):
         raise ValueError(f'blur must be 0 or an odd kernel size; got {blur}')
     if not marker_radius > 0:
         raise ValueError(f'marker_radius must be > 0; got {marker_radius}')
     width, height = intrinsics.width, intrinsics.height
-    image = np.zeros((height, width), dtype=np.float32)
     depth_image = np.full((height, width), np.nan, dtype=np.float32)
     pixels = intrinsics.to_pixels(np.asarray(features, dtype=float).reshape(-1, 2))
     depth = np.asarray(depth, dtype=float).reshape(-1)
+    whole = blur > 1 or noise_std > 0
+    image = np.zeros((height, width), dtype=np.float32 if whole else np.uint8)
     reach = marker_radius + 1.0
     for j in np.argsort(-depth, kind='stable'):        # far to near
         (u, v), z = pixels[j], depth[j]
@@ -62,13 +66,20 @@ def render(features, depth, intrinsics, marker_radius, noise_std=0.0, blur=0, rn
         if c0 > c1 or r0 > r1:
             continue                                   # the disc misses the image
         cover = disc_coverage((u, v), marker_radius, np.arange(r0, r1 + 1), np.arange(c0, c1 + 1))
+        level = cover.astype(np.float32) * np.float32(255.0)     # grey level before rounding
         patch = image[r0:r1 + 1, c0:c1 + 1]
-        np.maximum(patch, cover, out=patch)
+        # rounding is monotonic: the max of rounded levels is the rounded max
+        np.maximum(patch, level if whole else np.rint(level).astype(np.uint8), out=patch)
         depth_image[r0:r1 + 1, c0:c1 + 1][cover > 1e-9] = z
-    image *= 255.0
+    if not whole:
+        return image, depth_image
     if blur > 1:
         image = cv2.GaussianBlur(image, (blur, blur), 0)
     if noise_std > 0:
         rng = rng if rng is not None else np.random.default_rng()
-        image += rng.normal(0.0, noise_std, image.shape).astype(np.float32)
-    return np.clip(np.rint(image), 0, 255).astype(np.uint8), depth_image
+        noise = rng.standard_normal(image.shape, dtype=np.float32)
+        noise *= np.float32(noise_std)
+        image += noise
+    np.rint(image, out=image)
+    np.clip(image, 0, 255, out=image)
+    return image.astype(np.uint8), depth_image

@@ -1,8 +1,8 @@
 """simulator: the kinematic robot + pan camera, integrated exactly at sampling_time.
 
-Publishes, for each step k at simulated time t_k = k T_s: /clock, odom, joint_states,
-the synthetic camera (mono8 image, 32FC1 depth, camera_info) and the exact
-features (features/ground_truth).  Applies the latest cmd_vel and pan command
+Publishes, for each step k at simulated time t_k = k T_s, in this order: /clock,
+the synthetic camera (mono8 image, 32FC1 depth, camera_info), odom, joint_states
+and the exact features (features/ground_truth).  Applies the latest cmd_vel and pan command
 over [t_k, t_k+1) (saturated to the robot's bounds, NaN/Inf rejected).  Modes
 (`simulator.mode`): lockstep advances when the commands answering step k have
 arrived, and publishes step k again (same state and stamp) when they have not
@@ -17,6 +17,7 @@ The simulator keeps its own clock: it publishes /clock and never uses sim time.
 
 import sys
 import time
+from array import array as py_array
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -213,6 +214,14 @@ class SimulatorNode(Node):
             self.fresh = [False, False]
         self.published_wall = time.monotonic()
         self.pub_clock.publish(Clock(clock=stamp))
+        # the camera first: the images are what the rest of the chain waits for longest
+        features, depth = measure_features(sc, self.state)
+        p = sc.params
+        mono, depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'],
+                                   p['simulator.image_noise'], p['simulator.image_blur'], self.rng)
+        self.pub_image.publish(image_message(mono, 'mono8', stamp))
+        self.pub_depth.publish(image_message(depth_image, '32FC1', stamp))
+        self.pub_info.publish(camera_info(sc.intrinsics, stamp))
         x, y, theta, pan = self.state
         odom = Odometry()
         odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, ODOM_FRAME, BASE_FRAME
@@ -224,13 +233,6 @@ class SimulatorNode(Node):
         joint = JointState(name=[PAN_JOINT], position=[float(pan)], velocity=[float(self.applied[2])])
         joint.header.stamp = stamp
         self.pub_joint.publish(joint)
-        features, depth = measure_features(sc, self.state)
-        p = sc.params
-        mono, depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'],
-                                   p['simulator.image_noise'], p['simulator.image_blur'], self.rng)
-        self.pub_image.publish(image_message(mono, 'mono8', stamp))
-        self.pub_depth.publish(image_message(depth_image, '32FC1', stamp))
-        self.pub_info.publish(camera_info(sc.intrinsics, stamp))
         self.pub_truth.publish(features_message(features, depth, stamp))
 
 
@@ -240,7 +242,9 @@ def image_message(array, encoding, stamp, frame=CAMERA_FRAME):
     msg = Image(height=array.shape[0], width=array.shape[1], encoding=encoding, is_bigendian=0,
                 step=array.shape[1] * array.itemsize)
     msg.header.stamp, msg.header.frame_id = stamp, frame
-    msg.data = array.tobytes()
+    data = py_array('B')
+    data.frombytes(memoryview(array).cast('B'))     # one copy of the pixels, none through bytes
+    msg.data = data
     return msg
 
 

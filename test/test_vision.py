@@ -273,3 +273,43 @@ def test_render_noise_is_gaussian_and_drawn_per_frame(scenario):
         assert abs((background ** 2).mean() - 50.0) < 1.5
         assert np.all(noisy[clean == 255] >= 255 - 60)
 
+
+def test_locate_then_finish_is_extract_also_when_frames_interleave(scenario):
+    """The node locates a camera image before its depth image comes; frames may be finished in
+    between (a depth image lost, a later pair first): the results are those of extract()."""
+    frames = []
+    for state in visible_poses(scenario, 3, seed=6):
+        features, depth = measure_features(scenario, state)
+        frames.append(render(features, depth, scenario.intrinsics, RADIUS))
+    three = measure_features(scenario, scenario.initial_state)
+    frames.append(render(three[0][:3], three[1][:3], scenario.intrinsics, RADIUS))
+    order = [0, 1, 3, 2, 1]                        # the order the depth images complete the pairs
+    sequential = extractor_for(scenario)
+    expected = [sequential.extract(*frames[i]) for i in order]
+    extractor = extractor_for(scenario)
+    located = {i: extractor.locate(frames[i][0]) for i in (0, 1, 2, 3)}   # all images first
+    for i, want in zip(order, expected):
+        got = extractor.finish(located.pop(i) if i in located else extractor.locate(frames[i][0]),
+                               frames[i][1])
+        assert (got.ok, got.status, got.blob_count) == (want.ok, want.status, want.blob_count)
+        np.testing.assert_array_equal(got.features, want.features)
+        np.testing.assert_array_equal(got.depths, want.depths)
+    assert expected[0].ok and expected[1].ok and not expected[2].ok
+    # a bad depth image is reported as extract() reports it
+    bad = extractor.finish(extractor.locate(frames[0][0]), frames[0][1][:10])
+    assert bad.status == sequential.extract(frames[0][0], frames[0][1][:10]).status
+    assert bad.status.startswith('wrong depth image size')
+    # the track changes between locate and finish (here a reset, with a scrambled S* that only
+    # the track would have overridden): finish orders the blobs as extract() would then
+    for ex in (sequential, extractor):
+        ex.reset()
+        assert ex.extract(*frames[0]).ok
+        ex.desired = ex.desired[[2, 0, 3, 1]]
+    early = extractor.locate(frames[1][0])
+    extractor.reset()
+    sequential.reset()
+    want = sequential.extract(*frames[1])
+    got = extractor.finish(early, frames[1][1])
+    assert want.ok and got.ok
+    np.testing.assert_array_equal(got.features, want.features)
+    assert not np.allclose(early.blobs[early.perm], want.features)     # the order located first is stale

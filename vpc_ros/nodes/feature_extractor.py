@@ -85,33 +85,45 @@ class FeatureExtractorNode(Node):
                                f'{self.extractor.threshold}, min area {self.extractor.min_area} px')
 
     def on_image(self, which, msg):
-        """Image (which 0) or depth (1) message: process it with its partner, or keep it waiting."""
+        """Image (which 0) or depth (1) message: process it with its partner, or keep it waiting.
+
+        A camera image waiting for its depth image is located at once (FeatureExtractor.locate),
+        so that only the depth's part of the work is left when the depth image comes.
+        """
         key = stamp_key(msg.header.stamp)
         partner = self.pending[1 - which].pop(key, None)
         if partner is None:
             waiting = self.pending[which]
-            waiting[key] = msg
+            waiting[key] = self.locate(msg) if which == 0 else msg
             if len(waiting) > UNPAIRED:
                 del waiting[next(iter(waiting))]
                 self.unpaired_dropped += 1
             return
-        self.process(*((msg, partner) if which == 0 else (partner, msg)))
+        self.process(*((self.locate(msg), partner) if which == 0 else (partner, msg)))
 
-    def process(self, image, depth):
-        """Extract from one image pair; publish the features (if ok) and the status."""
+    def locate(self, image):
+        """(image message, its Located or the conversion error, seconds spent) of a camera image."""
         start = time.perf_counter()
-        result, arrays = None, []
-        for topic, convert, msg in (('camera/image_raw', image_to_mono8, image),
-                                    ('camera/depth/image_raw', depth_to_metres, depth)):
-            try:
-                arrays.append(convert(msg))
-            except ValueError as exc:
-                message = f'{topic}: {exc}'
-                break
+        try:
+            located = self.extractor.locate(image_to_mono8(image))
+        except ValueError as exc:
+            located = f'camera/image_raw: {exc}'
+        return image, located, time.perf_counter() - start
+
+    def process(self, located, depth):
+        """Extract from one pair (its camera image located); publish the features (if ok) and the status."""
+        image, located, elapsed = located
+        start = time.perf_counter()
+        result = None
+        if isinstance(located, str):
+            message = located
         else:
-            result = self.extractor.extract(*arrays)
-            message = result.status
-        elapsed_ms = (time.perf_counter() - start) * 1e3
+            try:
+                result = self.extractor.finish(located, depth_to_metres(depth))
+                message = result.status
+            except ValueError as exc:
+                message = f'camera/depth/image_raw: {exc}'
+        elapsed_ms = (elapsed + time.perf_counter() - start) * 1e3
         ok = result is not None and result.ok
         stamp = image.header.stamp
         if ok:
@@ -124,7 +136,6 @@ class FeatureExtractorNode(Node):
             self.NAME, level, message, stamp,
             {'blob_count': result.blob_count if result else 0, 'extraction_ms': f'{elapsed_ms:.3f}',
              'unpaired_dropped': self.unpaired_dropped}, hardware_id='camera'))
-
 
 def main(args=None):
     """Entry point of the feature_extractor executable."""

@@ -48,6 +48,18 @@ class ExtractionResult:
     blobs: np.ndarray
 
 
+class Located:
+    """A camera image's blobs in landmark order (``FeatureExtractor.locate``), awaiting the depth image.
+
+    ``status``: None when the blobs are ordered, else why there are no features; ``blobs``
+    (K, 2) [X, Y] px, unordered; ``previous``: the track the order was matched to.
+    """
+
+    def __init__(self, mono8, previous):
+        self.mono8, self.previous = mono8, previous
+        self.status, self.blobs, self.perm, self.labelled = 'not located', None, None, None
+
+
 def _scale_fit(template, points, scale=None):
     """Per-axis scale and offset mapping template (N, 2) onto points (N, 2).
 
@@ -137,10 +149,19 @@ class FeatureExtractor:
 
     def extract(self, mono8, depth):
         """Features of a mono8 image (H, W) uint8 and its depth image (H, W) float (m, NaN: none)."""
-        problem = self._check(mono8, depth)
-        if problem:
-            return self._result(problem)
+        return self.finish(self.locate(mono8), depth)
+
+    def locate(self, mono8):
+        """The camera image's part of ``extract``: blobs, centroids and their order (a Located).
+
+        ``finish(located, depth)`` with the depth image of the same frame completes the
+        extraction; the result is that of ``extract(mono8, depth)``, also when other
+        frames were finished in between (the order is then matched again).
+        """
+        located = Located(mono8, self.previous)
         width, height = self.intrinsics.width, self.intrinsics.height
+        if np.shape(mono8) != (height, width) or mono8.dtype != np.uint8:
+            return located                                  # finish() says why
         _, binary = cv2.threshold(mono8, self.threshold, 255, cv2.THRESH_BINARY)
         # label only the bounding box of the bright pixels (and MARGIN around it): much less work
         x, y, w, h = cv2.boundingRect(binary)
@@ -152,25 +173,42 @@ class FeatureExtractor:
         keep = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= self.min_area]
         pixels = np.array([self._centroid(mono8[crop], labels, i, stats[i], x0, y0)
                            for i in keep]).reshape(-1, 2)
-        blobs = self.intrinsics.from_pixels(pixels)
+        located.blobs = blobs = self.intrinsics.from_pixels(pixels)
         if len(keep) != len(self.desired):
-            return self._result(f'found {len(keep)} blobs, expected {len(self.desired)}', blobs)
+            located.status = f'found {len(keep)} blobs, expected {len(self.desired)}'
+            return located
         for i, (u, v) in zip(keep, pixels):
             x, y, w, h = stats[i, :4]
             if x == 0 or y == 0 or x + w == width or y + h == height:
-                return self._result(f'a blob touches the image border (u {u:.1f}, v {v:.1f} px)', blobs)
+                located.status = f'a blob touches the image border (u {u:.1f}, v {v:.1f} px)'
+                return located
         perm, unambiguous = (None, False) if self.previous is None else assign(self.previous, blobs)
         if not unambiguous:                                 # no track, or lost: the pattern of S*
             perm, unambiguous = assign(self.desired, blobs)
             if not unambiguous:
-                return self._result('ambiguous order: the blobs do not match the landmark pattern', blobs)
-        depths = np.array([self._depth(depth[crop], labels, keep[k], stats[keep[k]], x0, y0)
-                           for k in perm])
+                located.status = 'ambiguous order: the blobs do not match the landmark pattern'
+                return located
+        located.status, located.perm = None, perm
+        located.labelled = (crop, labels, [keep[k] for k in perm], stats, x0, y0)
+        return located
+
+    def finish(self, located, depth):
+        """The extraction of ``located`` (from ``locate``) with the depth image of its frame."""
+        problem = self._check(located.mono8, depth)
+        if problem:
+            return self._result(problem)
+        if located.previous is not self.previous:           # the track moved on since locate()
+            located = self.locate(located.mono8)
+        if located.status is not None:
+            return self._result(located.status, located.blobs)
+        crop, labels, order, stats, x0, y0 = located.labelled
+        depths = np.array([self._depth(depth[crop], labels, i, stats[i], x0, y0) for i in order])
         missing = np.flatnonzero(~np.isfinite(depths))
+        blobs = located.blobs
         if missing.size:
             return self._result(f'no depth at blob {missing[0]}', blobs)
-        self.previous = blobs[perm]
-        return self._result('ok', blobs, blobs[perm].copy(), depths)
+        self.previous = blobs[located.perm]
+        return self._result('ok', blobs, blobs[located.perm].copy(), depths)
 
     @staticmethod
     def _centroid(mono8, labels, label, stat, x_off, y_off):

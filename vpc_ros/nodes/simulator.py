@@ -243,7 +243,7 @@ def image_message(array, encoding, stamp, frame=CAMERA_FRAME):
                 step=array.shape[1] * array.itemsize)
     msg.header.stamp, msg.header.frame_id = stamp, frame
     data = py_array('B')
-    data.frombytes(memoryview(array).cast('B'))     # one copy of the pixels, none through bytes
+    data.frombytes(memoryview(array).cast('B'))     # from the array's buffer, no bytes object between
     msg.data = data
     return msg
 

@@ -184,7 +184,8 @@ def main(argv=None):
               'time_budget_s': args.time_budget, 'configs': {}}
     for name in names:
         scenario = scenarios[name]
-        entry = {'project': measure(budgeted[name], lambda sc=budgeted[name]: make_controller(sc), args.repeats),
+        entry = {'project': measure(budgeted[name], lambda sc=budgeted[name]: make_controller(sc),
+                                    args.repeats),
                  'solver': measure(scenario, lambda sc=scenario: make_solver(sc), args.repeats)}
         if name in reference:
             started = time.perf_counter()

@@ -400,7 +400,8 @@ def omega06_step0():
     scenario = load_scenario(resolve_config('omega06'))
     state = np.array(scenario.initial_state, dtype=float)
     feats, depth = measure_features(scenario, state)
-    return scenario, (feats, depth, state[3], sense_obstacles(scenario.obstacles, scenario.sensor_range, state))
+    seen = sense_obstacles(scenario.obstacles, scenario.sensor_range, state)
+    return scenario, (feats, depth, state[3], seen)
 
 
 def test_a_cold_start_cut_by_the_time_budget_goes_on_to_the_uninterrupted_plan():

@@ -137,6 +137,7 @@ class FeatureExtractorNode(Node):
             {'blob_count': result.blob_count if result else 0, 'extraction_ms': f'{elapsed_ms:.3f}',
              'unpaired_dropped': self.unpaired_dropped}, hardware_id='camera'))
 
+
 def main(args=None):
     """Entry point of the feature_extractor executable."""
     return run_node(FeatureExtractorNode, args)

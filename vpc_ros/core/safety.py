@@ -192,6 +192,7 @@ class SafeController:
         self.max_fallbacks = st.prediction_horizon if max_fallbacks is None else max_fallbacks
         self._plan = None          # (Nc, 3) plan whose first input was applied at the last step
         self._fallbacks = 0
+        self._margins = None       # (prediction, obstacles, their margins) of the last check
 
     def reset(self):
         """Forget the previous plan, the solver's warm start and the stall watchdog's history."""
@@ -216,6 +217,9 @@ class SafeController:
         the last two empty when their constraint is disabled; obstacles (No, 3) in the
         robot frame at k.
         """
+        memo = self._margins
+        if memo is not None and memo[0] is prediction and memo[1] is obstacles:
+            return memo[2]                       # the same objects as the last call: checked, then reported
         st = self.settings
         xy = np.asarray(prediction.base_xy, dtype=float)
         feats = np.asarray(prediction.features, dtype=float)
@@ -227,6 +231,7 @@ class SafeController:
                                - delta_s[:, None])
         if st.occultation_enabled:
             out['occultation'] = np.minimum(feats - np.asarray(st.s_min), np.asarray(st.s_max) - feats)
+        self._margins = (prediction, obstacles, out)
         return out
 
     def prediction_problem(self, prediction, obstacles):
@@ -259,7 +264,7 @@ class SafeController:
         """(occultation px, obstacle m, depth m): largest violation of each, 0 when met, NaN if unknown."""
         margins, out = self.margins(prediction, obstacles), []
         for name in ('occultation', 'obstacle', 'depth'):
-            worst = _worst(margins[name])[1] if margins[name].size else 0.0
+            worst = float(margins[name].min()) if margins[name].size else 0.0   # NaN if any is
             out.append(float('nan') if np.isnan(worst) else max(0.0, -worst))
         return tuple(out)
 
@@ -274,10 +279,10 @@ class SafeController:
             return f'returned a non-finite command ({result.status})'
         if plan.shape != (st.control_horizon, 3) or not np.all(np.isfinite(plan)):
             return f'returned a malformed plan of shape {plan.shape} ({result.status})'
-        if not (self.in_bounds(command) and self.in_bounds(plan)):
-            return f'returned inputs outside the input bounds ({result.status})'
         if not np.array_equal(command, plan[0]):
             return 'returned a command that is not the first input of its plan'
+        if not self.in_bounds(plan):
+            return f'returned inputs outside the input bounds ({result.status})'
         if result.status == 'cold_start':
             return 'cold_start: the time budget ran out before its first plan for this problem'
         detail = self.prediction_problem(result.prediction, obstacles)

@@ -27,8 +27,10 @@ diagonal times I), raised when the ratio of actual to predicted decrease of
 the l1 merit function is poor and lowered when it is good (a box trust region
 would make every bound active and DAQP slow); a rejected step whose constraint
 violation grew gets a second-order correction first.  The iteration stops when
-the predicted decrease falls below ``tolerance`` (relative).  The cost is
-scaled by 1/Np internally; reported costs are J of eq. (6).
+the predicted decrease falls below ``tolerance`` (relative), or before an
+iteration that would overrun ``time_budget`` (the next solve goes on from
+there: real-time iteration).  The cost is scaled by 1/Np internally; reported
+costs are J of eq. (6).
 """
 
 import dataclasses

@@ -118,14 +118,8 @@ class VPCSolver:
         m = self.problem.n_free
         self._lb = np.tile(np.asarray(settings.bounds.lower, float), m)
         self._ub = np.tile(np.asarray(settings.bounds.upper, float), m)
-        self._previous = None
-        self._last = (None, None, None)
-        self._working = {}       # constraint group -> rows active in the last QP
-        self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
-        self._seed = None        # the expanded coarse plan of a cold start
-        self._cold_pending = False   # the coarse level ran out of time: go on with it next solve
+        self.reset()
         self.longest_iteration = 0.0  # s, of the last solve (0: none ran)
-        self._resume_damping = None   # the damping an unfinished (time_budget) solve ended with
         self._coarse = None
         if m > self.COARSE_FACTOR or settings.terminal_enabled:
             # the cold start's initial guess: the plan that minimises the cost alone (no
@@ -139,11 +133,11 @@ class VPCSolver:
         """Forget the warm start (next solve starts from zero inputs)."""
         self._previous = None
         self._last = (None, None, None)   # (own plan, the measured features, its prediction at k+1)
-        self._seed = None
-        self._cold_pending = False
-        self._resume_damping = None
-        self._working = {}
-        self._terminal_multiplier = 0.0
+        self._seed = None                 # the expanded coarse plan of a cold start
+        self._cold_pending = False        # the coarse level ran out of time: go on with it next solve
+        self._resume_damping = None       # the damping an unfinished (time_budget) solve ended with
+        self._working = {}                # constraint group -> rows active in the last QP
+        self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
 
     def warm_start(self, features=None):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.

@@ -39,9 +39,13 @@ carries the newest step's stamp but answers no image, so it is not a sample).
 A run ends after those steps or at convergence; every node gets SIGINT and
 must exit with 0 without a traceback in its log.  Per-run median, p95 and max;
 the figures are the medians over the runs.  Also measures the feature
-extraction throughput (extractor_bench.throughput) while no node runs.  Prints
-a table; --json writes the figures; pipeline_figures() returns them to other
-benchmarks.
+extraction throughput (extractor_bench.throughput) while no node runs.  CPU
+per step: the CPU time (user + system, all threads, from /proc on Linux) each
+node process, and this benchmark's process with the probe, used from the first
+step the probe saw to the end of the run, divided by the steps published in
+between; on a machine with few cores their sum against the latency shows how
+much of it is spent waiting for a core.  Prints a table; --json writes the
+figures; pipeline_figures() returns them to other benchmarks.
 """
 
 import argparse
@@ -200,6 +204,32 @@ def _stats(values):
             'max': float(values.max())}
 
 
+PROBE = 'benchmark (probe)'
+
+
+def process_cpu_s(pid=None):
+    """CPU time (s, user + system, all threads) of process ``pid`` (None: this one); None if unknown."""
+    if pid is None:
+        t = os.times()
+        return t.user + t.system
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')    # utime, stime
+
+
+def cpu_sample(procs):
+    """{name: CPU s} of the node processes ``procs`` and of this process (PROBE)."""
+    return {**{name: process_cpu_s(proc.pid) for name, proc in procs.items()}, PROBE: process_cpu_s()}
+
+
+def cpu_per_step(before, after, steps):
+    """{name: CPU ms per step} between two cpu_sample()s over ``steps`` steps (None if unknown)."""
+    return {name: (None if steps < 1 or before.get(name) is None or after.get(name) is None
+                   else 1e3 * (after[name] - before[name]) / steps) for name in after}
+
+
 def is_stale_stop(status):
     """A stop for features older than controller.feature_timeout: no answer to the image of its stamp."""
     return status.get('mode') == 'stop' and (status.get('reason') or '').startswith(STALE)
@@ -273,12 +303,15 @@ def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
             time.sleep(0.05)
         time.sleep(0.5)                           # links between the nodes match too
         procs.update(start_nodes(['simulator'], config, OVERRIDES, logs, env, ground_truth=False))
+        cpu_before, cpu_from = None, 0            # CPU times when the first step was seen
         limit = startup_timeout + 2.0 * steps * delta_t
         deadline = time.monotonic() + limit
         end = None
         while True:
             time.sleep(0.05)
             _check_alive(procs, logs)
+            if cpu_before is None and probe.published:
+                cpu_before, cpu_from = cpu_sample(procs), len(probe.published)
             _, window = probe.window(steps)
             errors = [_float(probe.status.get(k, {}).get('feature_error')) for k in window]
             if end is None and (len(window) >= steps or any(e is not None and e < convergence_px
@@ -290,6 +323,7 @@ def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
                 raise PipelineError(f'another cmd_vel or /clock publisher joined ROS_DOMAIN_ID {domain_id}')
             if time.monotonic() > deadline:
                 raise PipelineError(f'{len(window)} of {steps} steps measured after {limit:.0f} s')
+        cpu = cpu_per_step(cpu_before or {}, cpu_sample(procs), len(probe.published) - cpu_from)
     finally:
         codes = stop_nodes(procs) if procs else {}
         if probe is not None:
@@ -298,6 +332,7 @@ def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
     result = analyse(probe, steps)
     result['converged'] = any(r['feature_error'] is not None and r['feature_error'] < convergence_px
                               for r in result['rows'])
+    result['cpu_ms_per_step'] = cpu
     result['processes'] = [{'node': name, 'exit_code': code, 'traceback': _traceback(logs, name)}
                            for name, code in codes.items()]
     bad = [p for p in result['processes'] if p['exit_code'] != 0 or p['traceback']]
@@ -383,6 +418,9 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
     out['fastdds_profile'] = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')
     out['first_step_latency_ms'] = [r['first_step']['latency'] for r in runs]
     out['first_step_solve_ms'] = [r['first_step']['solve'] for r in runs]
+    out['cpu_ms_per_step'] = {name: _median(r['cpu_ms_per_step'][name] for r in runs)
+                              for name in runs[0]['cpu_ms_per_step']}
+    out['step_period_ms'] = 1e3 * scenario.delta_t
     out['extractor_images_per_s'] = throughput()['images_per_s'] if extractor else None
     out['runs'] = runs
     return out
@@ -416,6 +454,11 @@ def print_table(fig):
     print(f'  after the stamp, median: images published {_fmt(fig["to_images_ms_median"], 0)} ms, '
           f'features published {_fmt(fig["to_features_ms_median"], 0)} ms (extraction '
           f'{_fmt(fig["extraction_ms_median"], 0)} ms of it); stamp reference: {fig["stamp_reference"]}')
+    cpu = fig['cpu_ms_per_step']
+    if all(v is not None for v in cpu.values()):
+        each = ', '.join(f'{name} {value:.1f} ms' for name, value in cpu.items())
+        print(f'  CPU per step (all threads; step period {fig["step_period_ms"]:.0f} ms, '
+              f'{os.cpu_count()} cores): {each}; total {sum(cpu.values()):.1f} ms')
     if fig['unanswered_steps']:
         print(f'  unanswered steps: {fig["unanswered_steps"]}; of the {fig["steps_counted"]} steps, '
               f'{fig["image_pairs_missing"]} image pairs never reached the extractor and '

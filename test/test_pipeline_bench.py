@@ -69,6 +69,18 @@ def test_each_step_is_consistent_in_time(figures):
     assert run['first_step']['latency'] == run['rows'][0]['latency']
 
 
+def test_cpu_per_step_is_counted_for_every_process(figures):
+    """Each node and the probe use CPU; together no more than the cores give in a step period."""
+    import os
+    fig, stdout = figures
+    cpu = fig['cpu_ms_per_step']
+    assert set(cpu) == NODES | {'benchmark (probe)'}
+    assert all(positive(value) for value in cpu.values()), cpu
+    # steps are published every period from the simulator's start: a bound on the CPU available
+    assert sum(cpu.values()) <= os.cpu_count() * fig['step_period_ms'] * 1.05, cpu
+    assert 'CPU per step' in stdout
+
+
 @pytest.mark.parametrize('args, words', [
     (['--steps', '0'], '--steps must be >= 1'),
     (['--repeats', 'x'], 'invalid int value'),

@@ -65,6 +65,21 @@ def _lower_ones(n):
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _drive_structure(free_bytes, n):
+    """(m, drives (n, m): 1 where U(i) drives step j, count (n, m): its steps j <= r), read-only."""
+    free = np.frombuffer(free_bytes, dtype=np.int64)
+    steps = np.diff(free)
+    if free.shape != (n,) or free[0] != 0 or ((steps < 0) | (steps > 1)).any():
+        raise ValueError(f'free must be a non-decreasing index from 0 over the {n} steps')
+    m = int(free[-1]) + 1
+    drives = (free[:, None] == np.arange(m)).astype(float)
+    count = _lower_ones(n) @ drives
+    for array in (drives, count):
+        array.flags.writeable = False
+    return m, drives, count
+
+
 def hold_last(n_p, n_c):
     """Free-input index of each of the Np steps when the last of Nc inputs repeats (eq. 6)."""
     return np.minimum(np.arange(n_p), n_c - 1)
@@ -108,10 +123,7 @@ class Rollout:
         if not derivatives:
             return
         free = np.arange(n) if free is None else np.asarray(free)
-        m = int(free[-1]) + 1
-        steps = np.diff(free)
-        if free.shape != (n,) or free[0] != 0 or ((steps < 0) | (steps > 1)).any():
-            raise ValueError(f'free must be a non-decreasing index from 0 over the {n} steps')
+        m, drives, count = _drive_structure(free.astype(np.int64).tobytes(), n)   # U(i) drives j
         # Step j's chord depends on its own inputs (dinc_*); turning at step j also rotates
         # every later chord j+1..r about xy(j): lever xy(r) - xy(j) (rows of xy are after
         # each step).  Up to step r, U(i) contributes the sum of those terms over its
@@ -121,11 +133,8 @@ class Rollout:
         dinc_dv = delta_t * half_sinc[:, None] * unit
         dinc_dw = (v * delta_t * delta_t / 2.0 * sinc_derivative(a / 2.0))[:, None] * unit \
             + (chord * delta_t / 2.0)[:, None] * perp
-        drives = (free[:, None] == np.arange(m)).astype(float)               # (Np, m): U(i) drives j
-        lower = _lower_ones(n)                                               # [j <= r]
-        count = lower @ drives                                               # its steps j <= r
         terms = np.concatenate((self.xy, dinc_dw, dinc_dv), axis=1)          # (Np, 6)
-        sums = (lower @ (drives[:, :, None] * terms[:, None, :]).reshape(n, -1)).reshape(n, m, 6)
+        sums = (_lower_ones(n) @ (drives[:, :, None] * terms[:, None, :]).reshape(n, -1)).reshape(n, m, 6)
         sum_lever = count[..., None] * self.xy[:, None, :] - sums[..., 0:2]
         sum_dw = sums[..., 2:4]
         d = np.zeros((n, 2, m, 3))

@@ -139,14 +139,14 @@ class GlobalModel(PredictionModel):
         e_perp = np.stack((-e[:, 1], e[:, 0]), axis=1)
         dc_dthp = m.c_x * e_perp - m.c_y * e                                  # (Np, 2)
         dc_dthr = m.delta_rp * np.stack((-np.sin(th_r), np.cos(th_r)), axis=1) + dc_dthp
-        d_thr = np.zeros((n_p, 3 * n_free))
-        d_thp = np.zeros((n_p, 3 * n_free))
-        d_thr[:, 1::3] = rollout.dtheta                                        # d theta_r / d omega_r
-        d_thp[:, 2::3] = rollout.dtheta                                        # d theta_p / d omega_p
-        d_c = (rollout.dxy_dq.reshape(n_p, 2, -1) + dc_dthr[:, :, None] * d_thr[:, None]
-               + dc_dthp[:, :, None] * d_thp[:, None])                       # (Np, 2, 3m)
-        g = np.stack((-(e[:, :, None] * d_c).sum(1), -(e_perp[:, :, None] * d_c).sum(1),
-                      d_thr + d_thp), axis=1)                                 # (Np, 3, 3m)
+        dtheta = rollout.dtheta[:, None, :]      # d theta_r / d omega_r = d theta_p / d omega_p
+        d_c = rollout.dxy_dq.copy()              # dc (Np, 2, m, 3): the base's, plus its turns
+        d_c[..., 1] += dc_dthr[:, :, None] * dtheta
+        d_c[..., 2] += dc_dthp[:, :, None] * dtheta
+        g = np.zeros((n_p, 3, n_free, 3))        # G(p), the rows e and e_perp in one product
+        g[:, :2] = -np.matmul(np.stack((e, e_perp), axis=1), d_c.reshape(n_p, 2, -1)).reshape(d_c.shape)
+        g[:, 2, :, 1] = g[:, 2, :, 2] = rollout.dtheta                        # dtheta_c
+        g = g.reshape(n_p, 3, 3 * n_free)                                     # (Np, 3, 3m)
         ones, zeros = np.ones_like(z), np.zeros_like(z)
         c_z = np.stack((ones, zeros, y), axis=-1)                             # dz = c_z G
         c_y = np.stack((zeros, ones, -z), axis=-1)                            # dy = c_y G

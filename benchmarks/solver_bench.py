@@ -15,9 +15,11 @@ as the bare solver ("solver": no guard, no budget, every step solved to
 convergence as in the paper), which is what the reference is compared with:
 SciPy SLSQP with forward finite-difference gradients, same model, constraints
 and warm start, no guard, in the same process on the same machine, so both see
-the same load.  Outcomes are compared too: converged, least obstacle clearance
-(against d_s), features inside the image bounds when the occultation
-constraint is on.
+the same load; where the reference runs (minutes), the solver runs `--repeats`
+times before it and as many times after it, the median taken over all of them,
+so that both sample the same span of the machine's speed.  Outcomes are
+compared too: converged, least obstacle clearance (against d_s), features
+inside the image bounds when the occultation constraint is on.
 
 scaling: the Omega_7 scene (terminal constraint and two obstacles) with Np in
 10, 20, 40, 60, 100 and Nc in 1, 10, Np: the median solve time (and time per
@@ -84,7 +86,11 @@ def run_figures(scenario, solver, max_steps=None):
 
 def measure(scenario, make, repeats):
     """``repeats`` closed loops with fresh solvers from ``make()``; medians of the statistics."""
-    runs = [run_figures(scenario, make()) for _ in range(repeats)]
+    return summarise([run_figures(scenario, make()) for _ in range(repeats)])
+
+
+def summarise(runs):
+    """Medians over closed-loop runs (run_figures) of their statistics; outcomes over all runs."""
     out = {k: float(np.median([r[k] for r in runs])) for k in ('median_ms', 'p95_ms', 'max_ms', 'first_ms')}
     # outcomes must hold in every run
     out['converged'] = all(r['converged'] for r in runs)
@@ -185,12 +191,17 @@ def main(argv=None):
     for name in names:
         scenario = scenarios[name]
         entry = {'project': measure(budgeted[name], lambda sc=budgeted[name]: make_controller(sc),
-                                    args.repeats),
-                 'solver': measure(scenario, lambda sc=scenario: make_solver(sc), args.repeats)}
+                                    args.repeats)}
+        solver_runs = [run_figures(scenario, make_solver(scenario)) for _ in range(args.repeats)]
         if name in reference:
             started = time.perf_counter()
             entry['reference'] = measure(scenario, reference_factory(scenario), args.reference_repeats)
             entry['reference']['wall_s'] = time.perf_counter() - started
+            # as many solver runs after the reference as before: both span the same minutes
+            solver_runs += [run_figures(scenario, make_solver(scenario)) for _ in range(args.repeats)]
+        entry['solver'] = summarise(solver_runs)
+        entry['solver']['runs'] = len(solver_runs)
+        if name in reference:
             entry['median_ratio'] = entry['reference']['median_ms'] / entry['solver']['median_ms']
             entry['outcome_equal_or_better'] = all(outcome_ok(entry[who], scenario)
                                                    for who in ('project', 'solver')) \

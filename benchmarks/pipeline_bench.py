@@ -43,9 +43,9 @@ extraction throughput (extractor_bench.throughput) while no node runs.  CPU
 per step: the CPU time (user + system, all threads, from /proc on Linux) each
 node process, and this benchmark's process with the probe, used from the first
 step the probe saw to the end of the run, divided by the steps published in
-between; on a machine with few cores their sum against the latency shows how
-much of it is spent waiting for a core.  Prints a table; --json writes the
-figures; pipeline_figures() returns them to other benchmarks.
+between: how much work a step gives a machine with few cores (not when in the
+step it is done).  Prints a table; --json writes the figures;
+pipeline_figures() returns them to other benchmarks.
 """
 
 import argparse

@@ -33,6 +33,7 @@ Prints the tables; --json writes every figure.
 """
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -84,9 +85,14 @@ def run_figures(scenario, solver, max_steps=None):
                                     for rec in run.steps)}
 
 
+def closed_loops(scenario, make, repeats):
+    """``repeats`` closed loops (run_figures), each with a fresh solver from ``make()``."""
+    return [run_figures(scenario, make()) for _ in range(repeats)]
+
+
 def measure(scenario, make, repeats):
-    """``repeats`` closed loops with fresh solvers from ``make()``; medians of the statistics."""
-    return summarise([run_figures(scenario, make()) for _ in range(repeats)])
+    """Medians of the statistics of ``repeats`` closed loops (see closed_loops)."""
+    return summarise(closed_loops(scenario, make, repeats))
 
 
 def summarise(runs):
@@ -192,13 +198,14 @@ def main(argv=None):
         scenario = scenarios[name]
         entry = {'project': measure(budgeted[name], lambda sc=budgeted[name]: make_controller(sc),
                                     args.repeats)}
-        solver_runs = [run_figures(scenario, make_solver(scenario)) for _ in range(args.repeats)]
+        solver = functools.partial(make_solver, scenario)
+        solver_runs = closed_loops(scenario, solver, args.repeats)
         if name in reference:
             started = time.perf_counter()
             entry['reference'] = measure(scenario, reference_factory(scenario), args.reference_repeats)
             entry['reference']['wall_s'] = time.perf_counter() - started
             # as many solver runs after the reference as before: both span the same minutes
-            solver_runs += [run_figures(scenario, make_solver(scenario)) for _ in range(args.repeats)]
+            solver_runs += closed_loops(scenario, solver, args.repeats)
         entry['solver'] = summarise(solver_runs)
         entry['solver']['runs'] = len(solver_runs)
         if name in reference:

@@ -548,9 +548,11 @@ def test_dds_controller_killed_and_restarted(runs):
     # found at all, and soon: the restart delay (2 s), the controller's start (a few s under
     # load), the simulator's next repeat of the waiting step and one announcement period
     assert late < 15.0, (late, sorted(gap))
-    # the SIGKILL can land between the killed controller's command and its status: the
-    # robot moved over that step (checked) but the bag may lack its answer
-    check_requirements(rec, unrecorded=gap | {killed})
+    # the demo polls every 20 ms, so the killed controller may answer a few steps past
+    # `killed` before the SIGKILL lands; it can land between a command and its status: the
+    # simulator then moved on and waits at `restarted`, the robot moved over the step before
+    # (checked) but the bag may lack that step's answer. Every other step is answered.
+    check_requirements(rec, unrecorded=gap | {restarted - 1})
     assert rec.summary['converged']
     procs = [p for p in rec.nodes['processes'] if p['node'] == 'vpc_controller']
     assert [(p['exit_code'], p['killed']) for p in procs] == [(-signal.SIGKILL, True), (0, False)]

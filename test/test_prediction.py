@@ -13,7 +13,7 @@ from hypothesis import given, settings, strategies as st
 from conftest import (OMEGA_MAX, SAMPLING_TIME, V_MAX, assert_jacobian_close, camera_position,
                       central_difference, integrate, pinhole, points_in_camera, to_robot_frame)
 from vpc_ros.core.camera import Intrinsics, Mounting
-from vpc_ros.core.kinematics import hold_last
+from vpc_ros.core.kinematics import Rollout, hold_last
 from vpc_ros.core.prediction import MODEL_NAMES, make_model
 
 F = 400.0
@@ -247,3 +247,29 @@ def test_model_derivatives_with_respect_to_free_inputs(name, blocks):
     for key, d in (('features', pred.d_features), ('base_xy', pred.d_base_xy), ('depth', pred.d_depth)):
         fd = central_difference(lambda uu, k=key: getattr(predicted(uu), k), u, 1e-6)
         assert_jacobian_close(d, fd, 3 * m, 1e-5, f'{name} {blocks} d_{key}')
+
+
+@pytest.mark.parametrize('blocks', ('one_per_step', 'hold_last', 'blocked'))
+def test_compiled_global_model_base_motion_equals_rollout(blocks):
+    """The global model's compiled pass integrates the base as kinematics.Rollout does (numpy,
+    tested against the exact step and finite differences): same path, derivatives to rounding."""
+    rng = np.random.default_rng(seed_of('compiled', blocks))
+    model = make_model('global', MOUNTINGS[1], INTRINSICS, SAMPLING_TIME)
+    n_p = 9
+    _, _, q, exact = random_scene(rng, MOUNTINGS[1], n_p, special=0.0)
+    free = {'one_per_step': np.arange(n_p), 'hold_last': hold_last(n_p, 4),
+            'blocked': np.array([0, 0, 0, 1, 1, 2, 2, 2, 2])}[blocks]
+    q = q[free]
+    pred = model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, True, free)
+    roll = Rollout((0.0, 0.0, 0.0, exact['theta_p']), q, SAMPLING_TIME, True, free)
+    np.testing.assert_allclose(pred.base_xy, roll.xy, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(pred.d_base_xy, roll.dxy_dq, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(pred.camera_pose[:, 2], roll.theta_r + roll.theta_p, rtol=0, atol=1e-14)
+
+
+def test_global_model_rejects_a_bad_free_index():
+    model = make_model('global', MOUNTINGS[0], INTRINSICS, SAMPLING_TIME)
+    q = np.full((3, 3), 0.1)
+    for free in ([0, 2, 2], [1, 1, 1], [0, 1]):
+        with pytest.raises(ValueError, match='free must be a non-decreasing index'):
+            model.predict([[10.0, 5.0]], [3.0], 0.0, q, True, free)

@@ -6,7 +6,8 @@ Q(k..k+Np-1) (Np, 3) to a :class:`Prediction` over p = k+1..k+Np.  Predicted
 base positions are expressed in the robot frame at instant k (base_link at k:
 x forward, y left, origin O_r), so the controller needs no localisation.
 
-- ``global``: eq. (13), back-project with z, move the camera, re-project.
+- ``global``: eq. (13), back-project with z, move the camera, re-project (compiled:
+  prediction_kernel).
 - ``local``: eq. (15), explicit Euler integration of S_dot = J_i J_r Q with the
   depth dynamics, ``substeps`` sub-steps per sampling period (approximate).
 - ``closed_form``: eq. (19), the exact 3-DOF solution, rewritten with
@@ -22,8 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vpc_ros.core.camera import back_project, interaction_matrix
-from vpc_ros.core.kinematics import Rollout, sinc, sinc_derivative
+from vpc_ros.core.camera import interaction_matrix
+from vpc_ros.core.kinematics import Rollout, check_free, sinc, sinc_derivative
+from vpc_ros.core.prediction_kernel import global_prediction
 
 MODEL_NAMES = ('global', 'local', 'closed_form')
 
@@ -72,11 +74,9 @@ class PredictionModel:
         """
         q = np.asarray(q, dtype=float)
         free = np.arange(q.shape[0]) if free is None else np.asarray(free)
-        rollout, cam = self._rollout(theta_p, q, derivatives, free)
         with np.errstate(all='ignore'):          # non-finite results are reported below
-            feats, z, d_feats, d_z = self._features(np.asarray(features, float),
-                                                    np.asarray(depth, float), float(theta_p), q,
-                                                    rollout, cam, derivatives, free)
+            feats, z, xy, cam, d_feats, d_z, d_xy = self._predict(
+                np.asarray(features, float), np.asarray(depth, float), float(theta_p), q, derivatives, free)
         if not (np.isfinite(feats).all() and np.isfinite(z).all()
                 and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all()))):
             finite = z[np.isfinite(z)]
@@ -84,8 +84,16 @@ class PredictionModel:
             raise ValueError(f'{self.name} prediction is not finite over the {len(q)} steps (a landmark '
                              f'point on the camera plane or the integration diverging; least |depth| '
                              f'{nearest})')
-        return Prediction(feats, z, rollout.xy, cam, d_feats, d_z,
-                          rollout.dxy_dq if derivatives else None)
+        return Prediction(feats, z, xy, cam, d_feats, d_z, d_xy)
+
+    def _predict(self, features, depth, theta_p, q, derivatives, free):
+        """(features, depth, base_xy, camera_pose, d_features, d_depth, d_base_xy).
+
+        The base rollout (kinematics.Rollout) and the model's own _features.
+        """
+        rollout, cam = self._rollout(theta_p, q, derivatives, free)
+        feats, z, d_feats, d_z = self._features(features, depth, theta_p, q, rollout, cam, derivatives, free)
+        return feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None
 
     def _project_metric(self, x, y, z, dy, dz):
         """Features and their derivatives from metric F_c coordinates.
@@ -109,55 +117,18 @@ class GlobalModel(PredictionModel):
 
     name = 'global'
 
-    def _features(self, features, depth, theta_p, q, rollout, cam, derivatives, free):
+    def _predict(self, features, depth, theta_p, q, derivatives, free):
+        # one compiled pass (prediction_kernel): the Rollout, the camera path and eq. (13) with the
+        # planar chain rule, filling the Jacobians only where a free input drives the step
         m = self.mounting
-        p_cam0 = back_project(features, depth, self.f)                      # H_i/c(t1)^-1
-        # camera k -> camera p (eq. 13) for the planar motion: x_c (down) is unchanged; on the
-        # ground plane, a point at P (robot frame at k) has z = (P - c) . e(theta_c) and
-        # y = (P - c) . e_perp(theta_c) for the camera centre c and heading theta_c
-        c0 = m.camera_pose(np.array([0.0, 0.0, 0.0, theta_p]))
-        ground = (c0[:2] + p_cam0[:, 2:3] * np.array([np.cos(c0[2]), np.sin(c0[2])])
-                  + p_cam0[:, 1:2] * np.array([-np.sin(c0[2]), np.cos(c0[2])]))   # (Nv, 2)
-        th_c = cam[:, 2]
-        cos_c, sin_c = np.cos(th_c)[:, None], np.sin(th_c)[:, None]
-        rel_x, rel_y = ground[None, :, 0] - cam[:, 0:1], ground[None, :, 1] - cam[:, 1:2]   # (Np, Nv)
-        x, y, z = p_cam0[:, 0], cos_c * rel_y - sin_c * rel_x, cos_c * rel_x + sin_c * rel_y
+        free = check_free(free, q.shape[0])
+        feats, z, xy, cam, d_feats, d_z, d_xy = global_prediction(
+            np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, np.ascontiguousarray(q),
+            free, self.delta_t, self.f, float(m.delta_rp), float(m.c_x), float(m.c_y), bool(derivatives))
         if not derivatives:
-            feats, _ = self._project_metric(x, y, z, None, None)
-            return feats, z, None, None
-        # Planar chain rule.  With the camera centre c(p) and heading theta_c(p) in the
-        # robot frame at k, a point's coordinates are z = (P - c) . e(theta_c) and
-        # y = (P - c) . e_perp(theta_c), so for every point
-        #     dz = -e . dc + y dtheta_c,   dy = -e_perp . dc - z dtheta_c:
-        # the derivatives of all points at p combine the same three rows
-        # G(p) = [-e . dc, -e_perp . dc, dtheta_c] (3 x 3m, inputs flattened to
-        # [v, omega_r, omega_p] per free input), one small matrix product per p.
-        n_p, nv = z.shape
-        n_free = rollout.dtheta.shape[1]
-        th_r = rollout.theta_r
-        e = np.concatenate((cos_c, sin_c), axis=1)                            # (Np, 2)
-        e_perp = np.stack((-e[:, 1], e[:, 0]), axis=1)
-        dc_dthp = m.c_x * e_perp - m.c_y * e                                  # (Np, 2)
-        dc_dthr = m.delta_rp * np.stack((-np.sin(th_r), np.cos(th_r)), axis=1) + dc_dthp
-        dtheta = rollout.dtheta[:, None, :]      # d theta_r / d omega_r = d theta_p / d omega_p
-        d_c = rollout.dxy_dq.copy()              # dc (Np, 2, m, 3): the base's, plus its turns
-        d_c[..., 1] += dc_dthr[:, :, None] * dtheta
-        d_c[..., 2] += dc_dthp[:, :, None] * dtheta
-        g = np.zeros((n_p, 3, n_free, 3))        # G(p), the rows e and e_perp in one product
-        g[:, :2] = -np.matmul(np.stack((e, e_perp), axis=1), d_c.reshape(n_p, 2, -1)).reshape(d_c.shape)
-        g[:, 2, :, 1] = g[:, 2, :, 2] = rollout.dtheta                        # dtheta_c
-        g = g.reshape(n_p, 3, 3 * n_free)                                     # (Np, 3, 3m)
-        ones, zeros = np.ones_like(z), np.zeros_like(z)
-        c_z = np.stack((ones, zeros, y), axis=-1)                             # dz = c_z G
-        c_y = np.stack((zeros, ones, -z), axis=-1)                            # dy = c_y G
-        feats, _ = self._project_metric(x, y, z, None, None)
-        inv_z = (1.0 / z)[..., None]
-        c_big_x = -(feats[..., 0, None] * inv_z) * c_z                        # X = f x / z
-        c_big_y = (self.f * inv_z) * c_y - (feats[..., 1, None] * inv_z) * c_z  # Y = f y / z
-        coef = np.stack((c_big_x, c_big_y), axis=2).reshape(n_p, 2 * nv, 3)
-        shape = (n_p, nv, n_free, 3)
-        d_feats = np.matmul(coef, g).reshape(n_p, nv, 2, n_free, 3)
-        return feats, z, d_feats, np.matmul(c_z, g).reshape(shape)
+            return feats, z, xy, cam, None, None, None
+        return feats, z, xy, cam, d_feats, d_z, d_xy
+
 
 class ClosedFormModel(PredictionModel):
     """Eq. (19), exact for constant inputs over each sampling period.

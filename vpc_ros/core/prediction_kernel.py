@@ -1,16 +1,16 @@
 """The global model's prediction (eq. 13) with its exact derivatives, compiled with Numba.
 
-One pass over the horizon p = k+1..k+Np computes what kinematics.Rollout,
-Mounting.camera_pose and prediction.GlobalModel compute with numpy, with the
-same formulas and the same frames (robot frame at k; F_c of the GUIDE errata),
-but without the numpy temporaries: the Jacobians are filled only where they
-are not zero (free inputs i <= free[p] drive step p), which is about half of
-them for Nc = Np.  prediction.GlobalModel.predict calls it; the numpy
-implementation stays the reference it is tested against (test_prediction).
+One pass over the horizon p = k+1..k+Np computes the base rollout (the formulas
+of kinematics.Rollout), the camera path (Mounting.camera_pose) and eq. (13) with
+its planar chain rule, in the robot frame at k and F_c (x down, y left, z along
+the optical axis), without numpy temporaries: the Jacobians are filled only
+where a free input drives the step (i <= free[p]), about half of them for
+Nc = Np.  prediction.GlobalModel calls it; test_prediction checks it against an
+exact simulation, finite differences and kinematics.Rollout.
 
-Compiled once per machine (Numba's cache beside this file, or in
-NUMBA_CACHE_DIR when the package folder is read-only) and loaded at import,
-so that no control step pays for the compilation.
+Compiled once per machine and then loaded from Numba's cache (NUMBA_CACHE_DIR
+if set, else __pycache__ beside this file, else the user's cache folder), at
+import: no control step pays for the compilation.
 """
 
 import math
@@ -53,7 +53,12 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     d_feats = np.zeros((n, nv, 2, m, 3))
     d_z = np.zeros((n, nv, m, 3))
     d_xy = np.zeros((n, 2, m, 3))
-    # the landmark points on the ground plane (robot frame at k), from camera k (eq. 13's H^-1)
+    # Camera k -> camera p (eq. 13) for the planar motion: x_c (down) is unchanged; on the
+    # ground plane, a point at P (robot frame at k) has z = (P - c) . e(theta_c) and
+    # y = (P - c) . e_perp(theta_c) for the camera centre c and heading theta_c, so
+    #     dz = -e . dc + y dtheta_c,   dy = -e_perp . dc - z dtheta_c
+    # and all points at p combine the same rows G(p) = [-e . dc, -e_perp . dc, dtheta_c].
+    # P of each point, from camera k (eq. 13's H^-1):
     th_c0 = theta_p
     c0x = delta_rp + c_x * math.cos(th_c0) - c_y * math.sin(th_c0)
     c0y = c_x * math.sin(th_c0) + c_y * math.cos(th_c0)

@@ -191,11 +191,11 @@ class VPCSolver:
         if st.occultation_enabled:
             groups.append(('occultation', ev.d_features.reshape(-1, n),
                            -ev.lower_margin.reshape(-1), ev.upper_margin.reshape(-1)))
-        if st.obstacle_enabled and ev.clearance.size:
+        if st.obstacle_enabled and ev.clearance.size:       # clearance + d_clearance d >= 0
             cl = ev.clearance.reshape(-1)
-            groups.append(('obstacle', -ev.d_clearance.reshape(-1, n), np.full(cl.size, -_INF), cl))
-        margin = ev.depth_margin.reshape(-1)
-        groups.append(('depth', -ev.d_depth.reshape(-1, n), np.full(margin.size, -_INF), margin))
+            groups.append(('obstacle', ev.d_clearance.reshape(-1, n), -cl, np.full(cl.size, _INF)))
+        margin = ev.depth_margin.reshape(-1)                 # depth margin + d_depth d >= 0
+        groups.append(('depth', ev.d_depth.reshape(-1, n), -margin, np.full(margin.size, _INF)))
         return groups
 
     # -- the QP sub-problem ---------------------------------------------------------------
@@ -476,12 +476,17 @@ class _OuterApproximation:
         grad = grad / self.scale
         weights = np.asarray(slack_weights, dtype=float) / self.scale
         # slacks: tiny quadratic term keeps the problem strictly convex
-        r_d, info = scipy.linalg.lapack.dpotrf(hess / self.scale, lower=0, clean=1)
+        # the scaled copy, transposed (the same symmetric matrix) to Fortran order: factorised in place
+        r_d, info = scipy.linalg.lapack.dpotrf((hess * (1.0 / self.scale)).T, lower=0, clean=1, overwrite_a=1)
         if info != 0:
             raise np.linalg.LinAlgError(f'the QP Hessian is not positive definite (dpotrf info {info})')
-        self.r_inv = np.zeros((self.nx, self.nx))
-        self.r_inv[:n, :n] = scipy.linalg.lapack.dtrtri(r_d)[0]
-        self.r_inv.flat[n * (self.nx + 1)::self.nx + 1] = 1.0 / np.sqrt(1e-6 * weights)
+        r_inv = scipy.linalg.lapack.dtrtri(r_d, overwrite_c=1)[0]
+        if k:
+            self.r_inv = np.zeros((self.nx, self.nx))
+            self.r_inv[:n, :n] = r_inv
+            self.r_inv.flat[n * (self.nx + 1)::self.nx + 1] = 1.0 / np.sqrt(1e-6 * weights)
+        else:
+            self.r_inv = r_inv
         self.v = self.r_inv.T @ np.concatenate((grad, weights))
         self.rows = [self.r_inv]                                              # simple bounds
         self.low = [np.concatenate((box_lo, np.zeros(k)))]

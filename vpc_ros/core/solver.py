@@ -222,8 +222,9 @@ class VPCSolver:
         st = self.settings
         n = u.size
         n_p = st.prediction_horizon
-        hess, grad = self._gauss_newton(ev)
-        e_n, j_n = None, None
+        jac, grad, trace = self._gauss_newton(ev)          # H = gn J'J (+ curvature), trace(H)
+        gn = 2.0 / n_p
+        e_n, j_n, curvature, proj = None, None, 0.0, None
         if st.terminal_enabled:
             j_n = ev.d_features[-1].reshape(-1, n)
             e_n = ev.residual[-j_n.shape[0]:]
@@ -232,12 +233,11 @@ class VPCSolver:
                 # part, weighted by its multiplier in the last QP): steps then follow the cone
                 unit = e_n / ev.terminal_error
                 proj = j_n - np.outer(unit, unit @ j_n)
-                hess = hess + (self._terminal_multiplier / ev.terminal_error) * (proj.T @ proj)
-        damped = hess.copy()
-        trace = np.trace(hess)
+                curvature = self._terminal_multiplier / ev.terminal_error
+                trace = trace + curvature * float(np.sum(proj * proj))
         if not (np.isfinite(trace) and np.isfinite(grad).all()):
-            return None, 0.0, 0.0     # finite but overflowing predictions (a non-finite entry of
-        damped.flat[::n + 1] += damping * (1.0 + trace / n)   # J'J has one on the diagonal too)
+            return None, 0.0, 0.0     # finite but overflowing predictions
+        diagonal = damping * (1.0 + trace / n)    # J'J has one on the diagonal too
         groups = self._groups(ev)
         if correction is not None:
             trial, d0 = correction
@@ -247,8 +247,14 @@ class VPCSolver:
                 e_n = trial.residual[-j_n.shape[0]:] - j_n @ d0
         soft = (['terminal'] if st.terminal_enabled else []) + (
             [g[0] for g in groups] if elastic else [])
-        qp = _OuterApproximation(damped, grad, self._lb - u, self._ub - u,
-                                 [rho * self._WEIGHTS[s] for s in soft])
+        box_lo, box_hi = self._lb - u, self._ub - u
+        # Inputs at a bound start fixed there (d_i = 0): the QP is solved over the others, and a
+        # fixed input whose multiplier has the wrong sign (the Lagrangian pushes it into the box)
+        # is freed and the QP solved again, so the step solves the whole sub-problem.
+        at_upper, at_lower = box_hi <= 0.0, box_lo >= 0.0
+        free = ~(at_upper | at_lower)
+        if not free.any():
+            free[:] = True
         chosen = []
         for name, rows, low, up in groups:
             pick = (low >= -self._ROW_TOL) | (up <= self._ROW_TOL)
@@ -256,26 +262,49 @@ class VPCSolver:
             if remembered is not None and remembered.size == pick.size:
                 pick |= remembered
             chosen.append(pick)
-            qp.add_rows(rows[pick], low[pick], up[pick], soft.index(name) if name in soft else None)
         tangent = None
         if e_n is not None:
             tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
-            qp.add_cut(tangent, j_n, e_n, st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
         while True:
-            d, slacks = qp.solve()
-            if d is None:
-                return None, 0.0, 0.0
-            lins = [rows @ d for _, rows, _, _ in groups]
-            added = False
-            for (name, rows, low, up), pick, lin in zip(groups, chosen, lins):
-                give = slacks[soft.index(name)] if name in soft else 0.0
-                new = ~pick & ((lin > up + give + self._ROW_TOL) | (lin < low - give - self._ROW_TOL))
-                if new.any():
-                    pick |= new
-                    qp.add_rows(rows[new], low[new], up[new], soft.index(name) if name in soft else None)
-                    added = True
-            if not added:
+            columns = np.flatnonzero(free)
+            j_f = jac[:, columns]
+            hess_f = gn * (j_f.T @ j_f)
+            if proj is not None:
+                p_f = proj[:, columns]
+                hess_f += curvature * (p_f.T @ p_f)
+            hess_f.flat[::columns.size + 1] += diagonal
+            qp = _OuterApproximation(hess_f, grad[columns], box_lo[columns], box_hi[columns],
+                                     [rho * self._WEIGHTS[name] for name in soft], columns, n)
+            for (name, rows, low, up), pick in zip(groups, chosen):
+                qp.add_rows(rows[pick], low[pick], up[pick], soft.index(name) if name in soft else None)
+            if tangent is not None:
+                qp.add_cut(tangent, j_n, e_n, st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
+            while True:
+                d, slacks = qp.solve()
+                if d is None:
+                    return None, 0.0, 0.0
+                lins = [rows @ d for _, rows, _, _ in groups]
+                added = False
+                for (name, rows, low, up), pick, lin in zip(groups, chosen, lins):
+                    give = slacks[soft.index(name)] if name in soft else 0.0
+                    new = ~pick & ((lin > up + give + self._ROW_TOL) | (lin < low - give - self._ROW_TOL))
+                    if new.any():
+                        pick |= new
+                        qp.add_rows(rows[new], low[new], up[new], soft.index(name) if name in soft else None)
+                        added = True
+                if not added:
+                    break
+            # gradient of the Lagrangian at d for the fixed inputs: H d + g + A' lambda
+            j_d = j_f @ d[columns]
+            lagrangian = gn * (jac.T @ j_d) + grad + qp.row_forces()
+            if proj is not None:
+                lagrangian += curvature * (proj.T @ (p_f @ d[columns]))
+            tol = 1e-9 * (1.0 + float(np.abs(grad).max()))
+            wrong = ~free & ((at_upper & (lagrangian > tol)) | (at_lower & (lagrangian < -tol))) \
+                & ~(at_upper & at_lower)
+            if not wrong.any():
                 break
+            free |= wrong
         # rows active at the solution start the next QP
         for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
             self._working[name] = pick & ((lin >= up - self._ACTIVE_TOL) | (lin <= low + self._ACTIVE_TOL))
@@ -296,13 +325,19 @@ class VPCSolver:
         for (name, _, low, up), lin in zip(groups, lins):
             excess = np.maximum(np.maximum(lin - up, low - lin), 0.0)
             after += rho * self._WEIGHTS[name] * excess.max(initial=0.0)
-        return d, -(grad @ d + 0.5 * d @ hess @ d) + now - after, slack
+        d_hess_d = gn * float(j_d @ j_d)
+        if proj is not None:
+            d_hess_d += curvature * float(np.sum((p_f @ d[columns]) ** 2))
+        return d, -(grad @ d + 0.5 * d_hess_d) + now - after, slack
 
     def _gauss_newton(self, ev):
-        """(H, g) = (2/Np J'J, 2/Np J'r) of an evaluation, computed once per evaluation."""
+        """(J, g, trace(H)) of an evaluation, H = 2/Np J'J and g = 2/Np J'r; once per evaluation.
+
+        The QP forms H only over the inputs it solves for (see _qp).
+        """
         if ev.gauss_newton is None:
             jac, scale = ev.d_residual, 2.0 / self.settings.prediction_horizon
-            ev.gauss_newton = (scale * (jac.T @ jac), scale * (jac.T @ ev.residual))
+            ev.gauss_newton = (jac, scale * (jac.T @ ev.residual), scale * float(np.sum(jac * jac)))
         return ev.gauss_newton
 
     # -- main entry point -----------------------------------------------------------------
@@ -466,12 +501,16 @@ class _OuterApproximation:
     each solve starts from the active set at d = 0 (the previous iterate).  The
     objective is divided by the mean diagonal of H so that the rows A R^-1 are
     of order one for DAQP's zero and pivot tolerances; multipliers are reported
-    in the original scale.
+    in the original scale.  ``columns``: the QP's variables are d[columns] of a
+    d with ``n_full`` entries, the others held at 0; rows are given full width.
     """
 
-    def __init__(self, hess, grad, box_lo, box_hi, slack_weights):
+    def __init__(self, hess, grad, box_lo, box_hi, slack_weights, columns=None, n_full=None):
         n, k = hess.shape[0], len(slack_weights)
         self.n, self.nx = n, n + k
+        self.columns = np.arange(n) if columns is None else np.asarray(columns)
+        self.n_full = n if n_full is None else n_full
+        self.general = []             # the full-width rows after the simple bounds, as appended
         self.scale = float(np.trace(hess)) / n
         grad = grad / self.scale
         weights = np.asarray(slack_weights, dtype=float) / self.scale
@@ -500,24 +539,20 @@ class _OuterApproximation:
         if not len(rows):
             return
         if slack is None:
-            full = np.zeros((len(rows), self.nx))
-            full[:, :self.n] = rows
-            self._append(full, low, up)
+            self._append(rows, np.zeros((len(rows), self.nx - self.n)), low, up)
             return
         for sign, bound in ((1.0, up), (-1.0, -low)):        # rows - s <= up, -rows - s <= -low
             keep = bound < _INF / 2
-            full = np.zeros((int(keep.sum()), self.nx))
-            full[:, :self.n] = sign * rows[keep]
-            full[:, self.n + slack] = -1.0
-            self._append(full, np.full(len(full), -_INF), bound[keep])
+            slacks = np.zeros((int(keep.sum()), self.nx - self.n))
+            slacks[:, slack] = -1.0
+            self._append(sign * rows[keep], slacks, np.full(len(slacks), -_INF), bound[keep])
 
     def add_cut(self, direction, j_n, e_n, target):
         """Terminal tangent plane direction' (e_n + j_n d) <= target + s_0 (slack 0)."""
-        row = np.zeros((1, self.nx))
-        row[0, :self.n] = direction @ j_n
-        row[0, self.n] = -1.0
+        slacks = np.zeros((1, self.nx - self.n))
+        slacks[0, 0] = -1.0
         self.cuts.append(self.count)
-        self._append(row, np.array([-_INF]), np.array([target - direction @ e_n]))
+        self._append((direction @ j_n)[None], slacks, np.array([-_INF]), np.array([target - direction @ e_n]))
 
     def cut_multiplier(self):
         """Sum of the terminal cuts' multipliers at the last solution (0 before any)."""
@@ -525,14 +560,23 @@ class _OuterApproximation:
             return 0.0
         return self.scale * float(np.abs(self.duals[self.cuts]).sum())
 
-    def _append(self, full, low, up):
-        self.count += len(full)
+    def row_forces(self):
+        """A' lambda (n_full,): the rows' multipliers at the last solution, original scale."""
+        if not self.general:
+            return np.zeros(self.n_full)
+        return self.scale * (np.vstack(self.general).T @ self.duals[self.nx:])
+
+    def _append(self, rows, slacks, low, up):
+        """Rows (m, n_full) on d, with their slack columns (m, k)."""
+        self.count += len(rows)
+        self.general.append(rows)
+        full = np.hstack((rows[:, self.columns], slacks))
         self.rows.append(full @ self.r_inv)
         self.low.append(np.asarray(low, dtype=float))
         self.up.append(np.asarray(up, dtype=float))
 
     def solve(self):
-        """(d, slacks), or (None, None) when DAQP reports no optimum."""
+        """(d (n_full,), slacks), or (None, None) when DAQP reports no optimum."""
         m = np.vstack(self.rows)
         offset = m @ self.v
         low, up = np.concatenate(self.low) + offset, np.concatenate(self.up) + offset
@@ -546,4 +590,6 @@ class _OuterApproximation:
             return None, None
         self.duals = np.asarray(info['lam'])
         x = self.r_inv @ (np.asarray(y) - self.v)
-        return x[:self.n], x[self.n:]
+        d = np.zeros(self.n_full)
+        d[self.columns] = x[:self.n]
+        return d, x[self.n:]

@@ -360,6 +360,44 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
     assert first is not None
 
 
+@pytest.mark.parametrize('seed', range(3))
+def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(seed, monkeypatch):
+    """The sub-problem solved over the inputs not at a bound (those at a bound fixed, freed when
+    their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP."""
+    import daqp
+    import vpc_ros.core.solver as solver_module
+    sc = load_scenario(resolve_config('omega03'), horizons(12, 12))
+    solver = make_solver(sc)
+    rng = np.random.default_rng(seed)
+    state = np.array(sc.initial_state, dtype=float)
+    feats, depth = measure_features(sc, state)
+    lb, ub = solver._lb, solver._ub
+    u = rng.uniform(lb, ub)
+    at = rng.random(u.size) < 0.5                      # half the inputs at one of their bounds
+    u[at] = np.where(rng.random(u.size) < 0.5, lb, ub)[at]
+    ev = solver.problem.evaluate(u, feats, depth, state[3], np.zeros((0, 3)))
+    builds = []
+    original = solver_module._OuterApproximation.__init__
+
+    def counted(self, hess, *args):
+        builds.append(hess.shape[0])
+        original(self, hess, *args)
+    monkeypatch.setattr(solver_module._OuterApproximation, '__init__', counted)
+    damping = 1e-3
+    d, _, _ = solver._qp(u, ev, 10.0, damping, elastic=False)
+    n, n_p = u.size, sc.settings.prediction_horizon
+    jac = ev.d_residual
+    hess = 2.0 / n_p * (jac.T @ jac)
+    hess[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
+    grad = 2.0 / n_p * (jac.T @ ev.residual)
+    x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), ub - u, lb - u, np.zeros(n, dtype=np.int32))
+    assert flag == 1
+    np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
+    assert builds[0] == n - int(at.sum())              # solved over the inputs not at a bound first
+    moved = at & (np.abs(x) > 1e-9)                    # at a bound, yet not at the solution:
+    assert moved.any() and len(builds) > 1, builds     # freed, and the QP solved again
+
+
 def test_cold_start_levels_expand_exactly():
     """The move-blocked levels of the cold start: each coarse plan, expanded, is the same
     per-step input sequence, so the finer level starts from exactly the coarse prediction."""

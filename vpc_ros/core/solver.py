@@ -12,9 +12,12 @@ sub-problem
            z_hat + dz d >= min_depth                            points in front of the camera
 
 with DAQP (dual active-set), in least-distance form after a LAPACK Cholesky
-factorisation (see _OuterApproximation).  C is the Gauss-Newton curvature of
-the terminal constraint ||e_N||, weighted by its multiplier mu_t in the
-previous QP (the Lagrangian's Hessian), so that steps follow the cone.  Rows
+factorisation (see _OuterApproximation), over the inputs not at a bound: those
+at a bound stay there unless their multiplier shows the Lagrangian pushing
+them into the box, and then the QP is solved again with them.  C is the
+Gauss-Newton curvature of the terminal constraint ||e_N||, weighted by its
+multiplier mu_t in the previous QP (the Lagrangian's Hessian), so that steps
+follow the cone.  Rows
 enter by constraint generation (those active or violated first, then every
 row the step violates), so the sub-problem is solved exactly with only a few
 rows.  The terminal constraint is always elastic: when it cannot be met the

@@ -65,22 +65,13 @@ def _lower_ones(n):
     return out
 
 
-def check_free(free, n):
-    """``free`` as int64 (n,) after checking it: non-decreasing from 0 in steps of 0 or 1.
-
-    free[j] is the free input driving step j; ValueError otherwise.
-    """
-    free = np.asarray(free, dtype=np.int64)
-    steps = np.diff(free)
-    if free.shape != (n,) or free[0] != 0 or ((steps < 0) | (steps > 1)).any():
-        raise ValueError(f'free must be a non-decreasing index from 0 over the {n} steps')
-    return free
-
-
 @functools.lru_cache(maxsize=64)
 def _drive_structure(free_bytes, n):
     """(m, drives (n, m): 1 where U(i) drives step j, count (n, m): its steps j <= r), read-only."""
-    free = check_free(np.frombuffer(free_bytes, dtype=np.int64), n)
+    free = np.frombuffer(free_bytes, dtype=np.int64)
+    steps = np.diff(free)
+    if free.shape != (n,) or free[0] != 0 or ((steps < 0) | (steps > 1)).any():
+        raise ValueError(f'free must be a non-decreasing index from 0 over the {n} steps')
     m = int(free[-1]) + 1
     drives = (free[:, None] == np.arange(m)).astype(float)
     count = _lower_ones(n) @ drives

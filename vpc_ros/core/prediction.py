@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vpc_ros.core.camera import interaction_matrix
-from vpc_ros.core.kinematics import Rollout, check_free, sinc, sinc_derivative
+from vpc_ros.core.kinematics import Rollout, sinc, sinc_derivative
 from vpc_ros.core.prediction_kernel import global_prediction
 
 MODEL_NAMES = ('global', 'local', 'closed_form')
@@ -74,26 +74,28 @@ class PredictionModel:
         """
         q = np.asarray(q, dtype=float)
         free = np.arange(q.shape[0]) if free is None else np.asarray(free)
-        with np.errstate(all='ignore'):          # non-finite results are reported below
-            feats, z, xy, cam, d_feats, d_z, d_xy = self._predict(
-                np.asarray(features, float), np.asarray(depth, float), float(theta_p), q, derivatives, free)
-        if not (np.isfinite(feats).all() and np.isfinite(z).all()
-                and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all()))):
-            finite = z[np.isfinite(z)]
-            nearest = f'{np.abs(finite).min():.3g} m' if finite.size else 'none finite'
+        feats, z, xy, cam, d_feats, d_z, d_xy, finite = self._predict(
+            np.asarray(features, float), np.asarray(depth, float), float(theta_p), q, derivatives, free)
+        if not finite:
+            depths = z[np.isfinite(z)]
+            nearest = f'{np.abs(depths).min():.3g} m' if depths.size else 'none finite'
             raise ValueError(f'{self.name} prediction is not finite over the {len(q)} steps (a landmark '
                              f'point on the camera plane or the integration diverging; least |depth| '
                              f'{nearest})')
         return Prediction(feats, z, xy, cam, d_feats, d_z, d_xy)
 
     def _predict(self, features, depth, theta_p, q, derivatives, free):
-        """(features, depth, base_xy, camera_pose, d_features, d_depth, d_base_xy).
+        """(features, depth, base_xy, camera_pose, d_features, d_depth, d_base_xy, all finite).
 
         The base rollout (kinematics.Rollout) and the model's own _features.
         """
         rollout, cam = self._rollout(theta_p, q, derivatives, free)
-        feats, z, d_feats, d_z = self._features(features, depth, theta_p, q, rollout, cam, derivatives, free)
-        return feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None
+        with np.errstate(all='ignore'):          # non-finite results are reported by predict
+            feats, z, d_feats, d_z = self._features(features, depth, theta_p, q, rollout, cam,
+                                                    derivatives, free)
+        finite = bool(np.isfinite(feats).all() and np.isfinite(z).all()
+                      and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all())))
+        return feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None, finite
 
     def _project_metric(self, x, y, z, dy, dz):
         """Features and their derivatives from metric F_c coordinates.
@@ -121,13 +123,13 @@ class GlobalModel(PredictionModel):
         # one compiled pass (prediction_kernel): the Rollout, the camera path and eq. (13) with the
         # planar chain rule, filling the Jacobians only where a free input drives the step
         m = self.mounting
-        free = check_free(free, q.shape[0])
-        feats, z, xy, cam, d_feats, d_z, d_xy = global_prediction(
+        feats, z, xy, cam, d_feats, d_z, d_xy, finite = global_prediction(
             np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, np.ascontiguousarray(q),
-            free, self.delta_t, self.f, float(m.delta_rp), float(m.c_x), float(m.c_y), bool(derivatives))
+            np.ascontiguousarray(free, dtype=np.int64), self.delta_t, self.f, float(m.delta_rp),
+            float(m.c_x), float(m.c_y), bool(derivatives))
         if not derivatives:
-            return feats, z, xy, cam, None, None, None
-        return feats, z, xy, cam, d_feats, d_z, d_xy
+            return feats, z, xy, cam, None, None, None, finite
+        return feats, z, xy, cam, d_feats, d_z, d_xy, finite
 
 
 class ClosedFormModel(PredictionModel):

@@ -20,6 +20,7 @@ import numpy as np
 
 # error_model 'numpy': a division by zero gives inf / nan (reported by the caller), as in numpy
 _JIT = dict(cache=True, nogil=True, error_model='numpy')
+FREE_ERROR = 'free must be a non-decreasing index from 0 in steps of 0 or 1, one per step'
 
 
 @numba.njit(**_JIT)
@@ -41,11 +42,19 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
 
     features (Nv, 2) px, depth (Nv,) m, theta_p rad, q (Np, 3) inputs, free (Np,) int64 the
     non-decreasing free-input index (from 0), delta_t s, focal px, mounting (m).
-    Returns feats (Np, Nv, 2), z (Np, Nv), xy (Np, 2), cam (Np, 3) and, with ``derivatives``,
-    d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3) (else empty arrays).
+    Returns feats (Np, Nv, 2), z (Np, Nv), xy (Np, 2), cam (Np, 3), with ``derivatives``
+    d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3) (else empty arrays), and
+    whether the features, depths and their derivatives are all finite.
+    ValueError when ``free`` is not such an index (as kinematics.Rollout).
     """
     n, nv = q.shape[0], features.shape[0]
+    if free.shape[0] != n or n == 0 or free[0] != 0:
+        raise ValueError(FREE_ERROR)
+    for r in range(1, n):
+        if free[r] - free[r - 1] < 0 or free[r] - free[r - 1] > 1:
+            raise ValueError(FREE_ERROR)
     m = free[n - 1] + 1 if derivatives else 0
+    finite = True
     feats = np.empty((n, nv, 2))
     z_out = np.empty((n, nv))
     xy = np.empty((n, 2))
@@ -105,6 +114,7 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
             y_now[j] = yj
             feats[r, j, 0] = focal * px[j] / zj
             feats[r, j, 1] = focal * yj / zj
+            finite &= math.isfinite(zj) and math.isfinite(feats[r, j, 0]) and math.isfinite(feats[r, j, 1])
         if not derivatives:
             continue
         i_r = free[r]
@@ -150,4 +160,6 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
                     d_z[r, j, i, k] = dz
                     d_feats[r, j, 0, i, k] = -(big_x / zj) * dz
                     d_feats[r, j, 1, i, k] = (focal / zj) * dy - (big_y / zj) * dz
-    return feats, z_out, xy, cam, d_feats, d_z, d_xy
+                    finite &= math.isfinite(dz) and math.isfinite(d_feats[r, j, 0, i, k]) \
+                        and math.isfinite(d_feats[r, j, 1, i, k])
+    return feats, z_out, xy, cam, d_feats, d_z, d_xy, finite

@@ -517,7 +517,6 @@ class _OuterApproximation:
         self.scale = float(np.trace(hess)) / n
         grad = grad / self.scale
         weights = np.asarray(slack_weights, dtype=float) / self.scale
-        # slacks: tiny quadratic term keeps the problem strictly convex
         # the scaled copy, transposed (the same symmetric matrix) to Fortran order: factorised in place
         r_d, info = scipy.linalg.lapack.dpotrf((hess * (1.0 / self.scale)).T, lower=0, clean=1, overwrite_a=1)
         if info != 0:
@@ -526,6 +525,7 @@ class _OuterApproximation:
         if k:
             self.r_inv = np.zeros((self.nx, self.nx))
             self.r_inv[:n, :n] = r_inv
+            # slacks: a tiny quadratic term keeps the problem strictly convex
             self.r_inv.flat[n * (self.nx + 1)::self.nx + 1] = 1.0 / np.sqrt(1e-6 * weights)
         else:
             self.r_inv = r_inv

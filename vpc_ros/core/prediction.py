@@ -25,7 +25,6 @@ import numpy as np
 
 from vpc_ros.core.camera import interaction_matrix
 from vpc_ros.core.kinematics import Rollout, sinc, sinc_derivative
-from vpc_ros.core.prediction_kernel import global_prediction
 
 MODEL_NAMES = ('global', 'local', 'closed_form')
 
@@ -119,11 +118,17 @@ class GlobalModel(PredictionModel):
 
     name = 'global'
 
+    def __init__(self, mounting, intrinsics, delta_t):
+        super().__init__(mounting, intrinsics, delta_t)
+        # Numba (about 130 MiB and 0.3 s per process) is loaded by the processes that predict
+        from vpc_ros.core.prediction_kernel import global_prediction
+        self._kernel = global_prediction
+
     def _predict(self, features, depth, theta_p, q, derivatives, free):
         # one compiled pass (prediction_kernel): the Rollout, the camera path and eq. (13) with the
         # planar chain rule, filling the Jacobians only where a free input drives the step
         m = self.mounting
-        feats, z, xy, cam, d_feats, d_z, d_xy, finite = global_prediction(
+        feats, z, xy, cam, d_feats, d_z, d_xy, finite = self._kernel(
             np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, np.ascontiguousarray(q),
             np.ascontiguousarray(free, dtype=np.int64), self.delta_t, self.f, float(m.delta_rp),
             float(m.c_x), float(m.c_y), bool(derivatives))

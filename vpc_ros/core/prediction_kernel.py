@@ -10,7 +10,7 @@ exact simulation, finite differences and kinematics.Rollout.
 
 Compiled once per machine and then loaded from Numba's cache (NUMBA_CACHE_DIR
 if set, else __pycache__ beside this file, else the user's cache folder), at
-import: no control step pays for the compilation.
+import, which GlobalModel does when it is built: no control step pays for it.
 """
 
 import math

@@ -189,3 +189,43 @@ def test_a_runtime_error_from_spin_during_the_signal_shutdown_is_a_clean_stop(mo
     monkeypatch.setattr(node_main, 'SHUTDOWN_WAIT', 0.3)
     with pytest.raises(RuntimeError, match='a real error'):
         node_main.run_node(Quiet, [])
+
+
+STUCK_TEARDOWN = """
+import sys, time
+from rclpy.node import Node
+from vpc_ros.nodes import node_main
+
+class Stuck(Node):
+    NAME = 'stuck'
+
+    def __init__(self):
+        super().__init__('stuck_node')
+
+    def destroy_node(self):
+        time.sleep(60)                       # a DDS teardown that hangs
+
+def spin(node):
+    if sys.argv[1] == 'error':
+        raise RuntimeError('a real error')   # not a shutdown: propagates, exit code 1
+
+node_main.rclpy.spin = spin
+node_main.TEARDOWN_GRACE, node_main.SHUTDOWN_WAIT = 0.5, 0.1
+sys.exit(node_main.run_node(Stuck, []))
+"""
+
+
+@pytest.mark.parametrize('stop, code', (('clean', 0), ('error', 1)))
+def test_a_hanging_teardown_ends_the_node_after_the_grace(stop, code):
+    """A node whose teardown (destroy_node, the DDS participant) hangs after spinning ended exits
+    after node_main.TEARDOWN_GRACE with one line saying so: 0 after a clean stop, 1 after an error."""
+    import subprocess
+    import sys
+    import time
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, '-c', STUCK_TEARDOWN, stop], capture_output=True,
+                            text=True, timeout=60)
+    assert time.monotonic() - started < 30.0
+    assert result.returncode == code, result.stderr
+    assert 'stuck: the DDS teardown did not finish within 0.5 s of the stop; exiting without it' \
+        in result.stderr, result.stderr

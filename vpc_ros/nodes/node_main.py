@@ -1,6 +1,8 @@
 """The Jazzy main() of every vpc_ros node: init, build, spin, shut down cleanly."""
 
+import os
 import sys
+import threading
 import time
 
 import rclpy
@@ -9,6 +11,26 @@ from rclpy.executors import ExternalShutdownException
 from vpc_ros.core.scenario import ConfigError, parse_override, read_yaml_file
 
 SHUTDOWN_WAIT = 2.0   # s a RuntimeError from spin may precede the signal's shutdown of the context
+# s the node and its DDS participant get to tear down once spinning has ended; Fast DDS has
+# taken over 10 s (and once over 30 s) when all the processes of a run stopped at once
+TEARDOWN_GRACE = 10.0
+
+
+def exit_if_teardown_hangs(name, code):
+    """A started daemon timer that ends the process with ``code`` after TEARDOWN_GRACE, saying why.
+
+    Cancel it when the teardown has finished.
+    """
+    grace = TEARDOWN_GRACE
+
+    def expire():
+        print(f'{name}: the DDS teardown did not finish within {grace:g} s of the stop; '
+              f'exiting without it', file=sys.stderr, flush=True)
+        os._exit(code)
+    timer = threading.Timer(grace, expire)
+    timer.daemon = True
+    timer.start()
+    return timer
 
 
 def check_ros_args(args):
@@ -50,10 +72,12 @@ def run_node(node_class, args=None):
         print(f'{node_class.NAME}: error: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    clean = False
     try:
         rclpy.spin(node)
+        clean = True
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        clean = True
     except RuntimeError:
         # SIGINT landing inside a message take surfaces as a RuntimeError from the C
         # layer, sometimes before the context reports its shutdown: once the signal has
@@ -63,7 +87,10 @@ def run_node(node_class, args=None):
             time.sleep(0.01)
         if rclpy.ok():
             raise
+        clean = True
     finally:
+        timer = exit_if_teardown_hangs(node_class.NAME, 0 if clean else 1)
         node.destroy_node()
         rclpy.try_shutdown()
+        timer.cancel()
     return 0

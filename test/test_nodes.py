@@ -208,6 +208,9 @@ class Stuck(Node):
 def spin(node):
     if sys.argv[1] == 'error':
         raise RuntimeError('a real error')   # not a shutdown: propagates, exit code 1
+    if sys.argv[1] == 'in_spin':
+        node.context.try_shutdown()          # the signal's shutdown, then spin never returns
+        time.sleep(60)
 
 node_main.rclpy.spin = spin
 node_main.TEARDOWN_GRACE, node_main.SHUTDOWN_WAIT = 0.5, 0.1
@@ -215,10 +218,11 @@ sys.exit(node_main.run_node(Stuck, []))
 """
 
 
-@pytest.mark.parametrize('stop, code', (('clean', 0), ('error', 1)))
+@pytest.mark.parametrize('stop, code', (('clean', 0), ('error', 1), ('in_spin', 0)))
 def test_a_hanging_teardown_ends_the_node_after_the_grace(stop, code):
-    """A node whose teardown (destroy_node, the DDS participant) hangs after spinning ended exits
-    after node_main.TEARDOWN_GRACE with one line saying so: 0 after a clean stop, 1 after an error."""
+    """A node whose teardown (destroy_node, the DDS participant) hangs after spinning ended, or
+    whose spin does not return after the context's shutdown, exits after node_main.TEARDOWN_GRACE
+    with one line saying so: 0 after a clean stop, 1 after an error."""
     import subprocess
     import sys
     import time

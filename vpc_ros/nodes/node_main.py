@@ -11,26 +11,39 @@ from rclpy.executors import ExternalShutdownException
 from vpc_ros.core.scenario import ConfigError, parse_override, read_yaml_file
 
 SHUTDOWN_WAIT = 2.0   # s a RuntimeError from spin may precede the signal's shutdown of the context
-# s the node and its DDS participant get to tear down once spinning has ended; Fast DDS has
-# taken over 10 s (and once over 30 s) when all the processes of a run stopped at once
+# s the process gets to end once its context is shut down (SIGINT, or the end of spinning);
+# Fast DDS has taken over 10 s, and once over 30 s, when all the processes of a run stopped at once
 TEARDOWN_GRACE = 10.0
 
 
-def exit_if_teardown_hangs(name, code):
-    """A started daemon timer that ends the process with ``code`` after TEARDOWN_GRACE, saying why.
+class TeardownWatch:
+    """Ends the process ``TEARDOWN_GRACE`` s after the stop unless done() comes first.
 
-    Cancel it when the teardown has finished.
+    The stop: the rclpy context shut down (SIGINT) or stopping() (the teardown begins).  A
+    daemon thread polls the context (10 Hz) so that a hang anywhere after the stop, in spin's
+    return or in the DDS teardown, ends with one line on stderr and exit code ``code``.
     """
-    grace = TEARDOWN_GRACE
 
-    def expire():
-        print(f'{name}: the DDS teardown did not finish within {grace:g} s of the stop; '
+    def __init__(self, name, context=None):
+        self.name, self.code = name, 0
+        self._context = context or rclpy.get_default_context()
+        self._stopping, self._done = threading.Event(), threading.Event()
+        threading.Thread(target=self._watch, name='teardown_watch', daemon=True).start()
+
+    def stopping(self):
+        self._stopping.set()
+
+    def done(self):
+        self._done.set()
+
+    def _watch(self):
+        while self._context.ok() and not self._stopping.wait(0.1):
+            pass
+        if self._done.wait(TEARDOWN_GRACE):
+            return
+        print(f'{self.name}: the DDS teardown did not finish within {TEARDOWN_GRACE:g} s of the stop; '
               f'exiting without it', file=sys.stderr, flush=True)
-        os._exit(code)
-    timer = threading.Timer(grace, expire)
-    timer.daemon = True
-    timer.start()
-    return timer
+        os._exit(self.code)
 
 
 def check_ros_args(args):
@@ -72,12 +85,11 @@ def run_node(node_class, args=None):
         print(f'{node_class.NAME}: error: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    clean = False
+    watch = TeardownWatch(node_class.NAME)
     try:
         rclpy.spin(node)
-        clean = True
     except (KeyboardInterrupt, ExternalShutdownException):
-        clean = True
+        pass
     except RuntimeError:
         # SIGINT landing inside a message take surfaces as a RuntimeError from the C
         # layer, sometimes before the context reports its shutdown: once the signal has
@@ -86,11 +98,11 @@ def run_node(node_class, args=None):
         while rclpy.ok() and time.monotonic() < deadline:
             time.sleep(0.01)
         if rclpy.ok():
+            watch.code = 1
             raise
-        clean = True
     finally:
-        timer = exit_if_teardown_hangs(node_class.NAME, 0 if clean else 1)
+        watch.stopping()
         node.destroy_node()
         rclpy.try_shutdown()
-        timer.cancel()
+        watch.done()
     return 0

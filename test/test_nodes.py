@@ -231,5 +231,5 @@ def test_a_hanging_teardown_ends_the_node_after_the_grace(stop, code):
                             text=True, timeout=60)
     assert time.monotonic() - started < 30.0
     assert result.returncode == code, result.stderr
-    assert 'stuck: the DDS teardown did not finish within 0.5 s of the stop; exiting without it' \
-        in result.stderr, result.stderr
+    assert 'stuck: the shutdown (spin, DDS teardown) did not finish within 0.5 s of the stop; ' \
+        'exiting without it' in result.stderr, result.stderr

@@ -11,8 +11,8 @@ from rclpy.executors import ExternalShutdownException
 from vpc_ros.core.scenario import ConfigError, parse_override, read_yaml_file
 
 SHUTDOWN_WAIT = 2.0   # s a RuntimeError from spin may precede the signal's shutdown of the context
-# s the process gets to end once its context is shut down (SIGINT, or the end of spinning);
-# Fast DDS has taken over 10 s, and once over 30 s, when all the processes of a run stopped at once
+# s the process gets to end once stopped (its context shut down by SIGINT, or the teardown
+# begun); a node has once hung for over 30 s there when all the processes of a run stopped at once
 TEARDOWN_GRACE = 10.0
 
 
@@ -41,8 +41,8 @@ class TeardownWatch:
             pass
         if self._done.wait(TEARDOWN_GRACE):
             return
-        print(f'{self.name}: the DDS teardown did not finish within {TEARDOWN_GRACE:g} s of the stop; '
-              f'exiting without it', file=sys.stderr, flush=True)
+        print(f'{self.name}: the shutdown (spin, DDS teardown) did not finish within '
+              f'{TEARDOWN_GRACE:g} s of the stop; exiting without it', file=sys.stderr, flush=True)
         os._exit(self.code)
 
 

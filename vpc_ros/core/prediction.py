@@ -120,7 +120,7 @@ class GlobalModel(PredictionModel):
 
     def __init__(self, mounting, intrinsics, delta_t):
         super().__init__(mounting, intrinsics, delta_t)
-        # Numba (about 130 MiB and 0.3 s per process) is loaded by the processes that predict
+        # Numba, a heavy import (memory, start-up time), is loaded only by the processes that predict
         from vpc_ros.core.prediction_kernel import global_prediction
         self._kernel = global_prediction
 

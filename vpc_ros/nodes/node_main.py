@@ -102,7 +102,9 @@ def run_node(node_class, args=None):
             raise
     finally:
         watch.stopping()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        watch.done()
+        try:
+            node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            watch.done()              # also when the teardown raises: that propagates as it is
     return 0

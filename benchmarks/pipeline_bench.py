@@ -66,7 +66,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from extractor_bench import throughput  # noqa: E402
 
 from vpc_ros.core.scenario import ConfigError, load_scenario  # noqa: E402
-from vpc_ros.tools.demo import start_nodes, stop_nodes  # noqa: E402
+from vpc_ros.tools.demo import STOPPED, start_nodes, stop_nodes  # noqa: E402
 from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile  # noqa: E402
 from vpc_ros.tools.run import config_dirs, resolve_config  # noqa: E402
 
@@ -335,7 +335,7 @@ def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
     result['cpu_ms_per_step'] = cpu
     result['processes'] = [{'node': name, 'exit_code': code, 'traceback': _traceback(logs, name)}
                            for name, code in codes.items()]
-    bad = [p for p in result['processes'] if p['exit_code'] != 0 or p['traceback']]
+    bad = [p for p in result['processes'] if p['exit_code'] not in STOPPED or p['traceback']]
     if bad:
         raise PipelineError('; '.join(f'{p["node"]} exited with {p["exit_code"]}'
                                       f'{" after a traceback" if p["traceback"] else ""}: '

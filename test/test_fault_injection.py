@@ -27,6 +27,7 @@ from vpc_ros.core.faults import FaultInjector, FaultSettings
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.nodes.messages import features_from_message, to_seconds
 from vpc_ros.tools.bag_report import read_messages
+from vpc_ros.tools.demo import STOPPED
 from vpc_ros.tools.run import resolve_config
 from vpc_ros.tools.trajectory_file import read_csv
 
@@ -300,7 +301,6 @@ FAULTS = {
     'short': ['-p', 'fault_injector.short_steps:=[18, 19, 20, 21, 22]'],
     'kill': ['--kill-controller', '20', '--restart-after', '2'],
 }
-CLEAN_EXIT = (0, -signal.SIGINT)
 
 
 def _step(stamp, dt):
@@ -389,7 +389,7 @@ def check_requirements(rec, final=True, unrecorded=()):
     """
     sc = rec.scenario
     for p in rec.nodes['processes']:
-        assert p['exit_code'] in CLEAN_EXIT or (p['killed'] and p['exit_code'] == -signal.SIGKILL), p
+        assert p['exit_code'] in STOPPED or (p['killed'] and p['exit_code'] == -signal.SIGKILL), p
     for name, text in rec.logs.items():
         assert 'Traceback' not in text, (name, text)
     # clearance from the simulator's ground truth

@@ -192,9 +192,12 @@ def test_a_runtime_error_from_spin_during_the_signal_shutdown_is_a_clean_stop(mo
 
 
 STUCK_TEARDOWN = """
-import sys, time
+import atexit, ctypes, sys, time
 from rclpy.node import Node
 from vpc_ros.nodes import node_main
+
+HANG = 60                                    # s, far beyond the grace
+with_gil = ctypes.PyDLL(None).sleep          # libc sleep(), the GIL held: no Python thread runs
 
 class Stuck(Node):
     NAME = 'stuck'
@@ -203,26 +206,35 @@ class Stuck(Node):
         super().__init__('stuck_node')
 
     def destroy_node(self):
-        time.sleep(60)                       # a DDS teardown that hangs
+        if sys.argv[1] in ('clean', 'error'):
+            time.sleep(HANG)                 # a DDS teardown that hangs
+        if sys.argv[1] == 'gil':
+            with_gil(HANG)                   # ... in C, the GIL held
+        super().destroy_node()
 
 def spin(node):
     if sys.argv[1] == 'error':
-        raise RuntimeError('a real error')   # not a shutdown: propagates, exit code 1
+        raise RuntimeError('a real error')   # not a shutdown: the teardown (hanging) comes first
     if sys.argv[1] == 'in_spin':
         node.context.try_shutdown()          # the signal's shutdown, then spin never returns
-        time.sleep(60)
+        time.sleep(HANG)
 
+if sys.argv[1] == 'at_exit':
+    atexit.register(with_gil, HANG)          # a hang in the interpreter's finalization
 node_main.rclpy.spin = spin
-node_main.TEARDOWN_GRACE, node_main.SHUTDOWN_WAIT = 0.5, 0.1
+node_main.TEARDOWN_GRACE, node_main.SHUTDOWN_WAIT = 1, 0.1
 sys.exit(node_main.run_node(Stuck, []))
 """
 
 
-@pytest.mark.parametrize('stop, code', (('clean', 0), ('error', 1), ('in_spin', 0)))
-def test_a_hanging_teardown_ends_the_node_after_the_grace(stop, code):
-    """A node whose teardown (destroy_node, the DDS participant) hangs after spinning ended, or
-    whose spin does not return after the context's shutdown, exits after node_main.TEARDOWN_GRACE
-    with one line saying so: 0 after a clean stop, 1 after an error."""
+@pytest.mark.parametrize('stop, where', (('clean', 'destroy_node'), ('error', 'destroy_node'),
+                                         ('gil', 'destroy_node'), ('in_spin', 'spin'),
+                                         ('at_exit', None)))
+def test_a_hanging_shutdown_ends_the_node_after_the_grace(stop, where):
+    """A node whose shutdown hangs (spin not returning after the context's shutdown, the teardown
+    in destroy_node, with or without the GIL, or the interpreter's finalization) writes every
+    thread's stack after node_main.TEARDOWN_GRACE and ends by SIGALRM a second later."""
+    import signal
     import subprocess
     import sys
     import time
@@ -230,6 +242,18 @@ def test_a_hanging_teardown_ends_the_node_after_the_grace(stop, code):
     result = subprocess.run([sys.executable, '-c', STUCK_TEARDOWN, stop], capture_output=True,
                             text=True, timeout=60)
     assert time.monotonic() - started < 30.0
-    assert result.returncode == code, result.stderr
-    assert 'stuck: the shutdown (spin, DDS teardown) did not finish within 0.5 s of the stop; ' \
-        'exiting without it' in result.stderr, result.stderr
+    assert result.returncode == -signal.SIGALRM, result.stderr
+    assert 'Timeout (0:00:01)!' in result.stderr, result.stderr
+    if where is not None:
+        assert f' in {where}\n' in result.stderr, result.stderr     # the hang's place, in its stack
+
+
+def test_a_node_that_stops_in_time_is_not_cut_short():
+    """The deadline armed at the stop does not outlive a prompt exit: exit 0, no stack dump."""
+    import subprocess
+    import sys
+    code = STUCK_TEARDOWN.replace('HANG = 60', 'HANG = 0')
+    result = subprocess.run([sys.executable, '-c', code, 'clean'], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert 'Timeout' not in result.stderr, result.stderr

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from vpc_ros.tools.demo import STOPPED
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'benchmarks' / 'pipeline_bench.py'
 NODES = {'simulator', 'obstacle_sensor', 'feature_extractor', 'vpc_controller'}
@@ -47,7 +49,7 @@ def test_every_node_ran_in_its_own_process_and_exited_cleanly(figures):
     (run,) = fig['runs']
     assert {p['node'] for p in run['processes']} == NODES
     for p in run['processes']:
-        assert p['exit_code'] == 0 and not p['traceback'], p
+        assert p['exit_code'] in STOPPED and not p['traceback'], p
 
 
 def test_each_step_is_consistent_in_time(figures):

@@ -1,6 +1,7 @@
 """The Jazzy main() of every vpc_ros node: init, build, spin, shut down cleanly."""
 
-import os
+import faulthandler
+import signal
 import sys
 import threading
 import time
@@ -11,39 +12,42 @@ from rclpy.executors import ExternalShutdownException
 from vpc_ros.core.scenario import ConfigError, parse_override, read_yaml_file
 
 SHUTDOWN_WAIT = 2.0   # s a RuntimeError from spin may precede the signal's shutdown of the context
-# s the process gets to end once stopped (its context shut down by SIGINT, or the teardown
-# begun); a node has once hung for over 30 s there when all the processes of a run stopped at once
-TEARDOWN_GRACE = 10.0
+# s (whole: an alarm) the process gets to end once stopped (its context shut down by SIGINT or
+# SIGTERM, or the teardown begun); a node has hung for over 30 s there when all the processes
+# of a run stopped at once, twice in our runs, out of reach of a Python thread (TeardownWatch)
+TEARDOWN_GRACE = 10
 
 
 class TeardownWatch:
-    """Ends the process ``TEARDOWN_GRACE`` s after the stop unless done() comes first.
+    """Ends the process if it is still there ``TEARDOWN_GRACE`` s after the stop.
 
-    The stop: the rclpy context shut down (SIGINT) or stopping() (the teardown begins).  A
-    daemon thread polls the context (10 Hz) so that a hang anywhere after the stop, in spin's
-    return or in the DDS teardown, ends with one line on stderr and exit code ``code``.
+    The stop: the rclpy context shut down (SIGINT, SIGTERM) or stopping() (the teardown
+    begins); a daemon thread polls the context (10 Hz) for the first.  A hang after the stop
+    may hold the GIL (rclpy calls into the DDS teardown with it held) or come after Python's
+    finalization (the middleware's static destructors), where no Python code runs, so the
+    deadline is kept outside Python: at the grace faulthandler's C thread writes the stack of
+    every thread to stderr ("Timeout (0:00:10)!"), one second later the kernel's SIGALRM
+    (default action) ends the process: exit status -SIGALRM, "Alarm clock" in a shell.
+    A process that ends in time is not affected.
     """
 
-    def __init__(self, name, context=None):
-        self.name, self.code = name, 0
+    def __init__(self, context=None):
         self._context = context or rclpy.get_default_context()
-        self._stopping, self._done = threading.Event(), threading.Event()
+        self._armed, self._lock = False, threading.Lock()
         threading.Thread(target=self._watch, name='teardown_watch', daemon=True).start()
 
     def stopping(self):
-        self._stopping.set()
-
-    def done(self):
-        self._done.set()
+        """The teardown begins: the deadline starts now unless the context's shutdown started it."""
+        with self._lock:
+            if not self._armed:
+                self._armed = True
+                faulthandler.dump_traceback_later(TEARDOWN_GRACE, file=sys.stderr)
+                signal.alarm(TEARDOWN_GRACE + 1)
 
     def _watch(self):
-        while self._context.ok() and not self._stopping.wait(0.1):
-            pass
-        if self._done.wait(TEARDOWN_GRACE):
-            return
-        print(f'{self.name}: the shutdown (spin, DDS teardown) did not finish within '
-              f'{TEARDOWN_GRACE:g} s of the stop; exiting without it', file=sys.stderr, flush=True)
-        os._exit(self.code)
+        while self._context.ok() and not self._armed:
+            time.sleep(0.1)
+        self.stopping()
 
 
 def check_ros_args(args):
@@ -85,7 +89,7 @@ def run_node(node_class, args=None):
         print(f'{node_class.NAME}: error: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    watch = TeardownWatch(node_class.NAME)
+    watch = TeardownWatch()
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -98,13 +102,9 @@ def run_node(node_class, args=None):
         while rclpy.ok() and time.monotonic() < deadline:
             time.sleep(0.01)
         if rclpy.ok():
-            watch.code = 1
             raise
     finally:
         watch.stopping()
-        try:
-            node.destroy_node()
-            rclpy.try_shutdown()
-        finally:
-            watch.done()              # also when the teardown raises: that propagates as it is
+        node.destroy_node()
+        rclpy.try_shutdown()
     return 0

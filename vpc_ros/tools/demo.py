@@ -43,6 +43,12 @@ from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile
 from vpc_ros.tools.run import config_dirs, resolve_config
 
 NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'fault_injector', 'vpc_controller')
+# The exit status of a node whose shutdown hung and was ended by its own deadline
+# (vpc_ros.nodes.node_main.TeardownWatch); at the end of a run nothing of the run is lost.
+CUT_SHORT = -signal.SIGALRM
+# The exit statuses of a node stopped by SIGINT: 0, -SIGINT (the signal came before rclpy's
+# handler), CUT_SHORT.
+STOPPED = (0, -signal.SIGINT, CUT_SHORT)
 
 
 def load_demo_scenario(config, faults=None, overrides=()):
@@ -86,8 +92,8 @@ def start_nodes(names, config, overrides, logs, env, ground_truth, faults=None, 
 def stop_nodes(procs, grace=30.0):
     """SIGINT every process, then wait; kill what is left after ``grace`` seconds.
 
-    A node normally exits within a second; on a loaded machine a DDS participant has taken
-    more than 10 s to shut down (once in our runs), hence the long grace.
+    A node normally exits within a second and always within node_main.TEARDOWN_GRACE + 1 s
+    (exit status CUT_SHORT); the kill is the last resort for a process that is not a node.
     """
     for proc in procs.values():
         if proc.poll() is None:
@@ -320,6 +326,7 @@ def main(argv=None):
 
     reason, recorder, codes = monitor(scenario, bag, launch, args.timeout, args.ground_truth, injector,
                                       restart)
+    from vpc_ros.nodes.node_main import TEARDOWN_GRACE
     from vpc_ros.tools.bag_report import BagError, write_report
 
     processes, crashed = [], {}
@@ -327,8 +334,12 @@ def main(argv=None):
         killed = bool(restart and name == 'vpc_controller' and restart.killed_at_step is not None
                       and not any(p['node'] == name for p in processes))
         processes.append({'node': name, 'exit_code': code, 'killed': killed})
-        if code not in (0, -signal.SIGINT) and not killed:
+        if code not in STOPPED and not killed:
             crashed[name] = code
+        if code == CUT_SHORT:
+            print(f'vpc_demo: {name} did not end within {TEARDOWN_GRACE} s of its stop (a hung '
+                  f'DDS teardown) and was ended by its deadline; its stacks are in '
+                  f'{logs / (name + ".log")}', file=sys.stderr)
     record = {'processes': processes, 'reason': reason, 'fault_injector': injector,
               'controller_killed_at_step': restart.killed_at_step if restart else None,
               'controller_restarted_at_step': restart.restarted_at_step if restart else None}

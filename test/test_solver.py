@@ -360,10 +360,12 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
     assert first is not None
 
 
+@pytest.mark.parametrize('radius', (1.0, 0.05))
 @pytest.mark.parametrize('seed', range(3))
-def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(seed, monkeypatch):
+def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(seed, radius, monkeypatch):
     """The sub-problem solved over the inputs not at a bound (those at a bound fixed, freed when
-    their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP."""
+    their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP,
+    the box being the input bounds within the trust region (radius times their width)."""
     import daqp
     import vpc_ros.core.solver as solver_module
     sc = load_scenario(resolve_config('omega03'), horizons(12, 12))
@@ -384,18 +386,22 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(seed, monkeypat
         original(self, hess, *args)
     monkeypatch.setattr(solver_module._OuterApproximation, '__init__', counted)
     damping = 1e-3
-    d, _, _ = solver._qp(u, ev, 10.0, damping, elastic=False)
+    d, _, _ = solver._qp(u, ev, 10.0, damping, radius, elastic=False)
     n, n_p = u.size, sc.settings.prediction_horizon
     jac = ev.d_residual
     hess = 2.0 / n_p * (jac.T @ jac)
     hess[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
     grad = 2.0 / n_p * (jac.T @ ev.residual)
-    x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), ub - u, lb - u, np.zeros(n, dtype=np.int32))
+    reach = radius * (ub - lb)
+    x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), np.minimum(ub - u, reach),
+                               np.maximum(lb - u, -reach), np.zeros(n, dtype=np.int32))
     assert flag == 1
     np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
     assert builds[0] == n - int(at.sum())              # solved over the inputs not at a bound first
     moved = at & (np.abs(x) > 1e-9)                    # at a bound, yet not at the solution:
     assert moved.any() and len(builds) > 1, builds     # freed, and the QP solved again
+    if radius < 1.0:                                   # the trust region limits the step
+        assert np.isclose(np.max(np.abs(x) / (ub - lb)), radius)
 
 
 def test_cold_start_levels_expand_exactly():
@@ -419,6 +425,68 @@ def test_cold_start_levels_expand_exactly():
     assert sizes == [10, 3] and not solver._coarse.settings.terminal_enabled
     result = solver.solve(feats, depth, state[3])
     assert result.status == 'solved' and result.terminal_feasible
+
+
+def recorded_qps(solver, monkeypatch):
+    """Every sub-problem a solver solves: (u, rho, correction given, d) in order."""
+    calls, original = [], solver._qp
+
+    def record(u, ev, rho, damping, radius, elastic, correction=None):
+        out = original(u, ev, rho, damping, radius, elastic, correction)
+        calls.append((u.copy(), rho, correction is not None, out[0]))
+        return out
+    monkeypatch.setattr(solver, '_qp', record)
+    return calls
+
+
+def test_a_rejected_step_is_followed_by_a_much_shorter_one(monkeypatch):
+    """The trust region: after a poor step (the iterate stays), the next step is at most a
+    quarter of it, in units of each input's range, at every level of a cold start; the
+    damping alone had left such steps unchanged over several rejections."""
+    scenario, args = omega06_step0()
+    solver = make_solver(scenario)
+    levels, level = [], solver
+    while level is not None:
+        levels.append((level, recorded_qps(level, monkeypatch)))
+        level = level._coarse
+    assert solver.solve(*args).status == 'solved'
+    rejections = 0
+    for level, calls in levels:
+        tried = []                     # the sizes of the steps tried from the current iterate
+        for (u0, rho0, _, d0), (u1, rho1, corr1, d1) in zip(calls, calls[1:]):
+            if d0 is not None:
+                tried.append(level._step_size(d0))
+            if not np.array_equal(u0, u1):
+                tried = []             # a step was taken
+            elif not corr1 and rho1 == rho0 and d1 is not None:
+                rejections += 1        # the same sub-problem again: the last step was poor
+                assert level._step_size(d1) <= 0.25 * max(tried) * (1 + 1e-9), tried
+                tried = []
+    assert rejections >= 2
+
+
+def test_steering_stops_once_a_higher_penalty_does_not_help(monkeypatch):
+    """Omega_8's terminal constraint cannot be met from the start: raising rho is tried, fails
+    to bring the step closer to the terminal plane, and is not tried again in that solve."""
+    scenario = load_scenario(resolve_config('omega08'))
+    state = np.array(scenario.initial_state, dtype=float)
+    feats, depth = measure_features(scenario, state)
+    solver = make_solver(scenario)
+    calls = recorded_qps(solver, monkeypatch)
+    result = solver.solve(feats, depth, state[3], sense_obstacles(scenario.obstacles,
+                                                                  scenario.sensor_range, state))
+    assert result.status == 'terminal_infeasible'
+    used = calls[-1][1]                                 # the penalty the solve ended with
+    assert sum(rho > used for _, rho, _, _ in calls) == 1, sorted({c[1] for c in calls})
+
+
+@pytest.mark.parametrize('config', [f'omega{i:02d}' for i in range(1, 11)])
+def test_no_plan_of_table_1_is_reported_violating_a_constraint(config):
+    """Every closed loop of Table 1, guarded as the nodes run it: no step of the solver
+    reports 'constraints_violated' (the solve stops only with the hard constraints met)."""
+    run = run_closed_loop(load_scenario(resolve_config(config)))
+    statuses = {step.result.status for step in run.steps}
+    assert 'constraints_violated' not in statuses, statuses
 
 
 def test_result_keeps_the_prediction_without_its_derivatives():
@@ -462,7 +530,7 @@ def test_a_cold_start_cut_by_the_time_budget_goes_on_to_the_uninterrupted_plan()
     first_plan = statuses.index('time_budget')
     assert first_plan > 3 and set(statuses[:first_plan]) == {'cold_start'}
     assert set(statuses[first_plan:-1]) == {'time_budget'}
-    assert result.terminal_feasible and result.obstacle_violation == 0.0
+    assert result.terminal_feasible and result.obstacle_violation <= 1e-6   # as status solved says
     assert result.cost == pytest.approx(reference.cost, rel=1e-4)
 
 

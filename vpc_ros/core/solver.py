@@ -5,7 +5,7 @@ constraints around the current free inputs U and solves the quadratic
 sub-problem
 
     min_d  g'd + 1/2 d'(H + mu_t C + lambda D)d + rho s_t   H = 2/Np J'J (Gauss-Newton), g = 2/Np J'r
-    s.t.   lb - U <= d <= ub - U                              input bounds (hard)
+    s.t.   lb - U <= d <= ub - U, |d| <= r (ub - lb)            input bounds (hard), trust region
            e_hat'(e_N + J_N d) <= delta_tc + s_t, s_t >= 0    terminal (8), tangent plane, elastic
            S_min <= S_hat + dS d <= S_max                      occultation (9)
            clearance + grad(clearance) d >= 0                   obstacles (10)
@@ -24,16 +24,22 @@ rows.  The terminal constraint is always elastic: when it cannot be met the
 solver returns the best inputs that respect the bounds, the occultation and
 the obstacles, and reports the violation.  If the hard sub-problem is
 infeasible (e.g. the robot already inside a safety zone) the occultation and
-obstacle rows become elastic too and the violation is reported.  Steps are
+obstacle rows become elastic too and the violation is reported; the terminal
+penalty rho is raised while that makes the step meet the terminal plane better
+(steering), and no longer in this solve once it does not (Omega_8).  Steps are
 globalised by Levenberg-Marquardt damping lambda D (D = the mean Gauss-Newton
 diagonal times I), raised when the ratio of actual to predicted decrease of
-the l1 merit function is poor and lowered when it is good (a box trust region
-would make every bound active and DAQP slow); a rejected step whose constraint
-violation grew gets a second-order correction first.  The iteration stops when
-the predicted decrease falls below ``tolerance`` (relative), or before an
-iteration that would overrun ``time_budget`` (the next solve goes on from
-there: real-time iteration).  The cost is scaled by 1/Np internally; reported
-costs are J of eq. (6).
+the l1 merit function is poor and lowered when it is good, and by an l-inf
+trust region r, a fraction of each input's range: the whole box (r = 1) until
+a step is poor, then a quarter of that step, doubled again after good steps
+that reach it.  The damping alone left a long step unchanged over several
+rejections (cold starts: 3 to 5 of them); a trust region kept small all the
+time would make every bound active and DAQP slow.  A rejected step whose
+constraint violation grew gets a second-order correction first.  The iteration
+stops when the predicted decrease falls below ``tolerance`` (relative) with the
+hard constraints met, or before an iteration that would overrun
+``time_budget`` (the next solve goes on from there: real-time iteration).  The
+cost is scaled by 1/Np internally; reported costs are J of eq. (6).
 """
 
 import dataclasses
@@ -138,7 +144,7 @@ class VPCSolver:
         self._last = (None, None, None)   # (own plan, the measured features, its prediction at k+1)
         self._seed = None                 # the expanded coarse plan of a cold start
         self._cold_pending = False        # the coarse level ran out of time: go on with it next solve
-        self._resume_damping = None       # the damping an unfinished (time_budget) solve ended with
+        self._resume = None               # (damping, radius) an unfinished (time_budget) solve ended with
         self._working = {}                # constraint group -> rows active in the last QP
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
 
@@ -203,7 +209,7 @@ class VPCSolver:
 
     # -- the QP sub-problem ---------------------------------------------------------------
 
-    def _qp(self, u, ev, rho, damping, elastic, correction=None):
+    def _qp(self, u, ev, rho, damping, radius, elastic, correction=None):
         """Solve the sub-problem at u; returns (d, predicted merit decrease, terminal slack).
 
         ``damping`` is lambda, relative to the mean Gauss-Newton diagonal.  The
@@ -250,7 +256,8 @@ class VPCSolver:
                 e_n = trial.residual[-j_n.shape[0]:] - j_n @ d0
         soft = (['terminal'] if st.terminal_enabled else []) + (
             [g[0] for g in groups] if elastic else [])
-        box_lo, box_hi = self._lb - u, self._ub - u
+        reach = radius * (self._ub - self._lb)
+        box_lo, box_hi = np.maximum(self._lb - u, -reach), np.minimum(self._ub - u, reach)
         # Inputs at a bound start fixed there (d_i = 0): the QP is solved over the others, and a
         # fixed input whose multiplier has the wrong sign (the Lagrangian pushes it into the box)
         # is freed and the QP solved again, so the step solves the whole sub-problem.
@@ -333,6 +340,10 @@ class VPCSolver:
             d_hess_d += curvature * float(np.sum((p_f @ d[columns]) ** 2))
         return d, -(grad @ d + 0.5 * d_hess_d) + now - after, slack
 
+    def _step_size(self, d):
+        """max_i |d_i| / (ub_i - lb_i): a step's size in the trust region's units."""
+        return float(np.max(np.abs(d) / (self._ub - self._lb)))
+
     def _gauss_newton(self, ev):
         """(J, g, trace(H)) of an evaluation, H = 2/Np J'J and g = 2/Np J'r; once per evaluation.
 
@@ -412,8 +423,11 @@ class VPCSolver:
             self._cold_pending = False           # the coarse plan meets every constraint here
         status = 'cold_start' if self._cold_pending else 'max_iterations'
         iterations = 0
-        damping = self._resume_damping or self._MU   # an unfinished solve goes on as it was
+        # Levenberg-Marquardt damping and l-inf trust region (a fraction of the input box);
+        # an unfinished solve goes on as it was
+        damping, radius = self._resume or (self._MU, 1.0)
         rho_max = 1e3 * rho
+        steer = True                             # until raising rho fails to help (see below)
         self.longest_iteration, began = 0.0, None
         for iterations in range(1, 0 if self._cold_pending else st.max_iterations + 1):
             now = time.perf_counter()
@@ -424,45 +438,54 @@ class VPCSolver:
                 break
             began = now
             elastic = False
-            d, decrease, slack = self._qp(u, ev, rho, damping, elastic)
+            d, decrease, slack = self._qp(u, ev, rho, damping, radius, elastic)
             if d is None:
                 elastic = True
-                d, decrease, slack = self._qp(u, ev, rho, damping, elastic)
+                d, decrease, slack = self._qp(u, ev, rho, damping, radius, elastic)
             if d is None:
                 status = 'qp_failed'
                 break
             # steering: the step leaves the linearised terminal constraint violated; raise
-            # the penalty while that makes the step meet it better
-            while slack > 1e-9 and rho < rho_max:
+            # the penalty while that makes the step meet it better.  Once it does not, the
+            # constraint is locally infeasible (Omega_8): not tried again in this solve
+            while steer and slack > 1e-9 and rho < rho_max:
                 higher = min(rho_max, 10.0 * rho)
-                d2, decrease2, slack2 = self._qp(u, ev, higher, damping, elastic)
+                d2, decrease2, slack2 = self._qp(u, ev, higher, damping, radius, elastic)
                 if d2 is None or slack2 > 0.9 * slack:
+                    steer = False
                     break
                 rho, d, decrease, slack = higher, d2, decrease2, slack2
             merit0 = self._merit(ev, rho)
-            if decrease <= st.tolerance * (1.0 + abs(merit0)):
+            # converged: nothing left to gain, and the hard constraints met (a step that only
+            # repairs a small violation can gain less than the tolerance of a large merit)
+            if decrease <= st.tolerance * (1.0 + abs(merit0)) and max(self._violations(ev)[1:]) <= 1e-6:
                 status = 'solved'
                 break
             trial_u = np.clip(u + d, self._lb, self._ub)
             trial = self._evaluate(trial_u, args)
             if trial is None:                    # the step leaves the model's domain: shorter
                 damping *= 10.0
+                radius = 0.25 * self._step_size(trial_u - u)
                 continue
             ratio = (merit0 - self._merit(trial, rho)) / decrease
             if ratio < 0.25 and self._merit(trial, rho) - trial.cost / st.prediction_horizon > \
                     merit0 - ev.cost / st.prediction_horizon:
                 # the constraint violation grew: try the second-order correction of the step
-                d2, _, _ = self._qp(u, ev, rho, damping, elastic=False, correction=(trial, d))
+                d2, _, _ = self._qp(u, ev, rho, damping, radius, elastic=False, correction=(trial, d))
                 if d2 is not None:
                     trial2_u = np.clip(u + d2, self._lb, self._ub)
                     trial2 = self._evaluate(trial2_u, args)
                     ratio2 = -np.inf if trial2 is None else (merit0 - self._merit(trial2, rho)) / decrease
                     if ratio2 > ratio:
                         trial_u, trial, ratio = trial2_u, trial2, ratio2
+            size = self._step_size(trial_u - u)
             if ratio < 0.25:
                 damping *= 10.0
+                radius = 0.25 * size
             elif ratio > 0.75:
                 damping = max(self._MU, damping / 3.0)
+                if size >= 0.99 * radius:
+                    radius = min(1.0, 2.0 * radius)
             if ratio > 1e-4:
                 u, ev = trial_u, trial
             if damping > self._MAX_DAMPING:
@@ -470,7 +493,7 @@ class VPCSolver:
                 break
         if began is not None and status != 'time_budget':
             self.longest_iteration = max(self.longest_iteration, time.perf_counter() - began)
-        self._resume_damping = damping if status in ('cold_start', 'time_budget') else None
+        self._resume = (damping, radius) if status in ('cold_start', 'time_budget') else None
         term, occ, obs, depth = self._violations(ev)
         if status == 'solved':
             if occ > 1e-6 or obs > 1e-6 or depth > 1e-6:

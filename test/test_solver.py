@@ -546,7 +546,7 @@ def test_time_budget_setting_sets_the_deadline():
             assert result.iterations == plain.iterations
 
 
-@pytest.mark.parametrize('config', ('omega06', 'omega07'))
+@pytest.mark.parametrize('config', ('omega06', 'omega07', 'omega10'))
 def test_one_iteration_per_step_still_converges_safely(config):
     """The real-time iteration extreme (time budget ~0): the robot stands while the cold
     start runs, then drives on plans refined by one SQP iteration per step."""

@@ -30,8 +30,8 @@ penalty rho is raised while that makes the step meet the terminal plane better
 globalised by Levenberg-Marquardt damping lambda D (D = the mean Gauss-Newton
 diagonal times I), raised when the ratio of actual to predicted decrease of
 the l1 merit function is poor and lowered when it is good, and by an l-inf
-trust region r, a fraction of each input's range: the whole box (r = 1) until
-a step is poor, then a quarter of that step, doubled again after good steps
+trust region r, a fraction of each input's range: the whole box (r = 1) at
+every solve until a step is poor, then a quarter of that step, doubled again after good steps
 that reach it.  The damping alone left a long step unchanged over several
 rejections (cold starts: 3 to 5 of them); a trust region kept small all the
 time would make every bound active and DAQP slow.  A rejected step whose
@@ -144,7 +144,7 @@ class VPCSolver:
         self._last = (None, None, None)   # (own plan, the measured features, its prediction at k+1)
         self._seed = None                 # the expanded coarse plan of a cold start
         self._cold_pending = False        # the coarse level ran out of time: go on with it next solve
-        self._resume = None               # (damping, radius) an unfinished (time_budget) solve ended with
+        self._resume_damping = None       # the damping an unfinished (time_budget) solve ended with
         self._working = {}                # constraint group -> rows active in the last QP
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
 
@@ -423,9 +423,10 @@ class VPCSolver:
             self._cold_pending = False           # the coarse plan meets every constraint here
         status = 'cold_start' if self._cold_pending else 'max_iterations'
         iterations = 0
-        # Levenberg-Marquardt damping and l-inf trust region (a fraction of the input box);
-        # an unfinished solve goes on as it was
-        damping, radius = self._resume or (self._MU, 1.0)
+        # Levenberg-Marquardt damping (an unfinished solve goes on with its own) and the l-inf
+        # trust region, a fraction of the input box: whole at every solve, since a region
+        # carried over from an interrupted solve kept the next plans from moving (stalls)
+        damping, radius = self._resume_damping or self._MU, 1.0
         rho_max = 1e3 * rho
         steer = True                             # until raising rho fails to help (see below)
         self.longest_iteration, began = 0.0, None
@@ -493,7 +494,7 @@ class VPCSolver:
                 break
         if began is not None and status != 'time_budget':
             self.longest_iteration = max(self.longest_iteration, time.perf_counter() - began)
-        self._resume = (damping, radius) if status in ('cold_start', 'time_budget') else None
+        self._resume_damping = damping if status in ('cold_start', 'time_budget') else None
         term, occ, obs, depth = self._violations(ev)
         if status == 'solved':
             if occ > 1e-6 or obs > 1e-6 or depth > 1e-6:

@@ -101,3 +101,20 @@ def test_readme_documents_every_parameter():
     readme = (Path(__file__).resolve().parents[1] / 'README.md').read_text()
     missing = [name for name in SCHEMA if f'| `{name}` |' not in readme]
     assert not missing, f'README parameter table lacks {missing}'
+
+
+def test_vpc_demo_counts_a_node_cut_short_at_the_stop_as_stopped():
+    """nodes.json's verdicts: 0, -SIGINT and -SIGALRM (the node's own teardown deadline) are
+    stops; the controller killed on purpose is marked; anything else crashed."""
+    import signal
+
+    from vpc_ros.tools.demo import Restart, node_exits
+    restart = Restart(kill_step=20, after=2.0, killed_at_step=20, restarted_at_step=24)
+    codes = [('simulator', -signal.SIGALRM), ('obstacle_sensor', -signal.SIGINT),
+             ('feature_extractor', 1), ('vpc_controller', -signal.SIGKILL), ('vpc_controller', 0)]
+    processes, crashed = node_exits(codes, restart)
+    assert crashed == {'feature_extractor': 1}
+    assert [p['killed'] for p in processes] == [False, False, False, True, False]
+    assert [p['exit_code'] for p in processes] == [c for _, c in codes]
+    # without the restart, the SIGKILL is a crash
+    assert node_exits(codes)[1] == {'feature_extractor': 1, 'vpc_controller': -signal.SIGKILL}

@@ -263,6 +263,22 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, r
     return reason, recorder, [(name, proc.returncode) for name, proc in started_order]
 
 
+def node_exits(codes, restart=None):
+    """(nodes.json's processes, {node: exit code} of those that crashed) from monitor()'s codes.
+
+    The first vpc_controller is the one ``restart`` killed, when it did; a stopped node
+    (STOPPED) did not crash.
+    """
+    processes, crashed = [], {}
+    for name, code in codes:
+        killed = bool(restart and name == 'vpc_controller' and restart.killed_at_step is not None
+                      and not any(p['node'] == name for p in processes))
+        processes.append({'node': name, 'exit_code': code, 'killed': killed})
+        if code not in STOPPED and not killed:
+            crashed[name] = code
+    return processes, crashed
+
+
 def parse_args(argv):
     """Command line of vpc_demo."""
     parser = argparse.ArgumentParser(prog='vpc_demo', description=__doc__.split('\n\n')[0])
@@ -329,17 +345,12 @@ def main(argv=None):
     from vpc_ros.nodes.node_main import TEARDOWN_GRACE
     from vpc_ros.tools.bag_report import BagError, write_report
 
-    processes, crashed = [], {}
-    for name, code in codes:
-        killed = bool(restart and name == 'vpc_controller' and restart.killed_at_step is not None
-                      and not any(p['node'] == name for p in processes))
-        processes.append({'node': name, 'exit_code': code, 'killed': killed})
-        if code not in STOPPED and not killed:
-            crashed[name] = code
-        if code == CUT_SHORT:
-            print(f'vpc_demo: {name} did not end within {TEARDOWN_GRACE} s of its stop (a hung '
+    processes, crashed = node_exits(codes, restart)
+    for p in processes:
+        if p['exit_code'] == CUT_SHORT:
+            print(f'vpc_demo: {p["node"]} did not end within {TEARDOWN_GRACE} s of its stop (a hung '
                   f'DDS teardown) and was ended by its deadline; its stacks are in '
-                  f'{logs / (name + ".log")}', file=sys.stderr)
+                  f'{logs / (p["node"] + ".log")}', file=sys.stderr)
     record = {'processes': processes, 'reason': reason, 'fault_injector': injector,
               'controller_killed_at_step': restart.killed_at_step if restart else None,
               'controller_restarted_at_step': restart.restarted_at_step if restart else None}

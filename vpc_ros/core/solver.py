@@ -31,10 +31,10 @@ globalised by Levenberg-Marquardt damping lambda D (D = the mean Gauss-Newton
 diagonal times I), raised when the ratio of actual to predicted decrease of
 the l1 merit function is poor and lowered when it is good, and by an l-inf
 trust region r, a fraction of each input's range: the whole box (r = 1) at
-every solve until a step is poor, then a quarter of that step, doubled again after good steps
-that reach it.  The damping alone left a long step unchanged over several
-rejections (cold starts, far from the optimum); a trust region kept small all
-the time would make every bound active and DAQP slow.  A rejected step whose
+every solve until a step is poor, then a quarter of that step, doubled again
+after good steps that reach it.  The damping alone left a long step unchanged
+over several rejections (cold starts, far from the optimum); a trust region
+kept small all the time would make every bound active and DAQP slow.  A rejected step whose
 constraint violation grew gets a second-order correction first.  The iteration
 stops when the predicted decrease falls below ``tolerance`` (relative) with the
 hard constraints met, or before an iteration that would overrun

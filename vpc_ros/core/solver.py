@@ -175,6 +175,7 @@ class VPCSolver:
     # Each constraint group enters the l1 merit as rho * weight * (largest violation).
 
     _MU = 1e-6  # least Levenberg-Marquardt damping lambda, relative to the mean GN diagonal
+    _MET_TOL = 1e-6  # a constraint counts as met within this violation (its units)
     _MAX_DAMPING = 1e12
     _CUT_BACKOFF = 1e-2  # the terminal tangent plane aims at (1 - this) * delta_tc: room for curvature
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
@@ -419,7 +420,7 @@ class VPCSolver:
             self._seed = self._previous = coarse.sequence[self._expand]
             expected = self._coarse.longest_iteration * self.problem.n_free / self._coarse.problem.n_free
         u, ev, rho = self._initial_guess(args)
-        if self._cold_pending and max(self._violations(ev)) <= 1e-6:
+        if self._cold_pending and max(self._violations(ev)) <= self._MET_TOL:
             self._cold_pending = False           # the coarse plan meets every constraint here
         status = 'cold_start' if self._cold_pending else 'max_iterations'
         iterations = 0
@@ -459,7 +460,8 @@ class VPCSolver:
             merit0 = self._merit(ev, rho)
             # converged: nothing left to gain, and the hard constraints met (a step that only
             # repairs a small violation can gain less than the tolerance of a large merit)
-            if decrease <= st.tolerance * (1.0 + abs(merit0)) and max(self._violations(ev)[1:]) <= 1e-6:
+            if decrease <= st.tolerance * (1.0 + abs(merit0)) and \
+                    max(self._violations(ev)[1:]) <= self._MET_TOL:
                 status = 'solved'
                 break
             trial_u = np.clip(u + d, self._lb, self._ub)
@@ -497,15 +499,15 @@ class VPCSolver:
         self._resume_damping = damping if status in ('cold_start', 'time_budget') else None
         term, occ, obs, depth = self._violations(ev)
         if status == 'solved':
-            if occ > 1e-6 or obs > 1e-6 or depth > 1e-6:
+            if max(occ, obs, depth) > self._MET_TOL:
                 status = 'constraints_violated'
-            elif term > 1e-6:
+            elif term > self._MET_TOL:
                 status = 'terminal_infeasible'
         self._previous = u.reshape(-1, 3).copy()
         self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features[0].copy())
         feasible = None
         if st.terminal_enabled:
-            feasible = bool(ev.terminal_error <= st.terminal_threshold + 1e-6)
+            feasible = bool(ev.terminal_error <= st.terminal_threshold + self._MET_TOL)
         return VPCResult(
             command=expand_controls(u, 1)[0].copy(), sequence=u.reshape(-1, 3).copy(),
             prediction=dataclasses.replace(ev.prediction, d_features=None, d_depth=None, d_base_xy=None),

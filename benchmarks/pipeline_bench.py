@@ -18,9 +18,10 @@ camera/camera_info and /clock, and takes the DDS sample times of each message
 The stamp's wall-clock instant: the realtime simulator stamps step k with the
 simulated time t_k = k T_s (README, "Time"), not a system-clock time, so the
 other nodes run with use_sim_time as vpc_demo runs them.  The simulator takes
-the stamp and publishes /clock with it first, before it renders and publishes
-the images, so the publish time of that /clock message is when the stamp was
-taken.  A stamp that is itself on the system clock (within 60 s of the
+the stamp and publishes /clock with it first, before it publishes the images
+(rendered then, or ahead once the commands of the step before had come: the
+simulator's docstring), so the publish time of that /clock message is when the
+stamp was taken.  A stamp that is itself on the system clock (within 60 s of the
 command's publish time) is used as it is.
 
 Per answered step (ms after the stamp): latency = cmd_vel received by the

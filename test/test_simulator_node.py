@@ -7,6 +7,7 @@ and the exact projection, computed independently of the node.
 import time
 
 import numpy as np
+from rclpy.qos import qos_profile_sensor_data
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -20,6 +21,7 @@ from vpc_ros.core.scenario import load_scenario
 from vpc_ros.nodes.messages import features_from_message, quaternion_yaw
 from vpc_ros.nodes.qos import RELIABLE
 from vpc_ros.nodes.simulator import SimulatorNode
+from vpc_ros.vision.renderer import render
 
 
 def pose_of(odom, reference_yaw=0.0):
@@ -166,4 +168,73 @@ def test_realtime_watchdog_stops_the_robot(ros):
     assert stopped and stopped <= reported, (stopped - reported)
     assert not reported & {round((o.header.stamp.sec + o.header.stamp.nanosec * 1e-9) / 0.05) - 1
                            for o in moving}
+    node.destroy_node()
+
+
+def test_realtime_frame_rendered_ahead_is_that_of_the_command_applied(ros):
+    """The camera frame of step k+1, rendered ahead when the commands of step k come, is replaced
+    when a later command changes the state: the images published are those of the state published."""
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.mode:=realtime',
+        '-p', 'simulator.command_timeout:=5.0')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    p = scenario.params
+    node = SimulatorNode()
+    probe = Controller(node)
+    images = []                                     # best effort in real time, as the node publishes
+    probe.node.create_subscription(Image, 'camera/image_raw', images.append, qos_profile_sensor_data)
+    probe.spin_until(lambda: probe.inbox['odom'] and probe.inbox['joint_states'])
+    probe.wait_heard()
+    count = len(probe.inbox['odom'])
+    probe.spin_until(lambda: len(probe.inbox['odom']) > count)      # just after a step: a period ahead
+    odom = probe.inbox['odom'][-1]
+    probe.spin_until(lambda: probe.inbox['joint_states'][-1].header.stamp == odom.header.stamp)
+    joint = probe.inbox['joint_states'][-1]
+    state = np.append(pose_of(odom, node.state[2]), joint.position[0])
+    probe.send(0.2, 0.05, 0.0)
+    probe.spin_until(lambda: node.ahead is not None)
+    first = node.ahead
+    probe.send(0.4, -0.1, 0.1)                                       # the same period: replaces it
+    probe.spin_until(lambda: node.ahead is not None and node.ahead is not first)
+    probe.spin_until(lambda: any(o.header.stamp != odom.header.stamp for o in probe.inbox['odom'][count:]))
+    after = next(o for o in probe.inbox['odom'][count:] if o.header.stamp != odom.header.stamp)
+    expected = step(state, [0.4, -0.1, 0.1], scenario.delta_t)
+    np.testing.assert_allclose(pose_of(after, expected[2]), expected[:3], atol=1e-9)
+    probe.spin_until(lambda: any(m.header.stamp == after.header.stamp for m in images))
+    image = next(m for m in images if m.header.stamp == after.header.stamp)
+    features, depth = measure_features(scenario, expected)
+    mono, _ = render(features, depth, scenario.intrinsics, p['simulator.marker_radius'])
+    published = np.frombuffer(image.data, dtype=np.uint8).reshape(480, 640)
+    np.testing.assert_array_equal(published, mono)
+    # the first command's frame would differ: the test sees a stale frame
+    stale, _ = render(*measure_features(scenario, step(state, [0.2, 0.05, 0.0], scenario.delta_t)),
+                      scenario.intrinsics, p['simulator.marker_radius'])
+    assert np.abs(stale.astype(int) - mono).max() > 0
+    node.destroy_node()
+
+
+def test_realtime_frame_rendered_ahead_is_dropped_when_the_watchdog_stops(ros):
+    """Commands older than simulator.command_timeout at the step: zero velocity is applied, and the
+    images published are those of the state that gives, not of the frame rendered for the commands."""
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.mode:=realtime',
+        '-p', 'simulator.command_timeout:=0.2')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = SimulatorNode()
+    probe = Controller(node)
+    images = []
+    probe.node.create_subscription(Image, 'camera/image_raw', images.append, qos_profile_sensor_data)
+    probe.spin_until(lambda: probe.inbox['odom'])
+    probe.wait_heard()
+    count = len(probe.inbox['odom'])
+    probe.spin_until(lambda: len(probe.inbox['odom']) > count)
+    odom = probe.inbox['odom'][-1]
+    probe.spin_until(lambda: probe.inbox['joint_states'][-1].header.stamp == odom.header.stamp)
+    state = np.append(pose_of(odom, node.state[2]), probe.inbox['joint_states'][-1].position[0])
+    probe.send(0.4, 0.1, 0.1)
+    probe.spin_until(lambda: node.ahead is not None)
+    np.testing.assert_allclose(node.ahead[1], step(state, [0.4, 0.1, 0.1], scenario.delta_t), atol=1e-9)
+    probe.spin_until(lambda: any(m.header.stamp != odom.header.stamp for m in images[-1:]))
+    image = images[-1]
+    features, depth = measure_features(scenario, state)         # the watchdog held the robot
+    mono, _ = render(features, depth, scenario.intrinsics, scenario.params['simulator.marker_radius'])
+    np.testing.assert_array_equal(np.frombuffer(image.data, dtype=np.uint8).reshape(480, 640), mono)
     node.destroy_node()

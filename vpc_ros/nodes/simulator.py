@@ -10,7 +10,10 @@ come within `simulator.lockstep_timeout` (a lost message, a restarted
 controller; the controller answers a stamp once, so a late answer is never
 taken for the next step); realtime advances on a wall-clock timer, and its
 watchdog applies zero base and/or pan velocity over a step whose last command
-is older than `simulator.command_timeout`.  Both say so on simulator/status
+is older than `simulator.command_timeout`; there, once both commands of a step
+have come, the camera frame of step k+1 is rendered ahead for the state they
+give, and published as it is at t_k+1 unless the command applied differs (a
+later command, the watchdog).  Both modes say so on simulator/status
 (DiagnosticArray, WARN, stamp t_k of the step concerned).
 The simulator keeps its own clock: it publishes /clock and never uses sim time.
 """
@@ -62,6 +65,7 @@ class SimulatorNode(Node):
         self.last_command_wall = [-np.inf, -np.inf]
         self.rng = np.random.default_rng(0)
         self.published_wall = None
+        self.ahead = None                    # (k, state, camera messages) rendered ahead (realtime)
         self.connected_since = None
         self.created = time.monotonic()
 
@@ -122,8 +126,13 @@ class SimulatorNode(Node):
     def _received(self, which):
         self.last_command_wall[which] = time.monotonic()
         self.fresh[which] = True
-        if self.mode == 'lockstep' and self.published_wall is not None and all(self.fresh):
+        if self.published_wall is None or not all(self.fresh):
+            return
+        if self.mode == 'lockstep':
             self.advance(self.command)
+        else:   # the state at t_k+1 is known unless another command comes: its camera frame now
+            state = step(self.state, self.command, self.scenario.delta_t)
+            self.ahead = (self.k + 1, state, self.camera(state, to_time((self.k + 1) * self.scenario.delta_t)))
 
     # -- stepping ----------------------------------------------------------------------
 
@@ -213,15 +222,16 @@ class SimulatorNode(Node):
         if not again:
             self.fresh = [False, False]
         self.published_wall = time.monotonic()
+        ahead, self.ahead = self.ahead, None
+        if ahead is not None and ahead[0] == self.k and np.array_equal(ahead[1], self.state):
+            camera = ahead[2]
+        else:
+            camera = self.camera(self.state, stamp)
         self.pub_clock.publish(Clock(clock=stamp))
         # the camera first: the images are what the rest of the chain waits for longest
-        features, depth = measure_features(sc, self.state)
-        p = sc.params
-        mono, depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'],
-                                   p['simulator.image_noise'], p['simulator.image_blur'], self.rng)
-        self.pub_image.publish(image_message(mono, 'mono8', stamp))
-        self.pub_depth.publish(image_message(depth_image, '32FC1', stamp))
-        self.pub_info.publish(camera_info(sc.intrinsics, stamp))
+        features, depth, *messages = camera
+        for pub, msg in zip((self.pub_image, self.pub_depth, self.pub_info), messages):
+            pub.publish(msg)
         x, y, theta, pan = self.state
         odom = Odometry()
         odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, ODOM_FRAME, BASE_FRAME
@@ -234,6 +244,15 @@ class SimulatorNode(Node):
         joint.header.stamp = stamp
         self.pub_joint.publish(joint)
         self.pub_truth.publish(features_message(features, depth, stamp))
+
+    def camera(self, state, stamp):
+        """(features, depths, image, depth image, camera_info) of the synthetic camera at ``state``."""
+        sc, p = self.scenario, self.scenario.params
+        features, depth = measure_features(sc, state)
+        mono, depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'],
+                                   p['simulator.image_noise'], p['simulator.image_blur'], self.rng)
+        return (features, depth, image_message(mono, 'mono8', stamp),
+                image_message(depth_image, '32FC1', stamp), camera_info(sc.intrinsics, stamp))
 
 
 def image_message(array, encoding, stamp, frame=CAMERA_FRAME):

@@ -131,8 +131,9 @@ class SimulatorNode(Node):
         if self.mode == 'lockstep':
             self.advance(self.command)
         else:   # the state at t_k+1 is known unless another command comes: its camera frame now
-            state = step(self.state, self.command, self.scenario.delta_t)
-            self.ahead = (self.k + 1, state, self.camera(state, to_time((self.k + 1) * self.scenario.delta_t)))
+            dt = self.scenario.delta_t
+            state = step(self.state, self.command, dt)
+            self.ahead = (self.k + 1, state, self.camera(state, to_time((self.k + 1) * dt)))
 
     # -- stepping ----------------------------------------------------------------------
 

@@ -142,6 +142,27 @@ def test_missing_depth_is_not_ok(scenario):
     assert np.all(np.isnan(result.features))
 
 
+def test_depth_is_the_median_of_the_valid_readings_on_the_blob(scenario):
+    """Each blob's depth is np.median of its finite, positive readings (odd and even counts)."""
+    features, depth = measure_features(scenario, scenario.initial_state)
+    mono, _ = render(features, depth, scenario.intrinsics, RADIUS)
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        noisy = rng.uniform(1.0, 5.0, mono.shape).astype(np.float32)
+        noisy[rng.random(mono.shape) < 0.2] = np.nan              # holes and invalid readings
+        noisy[rng.random(mono.shape) < 0.1] = -1.0
+        noisy[rng.random(mono.shape) < 0.05] = 0.0
+        extractor = extractor_for(scenario)
+        located = extractor.locate(mono)
+        result = extractor.finish(located, noisy)
+        assert result.ok
+        crop, labels, order, _, _, _ = located.labelled
+        for j, label in enumerate(order):
+            values = noisy[crop][labels == label]
+            values = values[np.isfinite(values) & (values > 0)]
+            assert result.depths[j] == np.median(values)
+
+
 def test_unusable_images_are_not_ok(scenario):
     features, depth = measure_features(scenario, scenario.initial_state)
     mono, depth_image = render(features, depth, scenario.intrinsics, RADIUS)

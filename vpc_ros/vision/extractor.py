@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial.distance import cdist, pdist
 
 from vpc_ros.core.scenario import ConfigError
 
@@ -66,10 +65,12 @@ def _scale_fit(template, points, scale=None):
     Without ``scale``: matched moments (assignment-free); with ``scale`` (2,):
     least squares of the paired points, kept within [1/2, 2] of it.
     """
-    t_mean, p_mean = template.mean(axis=0), points.mean(axis=0)
+    n = len(points)                          # sums / n: numpy's mean() costs more at this size
+    t_mean, p_mean = template.sum(axis=0) / n, points.sum(axis=0) / n
     t_dev, p_dev = template - t_mean, points - p_mean
-    t_rms, p_rms = np.sqrt((t_dev ** 2).sum(axis=1).mean()), np.sqrt((p_dev ** 2).sum(axis=1).mean())
-    t_std, p_std = t_dev.std(axis=0), p_dev.std(axis=0)
+    t_var, p_var = (t_dev ** 2).sum(axis=0) / n, (p_dev ** 2).sum(axis=0) / n   # per axis
+    t_std, p_std = np.sqrt(t_var), np.sqrt(p_var)
+    t_rms, p_rms = np.sqrt(t_var.sum()), np.sqrt(p_var.sum())                # rms distance to the mean
     flat = (t_std < 0.05 * t_rms) | (p_std < 0.05 * p_rms)     # an axis without extent
     if scale is None:
         fit = p_std / np.where(flat, 1.0, t_std)
@@ -92,14 +93,26 @@ def assign(template, points, iterations=4):
     perm = None
     for _ in range(iterations):
         mapped = template * scale + offset
-        _, new = linear_sum_assignment(cdist(mapped, points, 'sqeuclidean'))
+        _, new = linear_sum_assignment(_squared_distances(mapped, points))
         if perm is not None and np.array_equal(new, perm):
             break
         perm = new
         scale, offset = _scale_fit(template, points[perm], scale)
     mapped = template * scale + offset
     residual = np.linalg.norm(points[perm] - mapped, axis=1).max()
-    return perm, bool(residual < GATE * pdist(mapped).min())
+    between = _squared_distances(mapped, mapped)
+    np.fill_diagonal(between, np.inf)
+    spacing = np.sqrt(between.min())
+    return perm, bool(residual < GATE * spacing)
+
+
+def _squared_distances(a, b):
+    """(len(a), len(b)) squared distances between the rows of a and b.
+
+    For a few points numpy is faster than scipy's cdist and pdist, whose call overhead dominates.
+    """
+    delta = a[:, None, :] - b[None, :, :]
+    return np.einsum('ijk,ijk->ij', delta, delta)
 
 
 class FeatureExtractor:
@@ -232,5 +245,8 @@ class FeatureExtractor:
         """Median (m) of the finite, positive depth values on a blob's pixels; NaN if none."""
         x, y, w, h = stat[0] - x_off, stat[1] - y_off, stat[2], stat[3]
         values = np.asarray(depth[y:y + h, x:x + w])[labels[y:y + h, x:x + w] == label]
-        values = values[np.isfinite(values) & (values > 0)]
-        return float(np.median(values)) if values.size else np.nan
+        values = np.sort(values[np.isfinite(values) & (values > 0)])    # np.median's work, less overhead
+        half = values.size // 2
+        if not values.size:
+            return np.nan
+        return float(values[half]) if values.size % 2 else 0.5 * float(values[half - 1] + values[half])

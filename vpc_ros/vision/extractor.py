@@ -246,7 +246,7 @@ class FeatureExtractor:
         x, y, w, h = stat[0] - x_off, stat[1] - y_off, stat[2], stat[3]
         values = np.asarray(depth[y:y + h, x:x + w])[labels[y:y + h, x:x + w] == label]
         values = np.sort(values[np.isfinite(values) & (values > 0)])    # np.median's work, less overhead
-        half = values.size // 2
         if not values.size:
             return np.nan
+        half = values.size // 2
         return float(values[half]) if values.size % 2 else 0.5 * float(values[half - 1] + values[half])

@@ -18,7 +18,7 @@ from ros_probe import CONFIG, Probe
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.kinematics import step
 from vpc_ros.core.scenario import load_scenario
-from vpc_ros.nodes.messages import features_from_message, quaternion_yaw
+from vpc_ros.nodes.messages import features_from_message, quaternion_yaw, stamp_key
 from vpc_ros.nodes.qos import RELIABLE
 from vpc_ros.nodes.simulator import SimulatorNode
 from vpc_ros.vision.renderer import render
@@ -171,56 +171,18 @@ def test_realtime_watchdog_stops_the_robot(ros):
     node.destroy_node()
 
 
-def test_realtime_frame_rendered_ahead_is_that_of_the_command_applied(ros):
-    """The camera frame of step k+1, rendered ahead when the commands of step k come, is replaced
-    when a later command changes the state: the images published are those of the state published."""
+def start_realtime(ros, command_timeout):
+    """A real-time simulator on omega03 and a probe, just after a step was published (a period ahead).
+
+    Returns (scenario, node, probe, images received, odom of that step, its exact state
+    [x, y, theta, pan]).
+    """
     ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.mode:=realtime',
-        '-p', 'simulator.command_timeout:=5.0')
+        '-p', f'simulator.command_timeout:={command_timeout}')
     scenario = load_scenario(CONFIG / 'omega03.yaml')
-    p = scenario.params
     node = SimulatorNode()
     probe = Controller(node)
     images = []                                     # best effort in real time, as the node publishes
-    probe.node.create_subscription(Image, 'camera/image_raw', images.append, qos_profile_sensor_data)
-    probe.spin_until(lambda: probe.inbox['odom'] and probe.inbox['joint_states'])
-    probe.wait_heard()
-    count = len(probe.inbox['odom'])
-    probe.spin_until(lambda: len(probe.inbox['odom']) > count)      # just after a step: a period ahead
-    odom = probe.inbox['odom'][-1]
-    probe.spin_until(lambda: probe.inbox['joint_states'][-1].header.stamp == odom.header.stamp)
-    joint = probe.inbox['joint_states'][-1]
-    state = np.append(pose_of(odom, node.state[2]), joint.position[0])
-    probe.send(0.2, 0.05, 0.0)
-    probe.spin_until(lambda: node.ahead is not None)
-    first = node.ahead
-    probe.send(0.4, -0.1, 0.1)                                       # the same period: replaces it
-    probe.spin_until(lambda: node.ahead is not None and node.ahead is not first)
-    probe.spin_until(lambda: any(o.header.stamp != odom.header.stamp for o in probe.inbox['odom'][count:]))
-    after = next(o for o in probe.inbox['odom'][count:] if o.header.stamp != odom.header.stamp)
-    expected = step(state, [0.4, -0.1, 0.1], scenario.delta_t)
-    np.testing.assert_allclose(pose_of(after, expected[2]), expected[:3], atol=1e-9)
-    probe.spin_until(lambda: any(m.header.stamp == after.header.stamp for m in images))
-    image = next(m for m in images if m.header.stamp == after.header.stamp)
-    features, depth = measure_features(scenario, expected)
-    mono, _ = render(features, depth, scenario.intrinsics, p['simulator.marker_radius'])
-    published = np.frombuffer(image.data, dtype=np.uint8).reshape(480, 640)
-    np.testing.assert_array_equal(published, mono)
-    # the first command's frame would differ: the test sees a stale frame
-    stale, _ = render(*measure_features(scenario, step(state, [0.2, 0.05, 0.0], scenario.delta_t)),
-                      scenario.intrinsics, p['simulator.marker_radius'])
-    assert np.abs(stale.astype(int) - mono).max() > 0
-    node.destroy_node()
-
-
-def test_realtime_frame_rendered_ahead_is_dropped_when_the_watchdog_stops(ros):
-    """Commands older than simulator.command_timeout at the step: zero velocity is applied, and the
-    images published are those of the state that gives, not of the frame rendered for the commands."""
-    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.mode:=realtime',
-        '-p', 'simulator.command_timeout:=0.2')
-    scenario = load_scenario(CONFIG / 'omega03.yaml')
-    node = SimulatorNode()
-    probe = Controller(node)
-    images = []
     probe.node.create_subscription(Image, 'camera/image_raw', images.append, qos_profile_sensor_data)
     probe.spin_until(lambda: probe.inbox['odom'])
     probe.wait_heard()
@@ -229,12 +191,49 @@ def test_realtime_frame_rendered_ahead_is_dropped_when_the_watchdog_stops(ros):
     odom = probe.inbox['odom'][-1]
     probe.spin_until(lambda: probe.inbox['joint_states'][-1].header.stamp == odom.header.stamp)
     state = np.append(pose_of(odom, node.state[2]), probe.inbox['joint_states'][-1].position[0])
+    return scenario, node, probe, images, odom, state
+
+
+def exact_image(scenario, state):
+    """The mono8 image (H, W) of the landmark at ``state`` (omega03: no noise, no blur)."""
+    features, depth = measure_features(scenario, state)
+    return render(features, depth, scenario.intrinsics, scenario.params['simulator.marker_radius'])[0]
+
+
+def test_realtime_frame_rendered_ahead_is_that_of_the_command_applied(ros):
+    """The camera frame of step k+1, rendered ahead when the commands of step k come, is replaced
+    when a later command changes the state: the images published are those of the state published."""
+    scenario, node, probe, images, odom, state = start_realtime(ros, 5.0)
+    probe.send(0.2, 0.05, 0.0)
+    probe.spin_until(lambda: node.ahead is not None)
+    first = node.ahead
+    probe.send(0.4, -0.1, 0.1)                                       # the same period: replaces it
+    probe.spin_until(lambda: node.ahead is not None and node.ahead is not first)
+    def later(o):
+        return stamp_key(o.header.stamp) > stamp_key(odom.header.stamp)
+
+    probe.spin_until(lambda: any(later(o) for o in probe.inbox['odom']))
+    after = next(o for o in probe.inbox['odom'] if later(o))
+    expected = step(state, [0.4, -0.1, 0.1], scenario.delta_t)
+    np.testing.assert_allclose(pose_of(after, expected[2]), expected[:3], atol=1e-9)
+    probe.spin_until(lambda: any(m.header.stamp == after.header.stamp for m in images))
+    image = next(m for m in images if m.header.stamp == after.header.stamp)
+    mono = exact_image(scenario, expected)
+    np.testing.assert_array_equal(np.frombuffer(image.data, dtype=np.uint8).reshape(mono.shape), mono)
+    # the first command's frame would differ: the test sees a stale frame
+    stale = exact_image(scenario, step(state, [0.2, 0.05, 0.0], scenario.delta_t))
+    assert np.abs(stale.astype(int) - mono).max() > 0
+    node.destroy_node()
+
+
+def test_realtime_frame_rendered_ahead_is_dropped_when_the_watchdog_stops(ros):
+    """Commands older than simulator.command_timeout at the step: zero velocity is applied, and the
+    images published are those of the state that gives, not of the frame rendered for the commands."""
+    scenario, node, probe, images, odom, state = start_realtime(ros, 0.2)
     probe.send(0.4, 0.1, 0.1)
     probe.spin_until(lambda: node.ahead is not None)
     np.testing.assert_allclose(node.ahead[1], step(state, [0.4, 0.1, 0.1], scenario.delta_t), atol=1e-9)
     probe.spin_until(lambda: any(m.header.stamp != odom.header.stamp for m in images[-1:]))
-    image = images[-1]
-    features, depth = measure_features(scenario, state)         # the watchdog held the robot
-    mono, _ = render(features, depth, scenario.intrinsics, scenario.params['simulator.marker_radius'])
-    np.testing.assert_array_equal(np.frombuffer(image.data, dtype=np.uint8).reshape(480, 640), mono)
+    mono = exact_image(scenario, state)                         # the watchdog held the robot
+    np.testing.assert_array_equal(np.frombuffer(images[-1].data, dtype=np.uint8).reshape(mono.shape), mono)
     node.destroy_node()

@@ -443,7 +443,7 @@ def test_a_rejected_step_is_followed_by_a_much_shorter_one(monkeypatch):
     """The trust region: after a poor step (the iterate stays), the next step is at most a
     quarter of it, in units of each input's range, at every level of a cold start; the
     damping alone had left such steps unchanged over several rejections."""
-    scenario, args = omega06_step0()
+    scenario, args = step0()
     solver = make_solver(scenario)
     levels, level = [], solver
     while level is not None:
@@ -468,13 +468,10 @@ def test_a_rejected_step_is_followed_by_a_much_shorter_one(monkeypatch):
 def test_steering_stops_once_a_higher_penalty_does_not_help(monkeypatch):
     """Omega_8's terminal constraint cannot be met from the start: raising rho is tried, fails
     to bring the step closer to the terminal plane, and is not tried again in that solve."""
-    scenario = load_scenario(resolve_config('omega08'))
-    state = np.array(scenario.initial_state, dtype=float)
-    feats, depth = measure_features(scenario, state)
+    scenario, args = step0('omega08')
     solver = make_solver(scenario)
     calls = recorded_qps(solver, monkeypatch)
-    result = solver.solve(feats, depth, state[3], sense_obstacles(scenario.obstacles,
-                                                                  scenario.sensor_range, state))
+    result = solver.solve(*args)
     assert result.status == 'terminal_infeasible'
     used = calls[-1][1]                                 # the penalty the solve ended with
     assert sum(rho > used for _, rho, _, _ in calls) == 1, sorted({c[1] for c in calls})
@@ -502,8 +499,9 @@ def test_result_keeps_the_prediction_without_its_derivatives():
 
 # -- time budget ----------------------------------------------------------------------------
 
-def omega06_step0():
-    scenario = load_scenario(resolve_config('omega06'))
+def step0(config='omega06'):
+    """(scenario, solve() arguments at its initial state) of a configuration of Table 1."""
+    scenario = load_scenario(resolve_config(config))
     state = np.array(scenario.initial_state, dtype=float)
     feats, depth = measure_features(scenario, state)
     seen = sense_obstacles(scenario.obstacles, scenario.sensor_range, state)
@@ -515,7 +513,7 @@ def test_a_cold_start_cut_by_the_time_budget_goes_on_to_the_uninterrupted_plan()
     start stands (coarse levels first).  Solved again and again for the same measurement,
     it ends where one uninterrupted solve ends, having answered 'cold_start' until its
     plan was one for the full problem."""
-    scenario, args = omega06_step0()
+    scenario, args = step0()
     reference = make_solver(scenario).solve(*args)
     assert reference.status == 'solved'
     solver = make_solver(scenario)
@@ -535,7 +533,7 @@ def test_a_cold_start_cut_by_the_time_budget_goes_on_to_the_uninterrupted_plan()
 
 
 def test_time_budget_setting_sets_the_deadline():
-    scenario, args = omega06_step0()
+    scenario, args = step0()
     plain = make_solver(scenario).solve(*args)
     for budget, status in (('1000.0', plain.status), ('1.0e-9', 'cold_start')):
         sc = load_scenario(resolve_config('omega06'), [f'vpc.time_budget:={budget}'])
@@ -569,7 +567,7 @@ def test_one_iteration_per_step_still_converges_safely(config):
 def test_warm_start_follows_what_the_measurement_says():
     """After its own plan: shifted when the robot moved as planned (exact plant), unshifted
     when the message repeats; both when the plan was set from outside (the guard's fallback)."""
-    scenario, args = omega06_step0()
+    scenario, args = step0()
     solver = make_solver(scenario)
     result = solver.solve(*args)
     plan = result.sequence

@@ -16,6 +16,7 @@ from vpc_ros.nodes.qos import RELIABLE  # lockstep configs: reliable camera stre
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.vision import render
+from vpc_ros.vision.renderer import depth_to_millimetres
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config' / 'omega07.yaml'
@@ -131,10 +132,12 @@ def probe(ros_env):
         p.close()
 
 
-def rendered_pair(scenario, stamp, count=None, state=None):
+def rendered_pair(scenario, stamp, count=None, state=None, encoding='32FC1'):
     features, depth = measure_features(scenario, scenario.initial_state if state is None else state)
     mono, depth_image = render(features[:count], depth[:count], scenario.intrinsics, 4.0)
-    return (image_message(mono, 'mono8', stamp), image_message(depth_image, '32FC1', stamp),
+    if encoding == '16UC1':
+        depth_image = depth_to_millimetres(depth_image)
+    return (image_message(mono, 'mono8', stamp), image_message(depth_image, encoding, stamp),
             features, depth)
 
 
@@ -166,6 +169,18 @@ def test_image_pair_gives_features_with_its_stamp(probe, scenario):
     assert all(p.orientation.w == 1.0 for p in msg.poses)
     assert probe.status_of(stamp - 500_000_000) is None
     assert all(stamp_ns(s) == stamp for s in probe.status)
+
+
+def test_16uc1_depth_pair_gives_depths_in_metres(probe, scenario):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    stamp = 13_000_000_000
+    image, depth, features, z = rendered_pair(scenario, stamp, encoding='16UC1')
+    assert probe.send(image, depth).level == DiagnosticStatus.OK
+    probe.spin_until(lambda: probe.features_of(stamp), 'features')
+    got = positions(probe.features_of(stamp)[0])
+    np.testing.assert_allclose(got[:, :2], features, atol=0.01)         # px
+    np.testing.assert_allclose(got[:, 2], z, rtol=0, atol=0.5e-3 + 1e-7)  # m, rounded to the mm
 
 
 def test_three_blobs_warn_and_publish_no_features(probe, scenario):
@@ -211,17 +226,21 @@ def test_wrong_encoding_warns_without_crashing(probe, scenario):
 
 
 def test_image_conversion_honours_step_endianness_and_16uc1():
-    from vpc_ros.nodes.feature_extractor import depth_to_metres, image_to_array
+    from vpc_ros.nodes.feature_extractor import image_to_array, image_to_depth
 
     mono = np.arange(12, dtype=np.uint8).reshape(3, 4)
     np.testing.assert_array_equal(image_to_array(image_message(mono, 'mono8', 0, pad=4), ('mono8',)), mono)
     depth = np.array([[1.5, np.nan], [0.25, 3.0]], dtype=np.float32)
+    mm = np.array([[1500, 0], [250, 3000]], dtype=np.uint16)
     for bigendian in (False, True):
-        back = depth_to_metres(image_message(depth, '32FC1', 0, pad=2, bigendian=bigendian))
+        back = image_to_depth(image_message(depth, '32FC1', 0, pad=2, bigendian=bigendian))
         assert back.dtype == np.float32
         np.testing.assert_array_equal(back, depth)
-    mm = np.array([[1500, 0], [250, 3000]], dtype=np.uint16)
-    np.testing.assert_allclose(depth_to_metres(image_message(mm, '16UC1', 0, bigendian=True)), depth)
+        back = image_to_depth(image_message(mm, '16UC1', 0, pad=2, bigendian=bigendian))
+        assert back.dtype == np.uint16
+        np.testing.assert_array_equal(back, mm)
+    with pytest.raises(ValueError, match="unsupported encoding 'mono8'"):
+        image_to_depth(image_message(mono, 'mono8', 0))
     short = image_message(mono, 'mono8', 0)
     short.height = 4
     with pytest.raises(ValueError, match='does not fit'):

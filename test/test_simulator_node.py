@@ -65,6 +65,7 @@ class Controller(Probe):
 def test_lockstep_step_is_the_exact_kinematics(ros):
     ros('--params-file', CONFIG / 'omega03.yaml')
     scenario = load_scenario(CONFIG / 'omega03.yaml')
+    assert scenario.params['simulator.depth_encoding'] == '32FC1'        # the default
     node = SimulatorNode()
     probe = Controller(node)
     probe.spin_until(lambda: probe.inbox['odom'] and probe.inbox['features/ground_truth']
@@ -77,6 +78,7 @@ def test_lockstep_step_is_the_exact_kinematics(ros):
     np.testing.assert_allclose(depth, exact_z, atol=1e-12)
     image = probe.inbox['camera/image_raw'][0]
     assert (image.encoding, image.width, image.height) == ('mono8', 640, 480)
+    assert_depth_image(probe.inbox['camera/depth/image_raw'][0], '32FC1', exact_z)
     assert probe.inbox['camera/camera_info'][0].k[0] == scenario.intrinsics.focal_length
     # v = 1.0 m/s is outside [0, 0.4]: saturated to 0.4, then integrated exactly over T_s
     probe.wait_heard()
@@ -133,6 +135,28 @@ def test_lockstep_publishes_an_unanswered_step_again(ros):
     expected = step(state0, [0.3, -0.05, 0.04], scenario.delta_t)
     np.testing.assert_allclose(pose_of(step1, expected[2]), expected[:3], atol=1e-12)
     assert step1.header.stamp.sec * 1e9 + step1.header.stamp.nanosec == round(scenario.delta_t * 1e9)
+    node.destroy_node()
+
+
+def assert_depth_image(msg, encoding, exact_z):
+    """The depth image holds each point's depth on its disc (16UC1: rounded to the mm), nothing else."""
+    dtype = np.uint16 if encoding == '16UC1' else np.float32
+    row = 640 * np.dtype(dtype).itemsize
+    assert (msg.encoding, msg.width, msg.height, msg.step) == (encoding, 640, 480, row)
+    values = np.frombuffer(msg.data, dtype=dtype)
+    found = np.unique(values[values > 0] if encoding == '16UC1' else values[np.isfinite(values)])
+    expected = np.rint(exact_z * 1e3) if encoding == '16UC1' else exact_z.astype(np.float32)
+    np.testing.assert_array_equal(found, np.unique(expected))
+
+
+def test_16uc1_depth_image_when_asked(ros):
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.depth_encoding:=16UC1')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = SimulatorNode()
+    probe = Controller(node)
+    probe.spin_until(lambda: probe.inbox['camera/depth/image_raw'])
+    assert_depth_image(probe.inbox['camera/depth/image_raw'][0], '16UC1',
+                       measure_features(scenario, scenario.initial_state)[1])
     node.destroy_node()
 
 

@@ -163,6 +163,37 @@ def test_depth_is_the_median_of_the_valid_readings_on_the_blob(scenario):
             assert result.depths[j] == np.median(values)
 
 
+def test_depth_in_millimetres_is_the_median_of_the_nonzero_readings(scenario):
+    """A uint16 depth image (16UC1, mm, 0 = none): each blob's depth (m) is np.median of its non-zero
+    readings / 1000, and the rendered depth rounded to the mm comes back within half a mm."""
+    from vpc_ros.vision.renderer import depth_to_millimetres
+    features, depth = measure_features(scenario, scenario.initial_state)
+    mono, depth_image = render(features, depth, scenario.intrinsics, RADIUS)
+    result = extractor_for(scenario).extract(mono, depth_to_millimetres(depth_image))
+    assert result.ok
+    np.testing.assert_allclose(result.depths, depth, rtol=0, atol=0.5e-3 + 1e-7)
+    rng = np.random.default_rng(4)
+    for trial in range(10):
+        noisy = rng.integers(1000, 5000, mono.shape, dtype=np.uint16)
+        noisy[rng.random(mono.shape) < 0.3] = 0                   # no reading
+        extractor = extractor_for(scenario)
+        located = extractor.locate(mono)
+        result = extractor.finish(located, noisy)
+        assert result.ok
+        crop, labels, order, _, _, _ = located.labelled
+        for j, label in enumerate(order):
+            values = noisy[crop][labels == label]
+            assert result.depths[j] == pytest.approx(np.median(values[values > 0]) * 1e-3, rel=1e-12)
+
+
+def test_depth_to_millimetres_rounds_and_marks_no_reading_with_zero():
+    from vpc_ros.vision.renderer import depth_to_millimetres
+    depth = np.array([[1.2344, 1.2346, np.nan], [0.0, -1.0, 65.5354], [65.5356, 1e9, 0.0004]], np.float32)
+    mm = depth_to_millimetres(depth)
+    assert mm.dtype == np.uint16
+    np.testing.assert_array_equal(mm, [[1234, 1235, 0], [0, 0, 65535], [0, 0, 0]])
+
+
 def test_unusable_images_are_not_ok(scenario):
     features, depth = measure_features(scenario, scenario.initial_state)
     mono, depth_image = render(features, depth, scenario.intrinsics, RADIUS)
@@ -172,7 +203,8 @@ def test_unusable_images_are_not_ok(scenario):
         (mono, depth_image[:, :600], 'wrong depth image size: got 600x480, expected 640x480'),
         (np.dstack([mono] * 3), depth_image, 'wrong image size: got shape (480, 640, 3), expected 640x480'),
         (mono.astype(np.float32), depth_image, 'image must be mono8 (uint8); got float32'),
-        (mono, np.zeros(mono.shape, np.uint16), 'depth image must be floating point (m); got uint16'),
+        (mono, np.zeros(mono.shape, np.int32),
+         'depth image must be floating point (m) or uint16 (mm); got int32'),
     ]
     for image, depth_arg, status in cases:
         result = extractor.extract(image, depth_arg)

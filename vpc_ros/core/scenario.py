@@ -18,6 +18,7 @@ from vpc_ros.core.problem import InputBounds, VPCSettings
 
 
 SIMULATOR_MODES = ('lockstep', 'realtime')
+DEPTH_ENCODINGS = ('32FC1', '16UC1')
 
 
 class ConfigError(ValueError):
@@ -85,6 +86,8 @@ SCHEMA = {
     'simulator.image_noise': P('double', 0.0, 'grey levels', 'std of Gaussian pixel noise'),
     'simulator.image_blur': P('int', 0, 'px', 'Gaussian blur kernel size (odd; 0 = none)'),
     'simulator.marker_radius': P('double', 4.0, 'px', 'radius of the discs drawn for landmark points'),
+    'simulator.depth_encoding': P('string', '32FC1', '',
+                                  'camera/depth/image_raw as 32FC1 (m, NaN: none) or 16UC1 (mm, 0: none)'),
     'feature_extractor.threshold': P('int', 128, 'grey levels', 'binarisation threshold of the blobs'),
     'feature_extractor.min_area': P('int', 3, 'px', 'smaller blobs are ignored'),
     'controller.feature_timeout': P('double', 1.0, 's', 'stop when the last features are older'),
@@ -268,6 +271,9 @@ def build_scenario(params):
     if p['simulator.mode'] not in SIMULATOR_MODES:
         raise ConfigError(f"parameter simulator.mode must be one of {', '.join(SIMULATOR_MODES)}; "
                           f"got {p['simulator.mode']!r}")
+    if p['simulator.depth_encoding'] not in DEPTH_ENCODINGS:
+        raise ConfigError(f"parameter simulator.depth_encoding must be one of {', '.join(DEPTH_ENCODINGS)}; "
+                          f"got {p['simulator.depth_encoding']!r}")
     blur = p['simulator.image_blur']
     if blur < 0 or (blur and blur % 2 == 0):
         raise ConfigError(f'parameter simulator.image_blur must be 0 or an odd number; got {blur}')

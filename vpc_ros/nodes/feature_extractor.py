@@ -53,12 +53,9 @@ def image_to_mono8(msg):
     return image_to_array(msg, ('mono8', '8UC1'))
 
 
-def depth_to_metres(msg):
-    """Depth image (H, W) float32 in m, NaN where there is none (16UC1: mm, 0 = none)."""
-    depth = image_to_array(msg, ('32FC1', '16UC1'))
-    if depth.dtype == np.uint16:
-        return np.where(depth > 0, depth * np.float32(1e-3), np.float32(np.nan)).astype(np.float32)
-    return depth
+def image_to_depth(msg):
+    """Depth image (H, W): float32 m (32FC1) or uint16 mm (16UC1), as FeatureExtractor takes it."""
+    return image_to_array(msg, ('32FC1', '16UC1'))
 
 
 class FeatureExtractorNode(Node):
@@ -119,7 +116,7 @@ class FeatureExtractorNode(Node):
             message = located
         else:
             try:
-                result = self.extractor.finish(located, depth_to_metres(depth))
+                result = self.extractor.finish(located, image_to_depth(depth))
                 message = result.status
             except ValueError as exc:
                 message = f'camera/depth/image_raw: {exc}'

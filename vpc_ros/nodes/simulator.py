@@ -1,7 +1,7 @@
 """simulator: the kinematic robot + pan camera, integrated exactly at sampling_time.
 
 Publishes, for each step k at simulated time t_k = k T_s, in this order: /clock,
-the synthetic camera (mono8 image, 32FC1 depth, camera_info), odom, joint_states
+the synthetic camera (mono8 image, depth image, camera_info), odom, joint_states
 and the exact features (features/ground_truth).  Applies the latest cmd_vel and pan command
 over [t_k, t_k+1) (saturated to the robot's bounds, NaN/Inf rejected).  Modes
 (`simulator.mode`): lockstep advances when the commands answering step k have
@@ -38,7 +38,7 @@ from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JO
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import stream_qos
-from vpc_ros.vision.renderer import render
+from vpc_ros.vision.renderer import depth_to_millimetres, render
 
 # Lockstep starts no earlier than this after the simulator came up (s): Fast DDS announces a
 # new participant in a burst, then every 3 s; a participant that missed the burst (seen on a
@@ -252,12 +252,16 @@ class SimulatorNode(Node):
         features, depth = measure_features(sc, state)
         mono, depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'],
                                    p['simulator.image_noise'], p['simulator.image_blur'], self.rng)
+        encoding = p['simulator.depth_encoding']
+        if encoding == '16UC1':
+            depth_image = depth_to_millimetres(depth_image)
         return (features, depth, image_message(mono, 'mono8', stamp),
-                image_message(depth_image, '32FC1', stamp), camera_info(sc.intrinsics, stamp))
+                image_message(depth_image, encoding, stamp), camera_info(sc.intrinsics, stamp))
+
 
 
 def image_message(array, encoding, stamp, frame=CAMERA_FRAME):
-    """sensor_msgs/Image from a 2-D numpy array (mono8 uint8 or 32FC1 float32), little-endian."""
+    """sensor_msgs/Image from a 2-D numpy array (mono8 uint8, 16UC1 uint16, 32FC1 float32), little-endian."""
     array = np.ascontiguousarray(array)
     msg = Image(height=array.shape[0], width=array.shape[1], encoding=encoding, is_bigendian=0,
                 step=array.shape[1] * array.itemsize)

@@ -3,11 +3,13 @@
 Blobs are the connected components (8-connected) of the pixels brighter than
 ``threshold``; components smaller than ``min_area`` px are ignored.  The
 centroid of a blob is intensity-weighted over its pixels and the dimmer ones
-around it (anti-aliased edge, blur), its depth the median of the finite depth
-values on its pixels.  The blobs are put in the order of the landmark points:
-by matching the previous features when there are some, else the pattern of
-S* (``Scenario.desired_features``), each time under a translation and a
-per-axis scale (the pan camera does not roll) with a Hungarian assignment.
+around it (anti-aliased edge, blur), its depth the median of the valid depth
+values on its pixels (a depth image in m, NaN where none, or uint16 in mm, 0 where
+none, the two encodings of REP 118; only the blobs' pixels are converted).  The
+blobs are put in the order of the landmark points: by matching the previous
+features when there are some, else the pattern of S*
+(``Scenario.desired_features``), each time under a translation and a per-axis
+scale (the pan camera does not roll) with a Hungarian assignment.
 An assignment is accepted only if it is unambiguous (``GATE``).  The S* pattern
 is reliable for a landmark whose first view resembles the goal view up to
 translation and per-axis scale (e.g. a planar one facing the goal); strong
@@ -156,12 +158,15 @@ class FeatureExtractor:
                 return f'wrong {name} size: got {got}, expected {width}x{height}'
         if mono8.dtype != np.uint8:
             return f'image must be mono8 (uint8); got {mono8.dtype}'
-        if not np.issubdtype(depth.dtype, np.floating):
-            return f'depth image must be floating point (m); got {depth.dtype}'
+        if not (np.issubdtype(depth.dtype, np.floating) or depth.dtype == np.uint16):
+            return f'depth image must be floating point (m) or uint16 (mm); got {depth.dtype}'
         return None
 
     def extract(self, mono8, depth):
-        """Features of a mono8 image (H, W) uint8 and its depth image (H, W) float (m, NaN: none)."""
+        """Features of a mono8 image (H, W) uint8 and its depth image (H, W).
+
+        depth: float (m, NaN: none) or uint16 (mm, 0: none).
+        """
         return self.finish(self.locate(mono8), depth)
 
     def locate(self, mono8):
@@ -242,9 +247,14 @@ class FeatureExtractor:
 
     @staticmethod
     def _depth(depth, labels, label, stat, x_off, y_off):
-        """Median (m) of the finite, positive depth values on a blob's pixels; NaN if none."""
+        """Median (m) of the finite, positive depth values on a blob's pixels; NaN if none.
+
+        depth: m, or uint16 mm (0: none).
+        """
         x, y, w, h = stat[0] - x_off, stat[1] - y_off, stat[2], stat[3]
         values = np.asarray(depth[y:y + h, x:x + w])[labels[y:y + h, x:x + w] == label]
+        if values.dtype == np.uint16:
+            values = values[values > 0] * 1e-3
         values = np.sort(values[np.isfinite(values) & (values > 0)])    # np.median's work, less overhead
         if not values.size:
             return np.nan

@@ -1,4 +1,4 @@
-"""Render the landmark points as anti-aliased discs: a mono8 image and a 32FC1 depth image.
+"""Render the landmark points as anti-aliased discs: a mono8 image and a depth image (m, or 16UC1 mm).
 
 Each pixel of a disc is weighted by the exact area of the disc inside the
 pixel square (closed form), so the intensity-weighted centroid of a disc is
@@ -83,3 +83,16 @@ def render(features, depth, intrinsics, marker_radius, noise_std=0.0, blur=0, rn
     np.rint(image, out=image)
     np.clip(image, 0, 255, out=image)
     return image.astype(np.uint8), depth_image
+
+
+def depth_to_millimetres(depth):
+    """A depth image (H, W) in m, NaN where none, as 16UC1: uint16 mm, 0 where none or beyond 65.535 m.
+
+    Rounded to the millimetre, the unit of the raw depth topic of RGB-D camera drivers; half the
+    bytes of 32FC1 on the wire.
+    """
+    mm = np.zeros(depth.shape, dtype=np.uint16)
+    valid = depth > 0                                  # False for NaN
+    values = np.rint(depth[valid] * 1e3)
+    mm[valid] = np.where(values <= np.iinfo(np.uint16).max, values, 0)
+    return mm

@@ -13,7 +13,9 @@ the figures).  A probe node in this process subscribes to cmd_vel
 (TwistStamped, the stamp of the features it answers, which is the stamp of the
 image), vpc/status (solve_time_ms), features, feature_extractor/status,
 camera/camera_info and /clock, and takes the DDS sample times of each message
-(source timestamp: published; reception timestamp: received; system clock).
+(source timestamp: published; reception timestamp: received; system clock).  It
+takes its messages half a period after each stamp, not as they come, so that it
+does not compete with the nodes for the cores while they answer the step.
 
 The stamp's wall-clock instant: the realtime simulator stamps step k with the
 simulated time t_k = k T_s (README, "Time"), not a system-clock time, so the
@@ -99,40 +101,78 @@ def _times(info):
 
 
 class Probe:
-    """The benchmark's node: DDS times of /clock, features, cmd_vel and vpc/status by stamp (ns)."""
+    """The benchmark's node: DDS times of /clock, features, cmd_vel and vpc/status by stamp (ns).
 
-    def __init__(self, context):
-        import rclpy
+    It takes its messages between steps, not as they come: a thread drains the
+    subscriptions half a period after each step's stamp (the /clock publish
+    times give the phase), so the probe does not compete for the cores in the
+    milliseconds it measures.  The times are those DDS recorded for each sample
+    (published, received), not when the probe took it.
+    """
+
+    def __init__(self, context, period):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, TwistStamped
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import qos_profile_sensor_data
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import CameraInfo
 
+        from vpc_ros.nodes.lean_node import LeanNode
+
         self.name = f'pipeline_probe_{random.randrange(1 << 30)}'
-        self.node = rclpy.create_node(self.name, context=context)
+        self.node = LeanNode(self.name, context=context)
+        self.period_ns = int(period * 1e9)
         self.clock = {}            # stamp -> publish time of the /clock message carrying it
         self.published = []        # stamps of /clock in arrival order
         self.features = {}         # stamp -> publish time of the features
         self.images = {}           # stamp -> publish time of camera_info (published after both images)
-        self.commands = {}         # stamp -> (publish, receive, callback) of the first cmd_vel
+        self.commands = {}         # stamp -> (publish, receive) of the first cmd_vel
         self.repeated = 0          # cmd_vel for a stamp answered already
         self.status = {}           # stamp -> {key: value} of vpc/status
         self.extraction = {}       # stamp -> (message, {key: value}) of feature_extractor/status
-        sensor = qos_profile_sensor_data
-        topics = (('/clock', Clock, self.on_clock, 10),
+        self.taken = 0             # messages taken (the drain stops when a pass takes none)
+        # deep enough for the messages of a few steps between two drains
+        sensor = QoSProfile(depth=20, reliability=ReliabilityPolicy.BEST_EFFORT)
+        reliable = QoSProfile(depth=20)
+        topics = (('/clock', Clock, self.on_clock, reliable),
                   ('camera/camera_info', CameraInfo, self.on_camera_info, sensor),
                   ('features', PoseArray, self.on_features, sensor),
-                  ('feature_extractor/status', DiagnosticArray, self.on_extraction, 10),
-                  ('cmd_vel', TwistStamped, self.on_cmd_vel, 10),
-                  ('vpc/status', DiagnosticArray, self.on_status, 10))
-        self.subs = {topic: self.node.create_subscription(kind, topic, callback, qos)
+                  ('feature_extractor/status', DiagnosticArray, self.on_extraction, reliable),
+                  ('cmd_vel', TwistStamped, self.on_cmd_vel, reliable),
+                  ('vpc/status', DiagnosticArray, self.on_status, reliable))
+        self.subs = {topic: self.node.create_subscription(kind, topic, self._counted(callback), qos)
                      for topic, kind, callback, qos in topics}
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self.executor.spin, name='probe', daemon=True)
+        self.stopping = threading.Event()
+        self.thread = threading.Thread(target=self._drain_between_steps, name='probe', daemon=True)
         self.thread.start()
+
+    def _counted(self, callback):
+        def counted(msg, info):
+            self.taken += 1
+            callback(msg, info)
+        return counted
+
+    def _drain_between_steps(self):
+        """Until close(): at mid-period after the last stamp seen (every half period before one), drain."""
+        while not self.stopping.is_set():
+            now = time.time_ns()
+            if self.published:
+                last = self.clock[self.published[-1]]
+                due = last + self.period_ns // 2
+                while due <= now:
+                    due += self.period_ns
+            else:
+                due = now + self.period_ns // 2
+            if self.stopping.wait((due - now) / 1e9):
+                break
+            idle = 0
+            while idle < 2 and not self.stopping.is_set():    # two passes in a row take nothing
+                before = self.taken
+                self.executor.spin_once(timeout_sec=0.0)
+                idle = idle + 1 if self.taken == before else 0
 
     def on_clock(self, msg, info):
         key = _key(msg.clock)
@@ -147,13 +187,11 @@ class Probe:
         self.features.setdefault(_key(msg.header.stamp), _times(info)[0])
 
     def on_cmd_vel(self, msg, info):
-        now = time.time_ns()
         key = _key(msg.header.stamp)
         if key in self.commands:
             self.repeated += 1
             return
-        source, received = _times(info)
-        self.commands[key] = (source, received or now, now)
+        self.commands[key] = _times(info)
 
     def on_status(self, msg, info):
         for status in msg.status:
@@ -184,8 +222,9 @@ class Probe:
         return sorted(set(self.node.get_node_names()) - {self.name})
 
     def close(self):
-        self.executor.shutdown(timeout_sec=2.0)
+        self.stopping.set()
         self.thread.join(timeout=5.0)
+        self.executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
 
 
@@ -249,19 +288,19 @@ def analyse(probe, steps):
         if not probe.answered(key):
             stale += key in probe.commands
             continue
-        source, received, _ = probe.commands[key]
+        source, received = probe.commands[key]
         on_system_clock = abs(source - key) < SYSTEM_CLOCK_WINDOW_NS
         reference = 'header stamp' if on_system_clock else '/clock publish time'
         t0 = key if on_system_clock else probe.clock[key]
         status = probe.status.get(key, {})
         row = {'stamp_ns': key, 'mode': status.get('mode'), 'reason': status.get('reason'),
-               'latency': (received - t0) / 1e6, 'publish': (source - t0) / 1e6,
+               'latency': (received - t0) / 1e6 if received else None, 'publish': (source - t0) / 1e6,
                'solve': _float(status.get('solve_time_ms')),
                'feature_error': _float(status.get('feature_error')),
                'to_images': (probe.images[key] - t0) / 1e6 if key in probe.images else None,
                'to_features': (probe.features[key] - t0) / 1e6 if key in probe.features else None,
                'extraction': _float(probe.extraction.get(key, (None, {}))[1].get('extraction_ms'))}
-        row['transport'] = None if row['solve'] is None else row['latency'] - row['solve']
+        row['transport'] = None if None in (row['solve'], row['latency']) else row['latency'] - row['solve']
         rows.append(row)
     modes = {}
     for row in rows:
@@ -291,7 +330,7 @@ def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
     rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     probe, procs, codes = None, {}, {}
     try:
-        probe = Probe(context)
+        probe = Probe(context, delta_t)
         time.sleep(1.0)                           # discovery: anyone else on this domain shows up
         if probe.others():
             raise PipelineError(f'ROS_DOMAIN_ID {domain_id} is in use (nodes {", ".join(probe.others())})')

@@ -18,7 +18,7 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
-from rclpy.node import Node
+from vpc_ros.nodes.lean_node import LeanNode
 
 from vpc_ros.core.faults import FaultInjector, FaultSettings
 from vpc_ros.nodes.messages import features_from_message, features_message, status_message, to_seconds
@@ -27,7 +27,7 @@ from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import stream_qos
 
 
-class FaultInjectorNode(Node):
+class FaultInjectorNode(LeanNode):
     """Wires FaultInjector between two feature topics; see the module docstring."""
 
     NAME = 'fault_injector'

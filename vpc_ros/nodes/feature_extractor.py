@@ -17,7 +17,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
-from rclpy.node import Node
+from vpc_ros.nodes.lean_node import LeanNode
 from sensor_msgs.msg import Image
 
 from vpc_ros.nodes.messages import features_message, stamp_key, status_message
@@ -58,7 +58,7 @@ def image_to_depth(msg):
     return image_to_array(msg, ('32FC1', '16UC1'))
 
 
-class FeatureExtractorNode(Node):
+class FeatureExtractorNode(LeanNode):
     """Pairs image and depth by stamp, extracts, publishes; see the module docstring."""
 
     NAME = 'feature_extractor'

@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
+from vpc_ros.nodes.lean_node import LeanNode
 from visualization_msgs.msg import Marker, MarkerArray
 
 from vpc_ros.core.closed_loop import sense_obstacles
@@ -46,7 +46,7 @@ def circles_from_message(msg):
     return np.array(rows, dtype=float).reshape(-1, 3)
 
 
-class ObstacleSensorNode(Node):
+class ObstacleSensorNode(LeanNode):
     """Range-limited obstacle sensor; see the module docstring."""
 
     NAME = 'obstacle_sensor'

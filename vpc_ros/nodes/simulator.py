@@ -26,7 +26,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
+from vpc_ros.nodes.lean_node import LeanNode
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64, Float64MultiArray
@@ -45,7 +45,7 @@ from vpc_ros.vision.renderer import depth_to_millimetres, render
 # loaded machine: the bag recorder) is found 3 s later, and the simulator cannot see it before.
 DISCOVERY_PERIOD = 3.5
 
-class SimulatorNode(Node):
+class SimulatorNode(LeanNode):
     """Wires the exact plant to topics; see the module docstring."""
 
     NAME = 'simulator'

@@ -29,7 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
+from vpc_ros.nodes.lean_node import LeanNode
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
@@ -59,7 +59,7 @@ NOTES = {name: _UNUSED for name in SCHEMA if name not in LIVE} | {
     'enable_stamped_cmd_vel': _RESTART, 'controller.use_ground_truth': _RESTART}
 
 
-class VPCControllerNode(Node):
+class VPCControllerNode(LeanNode):
     """Wires the guarded VPC controller to topics and live parameters; see the module docstring."""
 
     NAME = 'vpc_controller'

@@ -43,6 +43,11 @@ from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile
 from vpc_ros.tools.run import config_dirs, resolve_config
 
 NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'fault_injector', 'vpc_controller')
+# The nodes that read their clock (the controller's feature timeout) run on the simulator's
+# /clock (use_sim_time); the others stamp what they publish with the stamps of what they
+# read, so they need no clock, and without use_sim_time they do not wake for every /clock
+# message (CPU each step, in the milliseconds the pipeline works: README, Performance).
+CLOCK_READERS = ('vpc_controller',)
 # The exit status of a node whose shutdown hung and was ended by its own deadline
 # (vpc_ros.nodes.node_main.TeardownWatch); at the end of a run nothing of the run is lost.
 CUT_SHORT = -signal.SIGALRM
@@ -74,7 +79,7 @@ def start_nodes(names, config, overrides, logs, env, ground_truth, faults=None, 
     for name in names:
         args = [sys.executable, '-m', f'vpc_ros.nodes.{name}', '--ros-args',
                 *[a for f in files for a in ('--params-file', f)], *extra]
-        if name != 'simulator':                   # the simulator owns /clock and keeps its own time
+        if name in CLOCK_READERS:
             args += ['-p', 'use_sim_time:=true']
         if ground_truth and name == 'vpc_controller':
             args += ['-p', 'controller.use_ground_truth:=true']

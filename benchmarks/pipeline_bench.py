@@ -1,12 +1,13 @@
 """Pipeline latency over DDS: image stamp to cmd_vel, the four nodes as separate processes.
 
     .venv/bin/python benchmarks/pipeline_bench.py [--config omega06] [--steps 60] [--repeats 3]
-        [--domain-id N] [--logs DIR] [--no-extractor] [--json FILE]
+        [--domain-id N] [--logs DIR] [--no-extractor] [--json FILE] [-p NAME:=VALUE ...]
 
 Each run starts obstacle_sensor, feature_extractor (OpenCV extraction of the
 rendered images) and vpc_controller, then the simulator, each its own process
 (vpc_demo's start_nodes: the CONFIG params file, ``simulator.mode:=realtime``,
-``enable_stamped_cmd_vel:=true``), on a free random ROS_DOMAIN_ID with
+``enable_stamped_cmd_vel:=true``, after the -p overrides, which every node gets
+too: ``-p simulator.depth_encoding:=16UC1``), on a free random ROS_DOMAIN_ID with
 discovery on localhost; the rest of the environment is passed on (a Fast DDS
 profile in FASTRTPS_DEFAULT_PROFILES_FILE applies to every node and is named in
 the figures).  A probe node in this process subscribes to cmd_vel
@@ -29,10 +30,11 @@ command's publish time) is used as it is.
 Per answered step (ms after the stamp): latency = cmd_vel received by the
 probe (one DDS hop more than the publish: an upper bound of it); publish =
 cmd_vel published (the requirement's quantity); solve = the controller's
-solve_time_ms; transport = latency - solve (rendering, image transport,
-extraction, feature transport, waiting for the pan angle and obstacles, the
-last hop); to_images = camera_info published (after both images); to_features
-= features published; extraction = the extractor's extraction_ms.  The steps
+solve_time_ms (and its SQP iterations, also in vpc/status); transport =
+latency - solve (rendering, image transport, extraction, feature transport,
+waiting for the pan angle and obstacles, the last hop); to_images =
+camera_info published (after both images); to_features = features
+published; extraction = the extractor's extraction_ms.  The steps
 counted are the --steps steps from the first one the controller answers (its
 cold solve, counted with the others and also reported apart); steps published
 before it are start-up (discovery).  Unanswered steps are counted, with their
@@ -68,7 +70,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from extractor_bench import throughput  # noqa: E402
 
-from vpc_ros.core.scenario import ConfigError, load_scenario  # noqa: E402
+from vpc_ros.core.scenario import ConfigError, load_scenario, parse_override  # noqa: E402
 from vpc_ros.tools.demo import STOPPED, start_nodes, stop_nodes  # noqa: E402
 from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile  # noqa: E402
 from vpc_ros.tools.run import config_dirs, resolve_config  # noqa: E402
@@ -295,7 +297,7 @@ def analyse(probe, steps):
         status = probe.status.get(key, {})
         row = {'stamp_ns': key, 'mode': status.get('mode'), 'reason': status.get('reason'),
                'latency': (received - t0) / 1e6 if received else None, 'publish': (source - t0) / 1e6,
-               'solve': _float(status.get('solve_time_ms')),
+               'solve': _float(status.get('solve_time_ms')), 'iterations': _float(status.get('iterations')),
                'feature_error': _float(status.get('feature_error')),
                'to_images': (probe.images[key] - t0) / 1e6 if key in probe.images else None,
                'to_features': (probe.features[key] - t0) / 1e6 if key in probe.features else None,
@@ -313,11 +315,12 @@ def analyse(probe, steps):
            'final_feature_error_px': rows[-1]['feature_error'] if rows else None}
     for name in STATS:
         out[name] = _stats(r[name] for r in rows)
+    out['iterations'] = _stats(r['iterations'] for r in rows)
     out['rows'] = rows
     return out
 
 
-def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
+def run_once(config, steps, domain_id, logs, scenario, overrides=(), startup_timeout=90.0):
     """One run on ROS_DOMAIN_ID ``domain_id``: start, measure, stop; the analysis and exit codes."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -334,7 +337,8 @@ def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
         time.sleep(1.0)                           # discovery: anyone else on this domain shows up
         if probe.others():
             raise PipelineError(f'ROS_DOMAIN_ID {domain_id} is in use (nodes {", ".join(probe.others())})')
-        procs = start_nodes(CONSUMERS, config, OVERRIDES, logs, env, ground_truth=False)
+        overrides = (*overrides, *OVERRIDES)
+        procs = start_nodes(CONSUMERS, config, overrides, logs, env, ground_truth=False)
         deadline = time.monotonic() + startup_timeout
         while not (probe.all_matched() and (probe.node.count_publishers('obstacles') or not obstacles)):
             _check_alive(procs, logs)
@@ -342,7 +346,7 @@ def run_once(config, steps, domain_id, logs, scenario, startup_timeout=90.0):
                 raise PipelineError(f'the nodes were not up after {startup_timeout:.0f} s')
             time.sleep(0.05)
         time.sleep(0.5)                           # links between the nodes match too
-        procs.update(start_nodes(['simulator'], config, OVERRIDES, logs, env, ground_truth=False))
+        procs.update(start_nodes(['simulator'], config, overrides, logs, env, ground_truth=False))
         cpu_before, cpu_from = None, 0            # CPU times when the first step was seen
         limit = startup_timeout + 2.0 * steps * delta_t
         deadline = time.monotonic() + limit
@@ -410,22 +414,27 @@ def _median(values):
 
 
 def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs=None, extractor=True,
-                     progress=None):
+                     progress=None, overrides=()):
     """Pipeline figures over DDS (see the module docstring): a JSON-ready dict.
 
     ``latency_ms_*`` (stamp to cmd_vel received), ``publish_ms_*`` (stamp to
-    cmd_vel published), ``solve_ms_*``, ``transport_ms_*``, ``to_features_ms_median``:
+    cmd_vel published), ``solve_ms_*``, ``transport_ms_*``, ``to_features_ms_median``,
+    ``iterations_median`` (SQP iterations per step, vpc/status):
     medians over the ``repeats`` runs of each run's statistic; ``samples``: answered
     steps measured over all runs; ``extractor_images_per_s`` (extractor_bench,
     measured while no node runs; None when ``extractor`` is false); ``runs``: per
     run.  ``domain_id`` None: a free random one per run.  ``logs``: keep the node
-    logs in this folder (else a temporary one).  Raises ConfigError for a bad
+    logs in this folder (else a temporary one).  ``overrides``: ``name:=value`` for
+    every node, after CONFIG.  Raises ConfigError for a bad
     configuration and PipelineError when a run cannot give a figure.
     """
     if steps < 1 or repeats < 1:
         raise ValueError(f'steps and repeats must be >= 1; got {steps}, {repeats}')
     path = resolve_config(config)
-    scenario = load_scenario(path)
+    for name in (parse_override(o)[0] for o in overrides):
+        if any(o.startswith(f'{name}:=') for o in OVERRIDES):
+            raise ConfigError(f'parameter {name} is set by the benchmark ({", ".join(OVERRIDES)})')
+    scenario = load_scenario(path, list(overrides))
     # the probe in this process discovers like the nodes (the variable is read at rclpy init)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     runs = []
@@ -436,7 +445,7 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
             for attempt in range(5):
                 domain = claim_domain(domain_id)
                 try:
-                    run = run_once(path, steps, domain, folder, scenario)
+                    run = run_once(path, steps, domain, folder, scenario, overrides)
                     break
                 except PipelineError as exc:
                     if domain_id is not None or 'is in use' not in str(exc) or attempt == 4:
@@ -452,6 +461,8 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
         for stat in ('median', 'p95', 'max'):
             if name in STATS[:4] or stat == 'median':
                 out[f'{name}_ms_{stat}'] = _median(r[name][stat] for r in runs)
+    out['iterations_median'] = _median(r['iterations']['median'] for r in runs)
+    out['overrides'] = list(overrides)
     out['latency_ms_max_all_runs'] = max(r['latency']['max'] for r in runs)
     for name in ('steps_counted', 'unanswered_steps', 'stale_stops', 'image_pairs_missing', 'startup_steps'):
         out[name] = sum(r[name] for r in runs)
@@ -489,7 +500,8 @@ def print_table(fig):
           f'{fig["samples"]} of {fig["steps_counted"]} steps answered and measured, the cold first steps '
           f'included; worst step of all runs {_fmt(fig["latency_ms_max_all_runs"], 0)} ms)')
     print(f'  image stamp -> cmd_vel published: median {_fmt(fig["publish_ms_median"], 0)} ms = solve median '
-          f'{_fmt(fig["solve_ms_median"], 0)} ms + the rest; transport and the rest (latency - solve) median '
+          f'{_fmt(fig["solve_ms_median"], 0)} ms ({_fmt(fig["iterations_median"], 0)} SQP iterations) + the '
+          f'rest; transport and the rest (latency - solve) median '
           f'{_fmt(fig["transport_ms_median"], 0)} ms')
     print(f'  after the stamp, median: images published {_fmt(fig["to_images_ms_median"], 0)} ms, '
           f'features published {_fmt(fig["to_features_ms_median"], 0)} ms (extraction '
@@ -519,6 +531,8 @@ def parse_args(argv):
     parser.add_argument('--logs', help='keep the node logs in this folder (runN/<node>.log)')
     parser.add_argument('--no-extractor', action='store_true', help='skip the extraction throughput')
     parser.add_argument('--json', help='write the figures to this file')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='a parameter for every node, after CONFIG (repeatable)')
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f'--steps must be >= 1; got {args.steps}')
@@ -545,7 +559,7 @@ def main(argv=None):
 
     try:
         fig = pipeline_figures(args.config, args.steps, args.repeats, args.domain_id, args.logs,
-                               not args.no_extractor, progress)
+                               not args.no_extractor, progress, args.param)
     except ConfigError as exc:
         print(f'pipeline_bench: error: {exc}', file=sys.stderr)
         return 2

@@ -28,7 +28,8 @@ def positive(value):
 @pytest.fixture(scope='module')
 def figures(tmp_path_factory):
     out = tmp_path_factory.mktemp('pipeline') / 'pipeline.json'
-    result = bench('--steps', STEPS, '--repeats', 1, '--json', out)
+    # the 16UC1 depth images through DDS too (the default, 32FC1, runs in the end-to-end tests)
+    result = bench('--steps', STEPS, '--repeats', 1, '--json', out, '-p', 'simulator.depth_encoding:=16UC1')
     assert result.returncode == 0, result.stdout + result.stderr
     return json.loads(out.read_text()), result.stdout
 
@@ -40,6 +41,7 @@ def test_the_json_carries_the_pipeline_figures(figures):
         assert positive(fig[key]), (key, fig[key])
     assert fig['latency_ms_median'] <= fig['latency_ms_p95'] <= fig['latency_ms_max']
     assert 0 < fig['samples'] <= STEPS
+    assert fig['iterations_median'] >= 1 and fig['overrides'] == ['simulator.depth_encoding:=16UC1']
     assert fig['samples'] + fig['unanswered_steps'] == fig['steps_counted'] <= STEPS
     assert 'image stamp -> cmd_vel received' in stdout
 
@@ -88,6 +90,9 @@ def test_cpu_per_step_is_counted_for_every_process(figures):
     (['--repeats', 'x'], 'invalid int value'),
     (['--config', 'omega99'], 'omega99'),
     (['--domain-id', '300'], '--domain-id must be in 0..232'),
+    (['-p', 'simulator.depth_encoding:=mono16'], 'simulator.depth_encoding must be one of'),
+    (['-p', 'simulator.mode:=lockstep'], 'simulator.mode is set by the benchmark'),
+    (['-p', 'vpc.prediction_horizon'], 'must look like name:=value'),
 ])
 def test_bad_arguments_are_one_line_and_exit_2(args, words):
     result = bench(*args, timeout=60)

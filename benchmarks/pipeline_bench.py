@@ -37,7 +37,10 @@ camera_info published (after both images); to_features = features
 published; extraction = the extractor's extraction_ms.  The steps
 counted are the --steps steps from the first one the controller answers (its
 cold solve, counted with the others and also reported apart); steps published
-before it are start-up (discovery).  Unanswered steps are counted, with their
+before it are start-up (discovery).  A run in which the controller answered a
+step before the probe heard that step's /clock (the probe still discovering the
+simulator) would miss the cold solve: it is made again, up to 5 attempts
+(runs_made_again).  Unanswered steps are counted, with their
 causes: the image pair never reached the extractor (sensor QoS is best effort
 in real time), or the controller stopped on stale features (such a stop
 carries the newest step's stamp but answers no image, so it is not a sample).
@@ -84,6 +87,13 @@ SYSTEM_CLOCK_WINDOW_NS = 60 * 1_000_000_000
 
 class PipelineError(RuntimeError):
     """A run that cannot give a figure (a node died, nothing answered, a busy domain); one line."""
+
+
+class ColdStepMissed(PipelineError):
+    """A step answered before the probe heard its /clock: the cold solve would go unmeasured.
+
+    The probe was still discovering the simulator; the run is made again.
+    """
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -373,6 +383,10 @@ def run_once(config, steps, domain_id, logs, scenario, overrides=(), startup_tim
         if probe is not None:
             probe.close()
         rclpy.try_shutdown(context=context)
+    answered = [k for k in probe.commands if probe.answered(k)]
+    if answered and min(answered) not in probe.clock:
+        raise ColdStepMissed(f'the controller answered t = {min(answered) / 1e9:.1f} s before the probe '
+                             'heard the /clock of that step (discovery)')
     result = analyse(probe, steps)
     result['converged'] = any(r['feature_error'] is not None and r['feature_error'] < convergence_px
                               for r in result['rows'])
@@ -437,7 +451,7 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
     scenario = load_scenario(path, list(overrides))
     # the probe in this process discovers like the nodes (the variable is read at rclpy init)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    runs = []
+    runs, retried = [], 0
     with tempfile.TemporaryDirectory(prefix='pipeline_bench_') as scratch:
         for repeat in range(repeats):
             folder = Path(logs or scratch) / f'run{repeat + 1}'
@@ -447,6 +461,10 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
                 try:
                     run = run_once(path, steps, domain, folder, scenario, overrides)
                     break
+                except ColdStepMissed:
+                    if attempt == 4:
+                        raise
+                    retried += 1
                 except PipelineError as exc:
                     if domain_id is not None or 'is in use' not in str(exc) or attempt == 4:
                         raise
@@ -462,6 +480,7 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
             if name in STATS[:4] or stat == 'median':
                 out[f'{name}_ms_{stat}'] = _median(r[name][stat] for r in runs)
     out['iterations_median'] = _median(r['iterations']['median'] for r in runs)
+    out['runs_made_again'] = retried         # ColdStepMissed
     out['overrides'] = list(overrides)
     out['latency_ms_max_all_runs'] = max(r['latency']['max'] for r in runs)
     for name in ('steps_counted', 'unanswered_steps', 'stale_stops', 'image_pairs_missing', 'startup_steps'):
@@ -511,6 +530,9 @@ def print_table(fig):
         each = ', '.join(f'{name} {value:.1f} ms' for name, value in cpu.items())
         print(f'  CPU per step (all threads; step period {fig["step_period_ms"]:.0f} ms, '
               f'{os.cpu_count()} cores): {each}; total {sum(cpu.values()):.1f} ms')
+    if fig['runs_made_again']:
+        print(f'  runs made again: {fig["runs_made_again"]} (the probe had missed the /clock of the '
+              'first answered step)')
     if fig['unanswered_steps']:
         print(f'  unanswered steps: {fig["unanswered_steps"]}; of the {fig["steps_counted"]} steps, '
               f'{fig["image_pairs_missing"]} image pairs never reached the extractor and '

@@ -7,7 +7,6 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
-from ros_probe import ros  # noqa: F401  (fixture)
 from vpc_ros.nodes.lean_node import LeanNode
 
 
@@ -38,7 +37,7 @@ def entities(node):
     return len(list(node.waitables))
 
 
-def test_lean_node_has_one_event_handler_per_subscription(ros):  # noqa: F811
+def test_lean_node_has_one_event_handler_per_subscription(ros):
     ros()
     plain, lean = Node('plain_node'), LeanNode('lean_node')
     try:
@@ -51,7 +50,7 @@ def test_lean_node_has_one_event_handler_per_subscription(ros):  # noqa: F811
         lean.destroy_node()
 
 
-def test_incompatible_qos_is_still_reported(ros):  # noqa: F811
+def test_incompatible_qos_is_still_reported(ros):
     """A reliable subscription meeting a best-effort publisher warns with rclpy's words."""
     ros()
     recorder = Recorder()

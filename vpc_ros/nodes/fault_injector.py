@@ -18,9 +18,9 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
-from vpc_ros.nodes.lean_node import LeanNode
 
 from vpc_ros.core.faults import FaultInjector, FaultSettings
+from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import features_from_message, features_message, status_message, to_seconds
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario

@@ -17,9 +17,9 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
-from vpc_ros.nodes.lean_node import LeanNode
 from sensor_msgs.msg import Image
 
+from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import features_message, stamp_key, status_message
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario

@@ -1,4 +1,4 @@
-"""LeanNode: an rclpy Node whose publishers and subscriptions carry one event handler, not four.
+"""LeanNode: an rclpy Node whose subscriptions carry one event handler and publishers none.
 
 rclpy gives every publisher and subscription two QoS event handlers by default
 (incompatible QoS, incompatible type), and its executor rebuilds the wait set

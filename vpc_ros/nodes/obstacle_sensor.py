@@ -10,10 +10,10 @@ import sys
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from vpc_ros.nodes.lean_node import LeanNode
 from visualization_msgs.msg import Marker, MarkerArray
 
 from vpc_ros.core.closed_loop import sense_obstacles
+from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import BASE_FRAME, quaternion_yaw
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario

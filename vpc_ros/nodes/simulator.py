@@ -26,13 +26,13 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from vpc_ros.nodes.lean_node import LeanNode
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.kinematics import step
+from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JOINT,
                                     features_message, status_message, to_time, yaw_quaternion)
 from vpc_ros.nodes.node_main import run_node
@@ -257,7 +257,6 @@ class SimulatorNode(LeanNode):
             depth_image = depth_to_millimetres(depth_image)
         return (features, depth, image_message(mono, 'mono8', stamp),
                 image_message(depth_image, encoding, stamp), camera_info(sc.intrinsics, stamp))
-
 
 
 def image_message(array, encoding, stamp, frame=CAMERA_FRAME):

@@ -29,13 +29,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
-from vpc_ros.nodes.lean_node import LeanNode
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
 from vpc_ros.core.closed_loop import make_controller
 from vpc_ros.core.scenario import SCHEMA, ConfigError, build_scenario
+from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import (BASE_FRAME, PAN_JOINT, features_from_message, path_message,
                                     stamp_key, status_message, to_seconds)
 from vpc_ros.nodes.node_main import run_node

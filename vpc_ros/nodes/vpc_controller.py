@@ -29,6 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
@@ -84,10 +85,13 @@ class VPCControllerNode(LeanNode):
         self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
         self.latest_stamp = None                 # stamp of the newest feature message
         self.stale = False
-        # on the node clock: with use_sim_time it only advances with the simulation, so a
-        # lockstep simulator waiting for a command never makes the features look stale;
-        # T_s / 2 is at most a quarter of any valid feature timeout (>= 2 T_s)
-        self.create_timer(sc.delta_t / 2.0, self.check_staleness)
+        # the age is on the node clock: with use_sim_time it only advances with the simulation,
+        # so a lockstep simulator waiting for a command never makes the features look stale;
+        # the check runs every T_s / 2 (at most a quarter of any valid feature timeout, >= 2 T_s)
+        # of the steady clock: a timer on simulated time would fire on the /clock message of
+        # each step, the moment the pipeline is busiest
+        self.create_timer(sc.delta_t / 2.0, self.check_staleness,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.on_parameters_set)
         self.get_logger().info(f'{self._describe()}, features from {topic}')

@@ -29,7 +29,9 @@ def positive(value):
 def figures(tmp_path_factory):
     out = tmp_path_factory.mktemp('pipeline') / 'pipeline.json'
     # the 16UC1 depth images through DDS too (the default, 32FC1, runs in the end-to-end tests)
-    result = bench('--steps', STEPS, '--repeats', 1, '--json', out, '-p', 'simulator.depth_encoding:=16UC1')
+    # up to 5 attempts of about 20 s (a run whose cold step the probe missed is made again)
+    result = bench('--steps', STEPS, '--repeats', 1, '--json', out, '-p', 'simulator.depth_encoding:=16UC1',
+                   timeout=400)
     assert result.returncode == 0, result.stdout + result.stderr
     return json.loads(out.read_text()), result.stdout
 

@@ -142,6 +142,16 @@ def test_missing_depth_is_not_ok(scenario):
     assert np.all(np.isnan(result.features))
 
 
+def depths_and_blob_readings(scenario, mono, depth_image):
+    """The extracted depths (m) of an image pair and, per landmark point, the raw readings on its blob."""
+    extractor = extractor_for(scenario)
+    located = extractor.locate(mono)
+    result = extractor.finish(located, depth_image)
+    assert result.ok
+    crop, labels, order, _, _, _ = located.labelled
+    return result.depths, [depth_image[crop][labels == label] for label in order]
+
+
 def test_depth_is_the_median_of_the_valid_readings_on_the_blob(scenario):
     """Each blob's depth is np.median of its finite, positive readings (odd and even counts)."""
     features, depth = measure_features(scenario, scenario.initial_state)
@@ -152,15 +162,9 @@ def test_depth_is_the_median_of_the_valid_readings_on_the_blob(scenario):
         noisy[rng.random(mono.shape) < 0.2] = np.nan              # holes and invalid readings
         noisy[rng.random(mono.shape) < 0.1] = -1.0
         noisy[rng.random(mono.shape) < 0.05] = 0.0
-        extractor = extractor_for(scenario)
-        located = extractor.locate(mono)
-        result = extractor.finish(located, noisy)
-        assert result.ok
-        crop, labels, order, _, _, _ = located.labelled
-        for j, label in enumerate(order):
-            values = noisy[crop][labels == label]
-            values = values[np.isfinite(values) & (values > 0)]
-            assert result.depths[j] == np.median(values)
+        depths, readings = depths_and_blob_readings(scenario, mono, noisy)
+        for z, values in zip(depths, readings):
+            assert z == np.median(values[np.isfinite(values) & (values > 0)])
 
 
 def test_depth_in_millimetres_is_the_median_of_the_nonzero_readings(scenario):
@@ -176,14 +180,9 @@ def test_depth_in_millimetres_is_the_median_of_the_nonzero_readings(scenario):
     for trial in range(10):
         noisy = rng.integers(1000, 5000, mono.shape, dtype=np.uint16)
         noisy[rng.random(mono.shape) < 0.3] = 0                   # no reading
-        extractor = extractor_for(scenario)
-        located = extractor.locate(mono)
-        result = extractor.finish(located, noisy)
-        assert result.ok
-        crop, labels, order, _, _, _ = located.labelled
-        for j, label in enumerate(order):
-            values = noisy[crop][labels == label]
-            assert result.depths[j] == pytest.approx(np.median(values[values > 0]) * 1e-3, rel=1e-12)
+        depths, readings = depths_and_blob_readings(scenario, mono, noisy)
+        for z, values in zip(depths, readings):
+            assert z == pytest.approx(np.median(values[values > 0]) * 1e-3, rel=1e-12)
 
 
 def test_depth_to_millimetres_rounds_and_marks_no_reading_with_zero():

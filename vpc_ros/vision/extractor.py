@@ -254,8 +254,10 @@ class FeatureExtractor:
         x, y, w, h = stat[0] - x_off, stat[1] - y_off, stat[2], stat[3]
         values = np.asarray(depth[y:y + h, x:x + w])[labels[y:y + h, x:x + w] == label]
         if values.dtype == np.uint16:
-            values = values[values > 0] * 1e-3
-        values = np.sort(values[np.isfinite(values) & (values > 0)])    # np.median's work, less overhead
+            values = values[values > 0] * 1e-3                          # mm, 0: no reading
+        else:
+            values = values[np.isfinite(values) & (values > 0)]
+        values = np.sort(values)                                        # np.median's work, less overhead
         if not values.size:
             return np.nan
         half = values.size // 2

@@ -20,7 +20,7 @@ does not compete with the nodes for the cores while they answer the step.
 
 The stamp's wall-clock instant: the realtime simulator stamps step k with the
 simulated time t_k = k T_s (README, "Time"), not a system-clock time, so the
-other nodes run with use_sim_time as vpc_demo runs them.  The simulator takes
+controller runs with use_sim_time as vpc_demo runs it.  The simulator takes
 the stamp and publishes /clock with it first, before it publishes the images
 (rendered then, or ahead once the commands of the step before had come: the
 simulator's docstring), so the publish time of that /clock message is when the

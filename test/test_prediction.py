@@ -273,3 +273,28 @@ def test_global_model_rejects_a_bad_free_index():
     for free in ([0, 2, 2], [1, 1, 1], [0, 1]):
         with pytest.raises(ValueError, match='free must be a non-decreasing index'):
             model.predict([[10.0, 5.0]], [3.0], 0.0, q, True, free)
+
+
+@pytest.mark.parametrize('blocks', ('one_per_step', 'hold_last', 'blocked', 'one_input'))
+@pytest.mark.parametrize('special', (None, 0.0))
+def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
+    """The compiled pass's J'J (factorised over the steps) equals the product of its d_features,
+    themselves checked against finite differences above; the other models leave it to the solver."""
+    rng = np.random.default_rng(seed_of('gram', blocks, special))
+    n_p = 12
+    free = {'one_per_step': np.arange(n_p), 'hold_last': hold_last(n_p, 5), 'one_input': np.zeros(n_p, int),
+            'blocked': np.array([0, 0, 1, 1, 1, 2, 3, 3, 4, 4, 4, 4])}[blocks]
+    for mounting in MOUNTINGS:
+        model = make_model('global', mounting, INTRINSICS, SAMPLING_TIME)
+        _, _, q, exact = random_scene(rng, mounting, n_p, special)
+        q = q[free]
+        pred = model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, True, free)
+        jac = pred.d_features.reshape(-1, 3 * (int(free[-1]) + 1))
+        truth = jac.T @ jac
+        assert pred.feature_gram.shape == truth.shape
+        np.testing.assert_allclose(pred.feature_gram, truth, rtol=0, atol=1e-12 * np.abs(truth).max())
+        assert model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, False,
+                             free).feature_gram is None
+    for name in set(MODEL_NAMES) - {'global'}:
+        model = make_model(name, MOUNTINGS[0], INTRINSICS, SAMPLING_TIME, 4)
+        assert predict(model, exact, q, derivatives=True).feature_gram is None

@@ -362,13 +362,15 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
 
 @pytest.mark.parametrize('radius', (1.0, 0.05))
 @pytest.mark.parametrize('seed', range(3))
-def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(seed, radius, monkeypatch):
+@pytest.mark.parametrize('model', ('global', 'closed_form'))
+def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, seed, radius, monkeypatch):
     """The sub-problem solved over the inputs not at a bound (those at a bound fixed, freed when
     their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP,
-    the box being the input bounds within the trust region (radius times their width)."""
+    the box being the input bounds within the trust region (radius times their width), with
+    the Hessian from the global model's J'J (feature_gram) or formed by the solver (closed_form)."""
     import daqp
     import vpc_ros.core.solver as solver_module
-    sc = load_scenario(resolve_config('omega03'), horizons(12, 12))
+    sc = load_scenario(resolve_config('omega03'), horizons(12, 12) + [f'vpc.prediction_model:={model}'])
     solver = make_solver(sc)
     rng = np.random.default_rng(seed)
     state = np.array(sc.initial_state, dtype=float)
@@ -378,6 +380,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(seed, radius, m
     at = rng.random(u.size) < 0.5                      # half the inputs at one of their bounds
     u[at] = np.where(rng.random(u.size) < 0.5, lb, ub)[at]
     ev = solver.problem.evaluate(u, feats, depth, state[3], np.zeros((0, 3)))
+    assert (ev.prediction.feature_gram is not None) == (model == 'global')
     builds = []
     original = solver_module._OuterApproximation.__init__
 
@@ -494,6 +497,7 @@ def test_result_keeps_the_prediction_without_its_derivatives():
     result = solver.solve(feats, depth, scenario.initial_state[3])
     pred = result.prediction
     assert pred.d_features is None and pred.d_depth is None and pred.d_base_xy is None
+    assert pred.feature_gram is None
     assert pred.features.shape == (20, 4, 2) and pred.base_xy.shape == (20, 2)
 
 

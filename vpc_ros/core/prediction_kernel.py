@@ -8,6 +8,15 @@ where a free input drives the step (i <= free[p]), about half of them for
 Nc = Np.  prediction.GlobalModel calls it; test_prediction checks it against an
 exact simulation, finite differences and kinematics.Rollout.
 
+The same pass gives the Gram matrix J'J of the feature Jacobian (the solver's
+Gauss-Newton Hessian up to 2/Np) in O(Np Nv + m^2) instead of the O(Np Nv m^2)
+of the product: once a free input i no longer drives the steps, its
+derivative at any later step r factorises as J_r,i = C_r B_i, C_r (2 Nv, 6)
+depending on the step only and B_i (6, 3) on the input only (its final
+running sums), so that sum_r J_r,i' J_r,j = B_i' G_j B_j with G_j the sum of
+C_r' C_r over the steps after j; the steps input j drives itself are added
+directly (see _gram_step).
+
 Compiled once per machine and then loaded from Numba's cache (NUMBA_CACHE_DIR
 if set, else __pycache__ beside this file, else the user's cache folder), at
 import, which GlobalModel does when it is built: no control step pays for it.
@@ -35,6 +44,95 @@ def _sinc_derivative(u):
     return (math.cos(u) * u - math.sin(u)) / (u * u)
 
 
+@numba.njit(**_JIT)
+def _gram_step(r, c, d_feats, feats, z, y, focal, cos_c, sin_c, w_x, w_y, dthp_x, dthp_y, delta_t,
+               c_r, t_sum, p_sum, q_sum):
+    """Add step r, driven by free input c, to the running sums of the Gram matrix.
+
+    For an input i that no longer drives step r, G(r)[:, i, k] of the kernel (rows
+    -e . dc, -e_perp . dc, dtheta_c) is M (3, 6) times B_i[:, k], B_i (6, 3) holding
+    [s_dv (2), s_dw + dt perp(s_xy) (2), count, count] (see _gram_assemble); per point,
+    the 2x3 map of (dz, dy) to the features turns M into two rows of C_r (2 Nv, 6).
+    Adds T[c] += C_r'C_r, P[c] += C_r'J_r,c and Q[c] += J_r,c'J_r,c, J_r,c (2 Nv, 3) the
+    derivative with respect to input c itself (its running sums are not final yet).
+    """
+    m_v0 = (-cos_c, sin_c, 0.0)
+    m_v1 = (-sin_c, -cos_c, 0.0)
+    m_count = (-(cos_c * w_x + sin_c * w_y), sin_c * w_x - cos_c * w_y, delta_t)
+    m_pan = (-(cos_c * dthp_x + sin_c * dthp_y) * delta_t, (sin_c * dthp_x - cos_c * dthp_y) * delta_t,
+             delta_t)
+    columns = (m_v0, m_v1, m_v0, m_v1, m_count, m_pan)
+    nv = feats.shape[1]
+    for j in range(nv):
+        inv_z = 1.0 / z[r, j]
+        big_x, big_y = feats[r, j, 0], feats[r, j, 1]
+        for a in range(6):       # dz = g0 + y g2, dy = g1 - z g2; dX = -(X/z) dz, dY = (f/z) dy - (Y/z) dz
+            g0, g1, g2 = columns[a]
+            dz = g0 + y[j] * g2
+            dy = g1 - z[r, j] * g2
+            c_r[2 * j, a] = -big_x * inv_z * dz
+            c_r[2 * j + 1, a] = focal * inv_z * dy - big_y * inv_z * dz
+    own = d_feats[r, :, :, c, :]                      # (Nv, 2, 3)
+    for a in range(6):
+        for b in range(6):
+            acc = 0.0
+            for row in range(2 * nv):
+                acc += c_r[row, a] * c_r[row, b]
+            t_sum[c, a, b] += acc
+        for k in range(3):
+            acc = 0.0
+            for j in range(nv):
+                acc += c_r[2 * j, a] * own[j, 0, k] + c_r[2 * j + 1, a] * own[j, 1, k]
+            p_sum[c, a, k] += acc
+    for k in range(3):
+        for k2 in range(3):
+            acc = 0.0
+            for j in range(nv):
+                acc += own[j, 0, k] * own[j, 0, k2] + own[j, 1, k] * own[j, 1, k2]
+            q_sum[c, k, k2] += acc
+
+
+@numba.njit(**_JIT)
+def _b_transpose_times(beta, i, w, k):
+    """B_i' w[:, k] (3,) for the B_i (6, 3) of beta[i] (5,).
+
+    B_i's columns: [s_dv] (v), [s_dw + dt perp(s_xy), count] (omega_r), [count] (omega_p).
+    """
+    return (beta[i, 0] * w[0, k] + beta[i, 1] * w[1, k],
+            beta[i, 2] * w[2, k] + beta[i, 3] * w[3, k] + beta[i, 4] * w[4, k],
+            beta[i, 4] * w[5, k])
+
+
+@numba.njit(**_JIT)
+def _gram_assemble(beta, t_sum, p_sum, q_sum, gram):
+    """gram (3m, 3m) from the running sums of _gram_step and each input's final B_i (beta (m, 5)).
+
+    Block (i, c), i <= c: B_i' (G_c B_c + P[c]) for i < c and B_c' G_c B_c + Q[c] on the
+    diagonal, G_c the sum of T over the inputs after c (the steps after input c's last).
+    """
+    m = beta.shape[0]
+    g = np.zeros((6, 6))
+    w = np.empty((6, 3))
+    for c in range(m - 1, -1, -1):
+        for a in range(6):                            # w = G_c B_c
+            w[a, 0] = g[a, 0] * beta[c, 0] + g[a, 1] * beta[c, 1]
+            w[a, 1] = g[a, 2] * beta[c, 2] + g[a, 3] * beta[c, 3] + g[a, 4] * beta[c, 4]
+            w[a, 2] = g[a, 5] * beta[c, 4]
+        for k in range(3):
+            d0, d1, d2 = _b_transpose_times(beta, c, w, k)
+            gram[3 * c, 3 * c + k] = d0 + q_sum[c, 0, k]
+            gram[3 * c + 1, 3 * c + k] = d1 + q_sum[c, 1, k]
+            gram[3 * c + 2, 3 * c + k] = d2 + q_sum[c, 2, k]
+        w += p_sum[c]
+        for i in range(c):
+            for k in range(3):
+                e0, e1, e2 = _b_transpose_times(beta, i, w, k)
+                gram[3 * i, 3 * c + k] = gram[3 * c + k, 3 * i] = e0
+                gram[3 * i + 1, 3 * c + k] = gram[3 * c + k, 3 * i + 1] = e1
+                gram[3 * i + 2, 3 * c + k] = gram[3 * c + k, 3 * i + 2] = e2
+        g += t_sum[c]
+
+
 # compiled (or loaded from the cache) at import for exactly these argument types
 @numba.njit('(f8[:, ::1], f8[::1], f8, f8[:, ::1], i8[::1], f8, f8, f8, f8, f8, b1)', **_JIT)
 def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_rp, c_x, c_y, derivatives):
@@ -43,8 +141,9 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     features (Nv, 2) px, depth (Nv,) m, theta_p rad, q (Np, 3) inputs, free (Np,) int64 the
     non-decreasing free-input index (from 0), delta_t s, focal px, mounting (m).
     Returns feats (Np, Nv, 2), z (Np, Nv), xy (Np, 2), cam (Np, 3), with ``derivatives``
-    d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3) (else empty arrays), and
-    whether the features, depths and their derivatives are all finite.
+    d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3) and gram (3m, 3m), the
+    Gram matrix of d_feats as a (Np Nv 2, 3m) matrix (else empty arrays), and whether the
+    features, depths and their derivatives are all finite.
     ValueError when ``free`` is not such an index (as kinematics.Rollout).
     """
     n, nv = q.shape[0], features.shape[0]
@@ -62,6 +161,11 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     d_feats = np.zeros((n, nv, 2, m, 3))
     d_z = np.zeros((n, nv, m, 3))
     d_xy = np.zeros((n, 2, m, 3))
+    gram = np.zeros((3 * m, 3 * m))
+    c_r = np.empty((2 * nv, 6))
+    t_sum = np.zeros((m, 6, 6))
+    p_sum = np.zeros((m, 6, 3))
+    q_sum = np.zeros((m, 3, 3))
     # Camera k -> camera p (eq. 13) for the planar motion: x_c (down) is unchanged; on the
     # ground plane, a point at P (robot frame at k) has z = (P - c) . e(theta_c) and
     # y = (P - c) . e_perp(theta_c) for the camera centre c and heading theta_c, so
@@ -162,4 +266,15 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
                     d_feats[r, j, 1, i, k] = (focal / zj) * dy - (big_y / zj) * dz
                     finite &= math.isfinite(dz) and math.isfinite(d_feats[r, j, 0, i, k]) \
                         and math.isfinite(d_feats[r, j, 1, i, k])
-    return feats, z_out, xy, cam, d_feats, d_z, d_xy, finite
+        _gram_step(r, i_r, d_feats, feats, z_out, y_now, focal, cos_c, sin_c,
+                   delta_t * (dthr_x - y), delta_t * (dthr_y + x), dthp_x, dthp_y, delta_t,
+                   c_r, t_sum, p_sum, q_sum)
+    if derivatives:
+        beta = np.empty((m, 5))     # B_i's entries (see _gram_step), final after the last step
+        for i in range(m):
+            beta[i, 0], beta[i, 1] = s_dv[i, 0], s_dv[i, 1]
+            beta[i, 2] = s_dw[i, 0] + delta_t * s_xy[i, 1]
+            beta[i, 3] = s_dw[i, 1] - delta_t * s_xy[i, 0]
+            beta[i, 4] = count[i]
+        _gram_assemble(beta, t_sum, p_sum, q_sum, gram)
+    return feats, z_out, xy, cam, d_feats, d_z, d_xy, gram, finite

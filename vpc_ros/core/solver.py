@@ -232,7 +232,7 @@ class VPCSolver:
         st = self.settings
         n = u.size
         n_p = st.prediction_horizon
-        jac, grad, trace = self._gauss_newton(ev)          # H = gn J'J (+ curvature), trace(H)
+        jac, grad, trace, gram = self._gauss_newton(ev)    # H = gn J'J (+ curvature), trace(H)
         gn = 2.0 / n_p
         e_n, j_n, curvature, proj = None, None, 0.0, None
         if st.terminal_enabled:
@@ -278,8 +278,11 @@ class VPCSolver:
             tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
         while True:
             columns = np.flatnonzero(free)
-            j_f = jac[:, columns]
-            hess_f = gn * (j_f.T @ j_f)
+            if gram is None:
+                j_f = jac[:, columns]
+                hess_f = gn * (j_f.T @ j_f)
+            else:
+                hess_f = gn * (gram if columns.size == n else gram.take(columns, 0).take(columns, 1))
             if proj is not None:
                 p_f = proj[:, columns]
                 hess_f += curvature * (p_f.T @ p_f)
@@ -306,7 +309,7 @@ class VPCSolver:
                 if not added:
                     break
             # gradient of the Lagrangian at d for the fixed inputs: H d + g + A' lambda
-            j_d = j_f @ d[columns]
+            j_d = jac @ d                                  # d is 0 at the fixed inputs
             lagrangian = gn * (jac.T @ j_d) + grad + qp.row_forces()
             if proj is not None:
                 lagrangian += curvature * (proj.T @ (p_f @ d[columns]))
@@ -346,13 +349,16 @@ class VPCSolver:
         return float(np.max(np.abs(d) / (self._ub - self._lb)))
 
     def _gauss_newton(self, ev):
-        """(J, g, trace(H)) of an evaluation, H = 2/Np J'J and g = 2/Np J'r; once per evaluation.
+        """(J, g, trace(H), J'J or None) of an evaluation, H = 2/Np J'J, g = 2/Np J'r; once per evaluation.
 
-        The QP forms H only over the inputs it solves for (see _qp).
+        J'J is the prediction's feature_gram when the model computes it; otherwise the
+        QP forms H only over the inputs it solves for (see _qp).
         """
         if ev.gauss_newton is None:
             jac, scale = ev.d_residual, 2.0 / self.settings.prediction_horizon
-            ev.gauss_newton = (jac, scale * (jac.T @ ev.residual), scale * float(np.sum(jac * jac)))
+            gram = ev.prediction.feature_gram
+            squares = float(np.trace(gram)) if gram is not None else float(np.vdot(jac, jac))
+            ev.gauss_newton = (jac, scale * (jac.T @ ev.residual), scale * squares, gram)
         return ev.gauss_newton
 
     # -- main entry point -----------------------------------------------------------------
@@ -510,7 +516,8 @@ class VPCSolver:
             feasible = bool(ev.terminal_error <= st.terminal_threshold + self._MET_TOL)
         return VPCResult(
             command=expand_controls(u, 1)[0].copy(), sequence=u.reshape(-1, 3).copy(),
-            prediction=dataclasses.replace(ev.prediction, d_features=None, d_depth=None, d_base_xy=None),
+            prediction=dataclasses.replace(ev.prediction, d_features=None, d_depth=None, d_base_xy=None,
+                                           feature_gram=None),
             cost=ev.cost, terminal_error=ev.terminal_error,
             terminal_feasible=feasible, occultation_violation=occ, obstacle_violation=obs,
             depth_violation=depth,

@@ -225,6 +225,22 @@ def test_wrong_encoding_warns_without_crashing(probe, scenario):
     assert not probe.features_of(2_000_000_000)
 
 
+@pytest.mark.parametrize('threads', (1, 0, 2))
+def test_opencv_threads_follow_the_parameter(ros_env, threads):
+    """feature_extractor.threads sets OpenCV's thread count for the process; 0 restores OpenCV's
+    default (one per core), as a fresh process has it."""
+    import cv2
+
+    default = int(subprocess.check_output([sys.executable, '-c', 'import cv2; print(cv2.getNumThreads())'],
+                                          text=True))
+    p = Probe(['--ros-args', '--params-file', str(CONFIG), '-p', f'feature_extractor.threads:={threads}'])
+    try:
+        assert cv2.getNumThreads() == (threads or default)
+    finally:
+        p.close()
+        cv2.setNumThreads(-1)
+
+
 def test_image_conversion_honours_step_endianness_and_16uc1():
     from vpc_ros.nodes.feature_extractor import image_to_array, image_to_depth
 

@@ -90,6 +90,8 @@ SCHEMA = {
                                   'camera/depth/image_raw as 32FC1 (m, NaN: none) or 16UC1 (mm, 0: none)'),
     'feature_extractor.threshold': P('int', 128, 'grey levels', 'binarisation threshold of the blobs'),
     'feature_extractor.min_area': P('int', 3, 'px', 'smaller blobs are ignored'),
+    'feature_extractor.threads': P('int', 1, '',
+                                   "OpenCV threads of the extraction; 0: OpenCV's default (one per core)"),
     'controller.feature_timeout': P('double', 1.0, 's', 'stop when the last features are older'),
     'controller.stall_timeout': P('double', 30.0, 's',
                                   'stop when ||S - S*|| has not improved by controller.stall_progress '
@@ -265,6 +267,9 @@ def build_scenario(params):
     if p['vpc.prediction_model'] not in MODEL_NAMES:
         raise ConfigError(f"parameter vpc.prediction_model must be one of {', '.join(MODEL_NAMES)}; "
                           f"got {p['vpc.prediction_model']!r}")
+    if p['feature_extractor.threads'] < 0:
+        raise ConfigError(f"parameter feature_extractor.threads must be >= 0 (0: OpenCV's default); "
+                          f"got {p['feature_extractor.threads']}")
     for name in ('vpc.local_model_substeps', 'vpc.max_iterations', 'run.max_steps'):
         if p[name] < 1:
             raise ConfigError(f'parameter {name} must be >= 1; got {p[name]}')

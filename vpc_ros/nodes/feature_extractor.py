@@ -24,7 +24,7 @@ from vpc_ros.nodes.messages import features_message, stamp_key, status_message
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import stream_qos
-from vpc_ros.vision.extractor import FeatureExtractor
+from vpc_ros.vision.extractor import FeatureExtractor, use_opencv_threads
 
 UNPAIRED = 5        # images kept per topic while waiting for the other image of the same stamp
 _DTYPES = {'mono8': 'u1', '8UC1': 'u1', '32FC1': 'f4', '16UC1': 'u2'}
@@ -67,6 +67,7 @@ class FeatureExtractorNode(LeanNode):
         super().__init__(self.NAME, **kwargs)
         self.scenario = sc = declare_scenario(self)
         p = sc.params
+        use_opencv_threads(p['feature_extractor.threads'])
         self.extractor = FeatureExtractor(sc.intrinsics, sc.desired_features(),
                                           p['feature_extractor.threshold'], p['feature_extractor.min_area'])
         self.pending = ({}, {})            # unpaired image / depth messages by stamp (ns), oldest first

@@ -33,6 +33,16 @@ GATE = 0.35
 _KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * MARGIN + 1, 2 * MARGIN + 1))
 
 
+def use_opencv_threads(count):
+    """Run OpenCV on ``count`` threads in this process (0: OpenCV's default, one per core).
+
+    The extractor's default is one (feature_extractor.threads): a 640 x 480 image gains
+    little from OpenCV's parallel loops, which wait for a second core that the other nodes
+    keep busy while each control step's messages arrive.
+    """
+    cv2.setNumThreads(count or -1)                  # -1: OpenCV's default
+
+
 @dataclass
 class ExtractionResult:
     """One extraction: features (Nv, 2) [X, Y] px and depths (Nv,) m in landmark order.

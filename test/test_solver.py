@@ -151,6 +151,21 @@ def test_solver_never_leaves_the_input_bounds(x, y, th_r, th_p, constrained):
         assert np.all(np.isfinite(result.sequence))
 
 
+def test_a_violation_no_step_can_repair_ends_the_solve(recwarn):
+    """Features 500 px outside the occultation bounds and a terminal constraint out of reach:
+    once the sub-problem's step vanishes the solve stops and reports the violation, instead of
+    repeating the same null step (0/0 gain ratios) until vpc.max_iterations."""
+    state = np.array([0.5924042183036358, -0.6906398587083891, -0.4590264760638053, -0.4834723644714709])
+    feats, depth = measure(BOUNDED, state)
+    solver, _ = solver_for(BOUNDED)
+    obstacles = np.column_stack((to_robot_frame(BOUNDED.obstacles[:, :2], state), BOUNDED.obstacles[:, 2]))
+    result = solver.solve(feats, depth, state[3], obstacles)
+    assert result.status == 'constraints_violated'
+    assert result.occultation_violation > 100.0
+    assert result.iterations < BOUNDED.settings.max_iterations
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
 @pytest.mark.parametrize('n', (20, 40))
 @pytest.mark.parametrize('start', ([0.0, 0.0, 0.0, 0.0], [0.3, -0.4, 0.25, -0.2]))
 def test_obstacle_constraint_keeps_the_predicted_path_clear(n, start):

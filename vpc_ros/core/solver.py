@@ -37,7 +37,8 @@ over several rejections (cold starts, far from the optimum); a trust region
 kept small all the time would make every bound active and DAQP slow.  A rejected step whose
 constraint violation grew gets a second-order correction first.  The iteration
 stops when the predicted decrease falls below ``tolerance`` (relative) with the
-hard constraints met, or before an iteration that would overrun
+hard constraints met or with no step left (a violation the sub-problem cannot
+repair, reported), or before an iteration that would overrun
 ``time_budget`` (the next solve goes on from there: real-time iteration).  The
 cost is scaled by 1/Np internally; reported costs are J of eq. (6).
 """
@@ -177,6 +178,7 @@ class VPCSolver:
     _MU = 1e-6  # least Levenberg-Marquardt damping lambda, relative to the mean GN diagonal
     _MET_TOL = 1e-6  # a constraint counts as met within this violation (its units)
     _MAX_DAMPING = 1e12
+    _NO_STEP = 1e-12  # a step this small (relative to the input ranges) changes nothing
     _CUT_BACKOFF = 1e-2  # the terminal tangent plane aims at (1 - this) * delta_tc: room for curvature
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
     _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
@@ -344,6 +346,11 @@ class VPCSolver:
             d_hess_d += curvature * float(np.sum((p_f @ d[columns]) ** 2))
         return d, -(grad @ d + 0.5 * d_hess_d) + now - after, slack
 
+    @staticmethod
+    def _ratio(actual, predicted):
+        """Actual over predicted merit decrease; a step predicted to gain nothing counts as poor."""
+        return actual / predicted if predicted > 0.0 else -np.inf
+
     def _step_size(self, d):
         """max_i |d_i| / (ub_i - lb_i): a step's size in the trust region's units."""
         return float(np.max(np.abs(d) / (self._ub - self._lb)))
@@ -465,9 +472,10 @@ class VPCSolver:
                 rho, d, decrease, slack = higher, d2, decrease2, slack2
             merit0 = self._merit(ev, rho)
             # converged: nothing left to gain, and the hard constraints met (a step that only
-            # repairs a small violation can gain less than the tolerance of a large merit)
-            if decrease <= st.tolerance * (1.0 + abs(merit0)) and \
-                    max(self._violations(ev)[1:]) <= self._MET_TOL:
+            # repairs a small violation can gain less than the tolerance of a large merit), or
+            # no step at all: a violation the sub-problem cannot repair stays (reported)
+            if decrease <= st.tolerance * (1.0 + abs(merit0)) and (
+                    max(self._violations(ev)[1:]) <= self._MET_TOL or self._step_size(d) <= self._NO_STEP):
                 status = 'solved'
                 break
             trial_u = np.clip(u + d, self._lb, self._ub)
@@ -476,7 +484,7 @@ class VPCSolver:
                 damping *= 10.0
                 radius = 0.25 * self._step_size(trial_u - u)
                 continue
-            ratio = (merit0 - self._merit(trial, rho)) / decrease
+            ratio = self._ratio(merit0 - self._merit(trial, rho), decrease)
             if ratio < 0.25 and self._merit(trial, rho) - trial.cost / st.prediction_horizon > \
                     merit0 - ev.cost / st.prediction_horizon:
                 # the constraint violation grew: try the second-order correction of the step
@@ -484,7 +492,8 @@ class VPCSolver:
                 if d2 is not None:
                     trial2_u = np.clip(u + d2, self._lb, self._ub)
                     trial2 = self._evaluate(trial2_u, args)
-                    ratio2 = -np.inf if trial2 is None else (merit0 - self._merit(trial2, rho)) / decrease
+                    ratio2 = -np.inf if trial2 is None else self._ratio(merit0 - self._merit(trial2, rho),
+                                                                         decrease)
                     if ratio2 > ratio:
                         trial_u, trial, ratio = trial2_u, trial2, ratio2
             size = self._step_size(trial_u - u)

@@ -377,12 +377,14 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
 
 @pytest.mark.parametrize('radius', (1.0, 0.05))
 @pytest.mark.parametrize('seed', range(3))
-@pytest.mark.parametrize('model', ('global', 'closed_form'))
-def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, seed, radius, monkeypatch):
+@pytest.mark.parametrize('model, remembered', (('global', False), ('closed_form', False), ('global', True)))
+def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remembered, seed, radius,
+                                                                 monkeypatch):
     """The sub-problem solved over the inputs not at a bound (those at a bound fixed, freed when
     their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP,
     the box being the input bounds within the trust region (radius times their width), with
-    the Hessian from the global model's J'J (feature_gram) or formed by the solver (closed_form)."""
+    the Hessian from the global model's J'J (feature_gram) or formed by the solver (closed_form),
+    and with some inputs at a bound starting free (``remembered``: freed by the previous QP)."""
     import daqp
     import vpc_ros.core.solver as solver_module
     sc = load_scenario(resolve_config('omega03'), horizons(12, 12) + [f'vpc.prediction_model:={model}'])
@@ -396,6 +398,8 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, seed, ra
     u[at] = np.where(rng.random(u.size) < 0.5, lb, ub)[at]
     ev = solver.problem.evaluate(u, feats, depth, state[3], np.zeros((0, 3)))
     assert (ev.prediction.feature_gram is not None) == (model == 'global')
+    start_free = at & (rng.random(u.size) < 0.5) if remembered else np.zeros(u.size, dtype=bool)
+    solver._freed = start_free.copy()
     builds = []
     original = solver_module._OuterApproximation.__init__
 
@@ -415,9 +419,12 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, seed, ra
                                np.maximum(lb - u, -reach), np.zeros(n, dtype=np.int32))
     assert flag == 1
     np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
-    assert builds[0] == n - int(at.sum())              # solved over the inputs not at a bound first
-    moved = at & (np.abs(x) > 1e-9)                    # at a bound, yet not at the solution:
-    assert moved.any() and len(builds) > 1, builds     # freed, and the QP solved again
+    assert builds[0] == n - int((at & ~start_free).sum())   # over the inputs not at a bound first
+    moved = at & ~start_free & (np.abs(x) > 1e-9)      # at a bound, yet not at the solution:
+    assert moved.any() == (len(builds) > 1), builds    # freed, and the QP solved again
+    assert remembered or moved.any()
+    # the inputs at a bound that moved inward start free in the next QP
+    np.testing.assert_array_equal(solver._freed, at & (np.abs(d) > 1e-12 * (ub - lb)))
     if radius < 1.0:                                   # the trust region limits the step
         assert np.isclose(np.max(np.abs(x) / (ub - lb)), radius)
 

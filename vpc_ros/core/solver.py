@@ -147,6 +147,7 @@ class VPCSolver:
         self._cold_pending = False        # the coarse level ran out of time: go on with it next solve
         self._resume_damping = None       # the damping an unfinished (time_budget) solve ended with
         self._working = {}                # constraint group -> rows active in the last QP
+        self._freed = np.zeros(self._lb.size, dtype=bool)   # inputs at a bound that moved inward there
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
 
     def warm_start(self, features=None):
@@ -263,9 +264,10 @@ class VPCSolver:
         box_lo, box_hi = np.maximum(self._lb - u, -reach), np.minimum(self._ub - u, reach)
         # Inputs at a bound start fixed there (d_i = 0): the QP is solved over the others, and a
         # fixed input whose multiplier has the wrong sign (the Lagrangian pushes it into the box)
-        # is freed and the QP solved again, so the step solves the whole sub-problem.
+        # is freed and the QP solved again, so the step solves the whole sub-problem.  Those the
+        # last QP freed and moved inward start free (cold starts: fewer QPs solved again).
         at_upper, at_lower = box_hi <= 0.0, box_lo >= 0.0
-        free = ~(at_upper | at_lower)
+        free = ~(at_upper | at_lower) | (self._freed & ~(at_upper & at_lower))
         if not free.any():
             free[:] = True
         chosen = []
@@ -321,6 +323,7 @@ class VPCSolver:
             if not wrong.any():
                 break
             free |= wrong
+        self._freed = free & (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * (self._ub - self._lb))
         # rows active at the solution start the next QP
         for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
             self._working[name] = pick & ((lin >= up - self._ACTIVE_TOL) | (lin <= low + self._ACTIVE_TOL))

@@ -119,6 +119,31 @@ def test_assignment_never_returns_a_wrong_order_as_unambiguous():
     assert right > 20 and ambiguous > 0
 
 
+@pytest.mark.parametrize('speckle', ('corners', 'band', 'around'))
+def test_labels_wider_than_16_bits_give_the_same_features(scenario, speckle):
+    """Bright single pixels (below min_area): in the image corners, which spread the labelled
+    crop over the whole image (more possible components than 16-bit labels count); 32 000 in a
+    checkerboard band above the blobs (16-bit labels, many used); 75 000 all around the blobs
+    (more than 16-bit labels count). The features and depths are those of the clean image."""
+    features, depth = measure_features(scenario, scenario.initial_state)
+    mono, depth_image = render(features, depth, scenario.intrinsics, RADIUS)
+    clean = extractor_for(scenario).extract(mono, depth_image)
+    speckled = mono.copy()
+    assert not speckled[:200].any() and not speckled[280:].any()   # the blobs are in between
+    assert not speckled[:, :280].any() and not speckled[:, 360:].any()
+    if speckle == 'corners':
+        speckled[[0, 0, -1, -1], [0, -1, 0, -1]] = 255
+    else:
+        speckled[:200:2, ::2] = 255
+    if speckle == 'around':
+        speckled[280::2, ::2] = 255
+        speckled[200:280:2, :280:2] = speckled[200:280:2, 360::2] = 255
+    result = extractor_for(scenario).extract(speckled, depth_image)
+    assert clean.ok and result.ok, (clean.status, result.status)
+    np.testing.assert_array_equal(result.features, clean.features)
+    np.testing.assert_array_equal(result.depths, clean.depths)
+
+
 def test_three_blobs_is_not_ok(scenario):
     features, depth = measure_features(scenario, scenario.initial_state)
     mono, depth_image = render(features[:3], depth[:3], scenario.intrinsics, RADIUS)

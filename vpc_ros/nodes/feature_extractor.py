@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import Image
 
+from vpc_ros.core.scenario import DEPTH_ENCODINGS
 from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import features_message, stamp_key, status_message
 from vpc_ros.nodes.node_main import run_node
@@ -55,7 +56,7 @@ def image_to_mono8(msg):
 
 def image_to_depth(msg):
     """Depth image (H, W): float32 m (32FC1) or uint16 mm (16UC1), as FeatureExtractor takes it."""
-    return image_to_array(msg, ('32FC1', '16UC1'))
+    return image_to_array(msg, DEPTH_ENCODINGS)
 
 
 class FeatureExtractorNode(LeanNode):

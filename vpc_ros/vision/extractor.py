@@ -196,9 +196,9 @@ class FeatureExtractor:
         x0, y0 = max(x - MARGIN, 0), max(y - MARGIN, 0)
         crop = (slice(y0, min(y + h + MARGIN, height)), slice(x0, min(x + w + MARGIN, width)))
         rows, cols = binary[crop].shape
-        # 16-bit labels (a third of the time on a crop of most of the image) when the crop cannot
-        # hold more 8-connected components than they count: at most one per 2 x 2 cell, and the
-        # background
+        # 16-bit labels (faster on a crop of most of the image: benchmarks/extractor_bench.py) when
+        # the crop cannot hold more 8-connected components than they count: at most one per 2 x 2
+        # cell, and the background
         wide = ((rows + 1) // 2) * ((cols + 1) // 2) + 1 > np.iinfo(np.uint16).max
         count, labels, stats, _ = cv2.connectedComponentsWithStats(
             binary[crop], connectivity=8, ltype=cv2.CV_32S if wide else cv2.CV_16U)

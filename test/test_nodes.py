@@ -191,6 +191,60 @@ def test_a_runtime_error_from_spin_during_the_signal_shutdown_is_a_clean_stop(mo
         node_main.run_node(Quiet, [])
 
 
+SIGINT_NODE = """
+import sys, time
+from rclpy.node import Node
+from vpc_ros.nodes import node_main
+
+def say(word):
+    print(word, flush=True)
+
+class Busy(Node):
+    NAME = 'busy'
+
+    def __init__(self):
+        super().__init__('busy_node')
+        if sys.argv[1] == 'building':
+            say('building')
+            time.sleep(30)
+        self.create_timer(0.01, self.work)
+
+    def work(self):
+        say('working')
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:       # Python bytecode all along: where a signal lands
+            pass
+        say('finished')
+
+sys.exit(node_main.run_node(Busy, []))
+"""
+
+
+@pytest.mark.parametrize('when', ('building', 'working'))
+def test_sigint_stops_the_node_without_interrupting_its_code(when):
+    """SIGINT while the node spins ends the spin through rclpy's shutdown once the running
+    callback returns (no KeyboardInterrupt raised inside it or inside the executor); before the
+    spin (the node still being built) it is a clean stop too: exit 0, no traceback either way."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    proc = subprocess.Popen([sys.executable, '-c', SIGINT_NODE, when], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == when
+        proc.send_signal(signal.SIGINT)
+        sent = time.monotonic()
+        out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert 'Traceback' not in err, err
+    assert time.monotonic() - sent < 5.0
+    if when == 'working':
+        assert out.split() == ['finished'], out     # the callback ran to its end, no other began
+
+
 STUCK_TEARDOWN = """
 import atexit, ctypes, sys, time
 from rclpy.node import Node

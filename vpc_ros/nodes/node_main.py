@@ -50,6 +50,29 @@ class TeardownWatch:
         self.stopping()
 
 
+class SigintWhileSpinning:
+    """SIGINT ends the spin through rclpy alone, without a KeyboardInterrupt.
+
+    rclpy.init installs a C handler that shuts the context down (which ends the spin) and then
+    calls the handler it found, Python's: by default that raises KeyboardInterrupt at whatever
+    bytecode the main thread is running, inside the executor too, where it can leave an object
+    half built (an rclpy Task whose ``__del__`` then prints a traceback).  Installed before
+    rclpy.init, this handler raises only while nothing spins; ``restore()`` puts back the one
+    it replaced.
+    """
+
+    def __init__(self):
+        self.spinning = False
+        self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+
+    def _on_sigint(self, signum, frame):
+        if not self.spinning:
+            raise KeyboardInterrupt
+
+    def restore(self):
+        signal.signal(signal.SIGINT, self._previous)
+
+
 def check_ros_args(args):
     """ConfigError (one line) for a bad ``--params-file`` or ``-p`` after ``--ros-args``.
 
@@ -77,6 +100,17 @@ def run_node(node_class, args=None):
     except ConfigError as exc:
         print(f'{node_class.NAME}: error: {exc}', file=sys.stderr)
         return 2
+    sigint = SigintWhileSpinning()
+    try:
+        return _init_and_spin(node_class, args, sigint)
+    except KeyboardInterrupt:               # SIGINT before the spin: a clean stop too
+        rclpy.try_shutdown()
+        return 0
+    finally:
+        sigint.restore()
+
+
+def _init_and_spin(node_class, args, sigint):
     try:
         rclpy.init(args=args)
     except RuntimeError as exc:             # rcl could not parse --ros-args (e.g. a params file)
@@ -91,6 +125,7 @@ def run_node(node_class, args=None):
         return 2
     watch = TeardownWatch()
     try:
+        sigint.spinning = True
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

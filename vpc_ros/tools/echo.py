@@ -122,11 +122,13 @@ def main(args=None):
     from rclpy.node import Node
     from rclpy.utilities import remove_ros_args
 
+    from vpc_ros.nodes.node_main import SigintWhileSpinning
     from vpc_ros.tools.bag_recorder import message_class
 
     argv = ['vpc_echo', *(sys.argv[1:] if args is None else args)]
     opts = parse_args(remove_ros_args(argv)[1:])
     limit = 1 if opts.once else opts.count
+    sigint = SigintWhileSpinning()
     rclpy.init(args=argv)
     node = Node(f'vpc_echo_{os.getpid()}')
     try:
@@ -150,6 +152,7 @@ def main(args=None):
                 sys.stdout.flush()
 
         node.create_subscription(msg_class, topic, show, _qos(opts.qos, node, topic))
+        sigint.spinning = True
         while rclpy.ok() and (limit is None or len(received) < limit):
             rclpy.spin_once(node, timeout_sec=0.1)
         return 0
@@ -158,6 +161,7 @@ def main(args=None):
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+        sigint.restore()
 
 
 if __name__ == '__main__':

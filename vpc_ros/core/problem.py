@@ -7,6 +7,7 @@ eq. (9) is applied from k+1).  Obstacles are circles [x, y, r] (m) in the robot
 frame at k, as produced by a range-limited sensor.
 """
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,6 +103,7 @@ class VPCProblem:
         n_p = settings.prediction_horizon
         self.free = hold_last(n_p, settings.control_horizon) if free is None else np.asarray(free)
         self.n_free = int(self.free[-1]) + 1
+        self._s_min, self._s_max = np.asarray(settings.s_min, float), np.asarray(settings.s_max, float)
 
     def evaluate(self, u, features, depth, theta_p, obstacles, derivatives=True):
         """Evaluate at free inputs u (m, 3); obstacles (No, 3) in the robot frame."""
@@ -112,22 +114,22 @@ class VPCProblem:
         err = pred.features - self.s_star                                # (Np, Nv, 2)
         residual = err.reshape(-1)
         term = err[-1].reshape(-1)
-        term_norm = float(np.linalg.norm(term))
-        lower = pred.features - np.asarray(st.s_min)
-        upper = np.asarray(st.s_max) - pred.features
+        lower, upper = pred.features - self._s_min, self._s_max - pred.features
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
         delta = pred.base_xy[None, :, :] - obstacles[:, None, :2]          # (No, Np, 2)
-        dist = np.linalg.norm(delta, axis=-1)
-        delta_s = st.safety_distance + obstacles[:, 2] + st.robot_radius
-        clearance = dist - delta_s[:, None]
-        ev = Evaluation(pred, residual, float(residual @ residual), term_norm, lower, upper,
-                        clearance, pred.depth - st.min_depth)
+        dist = np.hypot(delta[..., 0], delta[..., 1])
+        clearance = dist - (st.safety_distance + st.robot_radius + obstacles[:, 2])[:, None]
+        ev = Evaluation(pred, residual, float(residual @ residual), math.sqrt(float(term @ term)),
+                        lower, upper, clearance, pred.depth - st.min_depth)
         if derivatives:
             n = 3 * self.n_free
             ev.d_features = pred.d_features.reshape(pred.features.shape + (n,))   # (Np, Nv, 2, 3Nc)
             ev.d_residual = ev.d_features.reshape(residual.size, n)
             d_xy = pred.d_base_xy.reshape(n_p, 2, n)
-            unit = delta / np.maximum(dist, 1e-12)[..., None]
-            ev.d_clearance = np.einsum('opa,pan->opn', unit, d_xy)        # (No, Np, 3Nc)
+            if len(obstacles):                                             # (No, Np, 3Nc)
+                unit = delta / np.maximum(dist, 1e-12)[..., None]
+                ev.d_clearance = unit[..., 0, None] * d_xy[:, 0] + unit[..., 1, None] * d_xy[:, 1]
+            else:
+                ev.d_clearance = np.zeros((0, n_p, n))
             ev.d_depth = pred.d_depth.reshape(pred.depth.shape + (n,))     # (Np, Nv, 3Nc)
         return ev

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/solver_bench.py [--configs omega01,...] [--reference omega03,...]
         [--time-budget 0.015] [--repeats 3] [--reference-repeats 1] [--scaling-steps 20]
-        [--no-scaling] [--no-pipeline] [--json FILE]
+        [--no-scaling] [--no-pipeline] [--pause S] [--json FILE]
 
 configs: each configuration of Table 1 runs its whole closed loop (exact plant,
 every step counted, the cold first step included), `--repeats` times; per run
@@ -25,6 +25,11 @@ scaling: the Omega_7 scene (terminal constraint and two obstacles) with Np in
 10, 20, 40, 60, 100 and Nc in 1, 10, Np: the median solve time (and time per
 SQP iteration) over the warm steps 1..`--scaling-steps` of the closed loop,
 and per Nc the log-log slope of time against Np (1 = linear).
+
+--pause S: in the configurations' closed loops (not the scaling) every solver,
+and the reference, sleeps S s before each step, outside the timed solve, as a
+node's process idles between its messages (a step every T_s = 0.5 s); the
+machine may run the solve slower after such a pause.
 
 pipeline: image stamp to cmd_vel over DDS with the Omega_6 settings and the
 feature extractor's throughput (benchmarks/pipeline_bench.py).
@@ -83,6 +88,20 @@ def run_figures(scenario, solver, max_steps=None):
                                 in ('time_budget', 'cold_start') for rec in run.steps),
             'cold_start_steps': sum(getattr(rec.result, 'solver_status', rec.result.status) == 'cold_start'
                                     for rec in run.steps)}
+
+
+class Paused:
+    """``solver``, idle ``pause`` s before each solve (untimed: solve_time_ms is the solve's own)."""
+
+    def __init__(self, solver, pause):
+        self._solver, self._pause = solver, pause
+
+    def __getattr__(self, name):
+        return getattr(self._solver, name)
+
+    def solve(self, *args, **kwargs):
+        time.sleep(self._pause)
+        return self._solver.solve(*args, **kwargs)
 
 
 def closed_loops(scenario, make, repeats):
@@ -166,6 +185,8 @@ def parse_args(argv):
     parser.add_argument('--scaling-steps', type=int, default=20)
     parser.add_argument('--no-scaling', action='store_true')
     parser.add_argument('--no-pipeline', action='store_true')
+    parser.add_argument('--pause', type=float, default=0.0,
+                        help='s of sleep before each step, not timed (as a node between messages)')
     parser.add_argument('--json', help='write the figures to this file')
     args = parser.parse_args(argv)
     for name in ('repeats', 'reference_repeats', 'scaling_steps'):
@@ -173,6 +194,8 @@ def parse_args(argv):
             parser.error(f'--{name.replace("_", "-")} must be >= 1')
     if not args.time_budget > 0:
         parser.error('--time-budget must be > 0 (s)')
+    if not args.pause >= 0:
+        parser.error('--pause must be >= 0 (s)')
     return args
 
 
@@ -193,16 +216,21 @@ def main(argv=None):
     print(header + '  budget steps (cold start)')
     print('-' * len(header))
     result = {'machine': machine(), 'command': 'benchmarks/solver_bench.py ' + ' '.join(argv or sys.argv[1:]),
-              'time_budget_s': args.time_budget, 'configs': {}}
+              'time_budget_s': args.time_budget, 'pause_s': args.pause, 'configs': {}}
+
+    def paused(make):
+        return (lambda: Paused(make(), args.pause)) if args.pause > 0 else make
+
     for name in names:
         scenario = scenarios[name]
-        entry = {'project': measure(budgeted[name], lambda sc=budgeted[name]: make_controller(sc),
-                                    args.repeats)}
-        solver = functools.partial(make_solver, scenario)
+        controller = paused(functools.partial(make_controller, budgeted[name]))
+        entry = {'project': measure(budgeted[name], controller, args.repeats)}
+        solver = paused(functools.partial(make_solver, scenario))
         solver_runs = closed_loops(scenario, solver, args.repeats)
         if name in reference:
             started = time.perf_counter()
-            entry['reference'] = measure(scenario, reference_factory(scenario), args.reference_repeats)
+            reference_solver = paused(reference_factory(scenario))
+            entry['reference'] = measure(scenario, reference_solver, args.reference_repeats)
             entry['reference']['wall_s'] = time.perf_counter() - started
             # as many solver runs after the reference as before: both span the same minutes
             solver_runs += closed_loops(scenario, solver, args.repeats)

@@ -37,3 +37,27 @@ def test_the_solver_runs_before_and_after_the_reference(figures):
     fig, _ = figures
     assert fig['configs']['omega09']['solver']['runs'] == 2
     assert 'runs' not in fig['configs']['omega09']['project']
+
+
+def test_pause_idles_before_each_step_outside_the_timed_solve(tmp_path):
+    """--pause S sleeps S s before every step of the project and solver loops, untimed: the run
+    lasts at least steps x S per loop, while the medians stay far below S; a negative S is a usage
+    error."""
+    import time
+    out, pause = tmp_path / 'paused.json', 0.2        # s: 14 s over the two loops' 69 steps
+    args = ['--configs', 'omega03', '--reference', '', '--repeats', '1', '--no-scaling', '--no-pipeline',
+            '--pause', str(pause), '--json', str(out)]
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, str(ROOT / 'benchmarks' / 'solver_bench.py'), *args], cwd=ROOT,
+                            capture_output=True, text=True, timeout=600)
+    wall = time.monotonic() - started
+    assert result.returncode == 0, result.stdout + result.stderr
+    fig = json.loads(out.read_text())
+    assert fig['pause_s'] == pause
+    entry = fig['configs']['omega03']
+    assert wall >= pause * (entry['project']['steps'] + entry['solver']['steps'])
+    for who in ('project', 'solver'):
+        assert entry[who]['median_ms'] < 1e3 * pause / 2, who
+    bad = subprocess.run([sys.executable, str(ROOT / 'benchmarks' / 'solver_bench.py'), '--pause', '-1'],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and '--pause must be >= 0' in bad.stderr, bad.stderr

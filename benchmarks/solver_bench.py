@@ -6,7 +6,8 @@
 
 configs: each configuration of Table 1 runs its whole closed loop (exact plant,
 every step counted, the cold first step included), `--repeats` times; per run
-the median, p95 and max of the wall-clock solve time are taken, then the median
+the median, p95 and max of the wall-clock solve time and the SQP iterations of
+all its steps (iters; SLSQP's for the reference) are taken, then the median
 over the runs.  The project runs twice: as the nodes run it ("project":
 guarded, core/safety.py, with ``vpc.time_budget`` = --time-budget; the steps
 that ran out of it are counted, budget_steps, and among them cold_start_steps,
@@ -78,6 +79,7 @@ def run_figures(scenario, solver, max_steps=None):
     summary = run_summary(run)
     return {'median_ms': float(np.median(times)), 'p95_ms': float(np.percentile(times, 95)),
             'max_ms': float(times.max()), 'first_ms': float(times[0]), 'steps': summary['steps'],
+            'iterations': sum(int(rec.result.iterations) for rec in run.steps),
             'converged': summary['converged'],
             'min_obstacle_clearance_m': summary['min_obstacle_clearance_m'],
             'features_in_bounds': (summary['features_in_bounds_always']
@@ -123,7 +125,7 @@ def summarise(runs):
     out['min_obstacle_clearance_m'] = min(clearances) if clearances else None
     bounds = [r['features_in_bounds'] for r in runs]
     out['features_in_bounds'] = None if bounds[0] is None else all(bounds)
-    for key in ('steps', 'budget_steps', 'cold_start_steps'):
+    for key in ('steps', 'iterations', 'budget_steps', 'cold_start_steps'):
         out[key] = int(np.median([r[key] for r in runs]))
     out['statuses'] = sorted({s for r in runs for s in r['statuses']})
     return out
@@ -211,7 +213,7 @@ def main(argv=None):
         print(f'solver_bench: {exc}', file=sys.stderr)
         return 2
     print(f'machine: {machine()}')
-    header = (f'{"config":8s} {"solver":10s} {"steps":>5s} {"median ms":>10s} {"p95 ms":>9s} '
+    header = (f'{"config":8s} {"solver":10s} {"steps":>5s} {"iters":>5s} {"median ms":>10s} {"p95 ms":>9s} '
               f'{"max ms":>9s} {"first ms":>9s} {"converged":>9s} {"clearance m":>11s} {"in image":>8s}')
     print(header + '  budget steps (cold start)')
     print('-' * len(header))
@@ -248,9 +250,9 @@ def main(argv=None):
                 cl = e['min_obstacle_clearance_m']
                 clear = '-' if cl is None else f'{cl:.3f}'
                 inside = '-' if e['features_in_bounds'] is None else str(e['features_in_bounds'])
-                print(f'{name:8s} {who:10s} {e["steps"]:5d} {e["median_ms"]:10.2f} {e["p95_ms"]:9.2f} '
-                      f'{e["max_ms"]:9.2f} {e["first_ms"]:9.2f} {str(e["converged"]):>9s} {clear:>11s} '
-                      f'{inside:>8s}  {e["budget_steps"]} ({e["cold_start_steps"]})', flush=True)
+                print(f'{name:8s} {who:10s} {e["steps"]:5d} {e["iterations"]:5d} {e["median_ms"]:10.2f} '
+                      f'{e["p95_ms"]:9.2f} {e["max_ms"]:9.2f} {e["first_ms"]:9.2f} {str(e["converged"]):>9s} '
+                      f'{clear:>11s} {inside:>8s}  {e["budget_steps"]} ({e["cold_start_steps"]})', flush=True)
         if 'median_ratio' in entry:
             print(f'{name:8s} median ratio reference / solver: {entry["median_ratio"]:.1f}x, outcome equal '
                   f'or better: {entry["outcome_equal_or_better"]}', flush=True)

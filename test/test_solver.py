@@ -546,7 +546,7 @@ def test_a_cold_start_cut_by_the_time_budget_goes_on_to_the_uninterrupted_plan()
     statuses = []
     for _ in range(300):
         result = solver.solve(*args, deadline=0.0)
-        assert result.iterations <= 1
+        assert result.iterations == 1       # counted at whichever level it ran
         statuses.append(result.status)
         if result.status == 'solved':
             break

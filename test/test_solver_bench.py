@@ -39,6 +39,21 @@ def test_the_solver_runs_before_and_after_the_reference(figures):
     assert 'runs' not in fig['configs']['omega09']['project']
 
 
+def test_the_iterations_are_those_of_the_closed_loop(figures):
+    """iters: the SQP iterations of all the steps, the cold start's coarse levels included, as
+    the same closed loop run here counts them (deterministic); SLSQP's at least one per step."""
+    from vpc_ros.core.closed_loop import make_solver, run_closed_loop
+    from vpc_ros.core.scenario import load_scenario
+    from vpc_ros.tools.run import resolve_config
+
+    fig, _ = figures
+    entry = fig['configs']['omega09']
+    scenario = load_scenario(resolve_config('omega09'))
+    run = run_closed_loop(scenario, solver=make_solver(scenario))
+    assert entry['solver']['iterations'] == sum(rec.result.iterations for rec in run.steps)
+    assert entry['reference']['iterations'] >= entry['reference']['steps']
+
+
 def test_pause_idles_before_each_step_outside_the_timed_solve(tmp_path):
     """--pause S sleeps S s before every step of the project and solver loops, untimed: the run
     lasts at least steps x S per loop, while the medians stay far below S; a negative S is a usage

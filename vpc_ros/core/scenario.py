@@ -72,7 +72,7 @@ SCHEMA = {
     'vpc.safety_distance': P('double', 0.1, 'm', 'd_s; delta_s = d_s + r_o + r_r'),
     'vpc.min_depth': P('double', 0.1, 'm',
                        'predicted landmark points stay this far in front of the camera'),
-    'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step'),
+    'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step (per level of a cold start)'),
     'vpc.time_budget': P('double', 0.0, 's',
                          'compute time per control step; an unfinished solve answers with its '
                          'current plan (status time_budget) and goes on at the next step; 0: none'),

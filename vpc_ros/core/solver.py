@@ -73,6 +73,8 @@ class VPCResult:
     'cold_start' (it ran out in the coarse levels of a cold start: the plan is
     the coarse one, which ignores the terminal constraint and does not meet
     every other one), 'terminal_infeasible', 'constraints_violated' or 'qp_failed'.
+    iterations: the SQP iterations of this solve, those of a cold start's coarser
+    levels included (each level runs at most settings.max_iterations).
     """
 
     command: np.ndarray
@@ -428,10 +430,12 @@ class VPCSolver:
         args = (features, depth, theta_p, obstacles)
         self._seed = None
         expected = None                          # the first iteration's expected time (s)
+        coarse_iterations = 0                    # of the cold start's coarser levels, in this solve
         if self._coarse is not None and (self._previous is None or self._cold_pending):
             if not self._cold_pending:
                 self._coarse.reset()
             coarse = self._coarse.solve(*args, deadline=deadline)
+            coarse_iterations = coarse.iterations
             self._cold_pending = coarse.status in ('cold_start', 'time_budget')
             self._seed = self._previous = coarse.sequence[self._expand]
             expected = self._coarse.longest_iteration * self.problem.n_free / self._coarse.problem.n_free
@@ -533,7 +537,7 @@ class VPCSolver:
             cost=ev.cost, terminal_error=ev.terminal_error,
             terminal_feasible=feasible, occultation_violation=occ, obstacle_violation=obs,
             depth_violation=depth,
-            iterations=iterations, solve_time_ms=1e3 * (time.perf_counter() - start),
+            iterations=coarse_iterations + iterations, solve_time_ms=1e3 * (time.perf_counter() - start),
             status=status)
 
 

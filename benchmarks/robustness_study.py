@@ -29,7 +29,9 @@ the arcs sampled ARC_SAMPLES times per period), collision (the arc clearance
 instants, where constraint (10) applies, below d_s by more than 1 um), forward
 stops (as in summary.json), steps per guard mode (vpc, fallback, recovery,
 stop), steps whose solver status was 'qp_failed' or
-'constraints_violated', and whether the landmark left the image.  Success =
+'constraints_violated', whether the landmark left the image, and the SQP
+iterations (all steps, and the most in one step, a cold start's coarse levels
+included).  Success =
 converged without collision.  Prints a table per condition; --json writes the
 summary and every run.
 """
@@ -169,6 +171,7 @@ def run_record(scenario, run):
     view_lost = any(np.any(f < s_min) or np.any(f > s_max) for f in seen)
     statuses = Counter(getattr(rec.result, 'solver_status', rec.result.status) for rec in run.steps)
     modes = Counter(getattr(rec.result, 'mode', 'vpc') for rec in run.steps)
+    iterations = [int(rec.result.iterations) for rec in run.steps]
     return {
         'converged': bool(run.converged),
         'steps': len(run.steps),
@@ -183,6 +186,8 @@ def run_record(scenario, run):
         'modes': {m: modes[m] for m in MODES},
         'view_lost': bool(view_lost),
         'solver_statuses': {str(k): v for k, v in statuses.items()},
+        'sqp_iterations': sum(iterations),
+        'max_step_iterations': max(iterations, default=0),
     }
 
 
@@ -251,6 +256,8 @@ def summarise(records, safety_distance):
         **{f'runs_with_{m}': int(sum(r['modes'][m] > 0 for r in records)) for m in MODES[1:]},
         **{f'{m}_steps': int(sum(r['modes'][m] for r in records)) for m in MODES},
         'view_lost': int(sum(r['view_lost'] for r in records)),
+        'sqp_iterations_per_step': float(sum(r['sqp_iterations'] for r in records) / max(1, steps.sum())),
+        'max_step_iterations': int(max(r['max_step_iterations'] for r in records)),
         'wall_s_per_run': float(np.mean([r['wall_s'] for r in records])),
     }
 
@@ -380,7 +387,8 @@ def main(argv=None):
     d_s = next(iter(study['summary'].values()))['safety_distance_m']
     print(LEGEND.format(d_s=d_s))
     print('; '.join(f'{c}: {v["wall_s_per_run"]:.1f} s per run, {v["runs_with_failed_solves"]} runs with a '
-                    f'failed solve' for c, v in study['summary'].items()), flush=True)
+                    f'failed solve, {v["sqp_iterations_per_step"]:.2f} SQP iterations per step (at most '
+                    f'{v["max_step_iterations"]} in one)' for c, v in study['summary'].items()), flush=True)
     if args.json:
         out = {'config': args.config, 'overrides': args.overrides, 'seed': args.seed, 'jobs': args.jobs,
                'controller': args.controller,

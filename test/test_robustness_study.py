@@ -135,7 +135,8 @@ def test_run_record_on_a_constructed_run(scene):
                         scene.intrinsics.focal_length)[0]
         if k == 3:
             feats = feats + [0.0, 400.0]                   # a measurement outside the image
-        result = SimpleNamespace(command=q, status=f'{mode}: x', mode=mode, solver_status=status)
+        result = SimpleNamespace(command=q, status=f'{mode}: x', mode=mode, solver_status=status,
+                                 iterations=k % 3)
         run.steps.append(StepRecord(k, state.copy(), feats, 0.0, 2, result))
         state = end_of(state, q, scene.delta_t)
     run.final_state = state
@@ -159,6 +160,7 @@ def test_run_record_on_a_constructed_run(scene):
     assert rec['modes'] == {'vpc': 3, 'fallback': 2, 'recovery': 1, 'stop': 1}
     assert rec['failed_solves'] == 3
     assert rec['view_lost'] is True
+    assert rec['sqp_iterations'] == 0 + 1 + 2 + 0 + 1 + 2 + 0 and rec['max_step_iterations'] == 2
 
 
 def test_summarise_counts_and_statistics():
@@ -166,7 +168,8 @@ def test_summarise_counts_and_statistics():
         return {'converged': conv, 'collision': coll, 'safety_zone_entered': zone, 'min_clearance_m': clear,
                 'min_arc_clearance_m': None if clear is None else clear - 0.01, 'steps': steps,
                 'final_feature_error_px': final, 'forward_stops': stops, 'failed_solves': failed,
-                'modes': dict(zip(rs.MODES, modes)), 'view_lost': lost, 'wall_s': 2.0}
+                'modes': dict(zip(rs.MODES, modes)), 'view_lost': lost, 'wall_s': 2.0,
+                'sqp_iterations': 2 * steps, 'max_step_iterations': steps // 10}
     records = [rec(True, False, False, 0.12, 50, 0.9, 0, (50, 0, 0, 0)),
                rec(True, True, True, -0.02, 60, 0.5, 2, (55, 5, 0, 0), failed=5),
                rec(False, False, True, 0.05, 400, 30.0, 1, (390, 0, 8, 2), lost=True),
@@ -183,6 +186,7 @@ def test_summarise_counts_and_statistics():
     assert (s['runs_with_fallback'], s['runs_with_recovery'], s['runs_with_stop']) == (1, 1, 1)
     assert s['stop_steps'] == 2 and s['recovery_steps'] == 8 and s['vpc_steps'] == 895
     assert s['runs_with_failed_solves'] == 1 and s['view_lost'] == 1
+    assert s['sqp_iterations_per_step'] == 2.0 and s['max_step_iterations'] == 40
     row = rs.table_row('noisy', s)
     assert row.split()[:6] == ['noisy', '4', '25%', '2', '1', '2']
 
@@ -270,6 +274,8 @@ def test_run_study_against_replayed_runs(params):
             v = [q[0] for q in commands]
             assert rec['forward_stops'] == count_forward_stops(v, scenario.params['run.forward_stop_speed'])
             assert sum(rec['modes'].values()) == rec['steps']
+            iterations = [r.result.iterations for r in run.steps]
+            assert (rec['sqp_iterations'], rec['max_step_iterations']) == (sum(iterations), max(iterations))
     for condition, summary in study['summary'].items():
         records = [r['conditions'][condition] for r in study['runs']]
         assert summary['runs'] == 3

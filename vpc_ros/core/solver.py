@@ -130,6 +130,7 @@ class VPCSolver:
         m = self.problem.n_free
         self._lb = np.tile(np.asarray(settings.bounds.lower, float), m)
         self._ub = np.tile(np.asarray(settings.bounds.upper, float), m)
+        self._range = self._ub - self._lb   # each input's range: the trust region's and step sizes' unit
         self.reset()
         self.longest_iteration = 0.0  # s, of the last solve (0: none ran)
         self._coarse = None
@@ -262,7 +263,7 @@ class VPCSolver:
                 e_n = trial.residual[-j_n.shape[0]:] - j_n @ d0
         soft = (['terminal'] if st.terminal_enabled else []) + (
             [g[0] for g in groups] if elastic else [])
-        reach = radius * (self._ub - self._lb)
+        reach = radius * self._range
         box_lo, box_hi = np.maximum(self._lb - u, -reach), np.minimum(self._ub - u, reach)
         # Inputs at a bound start fixed there (d_i = 0): the QP is solved over the others, and a
         # fixed input whose multiplier has the wrong sign (the Lagrangian pushes it into the box)
@@ -325,7 +326,7 @@ class VPCSolver:
             if not wrong.any():
                 break
             free |= wrong
-        self._freed = free & (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * (self._ub - self._lb))
+        self._freed = free & (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * self._range)
         # rows active at the solution start the next QP
         for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
             self._working[name] = pick & ((lin >= up - self._ACTIVE_TOL) | (lin <= low + self._ACTIVE_TOL))
@@ -358,7 +359,7 @@ class VPCSolver:
 
     def _step_size(self, d):
         """max_i |d_i| / (ub_i - lb_i): a step's size in the trust region's units."""
-        return float(np.max(np.abs(d) / (self._ub - self._lb)))
+        return float(np.max(np.abs(d) / self._range))
 
     def _gauss_newton(self, ev):
         """(J, g, trace(H), J'J or None) of an evaluation, H = 2/Np J'J, g = 2/Np J'r; once per evaluation.

@@ -84,8 +84,10 @@ class Evaluation:
     d_features: np.ndarray = None
     d_clearance: np.ndarray = None
     d_depth: np.ndarray = None
-    gauss_newton: tuple = None      # the solver's (H, g) and violations, kept with the evaluation
-    violations: tuple = None
+    gauss_newton: tuple = None      # the solver's (H, g), violations (their weighted sum in its
+    violations: tuple = None        # merit) and linearised constraint groups, kept with the evaluation
+    penalty: float = None
+    groups: list = None
 
 
 class VPCProblem:

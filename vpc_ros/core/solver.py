@@ -187,32 +187,36 @@ class VPCSolver:
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
     _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
+    _WEIGHT_ORDER = tuple(_WEIGHTS.values())     # in the order of violations()
 
     def _violations(self, ev):
-        if ev.violations is None:                # computed once per evaluation
+        if ev.violations is None:                # computed once per evaluation, with their merit term
             ev.violations = violations(self.settings, ev)
+            ev.penalty = sum(w * value for w, value in zip(self._WEIGHT_ORDER, ev.violations))
         return ev.violations
 
     def _merit(self, ev, rho):
-        w = self._WEIGHTS
-        viol = self._violations(ev)
-        return ev.cost / self.settings.prediction_horizon + rho * sum(
-            w[name] * value for name, value in zip(('terminal', 'occultation', 'obstacle', 'depth'), viol))
+        if ev.violations is None:
+            self._violations(ev)
+        return ev.cost / self.settings.prediction_horizon + rho * ev.penalty
 
     def _groups(self, ev):
-        """Linearised constraint groups except the terminal one: (name, rows (m, n), lower, upper)."""
-        st = self.settings
-        n = 3 * self.problem.n_free
-        groups = []
-        if st.occultation_enabled:
-            groups.append(('occultation', ev.d_features.reshape(-1, n),
-                           -ev.lower_margin.reshape(-1), ev.upper_margin.reshape(-1)))
-        if st.obstacle_enabled and ev.clearance.size:       # clearance + d_clearance d >= 0
-            cl = ev.clearance.reshape(-1)
-            groups.append(('obstacle', ev.d_clearance.reshape(-1, n), -cl, np.full(cl.size, _INF)))
-        margin = ev.depth_margin.reshape(-1)                 # depth margin + d_depth d >= 0
-        groups.append(('depth', ev.d_depth.reshape(-1, n), -margin, np.full(margin.size, _INF)))
-        return groups
+        """Linearised constraint groups except the terminal one, once per evaluation.
+
+        (name, rows (m, n), lower, upper) for lower <= rows d <= upper; upper None: no upper bound.
+        """
+        if ev.groups is None:
+            st = self.settings
+            n = 3 * self.problem.n_free
+            groups = []
+            if st.occultation_enabled:
+                groups.append(('occultation', ev.d_features.reshape(-1, n),
+                               -ev.lower_margin.reshape(-1), ev.upper_margin.reshape(-1)))
+            if st.obstacle_enabled and ev.clearance.size:       # clearance + d_clearance d >= 0
+                groups.append(('obstacle', ev.d_clearance.reshape(-1, n), -ev.clearance.reshape(-1), None))
+            groups.append(('depth', ev.d_depth.reshape(-1, n), -ev.depth_margin.reshape(-1), None))
+            ev.groups = groups
+        return ev.groups
 
     # -- the QP sub-problem ---------------------------------------------------------------
 
@@ -257,12 +261,13 @@ class VPCSolver:
         groups = self._groups(ev)
         if correction is not None:
             trial, d0 = correction
-            groups = [(name, rows, low + rows @ d0, up + rows @ d0)
+            groups = [(name, rows, low + rows @ d0, None if up is None else up + rows @ d0)
                       for (name, rows, _, _), (_, _, low, up) in zip(groups, self._groups(trial))]
             if e_n is not None:
                 e_n = trial.residual[-j_n.shape[0]:] - j_n @ d0
         soft = (['terminal'] if st.terminal_enabled else []) + (
             [g[0] for g in groups] if elastic else [])
+        slack_of = [soft.index(name) if name in soft else None for name, _, _, _ in groups]
         reach = radius * self._range
         box_lo, box_hi = np.maximum(self._lb - u, -reach), np.minimum(self._ub - u, reach)
         # Inputs at a bound start fixed there (d_i = 0): the QP is solved over the others, and a
@@ -275,7 +280,7 @@ class VPCSolver:
             free[:] = True
         chosen = []
         for name, rows, low, up in groups:
-            pick = (low >= -self._ROW_TOL) | (up <= self._ROW_TOL)
+            pick = _near(0.0, low, up, self._ROW_TOL)     # active or violated at d = 0
             remembered = self._working.get(name)
             if remembered is not None and remembered.size == pick.size:
                 pick |= remembered
@@ -285,19 +290,25 @@ class VPCSolver:
             tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
         while True:
             columns = np.flatnonzero(free)
+            everything = columns.size == n
             if gram is None:
-                j_f = jac[:, columns]
+                j_f = jac if everything else jac[:, columns]
                 hess_f = gn * (j_f.T @ j_f)
             else:
-                hess_f = gn * (gram if columns.size == n else gram.take(columns, 0).take(columns, 1))
+                hess_f = gn * (gram if everything else gram.take(columns, 0).take(columns, 1))
             if proj is not None:
-                p_f = proj[:, columns]
+                p_f = proj if everything else proj[:, columns]
                 hess_f += curvature * (p_f.T @ p_f)
             hess_f.flat[::columns.size + 1] += diagonal
-            qp = _OuterApproximation(hess_f, grad[columns], box_lo[columns], box_hi[columns],
-                                     [rho * self._WEIGHTS[name] for name in soft], columns, n)
-            for (name, rows, low, up), pick in zip(groups, chosen):
-                qp.add_rows(rows[pick], low[pick], up[pick], soft.index(name) if name in soft else None)
+            weights = [rho * self._WEIGHTS[name] for name in soft]
+            if everything:
+                qp = _OuterApproximation(hess_f, grad, box_lo, box_hi, weights)
+            else:
+                qp = _OuterApproximation(hess_f, grad[columns], box_lo[columns], box_hi[columns], weights,
+                                         columns, n)
+            for (_, rows, low, up), pick, slack in zip(groups, chosen, slack_of):
+                if pick.any():
+                    qp.add_rows(rows[pick], low[pick], None if up is None else up[pick], slack)
             if tangent is not None:
                 qp.add_cut(tangent, j_n, e_n, st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
             while True:
@@ -306,18 +317,20 @@ class VPCSolver:
                     return None, 0.0, 0.0
                 lins = [rows @ d for _, rows, _, _ in groups]
                 added = False
-                for (name, rows, low, up), pick, lin in zip(groups, chosen, lins):
-                    give = slacks[soft.index(name)] if name in soft else 0.0
-                    new = ~pick & ((lin > up + give + self._ROW_TOL) | (lin < low - give - self._ROW_TOL))
+                for (_, rows, low, up), pick, lin, slack in zip(groups, chosen, lins, slack_of):
+                    give = 0.0 if slack is None else slacks[slack]
+                    new = _beyond(lin, low, up, give + self._ROW_TOL)
+                    new &= ~pick
                     if new.any():
                         pick |= new
-                        qp.add_rows(rows[new], low[new], up[new], soft.index(name) if name in soft else None)
+                        qp.add_rows(rows[new], low[new], None if up is None else up[new], slack)
                         added = True
                 if not added:
                     break
             # gradient of the Lagrangian at d for the fixed inputs: H d + g + A' lambda
             j_d = jac @ d                                  # d is 0 at the fixed inputs
-            lagrangian = gn * (jac.T @ j_d) + grad + qp.row_forces()
+            lagrangian = gn * (jac.T @ j_d) + grad
+            qp.add_row_forces(lagrangian)
             if proj is not None:
                 lagrangian += curvature * (proj.T @ (p_f @ d[columns]))
             tol = 1e-9 * (1.0 + float(np.abs(grad).max()))
@@ -329,7 +342,7 @@ class VPCSolver:
         self._freed = free & (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * self._range)
         # rows active at the solution start the next QP
         for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
-            self._working[name] = pick & ((lin >= up - self._ACTIVE_TOL) | (lin <= low + self._ACTIVE_TOL))
+            self._working[name] = pick & _near(lin, low, up, self._ACTIVE_TOL)
         slack = float(slacks[0]) if e_n is not None else 0.0
         if correction is None:
             self._terminal_multiplier = qp.cut_multiplier()
@@ -345,8 +358,8 @@ class VPCSolver:
                 seen = float(tangent @ w)
             after += rho * max(0.0, seen - st.terminal_threshold)
         for (name, _, low, up), lin in zip(groups, lins):
-            excess = np.maximum(np.maximum(lin - up, low - lin), 0.0)
-            after += rho * self._WEIGHTS[name] * excess.max(initial=0.0)
+            excess = low - lin if up is None else np.maximum(lin - up, low - lin)
+            after += rho * self._WEIGHTS[name] * float(excess.max(initial=0.0))
         d_hess_d = gn * float(j_d @ j_d)
         if proj is not None:
             d_hess_d += curvature * float(np.sum((p_f @ d[columns]) ** 2))
@@ -542,6 +555,22 @@ class VPCSolver:
             status=status)
 
 
+def _near(lin, low, up, margin):
+    """Rows near or beyond a bound: lin <= low + margin or lin >= up - margin (up None: none)."""
+    edge = lin <= low + margin
+    if up is not None:
+        edge |= lin >= up - margin
+    return edge
+
+
+def _beyond(lin, low, up, margin):
+    """Rows violated by more than margin: lin < low - margin or lin > up + margin (up None: none)."""
+    out = lin < low - margin
+    if up is not None:
+        out |= lin > up + margin
+    return out
+
+
 class _OuterApproximation:
     """A convex QP grown row by row, solved by DAQP in least-distance form.
 
@@ -555,32 +584,32 @@ class _OuterApproximation:
     objective is divided by the mean diagonal of H so that the rows A R^-1 are
     of order one for DAQP's zero and pivot tolerances; multipliers are reported
     in the original scale.  ``columns``: the QP's variables are d[columns] of a
-    d with ``n_full`` entries, the others held at 0; rows are given full width.
+    d with ``n_full`` entries, the others held at 0 (default: all); rows are given
+    full width.
     """
 
     def __init__(self, hess, grad, box_lo, box_hi, slack_weights, columns=None, n_full=None):
         n, k = hess.shape[0], len(slack_weights)
         self.n, self.nx = n, n + k
-        self.columns = np.arange(n) if columns is None else np.asarray(columns)
+        self.columns = columns        # None: every input
         self.n_full = n if n_full is None else n_full
         self.general = []             # the full-width rows after the simple bounds, as appended
         self.scale = float(np.trace(hess)) / n
-        grad = grad / self.scale
         weights = np.asarray(slack_weights, dtype=float) / self.scale
         # the scaled copy, transposed (the same symmetric matrix) to Fortran order: factorised in place
         r_d, info = scipy.linalg.lapack.dpotrf((hess * (1.0 / self.scale)).T, lower=0, clean=1, overwrite_a=1)
         if info != 0:
             raise np.linalg.LinAlgError(f'the QP Hessian is not positive definite (dpotrf info {info})')
-        r_inv = scipy.linalg.lapack.dtrtri(r_d, overwrite_c=1)[0]
+        self.r_inv = scipy.linalg.lapack.dtrtri(r_d, overwrite_c=1)[0]
+        # slacks: a tiny quadratic term keeps the problem strictly convex; y_s = s / slack_scale
+        self.slack_scale = 1.0 / np.sqrt(1e-6 * weights)
+        self.v = np.concatenate((self.r_inv.T @ (grad / self.scale), self.slack_scale * weights))
+        bounds = self.r_inv
         if k:
-            self.r_inv = np.zeros((self.nx, self.nx))
-            self.r_inv[:n, :n] = r_inv
-            # slacks: a tiny quadratic term keeps the problem strictly convex
-            self.r_inv.flat[n * (self.nx + 1)::self.nx + 1] = 1.0 / np.sqrt(1e-6 * weights)
-        else:
-            self.r_inv = r_inv
-        self.v = self.r_inv.T @ np.concatenate((grad, weights))
-        self.rows = [self.r_inv]                                              # simple bounds
+            bounds = np.zeros((self.nx, self.nx))
+            bounds[:n, :n] = self.r_inv
+            bounds.flat[n * (self.nx + 1)::self.nx + 1] = self.slack_scale
+        self.rows = [bounds]                                                  # simple bounds
         self.low = [np.concatenate((box_lo, np.zeros(k)))]
         self.up = [np.concatenate((box_hi, np.full(k, _INF)))]
         self.duals = None
@@ -588,24 +617,23 @@ class _OuterApproximation:
         self.cuts = []                # indices of the terminal cut rows
 
     def add_rows(self, rows, low, up, slack=None):
-        """Rows low <= rows @ d <= up; with ``slack`` (its index) relaxed by that slack."""
+        """Rows low <= rows @ d <= up (up None: no upper bound); with ``slack`` (its index) relaxed by it."""
         if not len(rows):
             return
         if slack is None:
-            self._append(rows, np.zeros((len(rows), self.nx - self.n)), low, up)
+            self._append(rows, None, low, np.full(len(rows), _INF) if up is None else up)
             return
         for sign, bound in ((1.0, up), (-1.0, -low)):        # rows - s <= up, -rows - s <= -low
+            if bound is None:
+                continue
             keep = bound < _INF / 2
-            slacks = np.zeros((int(keep.sum()), self.nx - self.n))
-            slacks[:, slack] = -1.0
-            self._append(sign * rows[keep], slacks, np.full(len(slacks), -_INF), bound[keep])
+            if keep.any():
+                self._append(sign * rows[keep], slack, np.full(int(keep.sum()), -_INF), bound[keep])
 
     def add_cut(self, direction, j_n, e_n, target):
         """Terminal tangent plane direction' (e_n + j_n d) <= target + s_0 (slack 0)."""
-        slacks = np.zeros((1, self.nx - self.n))
-        slacks[0, 0] = -1.0
         self.cuts.append(self.count)
-        self._append((direction @ j_n)[None], slacks, np.array([-_INF]), np.array([target - direction @ e_n]))
+        self._append((direction @ j_n)[None], 0, np.array([-_INF]), np.array([target - direction @ e_n]))
 
     def cut_multiplier(self):
         """Sum of the terminal cuts' multipliers at the last solution (0 before any)."""
@@ -613,24 +641,32 @@ class _OuterApproximation:
             return 0.0
         return self.scale * float(np.abs(self.duals[self.cuts]).sum())
 
-    def row_forces(self):
-        """A' lambda (n_full,): the rows' multipliers at the last solution, original scale."""
-        if not self.general:
-            return np.zeros(self.n_full)
-        return self.scale * (np.vstack(self.general).T @ self.duals[self.nx:])
+    def add_row_forces(self, out):
+        """out += A' lambda (n_full,): the rows' multipliers at the last solution, original scale."""
+        if self.general:
+            duals = self.duals[self.nx:]
+            if duals.any():
+                out += self.scale * (np.vstack(self.general).T @ duals)
 
-    def _append(self, rows, slacks, low, up):
-        """Rows (m, n_full) on d, with their slack columns (m, k)."""
+    def _append(self, rows, slack, low, up):
+        """Rows (m, n_full) on d, less slack ``slack`` (its index; None: no slack)."""
         self.count += len(rows)
         self.general.append(rows)
-        full = np.hstack((rows[:, self.columns], slacks))
-        self.rows.append(full @ self.r_inv)
+        on_d = rows if self.columns is None else rows[:, self.columns]
+        if self.nx == self.n:
+            self.rows.append(on_d @ self.r_inv)
+        else:
+            full = np.zeros((len(rows), self.nx))
+            np.matmul(on_d, self.r_inv, out=full[:, :self.n])
+            if slack is not None:
+                full[:, self.n + slack] = -self.slack_scale[slack]
+            self.rows.append(full)
         self.low.append(np.asarray(low, dtype=float))
         self.up.append(np.asarray(up, dtype=float))
 
     def solve(self):
         """(d (n_full,), slacks), or (None, None) when DAQP reports no optimum."""
-        m = np.vstack(self.rows)
+        m = np.vstack(self.rows) if len(self.rows) > 1 else self.rows[0]
         offset = m @ self.v
         low, up = np.concatenate(self.low) + offset, np.concatenate(self.up) + offset
         if self.duals is None:     # first solve: the active set at d = 0
@@ -642,7 +678,11 @@ class _OuterApproximation:
         if flag not in _DAQP_OPTIMAL:
             return None, None
         self.duals = np.asarray(info['lam'])
-        x = self.r_inv @ (np.asarray(y) - self.v)
-        d = np.zeros(self.n_full)
-        d[self.columns] = x[:self.n]
-        return d, x[self.n:]
+        y = np.asarray(y) - self.v
+        x = self.r_inv @ y[:self.n]
+        if self.columns is None:
+            d = x
+        else:
+            d = np.zeros(self.n_full)
+            d[self.columns] = x
+        return d, self.slack_scale * y[self.n:]

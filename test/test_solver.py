@@ -342,8 +342,8 @@ def test_solved_with_inactive_constraints_is_a_local_minimum(extra):
 
 @pytest.mark.parametrize('seed', range(4))
 def test_least_distance_qp_equals_the_qp_solved_directly(seed):
-    """_OuterApproximation (LAPACK factorisation, DAQP on rows A R^-1, rows added later, slacks)
-    against DAQP given H, g and A directly."""
+    """_OuterApproximation (LAPACK factorisation, DAQP on rows A R^-1, rows added later, slacks,
+    a row with a lower bound only) against DAQP given H, g and A directly."""
     import daqp
     from vpc_ros.core.solver import _OuterApproximation
     rng = np.random.default_rng(seed)
@@ -353,25 +353,29 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
     lo, hi = -rng.uniform(0.1, 1.0, n), rng.uniform(0.1, 1.0, n)
     rows, up = rng.standard_normal((6, n)), rng.uniform(-0.3, 0.3, 6)
     soft_row, soft_up, weight = rng.standard_normal(n), -2.0, 40.0     # elastic: a'd - s <= -2
+    floor_row, floor_low = rng.standard_normal(n), 1.5                 # elastic: b'd + s >= 1.5
     qp = _OuterApproximation(hess, grad, lo, hi, [weight])
     qp.add_rows(rows[:3], np.full(3, -1e30), up[:3])
     first, _ = qp.solve()
     qp.add_rows(rows[3:], np.full(3, -1e30), up[3:])
     qp.add_rows(soft_row[None], np.array([-1e30]), np.array([soft_up]), slack=0)
+    qp.add_rows(floor_row[None], np.array([floor_low]), None, slack=0)
     d, slacks = qp.solve()
     # the same QP in the original variables [d, s]
     h_full = np.zeros((n + 1, n + 1))
     h_full[:n, :n] = hess
     h_full[n, n] = 1e-6 * weight
-    a_full = np.vstack((np.hstack((rows, np.zeros((6, 1)))), np.append(soft_row, -1.0)[None]))
+    a_full = np.vstack((np.hstack((rows, np.zeros((6, 1)))), np.append(soft_row, -1.0)[None],
+                        np.append(-floor_row, -1.0)[None]))
     x, _, flag, _ = daqp.solve(h_full, np.append(grad, weight), a_full,
-                               np.concatenate((hi, [1e30], up, [soft_up])),
-                               np.concatenate((lo, [0.0], np.full(7, -1e30))),
-                               np.zeros(n + 8, dtype=np.int32))
+                               np.concatenate((hi, [1e30], up, [soft_up, -floor_low])),
+                               np.concatenate((lo, [0.0], np.full(8, -1e30))),
+                               np.zeros(n + 9, dtype=np.int32))
     assert flag == 1
     np.testing.assert_allclose(d, x[:n], atol=1e-7)
     np.testing.assert_allclose(slacks, x[n:], atol=1e-7)
     assert np.all(d >= lo - 1e-9) and np.all(d <= hi + 1e-9) and np.all(rows @ d <= up + 1e-7)
+    assert floor_row @ d + slacks[0] >= floor_low - 1e-7
     assert first is not None
 
 

@@ -84,8 +84,10 @@ class Evaluation:
     d_features: np.ndarray = None
     d_clearance: np.ndarray = None
     d_depth: np.ndarray = None
-    gauss_newton: tuple = None      # the solver's (H, g), violations (their weighted sum in its
-    violations: tuple = None        # merit) and linearised constraint groups, kept with the evaluation
+    # kept with the evaluation by the solver: its (H, g), the violations and their weighted sum in
+    # its merit function, the linearised constraint groups
+    gauss_newton: tuple = None
+    violations: tuple = None
     penalty: float = None
     groups: list = None
 

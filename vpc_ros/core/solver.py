@@ -196,8 +196,7 @@ class VPCSolver:
         return ev.violations
 
     def _merit(self, ev, rho):
-        if ev.violations is None:
-            self._violations(ev)
+        self._violations(ev)                     # sets ev.penalty
         return ev.cost / self.settings.prediction_horizon + rho * ev.penalty
 
     def _groups(self, ev):
@@ -290,22 +289,20 @@ class VPCSolver:
             tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
         while True:
             columns = np.flatnonzero(free)
-            everything = columns.size == n
+            whole = columns.size == n
+            cols = slice(None) if whole else columns      # every input: views, not gathered copies
             if gram is None:
-                j_f = jac if everything else jac[:, columns]
+                j_f = jac[:, cols]
                 hess_f = gn * (j_f.T @ j_f)
             else:
-                hess_f = gn * (gram if everything else gram.take(columns, 0).take(columns, 1))
+                hess_f = gn * (gram if whole else gram.take(columns, 0).take(columns, 1))
             if proj is not None:
-                p_f = proj if everything else proj[:, columns]
+                p_f = proj[:, cols]
                 hess_f += curvature * (p_f.T @ p_f)
             hess_f.flat[::columns.size + 1] += diagonal
             weights = [rho * self._WEIGHTS[name] for name in soft]
-            if everything:
-                qp = _OuterApproximation(hess_f, grad, box_lo, box_hi, weights)
-            else:
-                qp = _OuterApproximation(hess_f, grad[columns], box_lo[columns], box_hi[columns], weights,
-                                         columns, n)
+            qp = _OuterApproximation(hess_f, grad[cols], box_lo[cols], box_hi[cols], weights,
+                                     None if whole else columns, n)
             for (_, rows, low, up), pick, slack in zip(groups, chosen, slack_of):
                 if pick.any():
                     qp.add_rows(rows[pick], low[pick], None if up is None else up[pick], slack)

@@ -345,7 +345,7 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
     """_OuterApproximation (LAPACK factorisation, DAQP on rows A R^-1, rows added later, slacks,
     a row with a lower bound only) against DAQP given H, g and A directly."""
     import daqp
-    from vpc_ros.core.solver import _OuterApproximation
+    from vpc_ros.core.solver import _cholesky, _OuterApproximation
     rng = np.random.default_rng(seed)
     n = 12
     jac = rng.standard_normal((30, n)) * 10.0 ** rng.uniform(-2, 3)
@@ -354,7 +354,7 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
     rows, up = rng.standard_normal((6, n)), rng.uniform(-0.3, 0.3, 6)
     soft_row, soft_up, weight = rng.standard_normal(n), -2.0, 40.0     # elastic: a'd - s <= -2
     floor_row, floor_low = rng.standard_normal(n), 1.5                 # elastic: b'd + s >= 1.5
-    qp = _OuterApproximation(hess, grad, lo, hi, [weight])
+    qp = _OuterApproximation(_cholesky(hess.copy()), grad, lo, hi, [weight])
     qp.add_rows(rows[:3], np.full(3, -1e30), up[:3])
     first, _ = qp.solve()
     qp.add_rows(rows[3:], np.full(3, -1e30), up[3:])
@@ -404,13 +404,13 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     assert (ev.prediction.feature_gram is not None) == (model == 'global')
     start_free = at & (rng.random(u.size) < 0.5) if remembered else np.zeros(u.size, dtype=bool)
     solver._freed = start_free.copy()
-    builds = []
-    original = solver_module._OuterApproximation.__init__
+    builds = []                                        # the size of each QP set up
+    original = solver_module._cholesky
 
-    def counted(self, hess, *args):
+    def counted(hess):
         builds.append(hess.shape[0])
-        original(self, hess, *args)
-    monkeypatch.setattr(solver_module._OuterApproximation, '__init__', counted)
+        return original(hess)
+    monkeypatch.setattr(solver_module, '_cholesky', counted)
     damping = 1e-3
     d, _, _ = solver._qp(u, ev, 10.0, damping, radius, elastic=False)
     n, n_p = u.size, sc.settings.prediction_horizon
@@ -431,6 +431,94 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     np.testing.assert_array_equal(solver._freed, at & (np.abs(d) > 1e-12 * (ub - lb)))
     if radius < 1.0:                                   # the trust region limits the step
         assert np.isclose(np.max(np.abs(x) / (ub - lb)), radius)
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_interior_step_is_the_unconstrained_minimiser_only_when_nothing_binds(seed):
+    """_interior_step returns the minimiser of g'd + 1/2 d'Hd over the free inputs (the others
+    at 0) exactly when it lies in the box and meets every row and the cut, else None."""
+    from vpc_ros.core.solver import _cholesky, _interior_step
+    rng = np.random.default_rng(seed)
+    n, m = 10, 6
+    jac = rng.standard_normal((20, n))
+    hess, grad = jac.T @ jac + 0.1 * np.eye(n), rng.standard_normal(n)
+    columns = np.sort(rng.choice(n, 7, replace=False))
+    x = np.zeros(n)
+    x[columns] = -np.linalg.solve(hess[np.ix_(columns, columns)], grad[columns])
+    big = 2.0 * np.abs(x).max()
+    rows = rng.standard_normal((m, n))
+    lin = rows @ x
+    cut_row = rng.standard_normal(n)
+    factor = _cholesky(hess[np.ix_(columns, columns)].copy())
+    box = (np.full(n, -big), np.full(n, big))
+    met = [('two-sided', rows[:3], lin[:3] - 1.0, lin[:3] + 1.0),
+           ('lower only', rows[3:], lin[3:] - 1.0, None)]
+    d, lins = _interior_step(factor, grad, columns, *box, met, 1e-9, (cut_row, cut_row @ x + 1.0))
+    np.testing.assert_allclose(d, x, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.concatenate(lins), lin, rtol=1e-10, atol=1e-12)
+    tight = abs(x[columns[0]]) / 2.0                    # a bound of a free input cuts the minimiser off
+    lo, hi = box[0].copy(), box[1].copy()
+    lo[columns[0]], hi[columns[0]] = -tight, tight
+    broken = [(met, (cut_row, cut_row @ x - 1e-3), box),                                   # the cut
+              ([met[0], ('lower only', rows[3:], lin[3:] + 1e-3 * (np.arange(3) == 1), None)], None, box),
+              ([('two-sided', rows[:3], lin[:3] - 1.0, lin[:3] - 1e-3)], None, box),   # an upper bound
+              (met, None, (lo, hi))]
+    for groups, cut, (low, high) in broken:
+        assert _interior_step(factor, grad, columns, low, high, groups, 1e-9, cut) == (None, None)
+
+
+@pytest.mark.parametrize('seed', range(3))
+@pytest.mark.parametrize('across', (False, True))
+def test_qp_without_binding_rows_skips_daqp_and_equals_the_whole_qp(seed, across, monkeypatch):
+    """The sub-problem with an obstacle far away (no row binds: solved without DAQP) or across
+    the unconstrained step (its row binds: DAQP), equal to the QP with every row of every
+    group (occultation, obstacle, depth) and the input box solved by DAQP directly."""
+    import daqp
+    import vpc_ros.core.solver as solver_module
+    sc = load_scenario(resolve_config('omega06'),
+                       horizons(12, 12) + ['vpc.terminal_constraint.enabled:=false'])
+    st_ = sc.settings
+    solver = make_solver(sc)
+    rng = np.random.default_rng(seed)
+    state = np.array(sc.initial_state, dtype=float)
+    feats, depth = measure_features(sc, state)
+    lb, ub = solver._lb, solver._ub
+    u = lb + (ub - lb) * rng.uniform(0.3, 0.7, lb.size)   # no input at a bound
+    damping, obstacles = 2.0, np.array([[50.0, 50.0, 0.1]])
+    ev = solver.problem.evaluate(u, feats, depth, state[3], obstacles)
+    if across:   # an obstacle the last predicted base position reaches when it takes that step
+        d_free, _, _ = make_solver(sc)._qp(u, ev, 10.0, damping, 1.0, elastic=False)
+        p0 = ev.prediction.base_xy[-1]
+        dp = ev.prediction.d_base_xy.reshape(-1, 2, u.size)[-1] @ d_free
+        reach = st_.safety_distance + st_.robot_radius + 0.05
+        centre = p0 + (reach + 0.5 * np.linalg.norm(dp)) * dp / np.linalg.norm(dp)
+        obstacles = np.array([[centre[0], centre[1], 0.05]])
+        ev = solver.problem.evaluate(u, feats, depth, state[3], obstacles)
+    assert max(solver._violations(ev)) == 0.0
+    builds = []
+    original = solver_module._OuterApproximation.__init__
+
+    def counted(self, *args):
+        builds.append(1)
+        original(self, *args)
+    monkeypatch.setattr(solver_module._OuterApproximation, '__init__', counted)
+    d, _, _ = solver._qp(u, ev, 10.0, damping, 1.0, elastic=False)
+    assert len(builds) == int(across)
+    n, n_p = u.size, st_.prediction_horizon
+    jac = ev.d_residual
+    hess = 2.0 / n_p * (jac.T @ jac)
+    hess[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
+    grad = 2.0 / n_p * (jac.T @ ev.residual)
+    groups = solver._groups(ev)
+    a = np.vstack([rows for _, rows, _, _ in groups])
+    low = np.concatenate([lo for _, _, lo, _ in groups])
+    up = np.concatenate([np.full(len(rows), 1e30) if hi is None else hi for _, rows, _, hi in groups])
+    x, _, flag, _ = daqp.solve(hess, grad, a, np.concatenate((ub - u, up)), np.concatenate((lb - u, low)),
+                               np.zeros(n + len(a), dtype=np.int32))
+    assert flag == 1
+    np.testing.assert_allclose(d, x, rtol=0, atol=1e-9 * np.abs(x).max())
+    unconstrained = -np.linalg.solve(hess, grad)
+    assert np.any(a @ unconstrained < low - 1e-9) == across      # the obstacle's row binds
 
 
 def test_cold_start_levels_expand_exactly():

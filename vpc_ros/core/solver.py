@@ -14,7 +14,10 @@ sub-problem
 with DAQP (dual active-set), in least-distance form after a LAPACK Cholesky
 factorisation (see _OuterApproximation), over the inputs not at a bound: those
 at a bound stay there unless their multiplier shows the Lagrangian pushing
-them into the box, and then the QP is solved again with them.  C is the
+them into the box, and then the QP is solved again with them.  When the
+unconstrained minimiser over those inputs already lies in the box and meets
+every row (no constraint binds: most warm steps once the obstacles are
+passed), it is the solution and DAQP is not called (_interior_step).  C is the
 Gauss-Newton curvature of the terminal constraint ||e_N||, weighted by its
 multiplier mu_t in the previous QP (the Lagrangian's Hessian), so that steps
 follow the cone.  Rows
@@ -186,6 +189,10 @@ class VPCSolver:
     _CUT_BACKOFF = 1e-2  # the terminal tangent plane aims at (1 - this) * delta_tc: room for curvature
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
     _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
+    # QPs over at most this many inputs are solved over all of them: there, setting a QP up
+    # again (when an input held at a bound must be freed) costs more than the factorisation
+    # the held inputs save (coarse levels of a cold start: 3 to 10 inputs per level of Omega_6)
+    _HOLD_MIN_INPUTS = 30
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
     _WEIGHT_ORDER = tuple(_WEIGHTS.values())     # in the order of violations()
 
@@ -272,10 +279,11 @@ class VPCSolver:
         # Inputs at a bound start fixed there (d_i = 0): the QP is solved over the others, and a
         # fixed input whose multiplier has the wrong sign (the Lagrangian pushes it into the box)
         # is freed and the QP solved again, so the step solves the whole sub-problem.  Those the
-        # last QP freed and moved inward start free (cold starts: fewer QPs solved again).
+        # last QP freed and moved inward start free (cold starts: fewer QPs solved again); in
+        # small QPs every input is free.
         at_upper, at_lower = box_hi <= 0.0, box_lo >= 0.0
         free = ~(at_upper | at_lower) | (self._freed & ~(at_upper & at_lower))
-        if not free.any():
+        if n <= self._HOLD_MIN_INPUTS or not free.any():
             free[:] = True
         chosen = []
         for name, rows, low, up in groups:
@@ -284,7 +292,7 @@ class VPCSolver:
             if remembered is not None and remembered.size == pick.size:
                 pick |= remembered
             chosen.append(pick)
-        tangent = None
+        tangent, target = None, st.terminal_threshold * (1.0 - self._CUT_BACKOFF)
         if e_n is not None:
             tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
         while True:
@@ -300,15 +308,21 @@ class VPCSolver:
                 p_f = proj[:, cols]
                 hess_f += curvature * (p_f.T @ p_f)
             hess_f.flat[::columns.size + 1] += diagonal
-            weights = [rho * self._WEIGHTS[name] for name in soft]
-            qp = _OuterApproximation(hess_f, grad[cols], box_lo[cols], box_hi[cols], weights,
-                                     None if whole else columns, n)
-            for (_, rows, low, up), pick, slack in zip(groups, chosen, slack_of):
-                if pick.any():
-                    qp.add_rows(rows[pick], low[pick], None if up is None else up[pick], slack)
-            if tangent is not None:
-                qp.add_cut(tangent, j_n, e_n, st.terminal_threshold * (1.0 - self._CUT_BACKOFF))
-            while True:
+            factor = _cholesky(hess_f)
+            # the step when no row, no cut and no bound of the free inputs is active: one solve
+            d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups, self._ROW_TOL,
+                                     None if tangent is None else (tangent @ j_n, target - tangent @ e_n))
+            qp, slacks = None, np.zeros(len(soft))
+            if d is None:
+                weights = [rho * self._WEIGHTS[name] for name in soft]
+                qp = _OuterApproximation(factor, grad[cols], box_lo[cols], box_hi[cols], weights,
+                                         None if whole else columns, n)
+                for (_, rows, low, up), pick, slack in zip(groups, chosen, slack_of):
+                    if pick.any():
+                        qp.add_rows(rows[pick], low[pick], None if up is None else up[pick], slack)
+                if tangent is not None:
+                    qp.add_cut(tangent, j_n, e_n, target)
+            while qp is not None:
                 d, slacks = qp.solve()
                 if d is None:
                     return None, 0.0, 0.0
@@ -327,7 +341,8 @@ class VPCSolver:
             # gradient of the Lagrangian at d for the fixed inputs: H d + g + A' lambda
             j_d = jac @ d                                  # d is 0 at the fixed inputs
             lagrangian = gn * (jac.T @ j_d) + grad
-            qp.add_row_forces(lagrangian)
+            if qp is not None:
+                qp.add_row_forces(lagrangian)
             if proj is not None:
                 lagrangian += curvature * (proj.T @ (p_f @ d[columns]))
             tol = 1e-9 * (1.0 + float(np.abs(grad).max()))
@@ -342,7 +357,7 @@ class VPCSolver:
             self._working[name] = pick & _near(lin, low, up, self._ACTIVE_TOL)
         slack = float(slacks[0]) if e_n is not None else 0.0
         if correction is None:
-            self._terminal_multiplier = qp.cut_multiplier()
+            self._terminal_multiplier = 0.0 if qp is None else qp.cut_multiplier()
         # predicted decrease of the merit: Gauss-Newton cost, GN terminal cone (or, when the
         # step leaves the cone, the tangent plane the QP saw: a lower bound that keeps the
         # decrease consistent with the QP), linearised rows
@@ -552,6 +567,44 @@ class VPCSolver:
             status=status)
 
 
+def _cholesky(hess):
+    """Upper triangular R with R'R = hess (symmetric, overwritten); LinAlgError unless positive definite."""
+    factor, info = scipy.linalg.lapack.dpotrf(hess.T, lower=0, clean=1, overwrite_a=1)   # .T: Fortran order
+    if info != 0:
+        raise np.linalg.LinAlgError(f'the QP Hessian is not positive definite (dpotrf info {info})')
+    return factor
+
+
+def _interior_step(factor, grad, columns, box_lo, box_hi, groups, row_tol, cut=None):
+    """(d, [rows @ d per group]) minimising g'd + 1/2 d'Hd over d[columns], or (None, None).
+
+    H[columns, columns] = R'R (``factor``), the other inputs held at 0.  The minimiser
+    is returned only when it lies in the box, meets every row of ``groups`` (within
+    ``row_tol``) and the terminal cut ``cut`` = (a, b), a'd <= b: then no constraint
+    binds on the free inputs and it is the QP's solution over them (slacks 0, row
+    multipliers 0), found with one triangular solve pair instead of DAQP.
+    """
+    whole = columns.size == grad.size
+    x = -scipy.linalg.lapack.dpotrs(factor, grad if whole else grad[columns], lower=0)[0]
+    lo, hi = (box_lo, box_hi) if whole else (box_lo[columns], box_hi[columns])
+    if not (np.all(x >= lo) and np.all(x <= hi)):
+        return None, None
+    if whole:
+        d = x
+    else:
+        d = np.zeros(grad.size)
+        d[columns] = x
+    if cut is not None and cut[0] @ d > cut[1]:
+        return None, None
+    lins = []
+    for _, rows, low, up in groups:
+        lin = rows @ d
+        if _beyond(lin, low, up, row_tol).any():
+            return None, None
+        lins.append(lin)
+    return d, lins
+
+
 def _near(lin, low, up, margin):
     """Rows near or beyond a bound: lin <= low + margin or lin >= up - margin (up None: none)."""
     edge = lin <= low + margin
@@ -574,7 +627,7 @@ class _OuterApproximation:
         min 1/2 d'Hd + g'd + sum_i w_i s_i   s.t.  box_lo <= d <= box_hi, s >= 0,
                                                   rows: low <= a'd (- s_i) <= up
 
-    H = R'R is factorised once with LAPACK; with d = R^-1 (y - v), v = R^-T g,
+    Given H = R'R (``factor``, upper triangular); with d = R^-1 (y - v), v = R^-T g,
     the QP becomes min 1/2 ||y||^2 over rows A R^-1, which DAQP solves without
     factorising again.  Rows added later only cost their product with R^-1, and
     each solve starts from the active set at d = 0 (the previous iterate).  The
@@ -585,19 +638,16 @@ class _OuterApproximation:
     full width.
     """
 
-    def __init__(self, hess, grad, box_lo, box_hi, slack_weights, columns=None, n_full=None):
-        n, k = hess.shape[0], len(slack_weights)
+    def __init__(self, factor, grad, box_lo, box_hi, slack_weights, columns=None, n_full=None):
+        n, k = factor.shape[0], len(slack_weights)
         self.n, self.nx = n, n + k
         self.columns = columns        # None: every input
         self.n_full = n if n_full is None else n_full
         self.general = []             # the full-width rows after the simple bounds, as appended
-        self.scale = float(np.trace(hess)) / n
+        self.scale = float(np.vdot(factor, factor)) / n          # trace(H) / n, H = R'R
         weights = np.asarray(slack_weights, dtype=float) / self.scale
-        # the scaled copy, transposed (the same symmetric matrix) to Fortran order: factorised in place
-        r_d, info = scipy.linalg.lapack.dpotrf((hess * (1.0 / self.scale)).T, lower=0, clean=1, overwrite_a=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f'the QP Hessian is not positive definite (dpotrf info {info})')
-        self.r_inv = scipy.linalg.lapack.dtrtri(r_d, overwrite_c=1)[0]
+        # R of H / scale, inverted in place
+        self.r_inv = scipy.linalg.lapack.dtrtri(factor * (1.0 / np.sqrt(self.scale)), overwrite_c=1)[0]
         # slacks: a tiny quadratic term keeps the problem strictly convex; y_s = s / slack_scale
         self.slack_scale = 1.0 / np.sqrt(1e-6 * weights)
         self.v = np.concatenate((self.r_inv.T @ (grad / self.scale), self.slack_scale * weights))

@@ -381,8 +381,9 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
 
 @pytest.mark.parametrize('radius', (1.0, 0.05))
 @pytest.mark.parametrize('seed', range(3))
-@pytest.mark.parametrize('model, remembered', (('global', False), ('closed_form', False), ('global', True)))
-def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remembered, seed, radius,
+@pytest.mark.parametrize('model, remembered, n_c', (('global', False, 12), ('closed_form', False, 12),
+                                                   ('global', True, 12), ('global', False, 8)))
+def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remembered, n_c, seed, radius,
                                                                  monkeypatch):
     """The sub-problem solved over the inputs not at a bound (those at a bound fixed, freed when
     their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP,
@@ -391,7 +392,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     and with some inputs at a bound starting free (``remembered``: freed by the previous QP)."""
     import daqp
     import vpc_ros.core.solver as solver_module
-    sc = load_scenario(resolve_config('omega03'), horizons(12, 12) + [f'vpc.prediction_model:={model}'])
+    sc = load_scenario(resolve_config('omega03'), horizons(12, n_c) + [f'vpc.prediction_model:={model}'])
     solver = make_solver(sc)
     rng = np.random.default_rng(seed)
     state = np.array(sc.initial_state, dtype=float)
@@ -423,9 +424,12 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
                                np.maximum(lb - u, -reach), np.zeros(n, dtype=np.int32))
     assert flag == 1
     np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
-    assert builds[0] == n - int((at & ~start_free).sum())   # over the inputs not at a bound first
     moved = at & ~start_free & (np.abs(x) > 1e-9)      # at a bound, yet not at the solution:
-    assert moved.any() == (len(builds) > 1), builds    # freed, and the QP solved again
+    if n > solver._HOLD_MIN_VARIABLES:
+        assert builds[0] == n - int((at & ~start_free).sum())   # over the inputs not at a bound first
+        assert moved.any() == (len(builds) > 1), builds        # freed, and the QP solved again
+    else:
+        assert builds == [n]                                   # a small QP: over every input at once
     assert remembered or moved.any()
     # the inputs at a bound that moved inward start free in the next QP
     np.testing.assert_array_equal(solver._freed, at & (np.abs(d) > 1e-12 * (ub - lb)))

@@ -16,8 +16,8 @@ factorisation (see _OuterApproximation), over the inputs not at a bound: those
 at a bound stay there unless their multiplier shows the Lagrangian pushing
 them into the box, and then the QP is solved again with them.  When the
 unconstrained minimiser over those inputs already lies in the box and meets
-every row (no constraint binds: most warm steps once the obstacles are
-passed), it is the solution and DAQP is not called (_interior_step).  C is the
+every row and the terminal cut (no constraint binds), it is the solution and
+DAQP is not called (_interior_step).  C is the
 Gauss-Newton curvature of the terminal constraint ||e_N||, weighted by its
 multiplier mu_t in the previous QP (the Lagrangian's Hessian), so that steps
 follow the cone.  Rows
@@ -189,10 +189,11 @@ class VPCSolver:
     _CUT_BACKOFF = 1e-2  # the terminal tangent plane aims at (1 - this) * delta_tc: room for curvature
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
     _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
-    # QPs over at most this many inputs are solved over all of them: there, setting a QP up
-    # again (when an input held at a bound must be freed) costs more than the factorisation
-    # the held inputs save (coarse levels of a cold start: 3 to 10 inputs per level of Omega_6)
-    _HOLD_MIN_INPUTS = 30
+    # QPs over at most this many variables (3 per free input) are solved over all of them:
+    # there, setting a QP up again (when an input held at a bound must be freed) costs more
+    # than the factorisation the held inputs save (the coarse levels of Omega_6's cold start:
+    # 9 and 30 variables)
+    _HOLD_MIN_VARIABLES = 30
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
     _WEIGHT_ORDER = tuple(_WEIGHTS.values())     # in the order of violations()
 
@@ -283,7 +284,7 @@ class VPCSolver:
         # small QPs every input is free.
         at_upper, at_lower = box_hi <= 0.0, box_lo >= 0.0
         free = ~(at_upper | at_lower) | (self._freed & ~(at_upper & at_lower))
-        if n <= self._HOLD_MIN_INPUTS or not free.any():
+        if n <= self._HOLD_MIN_VARIABLES or not free.any():
             free[:] = True
         chosen = []
         for name, rows, low, up in groups:

@@ -453,7 +453,7 @@ def test_interior_step_is_the_unconstrained_minimiser_only_when_nothing_binds(se
     rows = rng.standard_normal((m, n))
     lin = rows @ x
     cut_row = rng.standard_normal(n)
-    factor = _cholesky(hess[np.ix_(columns, columns)].copy())
+    factor = _cholesky(hess[np.ix_(columns, columns)])
     box = (np.full(n, -big), np.full(n, big))
     met = [('two-sided', rows[:3], lin[:3] - 1.0, lin[:3] + 1.0),
            ('lower only', rows[3:], lin[3:] - 1.0, None)]

@@ -560,6 +560,28 @@ def recorded_qps(solver, monkeypatch):
     return calls
 
 
+@pytest.mark.parametrize('config', ('omega03', 'omega08'))
+def test_a_final_step_without_active_constraints_enters_the_next_warm_start(config, monkeypatch):
+    """A solve converged with no row and no cut active in its last QP returns the iterate it
+    evaluated and keeps that QP's step for the next warm start (Omega_3: no constraint but the
+    bounds); with one active (Omega_8: the terminal cut of an infeasible terminal constraint),
+    the next warm start is the plan itself."""
+    scenario = load_scenario(resolve_config(config))
+    solver = make_solver(scenario)
+    state = np.array(scenario.initial_state, dtype=float)
+    feats, depth = measure_features(scenario, state)
+    calls = recorded_qps(solver, monkeypatch)
+    result = solver.solve(feats, depth, state[3], sense_obstacles(scenario.obstacles, 0.0, state))
+    u_last, _, correction, d_last = calls[-1]
+    assert not correction and result.status in ('solved', 'terminal_infeasible')
+    np.testing.assert_array_equal(result.sequence.reshape(-1), u_last)
+    active = solver._terminal_multiplier > 0.0 or any(w.any() for w in solver._working.values())
+    assert active == (config == 'omega08')
+    expected = u_last if active else np.clip(u_last + d_last, solver._lb, solver._ub)
+    np.testing.assert_array_equal(solver._previous.reshape(-1), expected)
+    assert np.abs(d_last).max() > 1e-9                 # a step that was not taken in this solve
+
+
 def test_a_rejected_step_is_followed_by_a_much_shorter_one(monkeypatch):
     """The trust region: after a poor step (the iterate stays), the next step is at most a
     quarter of it, in units of each input's range, at every level of a cold start; the

@@ -43,7 +43,13 @@ stops when the predicted decrease falls below ``tolerance`` (relative) with the
 hard constraints met or with no step left (a violation the sub-problem cannot
 repair, reported), or before an iteration that would overrun
 ``time_budget`` (the next solve goes on from there: real-time iteration).  The
-cost is scaled by 1/Np internally; reported costs are J of eq. (6).
+last QP's step is not taken (it would need an evaluation): the plan returned is
+the last evaluated iterate.  When no row and no cut is active in that QP, the
+next solve starts from the plan plus that step (it gains less than the
+tolerance, but leaves the next solve fewer iterations and inputs exactly at
+their bounds); on the same measurements again the returned plan competes with
+it, so a repeated solve does not raise the cost.  The cost is scaled by 1/Np
+internally; reported costs are J of eq. (6).
 """
 
 import dataclasses
@@ -155,13 +161,16 @@ class VPCSolver:
         self._working = {}                # constraint group -> rows active in the last QP
         self._freed = np.zeros(self._lb.size, dtype=bool)   # inputs at a bound that moved inward there
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
+        self._settled = None              # (plan, evaluation, measurements) when _previous is polished
 
     def warm_start(self, features=None):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.
 
-        The expanded coarse plan at a cold start; zero inputs without any plan (the
-        coarsest level).  The unshifted plan is the better guess when the measurement
-        did not advance (the robot stood, or a repeated or delayed message).  Given
+        The previous plan: the last solve's, with its final QP step when no constraint
+        was active in it (module docstring); the expanded coarse plan at a cold start;
+        zero inputs without any plan (the coarsest level).  The unshifted plan is the
+        better guess when the measurement did not advance (the robot stood, or a
+        repeated or delayed message).  Given
         the measured ``features`` and this solver's own previous plan (not one set
         from outside), only the guess they agree with: shifted when they are nearer
         the plan's prediction one step ahead than the previous measurement.
@@ -421,6 +430,11 @@ class VPCSolver:
         candidates = [(u, self._evaluate(u, args, derivatives=i == 0))
                       for i, u in enumerate(self.warm_start(args[0]))]
         candidates = [c for c in candidates if c[1] is not None]
+        if self._settled is not None and self._previous is self._last[0] and all(
+                np.array_equal(a, b) for a, b in zip(args, self._settled[2])):
+            # the same measurements as the last solve, whose own plan is still evaluated: it
+            # competes with the warm start that took its final step (unverified, see solve)
+            candidates.append(self._settled[:2])
         if not candidates:
             zero = np.clip(np.zeros(self._lb.size), self._lb, self._ub)
             # ValueError (a clear error) when even that prediction is not finite
@@ -470,7 +484,7 @@ class VPCSolver:
         if self._cold_pending and max(self._violations(ev)) <= self._MET_TOL:
             self._cold_pending = False           # the coarse plan meets every constraint here
         status = 'cold_start' if self._cold_pending else 'max_iterations'
-        iterations = 0
+        iterations, polished = 0, None
         # Levenberg-Marquardt damping (an unfinished solve goes on with its own) and the l-inf
         # trust region, a fraction of the input box: whole at every solve, since a region
         # carried over from an interrupted solve kept the next plans from moving (stalls)
@@ -511,6 +525,10 @@ class VPCSolver:
             if decrease <= st.tolerance * (1.0 + abs(merit0)) and (
                     max(self._violations(ev)[1:]) <= self._MET_TOL or self._step_size(d) <= self._NO_STEP):
                 status = 'solved'
+                if self._terminal_multiplier == 0.0 and not any(w.any() for w in self._working.values()):
+                    # no row and no cut active in that QP: its step, too small to be worth an
+                    # evaluation, is taken into the next solve's warm start (see warm_start)
+                    polished = np.clip(u + d, self._lb, self._ub)
                 break
             trial_u = np.clip(u + d, self._lb, self._ub)
             trial = self._evaluate(trial_u, args)
@@ -552,7 +570,8 @@ class VPCSolver:
                 status = 'constraints_violated'
             elif term > self._MET_TOL:
                 status = 'terminal_infeasible'
-        self._previous = u.reshape(-1, 3).copy()
+        self._previous = (u if polished is None else polished).reshape(-1, 3).copy()
+        self._settled = None if polished is None else (u, ev, tuple(np.array(a, dtype=float) for a in args))
         self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features[0].copy())
         feasible = None
         if st.terminal_enabled:

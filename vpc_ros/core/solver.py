@@ -609,11 +609,7 @@ def _interior_step(factor, grad, columns, box_lo, box_hi, groups, row_tol, cut=N
     lo, hi = (box_lo, box_hi) if whole else (box_lo[columns], box_hi[columns])
     if not (np.all(x >= lo) and np.all(x <= hi)):
         return None, None
-    if whole:
-        d = x
-    else:
-        d = np.zeros(grad.size)
-        d[columns] = x
+    d = _on_all_inputs(x, None if whole else columns, grad.size)
     if cut is not None and cut[0] @ d > cut[1]:
         return None, None
     lins = []
@@ -623,6 +619,15 @@ def _interior_step(factor, grad, columns, box_lo, box_hi, groups, row_tol, cut=N
             return None, None
         lins.append(lin)
     return d, lins
+
+
+def _on_all_inputs(x, columns, n):
+    """x given on ``columns`` (None: all of them) as a vector of n entries, 0 elsewhere."""
+    if columns is None:
+        return x
+    d = np.zeros(n)
+    d[columns] = x
+    return d
 
 
 def _near(lin, low, up, margin):
@@ -746,10 +751,5 @@ class _OuterApproximation:
             return None, None
         self.duals = np.asarray(info['lam'])
         y = np.asarray(y) - self.v
-        x = self.r_inv @ y[:self.n]
-        if self.columns is None:
-            d = x
-        else:
-            d = np.zeros(self.n_full)
-            d[self.columns] = x
+        d = _on_all_inputs(self.r_inv @ y[:self.n], self.columns, self.n_full)
         return d, self.slack_scale * y[self.n:]

@@ -191,6 +191,35 @@ def test_a_runtime_error_from_spin_during_the_signal_shutdown_is_a_clean_stop(mo
         node_main.run_node(Quiet, [])
 
 
+def test_sigint_while_the_node_is_built_leaves_the_shutdown_to_rclpy(monkeypatch):
+    """The KeyboardInterrupt of a SIGINT while the node is built can precede the shutdown of the
+    context by rclpy's signal handler thread; run_node waits for it (shutting the context down
+    itself would race it: "rcl_shutdown already called") and exits 0."""
+    import threading
+
+    import rclpy
+
+    from vpc_ros.nodes import node_main
+
+    still_ok = []
+
+    def signal_thread():
+        still_ok.append(rclpy.ok())
+        rclpy.try_shutdown()
+
+    class Interrupted(rclpy.node.Node):
+        NAME = 'interrupted'
+
+        def __init__(self):
+            super().__init__('interrupted_node')
+            threading.Timer(0.2, signal_thread).start()     # the signal handler, a bit later
+            raise KeyboardInterrupt
+
+    assert node_main.run_node(Interrupted, []) == 0
+    assert still_ok == [True]           # the handler thread found the context up: nobody raced it
+    assert not rclpy.ok()
+
+
 SIGINT_NODE = """
 import sys, time
 from rclpy.node import Node

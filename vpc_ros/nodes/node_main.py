@@ -11,7 +11,9 @@ from rclpy.executors import ExternalShutdownException
 
 from vpc_ros.core.scenario import ConfigError, parse_override, read_yaml_file
 
-SHUTDOWN_WAIT = 2.0   # s a RuntimeError from spin may precede the signal's shutdown of the context
+# s a RuntimeError from spin, or the KeyboardInterrupt of a SIGINT while the node is built, may
+# precede the shutdown of the context by rclpy's signal handler thread
+SHUTDOWN_WAIT = 2.0
 # s (whole: an alarm) the process gets to end once stopped (its context shut down by SIGINT or
 # SIGTERM, or the teardown begun); a node has hung for over 30 s there when all the processes
 # of a run stopped at once, twice in our runs, out of reach of a Python thread (TeardownWatch)
@@ -104,10 +106,20 @@ def run_node(node_class, args=None):
     try:
         return _init_and_spin(node_class, args, sigint)
     except KeyboardInterrupt:               # SIGINT before the spin: a clean stop too
+        # rclpy's own handler thread shuts the context down too: a shutdown racing it fails
+        # ("rcl_shutdown already called"), so let it finish first
+        await_signal_shutdown()
         rclpy.try_shutdown()
         return 0
     finally:
         sigint.restore()
+
+
+def await_signal_shutdown():
+    """Wait (at most SHUTDOWN_WAIT s) for the rclpy context to be shut down."""
+    deadline = time.monotonic() + SHUTDOWN_WAIT
+    while rclpy.ok() and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def _init_and_spin(node_class, args, sigint):
@@ -133,9 +145,7 @@ def _init_and_spin(node_class, args, sigint):
         # SIGINT landing inside a message take surfaces as a RuntimeError from the C
         # layer, sometimes before the context reports its shutdown: once the signal has
         # shut it down (give it a moment), that is a clean stop
-        deadline = time.monotonic() + SHUTDOWN_WAIT
-        while rclpy.ok() and time.monotonic() < deadline:
-            time.sleep(0.01)
+        await_signal_shutdown()
         if rclpy.ok():
             raise
     finally:

@@ -122,7 +122,7 @@ def main(args=None):
     from rclpy.node import Node
     from rclpy.utilities import remove_ros_args
 
-    from vpc_ros.nodes.node_main import SigintWhileSpinning
+    from vpc_ros.nodes.node_main import SigintWhileSpinning, await_signal_shutdown
     from vpc_ros.tools.bag_recorder import message_class
 
     argv = ['vpc_echo', *(sys.argv[1:] if args is None else args)]
@@ -156,7 +156,10 @@ def main(args=None):
         while rclpy.ok() and (limit is None or len(received) < limit):
             rclpy.spin_once(node, timeout_sec=0.1)
         return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:       # SIGINT while not spinning: rclpy's handler shuts down too
+        await_signal_shutdown()
+        return 0
+    except ExternalShutdownException:
         return 0
     finally:
         node.destroy_node()

@@ -279,7 +279,8 @@ def test_global_model_rejects_a_bad_free_index():
 @pytest.mark.parametrize('special', (None, 0.0))
 def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
     """The compiled pass's J'J (factorised over the steps) equals the product of its d_features,
-    themselves checked against finite differences above; the other models leave it to the solver."""
+    themselves checked against finite differences above, and so do its blocks (i, c), i < c,
+    B_i' W_c from its generators (gram_generators); the other models leave it to the solver."""
     rng = np.random.default_rng(seed_of('gram', blocks, special))
     n_p = 12
     free = {'one_per_step': np.arange(n_p), 'hold_last': hold_last(n_p, 5), 'one_input': np.zeros(n_p, int),
@@ -293,6 +294,13 @@ def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
         truth = jac.T @ jac
         assert pred.feature_gram.shape == truth.shape
         np.testing.assert_allclose(pred.feature_gram, truth, rtol=0, atol=1e-12 * np.abs(truth).max())
+        beta, w_gen = pred.gram_generators
+        for i in range(len(beta)):
+            b_i = np.zeros((6, 3))      # its columns: [s_dv] (v), [s_dw + dt perp(s_xy), count], [count]
+            b_i[:2, 0], b_i[2:5, 1], b_i[5, 2] = beta[i, :2], beta[i, 2:5], beta[i, 4]
+            for c in range(i + 1, len(beta)):
+                np.testing.assert_allclose(b_i.T @ w_gen[c], truth[3 * i:3 * i + 3, 3 * c:3 * c + 3],
+                                           rtol=0, atol=1e-12 * np.abs(truth).max())
         assert model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, False,
                              free).feature_gram is None
     for name in set(MODEL_NAMES) - {'global'}:

@@ -381,16 +381,21 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
 
 @pytest.mark.parametrize('radius', (1.0, 0.05))
 @pytest.mark.parametrize('seed', range(3))
-@pytest.mark.parametrize('model, remembered, n_c', (('global', False, 12), ('closed_form', False, 12),
-                                                   ('global', True, 12), ('global', False, 8)))
-def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remembered, n_c, seed, radius,
-                                                                 monkeypatch):
+@pytest.mark.parametrize('model, remembered, n_c, box', (
+    ('global', False, 12, False), ('closed_form', False, 12, False), ('global', True, 12, False),
+    ('global', False, 8, False), ('global', False, 12, True), ('global', True, 12, True)))
+def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remembered, n_c, box, seed,
+                                                                 radius, monkeypatch):
     """The sub-problem solved over the inputs not at a bound (those at a bound fixed, freed when
     their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP,
     the box being the input bounds within the trust region (radius times their width), with
     the Hessian from the global model's J'J (feature_gram) or formed by the solver (closed_form),
-    and with some inputs at a bound starting free (``remembered``: freed by the previous QP)."""
+    and with some inputs at a bound starting free (``remembered``: freed by the previous QP).
+    With the global model the QP is solved by box_qp (``box``, as many changes of its held set
+    allowed as these far-from-optimal inputs need: no dense factorisation at all) or, when that
+    is not used (a row binds, too many changes), by that dense path."""
     import daqp
+    import vpc_ros.core.box_qp as box_qp_module
     import vpc_ros.core.solver as solver_module
     sc = load_scenario(resolve_config('omega03'), horizons(12, n_c) + [f'vpc.prediction_model:={model}'])
     solver = make_solver(sc)
@@ -412,6 +417,10 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
         builds.append(hess.shape[0])
         return original(hess)
     monkeypatch.setattr(solver_module, '_cholesky', counted)
+    if box:
+        monkeypatch.setattr(solver, '_BOX_CHANGES', 10 * u.size)
+    else:
+        monkeypatch.setattr(box_qp_module, 'box_qp', lambda *args: (None, False))
     damping = 1e-3
     d, _, _ = solver._qp(u, ev, 10.0, damping, radius, elastic=False)
     n, n_p = u.size, sc.settings.prediction_horizon
@@ -425,7 +434,9 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     assert flag == 1
     np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
     moved = at & ~start_free & (np.abs(x) > 1e-9)      # at a bound, yet not at the solution:
-    if n > solver._HOLD_MIN_VARIABLES:
+    if box:
+        assert builds == []
+    elif n > solver._HOLD_MIN_VARIABLES:
         assert builds[0] == n - int((at & ~start_free).sum())   # over the inputs not at a bound first
         assert moved.any() == (len(builds) > 1), builds        # freed, and the QP solved again
     else:

@@ -104,11 +104,13 @@ def _b_transpose_times(beta, i, w, k):
 
 
 @numba.njit(**_JIT)
-def _gram_assemble(beta, t_sum, p_sum, q_sum, gram):
+def _gram_assemble(beta, t_sum, p_sum, q_sum, gram, w_gen):
     """gram (3m, 3m) from the running sums of _gram_step and each input's final B_i (beta (m, 5)).
 
-    Block (i, c), i <= c: B_i' (G_c B_c + P[c]) for i < c and B_c' G_c B_c + Q[c] on the
-    diagonal, G_c the sum of T over the inputs after c (the steps after input c's last).
+    Block (i, c), i <= c: B_i' W_c, W_c = G_c B_c + P[c] (into w_gen[c], (6, 3)), for i < c and
+    B_c' G_c B_c + Q[c] on the diagonal, G_c the sum of T over the inputs after c (the steps
+    after input c's last).  gram is thus semi-separable: beta and w_gen generate it with its
+    diagonal blocks (box_qp factorises it so in O(m)).
     """
     m = beta.shape[0]
     g = np.zeros((6, 6))
@@ -124,6 +126,7 @@ def _gram_assemble(beta, t_sum, p_sum, q_sum, gram):
             gram[3 * c + 1, 3 * c + k] = d1 + q_sum[c, 1, k]
             gram[3 * c + 2, 3 * c + k] = d2 + q_sum[c, 2, k]
         w += p_sum[c]
+        w_gen[c] = w
         for i in range(c):
             for k in range(3):
                 e0, e1, e2 = _b_transpose_times(beta, i, w, k)
@@ -141,9 +144,10 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     features (Nv, 2) px, depth (Nv,) m, theta_p rad, q (Np, 3) inputs, free (Np,) int64 the
     non-decreasing free-input index (from 0), delta_t s, focal px, mounting (m).
     Returns feats (Np, Nv, 2), z (Np, Nv), xy (Np, 2), cam (Np, 3), with ``derivatives``
-    d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3) and gram (3m, 3m), the
-    Gram matrix of d_feats as a (Np Nv 2, 3m) matrix (else empty arrays), and whether the
-    features, depths and their derivatives are all finite.
+    d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3), gram (3m, 3m), the
+    Gram matrix of d_feats as a (Np Nv 2, 3m) matrix, and its generators beta (m, 5) and
+    w_gen (m, 6, 3) (see _gram_assemble; else empty arrays), and whether the features, depths
+    and their derivatives are all finite.
     ValueError when ``free`` is not such an index (as kinematics.Rollout).
     """
     n, nv = q.shape[0], features.shape[0]
@@ -162,6 +166,8 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     d_z = np.zeros((n, nv, m, 3))
     d_xy = np.zeros((n, 2, m, 3))
     gram = np.zeros((3 * m, 3 * m))
+    beta = np.empty((m, 5))     # B_i's entries (see _gram_step), final after the last step
+    w_gen = np.empty((m, 6, 3))
     c_r = np.empty((2 * nv, 6))
     t_sum = np.zeros((m, 6, 6))
     p_sum = np.zeros((m, 6, 3))
@@ -270,11 +276,10 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
                    delta_t * (dthr_x - y), delta_t * (dthr_y + x), dthp_x, dthp_y, delta_t,
                    c_r, t_sum, p_sum, q_sum)
     if derivatives:
-        beta = np.empty((m, 5))     # B_i's entries (see _gram_step), final after the last step
         for i in range(m):
             beta[i, 0], beta[i, 1] = s_dv[i, 0], s_dv[i, 1]
             beta[i, 2] = s_dw[i, 0] + delta_t * s_xy[i, 1]
             beta[i, 3] = s_dw[i, 1] - delta_t * s_xy[i, 0]
             beta[i, 4] = count[i]
-        _gram_assemble(beta, t_sum, p_sum, q_sum, gram)
-    return feats, z_out, xy, cam, d_feats, d_z, d_xy, gram, finite
+        _gram_assemble(beta, t_sum, p_sum, q_sum, gram, w_gen)
+    return feats, z_out, xy, cam, d_feats, d_z, d_xy, gram, beta, w_gen, finite

@@ -14,10 +14,14 @@ sub-problem
 with DAQP (dual active-set), in least-distance form after a LAPACK Cholesky
 factorisation (see _OuterApproximation), over the inputs not at a bound: those
 at a bound stay there unless their multiplier shows the Lagrangian pushing
-them into the box, and then the QP is solved again with them.  When the
-unconstrained minimiser over those inputs already lies in the box and meets
-every row and the terminal cut (no constraint binds), it is the solution and
-DAQP is not called (_interior_step).  C is the
+them into the box, and then the QP is solved again with them.  When no row
+and no cut binds, DAQP is not called: with the global model the QP over the
+bounds alone is solved exactly in O(Nc) on the semi-separable form of its
+Gauss-Newton Hessian (box_qp), unless a row was active or violated at the
+start or the terminal curvature is in the Hessian; otherwise the unconstrained
+minimiser over the inputs not at a bound is taken when it lies in the box
+(_interior_step).  Either is the solution when it meets every row and the
+terminal cut.  C is the
 Gauss-Newton curvature of the terminal constraint ||e_N||, weighted by its
 multiplier mu_t in the previous QP (the Lagrangian's Hessian), so that steps
 follow the cone.  Rows
@@ -162,6 +166,7 @@ class VPCSolver:
         self._freed = np.zeros(self._lb.size, dtype=bool)   # inputs at a bound that moved inward there
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
         self._settled = None              # (plan, evaluation, measurements) when _previous is polished
+        self._box_steps = True            # box_qp is tried (until it needs too many changes in a solve)
 
     def warm_start(self, features=None):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.
@@ -203,6 +208,9 @@ class VPCSolver:
     # than the factorisation the held inputs save (the coarse levels of Omega_6's cold start:
     # 9 and 30 variables)
     _HOLD_MIN_VARIABLES = 30
+    # changes of the held bounds box_qp may make (one factorisation each) before the QP is
+    # left to DAQP
+    _BOX_CHANGES = 8
     _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
     _WEIGHT_ORDER = tuple(_WEIGHTS.values())     # in the order of violations()
 
@@ -303,9 +311,21 @@ class VPCSolver:
                 pick |= remembered
             chosen.append(pick)
         tangent, target = None, st.terminal_threshold * (1.0 - self._CUT_BACKOFF)
+        cut = None
         if e_n is not None:
             tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
-        while True:
+            cut = (tangent @ j_n, target - tangent @ e_n)
+        tol = 1e-9 * (1.0 + float(np.abs(grad).max()))     # a multiplier's sign counts beyond this
+        d, qp, slacks = None, None, np.zeros(len(soft))
+        generators = ev.prediction.gram_generators
+        if generators is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
+            # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
+            from vpc_ros.core.box_qp import box_qp    # Numba: loaded with the global model only
+            d, solved = box_qp(*generators, gram, gn, diagonal, grad, box_lo, box_hi, free, tol,
+                               self._BOX_CHANGES)
+            self._box_steps = solved
+            d, lins = _meets_rows(d, groups, cut, self._ROW_TOL) if solved else (None, None)
+        while d is None:
             columns = np.flatnonzero(free)
             whole = columns.size == n
             cols = slice(None) if whole else columns      # every input: views, not gathered copies
@@ -320,9 +340,7 @@ class VPCSolver:
             hess_f.flat[::columns.size + 1] += diagonal
             factor = _cholesky(hess_f)
             # the step when no row, no cut and no bound of the free inputs is active: one solve
-            d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups, self._ROW_TOL,
-                                     None if tangent is None else (tangent @ j_n, target - tangent @ e_n))
-            qp, slacks = None, np.zeros(len(soft))
+            d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups, self._ROW_TOL, cut)
             if d is None:
                 weights = [rho * self._WEIGHTS[name] for name in soft]
                 qp = _OuterApproximation(factor, grad[cols], box_lo[cols], box_hi[cols], weights,
@@ -349,19 +367,18 @@ class VPCSolver:
                 if not added:
                     break
             # gradient of the Lagrangian at d for the fixed inputs: H d + g + A' lambda
-            j_d = jac @ d                                  # d is 0 at the fixed inputs
-            lagrangian = gn * (jac.T @ j_d) + grad
+            lagrangian = gn * (jac.T @ (jac @ d)) + grad    # d is 0 at the fixed inputs
             if qp is not None:
                 qp.add_row_forces(lagrangian)
             if proj is not None:
                 lagrangian += curvature * (proj.T @ (p_f @ d[columns]))
-            tol = 1e-9 * (1.0 + float(np.abs(grad).max()))
             wrong = ~free & ((at_upper & (lagrangian > tol)) | (at_lower & (lagrangian < -tol))) \
                 & ~(at_upper & at_lower)
-            if not wrong.any():
-                break
-            free |= wrong
-        self._freed = free & (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * self._range)
+            if wrong.any():
+                free |= wrong
+                d, qp, slacks = None, None, np.zeros(len(soft))
+        j_d = jac @ d
+        self._freed = (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * self._range)
         # rows active at the solution start the next QP
         for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
             self._working[name] = pick & _near(lin, low, up, self._ACTIVE_TOL)
@@ -470,6 +487,7 @@ class VPCSolver:
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
         args = (features, depth, theta_p, obstacles)
         self._seed = None
+        self._box_steps = True
         expected = None                          # the first iteration's expected time (s)
         coarse_iterations = 0                    # of the cold start's coarser levels, in this solve
         if self._coarse is not None and (self._previous is None or self._cold_pending):
@@ -599,17 +617,23 @@ def _interior_step(factor, grad, columns, box_lo, box_hi, groups, row_tol, cut=N
     """(d, [rows @ d per group]) minimising g'd + 1/2 d'Hd over d[columns], or (None, None).
 
     H[columns, columns] = R'R (``factor``), the other inputs held at 0.  The minimiser
-    is returned only when it lies in the box, meets every row of ``groups`` (within
-    ``row_tol``) and the terminal cut ``cut`` = (a, b), a'd <= b: then no constraint
-    binds on the free inputs and it is the QP's solution over them (slacks 0, row
-    multipliers 0), found with one triangular solve pair instead of DAQP.
+    is returned only when it lies in the box and meets every row and the cut (_meets_rows):
+    then no constraint binds on the free inputs and it is the QP's solution over them
+    (slacks 0, row multipliers 0), found with one triangular solve pair instead of DAQP.
     """
     whole = columns.size == grad.size
     x = -scipy.linalg.lapack.dpotrs(factor, grad if whole else grad[columns], lower=0)[0]
     lo, hi = (box_lo, box_hi) if whole else (box_lo[columns], box_hi[columns])
     if not (np.all(x >= lo) and np.all(x <= hi)):
         return None, None
-    d = _on_all_inputs(x, None if whole else columns, grad.size)
+    return _meets_rows(_on_all_inputs(x, None if whole else columns, grad.size), groups, cut, row_tol)
+
+
+def _meets_rows(d, groups, cut, row_tol):
+    """(d, [rows @ d per group]) when d meets every row and the cut, else (None, None).
+
+    Rows of ``groups`` within ``row_tol``; the terminal cut ``cut`` = (a, b): a'd <= b (None: none).
+    """
     if cut is not None and cut[0] @ d > cut[1]:
         return None, None
     lins = []

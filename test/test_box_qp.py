@@ -1,0 +1,96 @@
+"""box_qp, the bound-constrained sub-problem in O(Nc), against DAQP on the dense Hessian."""
+
+import daqp
+import numpy as np
+import pytest
+
+from vpc_ros.core.box_qp import box_qp
+from vpc_ros.core.closed_loop import make_solver, measure_features
+from vpc_ros.core.scenario import load_scenario
+from vpc_ros.tools.run import resolve_config
+
+
+def gauss_newton(n_p, n_c, seed):
+    """(gram, (beta, w_gen), g, 2/Np) of the global model at random inputs of the Omega_3 scene."""
+    sc = load_scenario(resolve_config('omega03'), [f'vpc.prediction_horizon:={n_p}',
+                                                   f'vpc.control_horizon:={n_c}'])
+    solver = make_solver(sc)
+    rng = np.random.default_rng(seed)
+    state = np.array(sc.initial_state, dtype=float)
+    feats, depth = measure_features(sc, state)
+    ev = solver.problem.evaluate(rng.uniform(solver._lb, solver._ub), feats, depth, state[3],
+                                 np.zeros((0, 3)))
+    scale = 2.0 / n_p
+    return (ev.prediction.feature_gram, ev.prediction.gram_generators,
+            scale * (ev.d_residual.T @ ev.residual), scale)
+
+
+def random_box(rng, n, held_fraction):
+    """lo <= 0 <= hi, some components on a bound (held at the start), some fixed (lo = hi = 0)."""
+    lo, hi = -rng.uniform(0.0, 0.3, n), rng.uniform(0.0, 0.3, n)
+    held = rng.random(n) < held_fraction
+    upper = rng.random(n) < 0.5
+    lo[held & ~upper], hi[held & upper] = 0.0, 0.0
+    fixed = rng.random(n) < 0.05
+    lo[fixed], hi[fixed] = 0.0, 0.0
+    return lo, hi, ~held
+
+
+@pytest.mark.parametrize('n_p, n_c', ((12, 12), (20, 7), (40, 40), (6, 1)))
+@pytest.mark.parametrize('held_fraction', (0.0, 0.3))
+@pytest.mark.parametrize('seed', range(3))
+def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed):
+    """Over real Gauss-Newton Hessians (Nc = Np, move-blocked, one input) with a damping from
+    tiny to large, box_qp returns DAQP's solution of the dense QP, meets the bounds exactly
+    and the KKT conditions (free components: zero gradient; held: multiplier of the right
+    sign); fixed components stay 0."""
+    gram, generators, grad, scale = gauss_newton(n_p, n_c, seed)
+    n = grad.size
+    rng = np.random.default_rng(seed)
+    for relative_damping in (1e-6, 1e-2, 1.0):
+        damping = relative_damping * (1.0 + scale * np.trace(gram) / n)
+        lo, hi, free = random_box(rng, n, held_fraction)
+        tol = 1e-9 * (1.0 + np.abs(grad).max())
+        d, solved = box_qp(*generators, gram, scale, damping, grad, lo, hi, free, tol, 10 * n)
+        assert solved
+        hess = scale * gram + damping * np.eye(n)
+        x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), hi, lo, np.zeros(n, dtype=np.int32))
+        assert flag == 1
+        np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
+        assert np.all(d >= lo) and np.all(d <= hi)
+        fixed = (lo == 0.0) & (hi == 0.0)
+        assert np.all(d[fixed] == 0.0)
+        slope = hess @ d + grad
+        inside = (d > lo) & (d < hi)
+        assert np.abs(slope[inside]).max(initial=0.0) <= 1e-6 * (1.0 + np.abs(grad).max())
+        assert np.all(slope[(d == hi) & ~fixed] <= 10 * tol)
+        assert np.all(slope[(d == lo) & ~fixed] >= -10 * tol)
+
+
+def test_box_qp_reports_when_it_needs_more_changes_than_allowed():
+    """A problem whose solution holds several bounds the start does not: solved only once
+    enough changes of the held set are allowed, and then exactly DAQP's."""
+    gram, generators, grad, scale = gauss_newton(12, 12, 0)
+    n = grad.size
+    damping = 1e-3 * (1.0 + scale * np.trace(gram) / n)
+    lo, hi, free = -np.full(n, 1e-3), np.full(n, 1e-3), np.ones(n, dtype=bool)   # a tight box
+    args = (*generators, gram, scale, damping, grad, lo, hi, free, 1e-9 * (1.0 + np.abs(grad).max()))
+    d, solved = box_qp(*args, 10 * n)
+    assert solved
+    active = int(np.sum((d == lo) | (d == hi)))
+    assert active >= 3
+    assert not box_qp(*args, 0)[1] and not box_qp(*args, active - 1)[1]
+    hess = scale * gram + damping * np.eye(n)
+    x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), hi, lo, np.zeros(n, dtype=np.int32))
+    np.testing.assert_allclose(d, x, rtol=0, atol=1e-9)
+
+
+def test_box_qp_rejects_a_hessian_that_is_not_positive_definite():
+    """A Hessian that is not positive definite (zero diagonal blocks, no damping) is an error,
+    not a wrong step."""
+    gram, generators, grad, scale = gauss_newton(12, 12, 1)
+    n = grad.size
+    beta, w_gen = generators
+    with pytest.raises(np.linalg.LinAlgError):
+        box_qp(beta, w_gen, np.zeros_like(gram), scale, 0.0, grad, -np.ones(n), np.ones(n),
+               np.ones(n, dtype=bool), 1e-9, 10)

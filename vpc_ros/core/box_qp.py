@@ -1,0 +1,272 @@
+"""The SQP sub-problem with the input bounds alone, solved exactly in O(Nc), compiled with Numba.
+
+    min_d  g'd + 1/2 d'(s G + lambda I)d   s.t.  lo <= d <= hi   (lo <= 0 <= hi)
+
+G is the global model's Gram matrix J'J of the feature Jacobian (s = 2/Np: the
+Gauss-Newton Hessian), semi-separable in 3x3 blocks, one per free input: block
+(i, c), i < c, is B_i' W_c with B_i, W_c (6, 3) (prediction_kernel._gram_assemble),
+the diagonal blocks D_c its own.  Its block Cholesky factor is then semi-separable
+too, L_ci = W_c' Z_i (c > i), with
+
+    L_ii L_ii' = D_i - W_i' S_i W_i,   Z_i = (B_i - S_i W_i) L_ii^-T,   S_i+1 = S_i + Z_i Z_i'
+
+(S_0 = 0, 6x6), so factorising and solving cost O(m) for m free inputs instead
+of O(m^3) for a dense Cholesky factorisation (solve with L by running sums of
+Z_i y_i forward and W_c x_c backward).  An input component held at a bound
+drops out by zeroing its column in B_i and W_i and its row and column in D_i
+(then 1 on the diagonal, 0 on the right-hand side).
+
+The bounds are met by a primal active-set method (Nocedal and Wright, Numerical
+Optimization, 2nd ed., algorithm 16.3): from d = 0, a Newton step to the
+minimiser over the components not held, cut at the first bound it crosses,
+which then holds that component; at the minimiser of the held face, the held
+component whose multiplier has the wrong sign (the Lagrangian pushes it into
+the box) is freed; until none has.  s G + lambda I is positive definite, so the
+result is the sub-problem's unique solution.  solver._qp checks the other
+constraint rows afterwards and calls DAQP only when one of them binds.
+
+Compiled once per machine and then loaded from Numba's cache, like
+prediction_kernel, at import (VPCSolver imports this module when it is built).
+"""
+
+import math
+
+import numba
+import numpy as np
+
+_JIT = dict(cache=True, nogil=True, error_model='numpy')
+FREE, AT_LOWER, AT_UPPER, FIXED = 0, -1, 1, 2      # a component's place in the active set
+# iterative refinement of each Newton step against the exact product (the semi-separable
+# factorisation is not backward stable: on Omega_3's Hessian, condition number ~1e8, a
+# solve alone is off by ~1e-6 relative, where a dense Cholesky solve is off by ~1e-9)
+REFINEMENTS = 1
+
+
+@numba.njit(**_JIT)
+def _b_matrices(beta):
+    """B_i (m, 6, 3) from beta (m, 5) (prediction_kernel._b_transpose_times)."""
+    b = np.zeros((beta.shape[0], 6, 3))
+    for i in range(beta.shape[0]):
+        b[i, 0, 0], b[i, 1, 0] = beta[i, 0], beta[i, 1]
+        b[i, 2, 1], b[i, 3, 1], b[i, 4, 1] = beta[i, 2], beta[i, 3], beta[i, 4]
+        b[i, 5, 2] = beta[i, 4]
+    return b
+
+
+@numba.njit(**_JIT)
+def _cholesky3(a, out):
+    """Lower triangular out (3, 3) with out out' = a (LinAlgError unless positive definite)."""
+    p0 = a[0, 0]
+    if not p0 > 0.0:
+        raise np.linalg.LinAlgError('the QP Hessian is not positive definite')
+    l00 = math.sqrt(p0)
+    l10, l20 = a[1, 0] / l00, a[2, 0] / l00
+    p1 = a[1, 1] - l10 * l10
+    if not p1 > 0.0:
+        raise np.linalg.LinAlgError('the QP Hessian is not positive definite')
+    l11 = math.sqrt(p1)
+    l21 = (a[2, 1] - l20 * l10) / l11
+    p2 = a[2, 2] - l20 * l20 - l21 * l21
+    if not p2 > 0.0:
+        raise np.linalg.LinAlgError('the QP Hessian is not positive definite')
+    out[:] = 0.0
+    out[0, 0], out[1, 0], out[2, 0] = l00, l10, l20
+    out[1, 1], out[2, 1], out[2, 2] = l11, l21, math.sqrt(p2)
+
+
+@numba.njit(**_JIT)
+def _forward3(low, b, out):
+    """out = low^-1 b for lower triangular low (3, 3)."""
+    out[0] = b[0] / low[0, 0]
+    out[1] = (b[1] - low[1, 0] * out[0]) / low[1, 1]
+    out[2] = (b[2] - low[2, 0] * out[0] - low[2, 1] * out[1]) / low[2, 2]
+
+
+@numba.njit(**_JIT)
+def _backward3(low, b, out):
+    """out = low^-T b for lower triangular low (3, 3)."""
+    out[2] = b[2] / low[2, 2]
+    out[1] = (b[1] - low[2, 1] * out[2]) / low[1, 1]
+    out[0] = (b[0] - low[1, 0] * out[1] - low[2, 0] * out[2]) / low[0, 0]
+
+
+@numba.njit(**_JIT)
+def _factorise(b, w, diag, damping, held, low, z, w_held):
+    """The semi-separable Cholesky factor (low (m, 3, 3), z (m, 6, 3)) of s G + lambda I.
+
+    Without the ``held`` (m, 3) components; w_held: W with their columns zeroed (for _solve).
+    """
+    m = b.shape[0]
+    s = np.zeros((6, 6))
+    a = np.empty((3, 3))
+    sw = np.empty((6, 3))
+    for i in range(m):
+        for r in range(6):
+            for k in range(3):
+                w_held[i, r, k] = 0.0 if held[i, k] else w[i, r, k]
+        for r in range(6):                  # S_i W_i
+            for k in range(3):
+                acc = 0.0
+                for q in range(6):
+                    acc += s[r, q] * w_held[i, q, k]
+                sw[r, k] = acc
+        for j in range(3):                  # D_i + lambda I - W_i' S_i W_i
+            for k in range(3):
+                if held[i, j] or held[i, k]:
+                    a[j, k] = 1.0 if j == k else 0.0
+                    continue
+                acc = diag[i, j, k] + (damping if j == k else 0.0)
+                for r in range(6):
+                    acc -= w_held[i, r, j] * sw[r, k]
+                a[j, k] = acc
+        _cholesky3(a, low[i])
+        l_i = low[i]
+        for r in range(6):                  # row r of Z_i: L_ii Z_i[r]' = (B_i - S_i W_i)[r]'
+            e0 = (0.0 if held[i, 0] else b[i, r, 0]) - sw[r, 0]
+            e1 = (0.0 if held[i, 1] else b[i, r, 1]) - sw[r, 1]
+            e2 = (0.0 if held[i, 2] else b[i, r, 2]) - sw[r, 2]
+            z0 = e0 / l_i[0, 0]
+            z1 = (e1 - l_i[1, 0] * z0) / l_i[1, 1]
+            z[i, r, 0], z[i, r, 1] = z0, z1
+            z[i, r, 2] = (e2 - l_i[2, 0] * z0 - l_i[2, 1] * z1) / l_i[2, 2]
+        for r in range(6):
+            for q in range(r + 1):
+                add = z[i, r, 0] * z[i, q, 0] + z[i, r, 1] * z[i, q, 1] + z[i, r, 2] * z[i, q, 2]
+                s[r, q] += add
+                if q != r:
+                    s[q, r] += add
+
+
+@numba.njit(**_JIT)
+def _solve(low, z, w_held, rhs):
+    """x (m, 3) with L L' x = rhs (m, 3) for the factor of _factorise."""
+    m = low.shape[0]
+    y = np.empty((m, 3))
+    x = np.empty((m, 3))
+    t = np.zeros(6)
+    v = np.empty(3)
+    for c in range(m):                      # L y = rhs: y_c = L_cc^-1 (rhs_c - W_c' sum_i<c Z_i y_i)
+        for k in range(3):
+            acc = rhs[c, k]
+            for r in range(6):
+                acc -= w_held[c, r, k] * t[r]
+            v[k] = acc
+        _forward3(low[c], v, y[c])
+        for r in range(6):
+            t[r] += z[c, r, 0] * y[c, 0] + z[c, r, 1] * y[c, 1] + z[c, r, 2] * y[c, 2]
+    t[:] = 0.0
+    for i in range(m - 1, -1, -1):          # L' x = y: x_i = L_ii^-T (y_i - Z_i' sum_c>i W_c x_c)
+        for k in range(3):
+            acc = y[i, k]
+            for r in range(6):
+                acc -= z[i, r, k] * t[r]
+            v[k] = acc
+        _backward3(low[i], v, x[i])
+        for r in range(6):
+            t[r] += w_held[i, r, 0] * x[i, 0] + w_held[i, r, 1] * x[i, 1] + w_held[i, r, 2] * x[i, 2]
+    return x
+
+
+@numba.njit(**_JIT)
+def _hessian_times(b, w, diag, damping, x):
+    """(s G + lambda I) x for x (m, 3)."""
+    m = b.shape[0]
+    out = np.empty((m, 3))
+    t = np.zeros(6)
+    for c in range(m):                      # D_c x_c + W_c' sum_i<c B_i x_i
+        for k in range(3):
+            acc = damping * x[c, k]
+            for j in range(3):
+                acc += diag[c, k, j] * x[c, j]
+            for r in range(6):
+                acc += w[c, r, k] * t[r]
+            out[c, k] = acc
+        for r in range(6):
+            t[r] += b[c, r, 0] * x[c, 0] + b[c, r, 1] * x[c, 1] + b[c, r, 2] * x[c, 2]
+    t[:] = 0.0
+    for c in range(m - 1, -1, -1):          # + B_c' sum_i>c W_i x_i
+        for k in range(3):
+            acc = 0.0
+            for r in range(6):
+                acc += b[c, r, k] * t[r]
+            out[c, k] += acc
+        for r in range(6):
+            t[r] += w[c, r, 0] * x[c, 0] + w[c, r, 1] * x[c, 1] + w[c, r, 2] * x[c, 2]
+    return out
+
+
+@numba.njit('Tuple((f8[::1], b1))(f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8, f8, f8[::1], f8[::1], '
+            'f8[::1], b1[::1], f8, i8)', **_JIT)
+def box_qp(beta, w_gen, gram, scale, damping, grad, lo, hi, free, tol, max_changes):
+    """(d, solved): the minimiser of g'd + 1/2 d'(scale gram + damping I)d over lo <= d <= hi.
+
+    gram (3m, 3m) with its generators beta (m, 5) and w_gen (m, 6, 3) (the global model's
+    feature_gram and gram_generators; only its diagonal blocks are read); damping > 0;
+    lo <= 0 <= hi.  ``free`` False: the component starts held at its bound (lo or hi is 0
+    there).  A multiplier counts as of the wrong sign beyond ``tol``.  solved False when
+    ``max_changes`` changes of the held set did not reach the solution.
+    """
+    m = beta.shape[0]
+    b = _b_matrices(beta)
+    w = scale * w_gen
+    diag = np.empty((m, 3, 3))
+    for c in range(m):
+        diag[c] = scale * gram[3 * c:3 * c + 3, 3 * c:3 * c + 3]
+    d = np.zeros((m, 3))
+    lo2, hi2 = lo.reshape(m, 3), hi.reshape(m, 3)
+    state = np.zeros((m, 3), np.int8)
+    for c in range(m):
+        for k in range(3):
+            if lo2[c, k] >= 0.0 and hi2[c, k] <= 0.0:
+                state[c, k] = FIXED
+            elif not free[3 * c + k]:
+                state[c, k] = AT_UPPER if hi2[c, k] <= 0.0 else AT_LOWER
+    g = grad.reshape(m, 3)
+    low = np.empty((m, 3, 3))
+    z = np.empty((m, 6, 3))
+    w_held = np.empty((m, 6, 3))
+    for _ in range(max_changes + 1):
+        slope = _hessian_times(b, w, diag, damping, d) + g
+        held = state != FREE
+        if not held.all():
+            # Newton step to the minimiser over the components not held, the rest where they are
+            _factorise(b, w, diag, damping, held, low, z, w_held)
+            rhs = np.where(held, 0.0, -slope)
+            step = _solve(low, z, w_held, rhs)
+            for _ in range(REFINEMENTS):
+                residual = rhs - _hessian_times(b, w, diag, damping, step)
+                step += _solve(low, z, w_held, np.where(held, 0.0, residual))
+            # the longest fraction of it inside the box, and the bound that stops it
+            alpha, block_c, block_k, side = 1.0, -1, -1, FREE
+            for c in range(m):
+                for k in range(3):
+                    s = step[c, k]
+                    if held[c, k] or s == 0.0:
+                        continue
+                    if s > 0.0 and d[c, k] + s > hi2[c, k]:
+                        a = (hi2[c, k] - d[c, k]) / s
+                        if a < alpha:
+                            alpha, block_c, block_k, side = a, c, k, AT_UPPER
+                    elif s < 0.0 and d[c, k] + s < lo2[c, k]:
+                        a = (lo2[c, k] - d[c, k]) / s
+                        if a < alpha:
+                            alpha, block_c, block_k, side = a, c, k, AT_LOWER
+            d += alpha * np.where(held, 0.0, step)
+            if block_c >= 0:
+                state[block_c, block_k] = side
+                d[block_c, block_k] = hi2[block_c, block_k] if side == AT_UPPER else lo2[block_c, block_k]
+                continue
+            slope = _hessian_times(b, w, diag, damping, d) + g
+        # the minimiser of this face: the held component whose multiplier pushes it into the box
+        # most is freed
+        worst, release_c, release_k = tol, -1, -1
+        for c in range(m):
+            for k in range(3):
+                if state[c, k] == AT_UPPER and slope[c, k] > worst:
+                    worst, release_c, release_k = slope[c, k], c, k
+                elif state[c, k] == AT_LOWER and -slope[c, k] > worst:
+                    worst, release_c, release_k = -slope[c, k], c, k
+        if release_c < 0:
+            return d.reshape(-1), True
+        state[release_c, release_k] = FREE
+    return d.reshape(-1), False

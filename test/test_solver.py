@@ -395,7 +395,6 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     allowed as these far-from-optimal inputs need: no dense factorisation at all) or, when that
     is not used (a row binds, too many changes), by that dense path."""
     import daqp
-    import vpc_ros.core.box_qp as box_qp_module
     import vpc_ros.core.solver as solver_module
     sc = load_scenario(resolve_config('omega03'), horizons(12, n_c) + [f'vpc.prediction_model:={model}'])
     solver = make_solver(sc)
@@ -420,7 +419,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     if box:
         monkeypatch.setattr(solver, '_BOX_CHANGES', 10 * u.size)
     else:
-        monkeypatch.setattr(box_qp_module, 'box_qp', lambda *args: (None, False))
+        monkeypatch.setattr(solver_module, '_box_qp', lambda: lambda *args: (None, False))
     damping = 1e-3
     d, _, _ = solver._qp(u, ev, 10.0, damping, radius, elastic=False)
     n, n_p = u.size, sc.settings.prediction_horizon

@@ -120,9 +120,11 @@ class VPCProblem:
         term = err[-1].reshape(-1)
         lower, upper = pred.features - self._s_min, self._s_max - pred.features
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-        delta = pred.base_xy[None, :, :] - obstacles[:, None, :2]          # (No, Np, 2)
-        dist = np.hypot(delta[..., 0], delta[..., 1])
-        clearance = dist - (st.safety_distance + st.robot_radius + obstacles[:, 2])[:, None]
+        clearance = np.zeros((0, n_p))
+        if len(obstacles):
+            delta = pred.base_xy[None, :, :] - obstacles[:, None, :2]      # (No, Np, 2)
+            dist = np.hypot(delta[..., 0], delta[..., 1])
+            clearance = dist - (st.safety_distance + st.robot_radius + obstacles[:, 2])[:, None]
         ev = Evaluation(pred, residual, float(residual @ residual), math.sqrt(float(term @ term)),
                         lower, upper, clearance, pred.depth - st.min_depth)
         if derivatives:

@@ -57,6 +57,7 @@ internally; reported costs are J of eq. (6).
 """
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass
 
@@ -64,7 +65,8 @@ import daqp
 import numpy as np
 import scipy.linalg
 
-from vpc_ros.core.problem import VPCProblem, expand_controls
+from vpc_ros.core.prediction import Prediction
+from vpc_ros.core.problem import VPCProblem
 
 _INF = 1e30
 _DAQP_OPTIMAL = (1, 2)
@@ -181,17 +183,22 @@ class VPCSolver:
         the plan's prediction one step ahead than the previous measurement.
         """
         if self._previous is None:
-            return [np.clip(np.zeros(self._lb.size), self._lb, self._ub)]
+            return [self._clip(np.zeros(self._lb.size))]
         if self._previous is self._seed:             # a coarse plan for this very measurement
-            return [np.clip(self._seed.reshape(-1), self._lb, self._ub)]
-        shifted = np.vstack((self._previous[1:], self._previous[-1:]))
+            return [self._clip(self._seed.reshape(-1))]
+        shifted = np.concatenate((self._previous[1:], self._previous[-1:]))
         guesses = (shifted, self._previous)
         plan, measured, ahead = self._last
         if features is not None and self._previous is plan:
             features = np.asarray(features, dtype=float)
-            moved = np.linalg.norm(features - ahead) <= np.linalg.norm(features - measured)
+            to_ahead, to_measured = features - ahead, features - measured
+            moved = np.vdot(to_ahead, to_ahead) <= np.vdot(to_measured, to_measured)
             guesses = guesses[:1] if moved else guesses[1:]
-        return [np.clip(u.reshape(-1), self._lb, self._ub) for u in guesses]
+        return [self._clip(u.reshape(-1)) for u in guesses]
+
+    def _clip(self, u):
+        """u (3 Nc,) moved into the input bounds."""
+        return np.minimum(np.maximum(u, self._lb), self._ub)
 
     # -- merit and violations -------------------------------------------------------------
     # Each constraint group enters the l1 merit as rho * weight * (largest violation).
@@ -320,8 +327,7 @@ class VPCSolver:
         generators = ev.prediction.gram_generators
         if generators is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
             # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
-            from vpc_ros.core.box_qp import box_qp    # Numba: loaded with the global model only
-            d, solved = box_qp(*generators, gram, gn, diagonal, grad, box_lo, box_hi, free, tol,
+            d, solved = _box_qp()(*generators, gram, gn, diagonal, grad, box_lo, box_hi, free, tol,
                                self._BOX_CHANGES)
             self._box_steps = solved
             d, lins = _meets_rows(d, groups, cut, self._ROW_TOL) if solved else (None, None)
@@ -453,7 +459,7 @@ class VPCSolver:
             # competes with the warm start that took its final step (unverified, see solve)
             candidates.append(self._settled[:2])
         if not candidates:
-            zero = np.clip(np.zeros(self._lb.size), self._lb, self._ub)
+            zero = self._clip(np.zeros(self._lb.size))
             # ValueError (a clear error) when even that prediction is not finite
             candidates = [(zero, self.problem.evaluate(zero, *args))]
         rho = 10.0 * (1.0 + np.sqrt(candidates[0][1].cost / self.settings.prediction_horizon))
@@ -546,9 +552,9 @@ class VPCSolver:
                 if self._terminal_multiplier == 0.0 and not any(w.any() for w in self._working.values()):
                     # no row and no cut active in that QP: its step, too small to be worth an
                     # evaluation, is taken into the next solve's warm start (see warm_start)
-                    polished = np.clip(u + d, self._lb, self._ub)
+                    polished = self._clip(u + d)
                 break
-            trial_u = np.clip(u + d, self._lb, self._ub)
+            trial_u = self._clip(u + d)
             trial = self._evaluate(trial_u, args)
             if trial is None:                    # the step leaves the model's domain: shorter
                 damping *= 10.0
@@ -560,7 +566,7 @@ class VPCSolver:
                 # the constraint violation grew: try the second-order correction of the step
                 d2, _, _ = self._qp(u, ev, rho, damping, radius, elastic=False, correction=(trial, d))
                 if d2 is not None:
-                    trial2_u = np.clip(u + d2, self._lb, self._ub)
+                    trial2_u = self._clip(u + d2)
                     trial2 = self._evaluate(trial2_u, args)
                     ratio2 = -np.inf if trial2 is None else self._ratio(merit0 - self._merit(trial2, rho),
                                                                          decrease)
@@ -591,18 +597,24 @@ class VPCSolver:
         self._previous = (u if polished is None else polished).reshape(-1, 3).copy()
         self._settled = None if polished is None else (u, ev, tuple(np.array(a, dtype=float) for a in args))
         self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features[0].copy())
-        feasible = None
+        feasible, pred = None, ev.prediction
         if st.terminal_enabled:
             feasible = bool(ev.terminal_error <= st.terminal_threshold + self._MET_TOL)
         return VPCResult(
-            command=expand_controls(u, 1)[0].copy(), sequence=u.reshape(-1, 3).copy(),
-            prediction=dataclasses.replace(ev.prediction, d_features=None, d_depth=None, d_base_xy=None,
-                                           feature_gram=None),
+            command=u[:3].copy(), sequence=u.reshape(-1, 3).copy(),
+            prediction=Prediction(pred.features, pred.depth, pred.base_xy, pred.camera_pose),
             cost=ev.cost, terminal_error=ev.terminal_error,
             terminal_feasible=feasible, occultation_violation=occ, obstacle_violation=obs,
             depth_violation=depth,
             iterations=coarse_iterations + iterations, solve_time_ms=1e3 * (time.perf_counter() - start),
             status=status)
+
+
+@functools.cache
+def _box_qp():
+    """box_qp, imported on first use: only the processes that solve with the global model load Numba."""
+    from vpc_ros.core.box_qp import box_qp
+    return box_qp
 
 
 def _cholesky(hess):

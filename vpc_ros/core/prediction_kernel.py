@@ -162,9 +162,10 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     z_out = np.empty((n, nv))
     xy = np.empty((n, 2))
     cam = np.empty((n, 3))
-    d_feats = np.zeros((n, nv, 2, m, 3))
-    d_z = np.zeros((n, nv, m, 3))
-    d_xy = np.zeros((n, 2, m, 3))
+    # the entries of the inputs after free[r] (which do not drive step r) are set to 0 in the loop
+    d_feats = np.empty((n, nv, 2, m, 3))
+    d_z = np.empty((n, nv, m, 3))
+    d_xy = np.empty((n, 2, m, 3))
     gram = np.zeros((3 * m, 3 * m))
     beta = np.empty((m, 5))     # B_i's entries (see _gram_step), final after the last step
     w_gen = np.empty((m, 6, 3))
@@ -249,6 +250,7 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
             dyw = s_dw[i, 1] + delta_t * lever_x
             d_xy[r, 0, i, 0], d_xy[r, 1, i, 0] = dxv, dyv
             d_xy[r, 0, i, 1], d_xy[r, 1, i, 1] = dxw, dyw
+            d_xy[r, 0, i, 2], d_xy[r, 1, i, 2] = 0.0, 0.0           # the pan does not move the base
             dcx_w, dcy_w = dxw + dthr_x * dth, dyw + dthr_y * dth
             dcx_p, dcy_p = dthp_x * dth, dthp_y * dth
             g[0, i, 0] = -(cos_c * dxv + sin_c * dyv)
@@ -260,18 +262,24 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
             g[2, i, 0] = 0.0
             g[2, i, 1] = dth
             g[2, i, 2] = dth
+        d_xy[r, :, i_r + 1:, :] = 0.0
         for j in range(nv):
             zj, yj = z_out[r, j], y_now[j]
-            big_x, big_y = feats[r, j, 0], feats[r, j, 1]
+            x_dz, y_dz, y_dy = -feats[r, j, 0] / zj, -feats[r, j, 1] / zj, focal / zj
+            total = 0.0       # a sum of the derivatives: not finite when one of them is not
             for i in range(i_r + 1):
                 for k in range(3):
                     dz = g[0, i, k] + yj * g[2, i, k]           # dz = -e . dc + y dtheta_c
                     dy = g[1, i, k] - zj * g[2, i, k]           # dy = -e_perp . dc - z dtheta_c
                     d_z[r, j, i, k] = dz
-                    d_feats[r, j, 0, i, k] = -(big_x / zj) * dz
-                    d_feats[r, j, 1, i, k] = (focal / zj) * dy - (big_y / zj) * dz
-                    finite &= math.isfinite(dz) and math.isfinite(d_feats[r, j, 0, i, k]) \
-                        and math.isfinite(d_feats[r, j, 1, i, k])
+                    d_x = x_dz * dz
+                    d_y = y_dy * dy + y_dz * dz
+                    d_feats[r, j, 0, i, k] = d_x
+                    d_feats[r, j, 1, i, k] = d_y
+                    total += dz + d_x + d_y
+            finite &= math.isfinite(total)
+            d_z[r, j, i_r + 1:, :] = 0.0
+            d_feats[r, j, :, i_r + 1:, :] = 0.0
         _gram_step(r, i_r, d_feats, feats, z_out, y_now, focal, cos_c, sin_c,
                    delta_t * (dthr_x - y), delta_t * (dthr_y + x), dthp_x, dthp_y, delta_t,
                    c_r, t_sum, p_sum, q_sum)

@@ -11,7 +11,7 @@ from vpc_ros.tools.run import resolve_config
 
 
 def gauss_newton(n_p, n_c, seed):
-    """(gram, (beta, w_gen), g, 2/Np) of the global model at random inputs of the Omega_3 scene."""
+    """(J'J, its gram_blocks, g, 2/Np) of the global model at random inputs of the Omega_3 scene."""
     sc = load_scenario(resolve_config('omega03'), [f'vpc.prediction_horizon:={n_p}',
                                                    f'vpc.control_horizon:={n_c}'])
     solver = make_solver(sc)
@@ -21,7 +21,7 @@ def gauss_newton(n_p, n_c, seed):
     ev = solver.problem.evaluate(rng.uniform(solver._lb, solver._ub), feats, depth, state[3],
                                  np.zeros((0, 3)))
     scale = 2.0 / n_p
-    return (ev.prediction.feature_gram, ev.prediction.gram_generators,
+    return (ev.prediction.feature_gram(), ev.prediction.gram_blocks,
             scale * (ev.d_residual.T @ ev.residual), scale)
 
 
@@ -44,14 +44,14 @@ def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed
     tiny to large, box_qp returns DAQP's solution of the dense QP, meets the bounds exactly
     and the KKT conditions (free components: zero gradient; held: multiplier of the right
     sign); fixed components stay 0."""
-    gram, generators, grad, scale = gauss_newton(n_p, n_c, seed)
+    gram, blocks, grad, scale = gauss_newton(n_p, n_c, seed)
     n = grad.size
     rng = np.random.default_rng(seed)
     for relative_damping in (1e-6, 1e-2, 1.0):
         damping = relative_damping * (1.0 + scale * np.trace(gram) / n)
         lo, hi, free = random_box(rng, n, held_fraction)
         tol = 1e-9 * (1.0 + np.abs(grad).max())
-        d, solved = box_qp(*generators, gram, scale, damping, grad, lo, hi, free, tol, 10 * n)
+        d, solved = box_qp(*blocks, scale, damping, grad, lo, hi, free, tol, 10 * n)
         assert solved
         hess = scale * gram + damping * np.eye(n)
         x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), hi, lo, np.zeros(n, dtype=np.int32))
@@ -70,11 +70,11 @@ def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed
 def test_box_qp_reports_when_it_needs_more_changes_than_allowed():
     """A problem whose solution holds several bounds the start does not: solved only once
     enough changes of the held set are allowed, and then exactly DAQP's."""
-    gram, generators, grad, scale = gauss_newton(12, 12, 0)
+    gram, blocks, grad, scale = gauss_newton(12, 12, 0)
     n = grad.size
     damping = 1e-3 * (1.0 + scale * np.trace(gram) / n)
     lo, hi, free = -np.full(n, 1e-3), np.full(n, 1e-3), np.ones(n, dtype=bool)   # a tight box
-    args = (*generators, gram, scale, damping, grad, lo, hi, free, 1e-9 * (1.0 + np.abs(grad).max()))
+    args = (*blocks, scale, damping, grad, lo, hi, free, 1e-9 * (1.0 + np.abs(grad).max()))
     d, solved = box_qp(*args, 10 * n)
     assert solved
     active = int(np.sum((d == lo) | (d == hi)))
@@ -88,9 +88,9 @@ def test_box_qp_reports_when_it_needs_more_changes_than_allowed():
 def test_box_qp_rejects_a_hessian_that_is_not_positive_definite():
     """A Hessian that is not positive definite (zero diagonal blocks, no damping) is an error,
     not a wrong step."""
-    gram, generators, grad, scale = gauss_newton(12, 12, 1)
+    gram, blocks, grad, scale = gauss_newton(12, 12, 1)
     n = grad.size
-    beta, w_gen = generators
+    beta, w_gen, diag = blocks
     with pytest.raises(np.linalg.LinAlgError):
-        box_qp(beta, w_gen, np.zeros_like(gram), scale, 0.0, grad, -np.ones(n), np.ones(n),
+        box_qp(beta, w_gen, np.zeros_like(diag), scale, 0.0, grad, -np.ones(n), np.ones(n),
                np.ones(n, dtype=bool), 1e-9, 10)

@@ -278,9 +278,10 @@ def test_global_model_rejects_a_bad_free_index():
 @pytest.mark.parametrize('blocks', ('one_per_step', 'hold_last', 'blocked', 'one_input'))
 @pytest.mark.parametrize('special', (None, 0.0))
 def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
-    """The compiled pass's J'J (factorised over the steps) equals the product of its d_features,
-    themselves checked against finite differences above, and so do its blocks (i, c), i < c,
-    B_i' W_c from its generators (gram_generators); the other models leave it to the solver."""
+    """The compiled pass's J'J (factorised over the steps), assembled from its semi-separable
+    form, equals the product of its d_features, themselves checked against finite differences
+    above, and so do its blocks (i, c), i < c, B_i' W_c and its diagonal blocks; the other
+    models leave it to the solver."""
     rng = np.random.default_rng(seed_of('gram', blocks, special))
     n_p = 12
     free = {'one_per_step': np.arange(n_p), 'hold_last': hold_last(n_p, 5), 'one_input': np.zeros(n_p, int),
@@ -292,17 +293,19 @@ def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
         pred = model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, True, free)
         jac = pred.d_features.reshape(-1, 3 * (int(free[-1]) + 1))
         truth = jac.T @ jac
-        assert pred.feature_gram.shape == truth.shape
-        np.testing.assert_allclose(pred.feature_gram, truth, rtol=0, atol=1e-12 * np.abs(truth).max())
-        beta, w_gen = pred.gram_generators
+        tol = 1e-12 * np.abs(truth).max()
+        assert pred.feature_gram().shape == truth.shape
+        np.testing.assert_allclose(pred.feature_gram(), truth, rtol=0, atol=tol)
+        beta, w_gen, diag = pred.gram_blocks
         for i in range(len(beta)):
+            np.testing.assert_allclose(diag[i], truth[3 * i:3 * i + 3, 3 * i:3 * i + 3], rtol=0, atol=tol)
             b_i = np.zeros((6, 3))      # its columns: [s_dv] (v), [s_dw + dt perp(s_xy), count], [count]
             b_i[:2, 0], b_i[2:5, 1], b_i[5, 2] = beta[i, :2], beta[i, 2:5], beta[i, 4]
             for c in range(i + 1, len(beta)):
                 np.testing.assert_allclose(b_i.T @ w_gen[c], truth[3 * i:3 * i + 3, 3 * c:3 * c + 3],
-                                           rtol=0, atol=1e-12 * np.abs(truth).max())
+                                           rtol=0, atol=tol)
         assert model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, False,
-                             free).feature_gram is None
+                             free).gram_blocks is None
     for name in set(MODEL_NAMES) - {'global'}:
         model = make_model(name, MOUNTINGS[0], INTRINSICS, SAMPLING_TIME, 4)
-        assert predict(model, exact, q, derivatives=True).feature_gram is None
+        assert predict(model, exact, q, derivatives=True).gram_blocks is None

@@ -389,7 +389,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     """The sub-problem solved over the inputs not at a bound (those at a bound fixed, freed when
     their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP,
     the box being the input bounds within the trust region (radius times their width), with
-    the Hessian from the global model's J'J (feature_gram) or formed by the solver (closed_form),
+    the Hessian from the global model's J'J (gram_blocks) or formed by the solver (closed_form),
     and with some inputs at a bound starting free (``remembered``: freed by the previous QP).
     With the global model the QP is solved by box_qp (``box``, as many changes of its held set
     allowed as these far-from-optimal inputs need: no dense factorisation at all) or, when that
@@ -406,7 +406,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     at = rng.random(u.size) < 0.5                      # half the inputs at one of their bounds
     u[at] = np.where(rng.random(u.size) < 0.5, lb, ub)[at]
     ev = solver.problem.evaluate(u, feats, depth, state[3], np.zeros((0, 3)))
-    assert (ev.prediction.feature_gram is not None) == (model == 'global')
+    assert (ev.prediction.gram_blocks is not None) == (model == 'global')
     start_free = at & (rng.random(u.size) < 0.5) if remembered else np.zeros(u.size, dtype=bool)
     solver._freed = start_free.copy()
     builds = []                                        # the size of each QP set up
@@ -647,7 +647,7 @@ def test_result_keeps_the_prediction_without_its_derivatives():
     result = solver.solve(feats, depth, scenario.initial_state[3])
     pred = result.prediction
     assert pred.d_features is None and pred.d_depth is None and pred.d_base_xy is None
-    assert pred.feature_gram is None
+    assert pred.gram_blocks is None
     assert pred.features.shape == (20, 4, 2) and pred.base_xy.shape == (20, 2)
 
 

@@ -4,8 +4,8 @@
 
 G is the global model's Gram matrix J'J of the feature Jacobian (s = 2/Np: the
 Gauss-Newton Hessian), semi-separable in 3x3 blocks, one per free input: block
-(i, c), i < c, is B_i' W_c with B_i, W_c (6, 3) (prediction_kernel._gram_assemble),
-the diagonal blocks D_c its own.  Its block Cholesky factor is then semi-separable
+(i, c), i < c, is B_i' W_c with B_i, W_c (6, 3), and D_c on the diagonal
+(prediction_kernel._gram_blocks).  Its block Cholesky factor is then semi-separable
 too, L_ci = W_c' Z_i (c > i), with
 
     L_ii L_ii' = D_i - W_i' S_i W_i,   Z_i = (B_i - S_i W_i) L_ii^-T,   S_i+1 = S_i + Z_i Z_i'
@@ -14,7 +14,8 @@ too, L_ci = W_c' Z_i (c > i), with
 of O(m^3) for a dense Cholesky factorisation (solve with L by running sums of
 Z_i y_i forward and W_c x_c backward).  An input component held at a bound
 drops out by zeroing its column in B_i and W_i and its row and column in D_i
-(then 1 on the diagonal, 0 on the right-hand side).
+(then 1 on the diagonal, 0 on the right-hand side).  Each Newton step is refined
+once against the exact product (REFINEMENTS).
 
 The bounds are met by a primal active-set method (Nocedal and Wright, Numerical
 Optimization, 2nd ed., algorithm 16.3): from d = 0, a Newton step to the
@@ -26,7 +27,7 @@ result is the sub-problem's unique solution.  solver._qp checks the other
 constraint rows afterwards and calls DAQP only when one of them binds.
 
 Compiled once per machine and then loaded from Numba's cache, like
-prediction_kernel, at import (VPCSolver imports this module when it is built).
+prediction_kernel, at import (the solver imports this module on its first use).
 """
 
 import math
@@ -195,23 +196,21 @@ def _hessian_times(b, w, diag, damping, x):
     return out
 
 
-@numba.njit('Tuple((f8[::1], b1))(f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8, f8, f8[::1], f8[::1], '
-            'f8[::1], b1[::1], f8, i8)', **_JIT)
-def box_qp(beta, w_gen, gram, scale, damping, grad, lo, hi, free, tol, max_changes):
-    """(d, solved): the minimiser of g'd + 1/2 d'(scale gram + damping I)d over lo <= d <= hi.
+@numba.njit('Tuple((f8[::1], b1))(f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], f8, f8, f8[::1], '
+            'f8[::1], f8[::1], b1[::1], f8, i8)', **_JIT)
+def box_qp(beta, w_gen, diag, scale, damping, grad, lo, hi, free, tol, max_changes):
+    """(d, solved): the minimiser of g'd + 1/2 d'(scale G + damping I)d over lo <= d <= hi.
 
-    gram (3m, 3m) with its generators beta (m, 5) and w_gen (m, 6, 3) (the global model's
-    feature_gram and gram_generators; only its diagonal blocks are read); damping > 0;
-    lo <= 0 <= hi.  ``free`` False: the component starts held at its bound (lo or hi is 0
-    there).  A multiplier counts as of the wrong sign beyond ``tol``.  solved False when
-    ``max_changes`` changes of the held set did not reach the solution.
+    G in semi-separable form: beta (m, 5), w_gen (m, 6, 3), diag (m, 3, 3) (the global
+    model's gram_blocks); damping > 0; lo <= 0 <= hi.  ``free`` False: the component starts
+    held at its bound (lo or hi is 0 there).  A multiplier counts as of the wrong sign beyond
+    ``tol``.  solved False when ``max_changes`` changes of the held set did not reach the
+    solution.
     """
     m = beta.shape[0]
     b = _b_matrices(beta)
     w = scale * w_gen
-    diag = np.empty((m, 3, 3))
-    for c in range(m):
-        diag[c] = scale * gram[3 * c:3 * c + 3, 3 * c:3 * c + 3]
+    diag = scale * diag
     d = np.zeros((m, 3))
     lo2, hi2 = lo.reshape(m, 3), hi.reshape(m, 3)
     state = np.zeros((m, 3), np.int8)

@@ -19,7 +19,7 @@ steps, Q(j) = U(free[j]) (see kinematics.Rollout; for a control horizon Nc,
 free = hold_last(Np, Nc)).  The global model's derivatives cost O(Np m Nv).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,11 +37,11 @@ class Prediction:
     camera_pose (Np, 3) [x_c, y_c, theta_c] in the robot frame at k;
     d_features (Np, Nv, 2, m, 3), d_depth (Np, Nv, m, 3) and d_base_xy
     (Np, 2, m, 3): derivatives with respect to the m free inputs U(i) (None
-    when not requested); feature_gram (3m, 3m): d_features' d_features, with
-    d_features as a (Np Nv 2, 3m) matrix (px^2 per input unit squared), when
-    the model computes it with the derivatives (the global model), else None;
-    gram_generators: then (beta (m, 5), w_gen (m, 6, 3)), its semi-separable form
-    (prediction_kernel._gram_assemble).
+    when not requested); gram_blocks: (beta (m, 5), w_gen (m, 6, 3), diag
+    (m, 3, 3)), the Gram matrix d_features' d_features, with d_features as a
+    (Np Nv 2, 3m) matrix (px^2 per input unit squared), in semi-separable form
+    (prediction_kernel._gram_blocks), when the model computes it with the
+    derivatives (the global model), else None.
     """
 
     features: np.ndarray
@@ -51,8 +51,17 @@ class Prediction:
     d_features: np.ndarray = None
     d_depth: np.ndarray = None
     d_base_xy: np.ndarray = None
-    feature_gram: np.ndarray = None
-    gram_generators: tuple = None
+    gram_blocks: tuple = None
+    _feature_gram: np.ndarray = field(default=None, repr=False, compare=False)
+
+    def feature_gram(self):
+        """The Gram matrix (3m, 3m) of gram_blocks, assembled once (None without them)."""
+        if self.gram_blocks is None:
+            return None
+        if self._feature_gram is None:
+            from vpc_ros.core.prediction_kernel import dense_gram      # the global model's: loaded
+            self._feature_gram = dense_gram(*self.gram_blocks)
+        return self._feature_gram
 
 
 class PredictionModel:
@@ -79,7 +88,7 @@ class PredictionModel:
         """
         q = np.asarray(q, dtype=float)
         free = np.arange(q.shape[0]) if free is None else np.asarray(free)
-        feats, z, xy, cam, d_feats, d_z, d_xy, gram, generators, finite = self._predict(
+        feats, z, xy, cam, d_feats, d_z, d_xy, blocks, finite = self._predict(
             np.asarray(features, float), np.asarray(depth, float), float(theta_p), q, derivatives, free)
         if not finite:
             depths = z[np.isfinite(z)]
@@ -87,13 +96,12 @@ class PredictionModel:
             raise ValueError(f'{self.name} prediction is not finite over the {len(q)} steps (a landmark '
                              f'point on the camera plane or the integration diverging; least |depth| '
                              f'{nearest})')
-        return Prediction(feats, z, xy, cam, d_feats, d_z, d_xy, gram, generators)
+        return Prediction(feats, z, xy, cam, d_feats, d_z, d_xy, blocks)
 
     def _predict(self, features, depth, theta_p, q, derivatives, free):
         """The prediction's fields in Prediction's order, then whether they are all finite.
 
-        The base rollout (kinematics.Rollout) and the model's own _features (no feature_gram
-        and gram_generators).
+        The base rollout (kinematics.Rollout) and the model's own _features (no gram_blocks).
         """
         rollout, cam = self._rollout(theta_p, q, derivatives, free)
         with np.errstate(all='ignore'):          # non-finite results are reported by predict
@@ -102,7 +110,7 @@ class PredictionModel:
         finite = bool(np.isfinite(feats).all() and np.isfinite(z).all()
                       and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all())))
         return (feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None, None,
-                None, finite)
+                finite)
 
     def _project_metric(self, x, y, z, dy, dz):
         """Features and their derivatives from metric F_c coordinates.
@@ -136,13 +144,13 @@ class GlobalModel(PredictionModel):
         # one compiled pass (prediction_kernel): the Rollout, the camera path and eq. (13) with the
         # planar chain rule, filling the Jacobians only where a free input drives the step
         m = self.mounting
-        feats, z, xy, cam, d_feats, d_z, d_xy, gram, beta, w_gen, finite = self._kernel(
+        feats, z, xy, cam, d_feats, d_z, d_xy, beta, w_gen, diag, finite = self._kernel(
             np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, np.ascontiguousarray(q),
             np.ascontiguousarray(free, dtype=np.int64), self.delta_t, self.f, float(m.delta_rp),
             float(m.c_x), float(m.c_y), bool(derivatives))
         if not derivatives:
-            return feats, z, xy, cam, None, None, None, None, None, finite
-        return feats, z, xy, cam, d_feats, d_z, d_xy, gram, (beta, w_gen), finite
+            return feats, z, xy, cam, None, None, None, None, finite
+        return feats, z, xy, cam, d_feats, d_z, d_xy, (beta, w_gen, diag), finite
 
 
 class ClosedFormModel(PredictionModel):

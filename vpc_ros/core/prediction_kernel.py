@@ -9,9 +9,10 @@ Nc = Np.  prediction.GlobalModel calls it; test_prediction checks it against an
 exact simulation, finite differences and kinematics.Rollout.
 
 The same pass gives the Gram matrix J'J of the feature Jacobian (the solver's
-Gauss-Newton Hessian up to 2/Np) in O(Np Nv + m^2) instead of the O(Np Nv m^2)
-of the product: once a free input i no longer drives the steps, its
-derivative at any later step r factorises as J_r,i = C_r B_i, C_r (2 Nv, 6)
+Gauss-Newton Hessian up to 2/Np) in O(Np Nv + m), in semi-separable form (dense
+in O(m^2) by dense_gram), instead of the O(Np Nv m^2) of the product: once a
+free input i no longer drives the steps, its derivative at any later step r
+factorises as J_r,i = C_r B_i, C_r (2 Nv, 6)
 depending on the step only and B_i (6, 3) on the input only (its final
 running sums), so that sum_r J_r,i' J_r,j = B_i' G_j B_j with G_j the sum of
 C_r' C_r over the steps after j; the steps input j drives itself are added
@@ -104,13 +105,13 @@ def _b_transpose_times(beta, i, w, k):
 
 
 @numba.njit(**_JIT)
-def _gram_assemble(beta, t_sum, p_sum, q_sum, gram, w_gen):
-    """gram (3m, 3m) from the running sums of _gram_step and each input's final B_i (beta (m, 5)).
+def _gram_blocks(beta, t_sum, p_sum, q_sum, w_gen, diag):
+    """The Gram matrix's semi-separable form, from _gram_step's sums and the final B_i (beta (m, 5)).
 
-    Block (i, c), i <= c: B_i' W_c, W_c = G_c B_c + P[c] (into w_gen[c], (6, 3)), for i < c and
-    B_c' G_c B_c + Q[c] on the diagonal, G_c the sum of T over the inputs after c (the steps
-    after input c's last).  gram is thus semi-separable: beta and w_gen generate it with its
-    diagonal blocks (box_qp factorises it so in O(m)).
+    Block (i, c), i < c, is B_i' W_c, W_c = G_c B_c + P[c] (into w_gen[c], (6, 3)), the
+    diagonal block B_c' G_c B_c + Q[c] (into diag[c], (3, 3)), G_c the sum of T over the
+    inputs after c (the steps after input c's last).  O(m); dense_gram assembles the matrix,
+    box_qp factorises it in this form.
     """
     m = beta.shape[0]
     g = np.zeros((6, 6))
@@ -122,18 +123,28 @@ def _gram_assemble(beta, t_sum, p_sum, q_sum, gram, w_gen):
             w[a, 2] = g[a, 5] * beta[c, 4]
         for k in range(3):
             d0, d1, d2 = _b_transpose_times(beta, c, w, k)
-            gram[3 * c, 3 * c + k] = d0 + q_sum[c, 0, k]
-            gram[3 * c + 1, 3 * c + k] = d1 + q_sum[c, 1, k]
-            gram[3 * c + 2, 3 * c + k] = d2 + q_sum[c, 2, k]
+            diag[c, 0, k] = d0 + q_sum[c, 0, k]
+            diag[c, 1, k] = d1 + q_sum[c, 1, k]
+            diag[c, 2, k] = d2 + q_sum[c, 2, k]
         w += p_sum[c]
         w_gen[c] = w
+        g += t_sum[c]
+
+
+@numba.njit('f8[:, ::1](f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1])', **_JIT)
+def dense_gram(beta, w_gen, diag):
+    """The Gram matrix (3m, 3m) from its semi-separable form (the global model's gram_blocks)."""
+    m = beta.shape[0]
+    gram = np.empty((3 * m, 3 * m))
+    for c in range(m):
+        gram[3 * c:3 * c + 3, 3 * c:3 * c + 3] = diag[c]
         for i in range(c):
             for k in range(3):
-                e0, e1, e2 = _b_transpose_times(beta, i, w, k)
+                e0, e1, e2 = _b_transpose_times(beta, i, w_gen[c], k)
                 gram[3 * i, 3 * c + k] = gram[3 * c + k, 3 * i] = e0
                 gram[3 * i + 1, 3 * c + k] = gram[3 * c + k, 3 * i + 1] = e1
                 gram[3 * i + 2, 3 * c + k] = gram[3 * c + k, 3 * i + 2] = e2
-        g += t_sum[c]
+    return gram
 
 
 # compiled (or loaded from the cache) at import for exactly these argument types
@@ -144,10 +155,10 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     features (Nv, 2) px, depth (Nv,) m, theta_p rad, q (Np, 3) inputs, free (Np,) int64 the
     non-decreasing free-input index (from 0), delta_t s, focal px, mounting (m).
     Returns feats (Np, Nv, 2), z (Np, Nv), xy (Np, 2), cam (Np, 3), with ``derivatives``
-    d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3), gram (3m, 3m), the
-    Gram matrix of d_feats as a (Np Nv 2, 3m) matrix, and its generators beta (m, 5) and
-    w_gen (m, 6, 3) (see _gram_assemble; else empty arrays), and whether the features, depths
-    and their derivatives are all finite.
+    d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3) and the Gram matrix
+    of d_feats as a (Np Nv 2, 3m) matrix in semi-separable form, beta (m, 5), w_gen (m, 6, 3)
+    and diag (m, 3, 3) (see _gram_blocks; else empty arrays), and whether the features,
+    depths and their derivatives are all finite.
     ValueError when ``free`` is not such an index (as kinematics.Rollout).
     """
     n, nv = q.shape[0], features.shape[0]
@@ -166,9 +177,9 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     d_feats = np.empty((n, nv, 2, m, 3))
     d_z = np.empty((n, nv, m, 3))
     d_xy = np.empty((n, 2, m, 3))
-    gram = np.zeros((3 * m, 3 * m))
     beta = np.empty((m, 5))     # B_i's entries (see _gram_step), final after the last step
     w_gen = np.empty((m, 6, 3))
+    diag = np.empty((m, 3, 3))
     c_r = np.empty((2 * nv, 6))
     t_sum = np.zeros((m, 6, 6))
     p_sum = np.zeros((m, 6, 3))
@@ -289,5 +300,5 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
             beta[i, 2] = s_dw[i, 0] + delta_t * s_xy[i, 1]
             beta[i, 3] = s_dw[i, 1] - delta_t * s_xy[i, 0]
             beta[i, 4] = count[i]
-        _gram_assemble(beta, t_sum, p_sum, q_sum, gram, w_gen)
-    return feats, z_out, xy, cam, d_feats, d_z, d_xy, gram, beta, w_gen, finite
+        _gram_blocks(beta, t_sum, p_sum, q_sum, w_gen, diag)
+    return feats, z_out, xy, cam, d_feats, d_z, d_xy, beta, w_gen, diag, finite

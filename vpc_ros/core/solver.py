@@ -273,7 +273,7 @@ class VPCSolver:
         st = self.settings
         n = u.size
         n_p = st.prediction_horizon
-        jac, grad, trace, gram = self._gauss_newton(ev)    # H = gn J'J (+ curvature), trace(H)
+        jac, grad, trace, blocks = self._gauss_newton(ev)  # H = gn J'J (+ curvature), trace(H)
         gn = 2.0 / n_p
         e_n, j_n, curvature, proj = None, None, 0.0, None
         if st.terminal_enabled:
@@ -324,10 +324,9 @@ class VPCSolver:
             cut = (tangent @ j_n, target - tangent @ e_n)
         tol = 1e-9 * (1.0 + float(np.abs(grad).max()))     # a multiplier's sign counts beyond this
         d, qp, slacks = None, None, np.zeros(len(soft))
-        generators = ev.prediction.gram_generators
-        if generators is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
+        if blocks is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
             # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
-            d, solved = _box_qp()(*generators, gram, gn, diagonal, grad, box_lo, box_hi, free, tol,
+            d, solved = _box_qp()(*blocks, gn, diagonal, grad, box_lo, box_hi, free, tol,
                                self._BOX_CHANGES)
             self._box_steps = solved
             d, lins = _meets_rows(d, groups, cut, self._ROW_TOL) if solved else (None, None)
@@ -335,10 +334,11 @@ class VPCSolver:
             columns = np.flatnonzero(free)
             whole = columns.size == n
             cols = slice(None) if whole else columns      # every input: views, not gathered copies
-            if gram is None:
+            if blocks is None:
                 j_f = jac[:, cols]
                 hess_f = gn * (j_f.T @ j_f)
             else:
+                gram = ev.prediction.feature_gram()
                 hess_f = gn * (gram if whole else gram.take(columns, 0).take(columns, 1))
             if proj is not None:
                 p_f = proj[:, cols]
@@ -420,16 +420,16 @@ class VPCSolver:
         return float(np.max(np.abs(d) / self._range))
 
     def _gauss_newton(self, ev):
-        """(J, g, trace(H), J'J or None) of an evaluation, H = 2/Np J'J, g = 2/Np J'r; once per evaluation.
+        """(J, g, trace(H), gram_blocks or None) of an evaluation, H = 2/Np J'J, g = 2/Np J'r.
 
-        J'J is the prediction's feature_gram when the model computes it; otherwise the
-        QP forms H only over the inputs it solves for (see _qp).
+        Once per evaluation.  J'J is the prediction's (gram_blocks) when the model computes
+        it; otherwise the QP forms H only over the inputs it solves for (see _qp).
         """
         if ev.gauss_newton is None:
             jac, scale = ev.d_residual, 2.0 / self.settings.prediction_horizon
-            gram = ev.prediction.feature_gram
-            squares = float(np.trace(gram)) if gram is not None else float(np.vdot(jac, jac))
-            ev.gauss_newton = (jac, scale * (jac.T @ ev.residual), scale * squares, gram)
+            blocks = ev.prediction.gram_blocks
+            squares = float(np.vdot(jac, jac)) if blocks is None else float(blocks[2].trace(0, 1, 2).sum())
+            ev.gauss_newton = (jac, scale * (jac.T @ ev.residual), scale * squares, blocks)
         return ev.gauss_newton
 
     # -- main entry point -----------------------------------------------------------------

@@ -224,8 +224,8 @@ def box_qp(beta, w_gen, diag, scale, damping, grad, lo, hi, free, tol, max_chang
     low = np.empty((m, 3, 3))
     z = np.empty((m, 6, 3))
     w_held = np.empty((m, 6, 3))
+    slope = g.copy()                        # of the objective at d (0 so far)
     for _ in range(max_changes + 1):
-        slope = _hessian_times(b, w, diag, damping, d) + g
         held = state != FREE
         if not held.all():
             # Newton step to the minimiser over the components not held, the rest where they are
@@ -254,8 +254,9 @@ def box_qp(beta, w_gen, diag, scale, damping, grad, lo, hi, free, tol, max_chang
             if block_c >= 0:
                 state[block_c, block_k] = side
                 d[block_c, block_k] = hi2[block_c, block_k] if side == AT_UPPER else lo2[block_c, block_k]
-                continue
             slope = _hessian_times(b, w, diag, damping, d) + g
+            if block_c >= 0:
+                continue
         # the minimiser of this face: the held component whose multiplier pushes it into the box
         # most is freed
         worst, release_c, release_k = tol, -1, -1

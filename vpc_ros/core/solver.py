@@ -273,7 +273,7 @@ class VPCSolver:
         st = self.settings
         n = u.size
         n_p = st.prediction_horizon
-        jac, grad, trace, blocks = self._gauss_newton(ev)  # H = gn J'J (+ curvature), trace(H)
+        jac, grad, grad_max, trace, blocks = self._gauss_newton(ev)  # H = gn J'J (+ curvature)
         gn = 2.0 / n_p
         e_n, j_n, curvature, proj = None, None, 0.0, None
         if st.terminal_enabled:
@@ -286,7 +286,7 @@ class VPCSolver:
                 proj = j_n - np.outer(unit, unit @ j_n)
                 curvature = self._terminal_multiplier / ev.terminal_error
                 trace = trace + curvature * float(np.sum(proj * proj))
-        if not (np.isfinite(trace) and np.isfinite(grad).all()):
+        if not (np.isfinite(trace) and np.isfinite(grad_max)):
             return None, 0.0, 0.0     # finite but overflowing predictions
         diagonal = damping * (1.0 + trace / n)    # J'J has one on the diagonal too
         groups = self._groups(ev)
@@ -322,7 +322,7 @@ class VPCSolver:
         if e_n is not None:
             tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
             cut = (tangent @ j_n, target - tangent @ e_n)
-        tol = 1e-9 * (1.0 + float(np.abs(grad).max()))     # a multiplier's sign counts beyond this
+        tol = 1e-9 * (1.0 + grad_max)     # a multiplier's sign counts beyond this
         d, qp, slacks = None, None, np.zeros(len(soft))
         if blocks is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
             # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
@@ -420,7 +420,7 @@ class VPCSolver:
         return float(np.max(np.abs(d) / self._range))
 
     def _gauss_newton(self, ev):
-        """(J, g, trace(H), gram_blocks or None) of an evaluation, H = 2/Np J'J, g = 2/Np J'r.
+        """(J, g, max |g|, trace(H), gram_blocks or None) of an evaluation, H = 2/Np J'J, g = 2/Np J'r.
 
         Once per evaluation.  J'J is the prediction's (gram_blocks) when the model computes
         it; otherwise the QP forms H only over the inputs it solves for (see _qp).
@@ -429,7 +429,8 @@ class VPCSolver:
             jac, scale = ev.d_residual, 2.0 / self.settings.prediction_horizon
             blocks = ev.prediction.gram_blocks
             squares = float(np.vdot(jac, jac)) if blocks is None else float(blocks[2].trace(0, 1, 2).sum())
-            ev.gauss_newton = (jac, scale * (jac.T @ ev.residual), scale * squares, blocks)
+            grad = scale * (jac.T @ ev.residual)
+            ev.gauss_newton = (jac, grad, float(np.abs(grad).max()), scale * squares, blocks)
         return ev.gauss_newton
 
     # -- main entry point -----------------------------------------------------------------

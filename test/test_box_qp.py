@@ -41,8 +41,8 @@ def random_box(rng, n, held_fraction):
 @pytest.mark.parametrize('seed', range(3))
 def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed):
     """Over real Gauss-Newton Hessians (Nc = Np, move-blocked, one input) with a damping from
-    tiny to large, box_qp returns DAQP's solution of the dense QP, meets the bounds exactly
-    and the KKT conditions (free components: zero gradient; held: multiplier of the right
+    tiny to large, box_qp returns DAQP's solution of the dense QP (and its curvature term
+    d'(s G)d), meets the bounds exactly and the KKT conditions (free components: zero gradient; held: multiplier of the right
     sign); fixed components stay 0."""
     gram, blocks, grad, scale = gauss_newton(n_p, n_c, seed)
     n = grad.size
@@ -51,12 +51,13 @@ def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed
         damping = relative_damping * (1.0 + scale * np.trace(gram) / n)
         lo, hi, free = random_box(rng, n, held_fraction)
         tol = 1e-9 * (1.0 + np.abs(grad).max())
-        d, solved = box_qp(*blocks, scale, damping, grad, lo, hi, free, tol, 10 * n)
+        d, solved, quadratic = box_qp(*blocks, scale, damping, grad, lo, hi, free, tol, 10 * n)
         assert solved
         hess = scale * gram + damping * np.eye(n)
         x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), hi, lo, np.zeros(n, dtype=np.int32))
         assert flag == 1
         np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
+        assert np.isclose(quadratic, scale * d @ gram @ d, rtol=1e-9, atol=1e-12)
         assert np.all(d >= lo) and np.all(d <= hi)
         fixed = (lo == 0.0) & (hi == 0.0)
         assert np.all(d[fixed] == 0.0)
@@ -75,7 +76,7 @@ def test_box_qp_reports_when_it_needs_more_changes_than_allowed():
     damping = 1e-3 * (1.0 + scale * np.trace(gram) / n)
     lo, hi, free = -np.full(n, 1e-3), np.full(n, 1e-3), np.ones(n, dtype=bool)   # a tight box
     args = (*blocks, scale, damping, grad, lo, hi, free, 1e-9 * (1.0 + np.abs(grad).max()))
-    d, solved = box_qp(*args, 10 * n)
+    d, solved, _ = box_qp(*args, 10 * n)
     assert solved
     active = int(np.sum((d == lo) | (d == hi)))
     assert active >= 3

@@ -419,7 +419,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     if box:
         monkeypatch.setattr(solver, '_BOX_CHANGES', 10 * u.size)
     else:
-        monkeypatch.setattr(solver_module, '_box_qp', lambda: lambda *args: (None, False))
+        monkeypatch.setattr(solver_module, '_box_qp', lambda: lambda *args: (None, False, 0.0))
     damping = 1e-3
     d, _, _ = solver._qp(u, ev, 10.0, damping, radius, elastic=False)
     n, n_p = u.size, sc.settings.prediction_horizon

@@ -196,10 +196,10 @@ def _hessian_times(b, w, diag, damping, x):
     return out
 
 
-@numba.njit('Tuple((f8[::1], b1))(f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], f8, f8, f8[::1], '
+@numba.njit('Tuple((f8[::1], b1, f8))(f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], f8, f8, f8[::1], '
             'f8[::1], f8[::1], b1[::1], f8, i8)', **_JIT)
 def box_qp(beta, w_gen, diag, scale, damping, grad, lo, hi, free, tol, max_changes):
-    """(d, solved): the minimiser of g'd + 1/2 d'(scale G + damping I)d over lo <= d <= hi.
+    """(d, solved, d'(scale G)d): the minimiser of g'd + 1/2 d'(scale G + damping I)d over lo <= d <= hi.
 
     G in semi-separable form: beta (m, 5), w_gen (m, 6, 3), diag (m, 3, 3) (the global
     model's gram_blocks); damping > 0; lo <= 0 <= hi.  ``free`` False: the component starts
@@ -267,6 +267,6 @@ def box_qp(beta, w_gen, diag, scale, damping, grad, lo, hi, free, tol, max_chang
                 elif state[c, k] == AT_LOWER and -slope[c, k] > worst:
                     worst, release_c, release_k = -slope[c, k], c, k
         if release_c < 0:
-            return d.reshape(-1), True
+            return d.reshape(-1), True, float(np.sum(d * (slope - g)) - damping * np.sum(d * d))
         state[release_c, release_k] = FREE
-    return d.reshape(-1), False
+    return d.reshape(-1), False, 0.0

@@ -323,13 +323,15 @@ class VPCSolver:
             tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
             cut = (tangent @ j_n, target - tangent @ e_n)
         tol = 1e-9 * (1.0 + grad_max)     # a multiplier's sign counts beyond this
-        d, qp, slacks = None, None, np.zeros(len(soft))
+        d, qp, slacks, d_hess_d = None, None, np.zeros(len(soft)), None
         if blocks is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
             # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
-            d, solved = _box_qp()(*blocks, gn, diagonal, grad, box_lo, box_hi, free, tol,
-                               self._BOX_CHANGES)
+            d, solved, d_hess_d = _box_qp()(*blocks, gn, diagonal, grad, box_lo, box_hi, free, tol,
+                                            self._BOX_CHANGES)
             self._box_steps = solved
             d, lins = _meets_rows(d, groups, cut, self._ROW_TOL) if solved else (None, None)
+        if d is None:
+            d_hess_d = None
         while d is None:
             columns = np.flatnonzero(free)
             whole = columns.size == n
@@ -383,7 +385,6 @@ class VPCSolver:
             if wrong.any():
                 free |= wrong
                 d, qp, slacks = None, None, np.zeros(len(soft))
-        j_d = jac @ d
         self._freed = (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * self._range)
         # rows active at the solution start the next QP
         for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
@@ -405,9 +406,11 @@ class VPCSolver:
         for (name, _, low, up), lin in zip(groups, lins):
             excess = low - lin if up is None else np.maximum(lin - up, low - lin)
             after += rho * self._WEIGHTS[name] * float(excess.max(initial=0.0))
-        d_hess_d = gn * float(j_d @ j_d)
-        if proj is not None:
-            d_hess_d += curvature * float(np.sum((p_f @ d[columns]) ** 2))
+        if d_hess_d is None:
+            j_d = jac @ d
+            d_hess_d = gn * float(j_d @ j_d)
+            if proj is not None:
+                d_hess_d += curvature * float(np.sum((p_f @ d[columns]) ** 2))
         return d, -(grad @ d + 0.5 * d_hess_d) + now - after, slack
 
     @staticmethod

@@ -42,8 +42,8 @@ def random_box(rng, n, held_fraction):
 def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed):
     """Over real Gauss-Newton Hessians (Nc = Np, move-blocked, one input) with a damping from
     tiny to large, box_qp returns DAQP's solution of the dense QP (and its curvature term
-    d'(s G)d), meets the bounds exactly and the KKT conditions (free components: zero gradient; held: multiplier of the right
-    sign); fixed components stay 0."""
+    d'(s G)d), meets the bounds exactly and the KKT conditions (free components: zero
+    gradient; held: multiplier of the right sign); fixed components stay 0."""
     gram, blocks, grad, scale = gauss_newton(n_p, n_c, seed)
     n = grad.size
     rng = np.random.default_rng(seed)

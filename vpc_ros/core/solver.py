@@ -375,7 +375,8 @@ class VPCSolver:
                 if not added:
                     break
             # gradient of the Lagrangian at d for the fixed inputs: H d + g + A' lambda
-            lagrangian = gn * (jac.T @ (jac @ d)) + grad    # d is 0 at the fixed inputs
+            j_d = jac @ d                                  # d is 0 at the fixed inputs
+            lagrangian = gn * (jac.T @ j_d) + grad
             if qp is not None:
                 qp.add_row_forces(lagrangian)
             if proj is not None:
@@ -406,8 +407,7 @@ class VPCSolver:
         for (name, _, low, up), lin in zip(groups, lins):
             excess = low - lin if up is None else np.maximum(lin - up, low - lin)
             after += rho * self._WEIGHTS[name] * float(excess.max(initial=0.0))
-        if d_hess_d is None:
-            j_d = jac @ d
+        if d_hess_d is None:                             # the step of the loop above
             d_hess_d = gn * float(j_d @ j_d)
             if proj is not None:
                 d_hess_d += curvature * float(np.sum((p_f @ d[columns]) ** 2))

@@ -75,22 +75,26 @@ def _gram_step(r, c, d_feats, feats, z, y, focal, cos_c, sin_c, w_x, w_y, dthp_x
             c_r[2 * j + 1, a] = focal * inv_z * dy - big_y * inv_z * dz
     own = d_feats[r, :, :, c, :]                      # (Nv, 2, 3)
     for a in range(6):
-        for b in range(6):
+        for b in range(a + 1):                        # C_r'C_r is symmetric
             acc = 0.0
             for row in range(2 * nv):
                 acc += c_r[row, a] * c_r[row, b]
             t_sum[c, a, b] += acc
+            if b != a:
+                t_sum[c, b, a] += acc
         for k in range(3):
             acc = 0.0
             for j in range(nv):
                 acc += c_r[2 * j, a] * own[j, 0, k] + c_r[2 * j + 1, a] * own[j, 1, k]
             p_sum[c, a, k] += acc
     for k in range(3):
-        for k2 in range(3):
+        for k2 in range(k + 1):                       # J_r,c'J_r,c is symmetric
             acc = 0.0
             for j in range(nv):
                 acc += own[j, 0, k] * own[j, 0, k2] + own[j, 1, k] * own[j, 1, k2]
             q_sum[c, k, k2] += acc
+            if k2 != k:
+                q_sum[c, k2, k] += acc
 
 
 @numba.njit(**_JIT)

@@ -431,7 +431,7 @@ class VPCSolver:
         if ev.gauss_newton is None:
             jac, scale = ev.d_residual, 2.0 / self.settings.prediction_horizon
             blocks = ev.prediction.gram_blocks
-            squares = float(np.vdot(jac, jac)) if blocks is None else float(blocks[2].trace(0, 1, 2).sum())
+            squares = float(np.vdot(jac, jac)) if blocks is None else float(np.einsum('cii->', blocks[2]))
             grad = scale * (jac.T @ ev.residual)
             ev.gauss_newton = (jac, grad, float(np.abs(grad).max()), scale * squares, blocks)
         return ev.gauss_newton

@@ -167,7 +167,7 @@ class VPCSolver:
         self._working = {}                # constraint group -> rows active in the last QP
         self._freed = np.zeros(self._lb.size, dtype=bool)   # inputs at a bound that moved inward there
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
-        self._settled = None              # (plan, evaluation, measurements) when _previous is polished
+        self._settled = None              # (plan, evaluation, _measurement_key) when _previous is polished
         self._box_steps = True            # box_qp is tried (until it needs too many changes in a solve)
 
     def warm_start(self, features=None):
@@ -457,8 +457,8 @@ class VPCSolver:
         candidates = [(u, self._evaluate(u, args, derivatives=i == 0))
                       for i, u in enumerate(self.warm_start(args[0]))]
         candidates = [c for c in candidates if c[1] is not None]
-        if self._settled is not None and self._previous is self._last[0] and all(
-                np.array_equal(a, b) for a, b in zip(args, self._settled[2])):
+        if self._settled is not None and self._previous is self._last[0] and \
+                self._settled[2] == _measurement_key(args):
             # the same measurements as the last solve, whose own plan is still evaluated: it
             # competes with the warm start that took its final step (unverified, see solve)
             candidates.append(self._settled[:2])
@@ -599,7 +599,7 @@ class VPCSolver:
             elif term > self._MET_TOL:
                 status = 'terminal_infeasible'
         self._previous = (u if polished is None else polished).reshape(-1, 3).copy()
-        self._settled = None if polished is None else (u, ev, tuple(np.array(a, dtype=float) for a in args))
+        self._settled = None if polished is None else (u, ev, _measurement_key(args))
         self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features[0].copy())
         feasible, pred = None, ev.prediction
         if st.terminal_enabled:
@@ -612,6 +612,11 @@ class VPCSolver:
             depth_violation=depth,
             iterations=coarse_iterations + iterations, solve_time_ms=1e3 * (time.perf_counter() - start),
             status=status)
+
+
+def _measurement_key(args):
+    """The measurements of a solve (features, depth, theta_p, obstacles) as comparable bytes."""
+    return tuple((value.shape, value.tobytes()) for value in (np.asarray(a, dtype=float) for a in args))
 
 
 @functools.cache

@@ -326,12 +326,12 @@ class VPCSolver:
         d, qp, slacks, d_hess_d = None, None, np.zeros(len(soft)), None
         if blocks is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
             # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
-            d, solved, d_hess_d = _box_qp()(*blocks, gn, diagonal, grad, box_lo, box_hi, free, tol,
-                                            self._BOX_CHANGES)
+            d, solved, quadratic = _box_qp()(*blocks, gn, diagonal, grad, box_lo, box_hi, free, tol,
+                                             self._BOX_CHANGES)
             self._box_steps = solved
             d, lins = _meets_rows(d, groups, cut, self._ROW_TOL) if solved else (None, None)
-        if d is None:
-            d_hess_d = None
+            if d is not None:
+                d_hess_d = quadratic
         while d is None:
             columns = np.flatnonzero(free)
             whole = columns.size == n

@@ -18,10 +18,10 @@ them into the box, and then the QP is solved again with them.  When no row
 and no cut binds, DAQP is not called: with the global model the QP over the
 bounds alone is solved exactly in O(Nc) on the semi-separable form of its
 Gauss-Newton Hessian (box_qp), unless a row was active or violated at the
-start or the terminal curvature is in the Hessian; otherwise the unconstrained
-minimiser over the inputs not at a bound is taken when it lies in the box
-(_interior_step).  Either is the solution when it meets every row and the
-terminal cut.  C is the
+start or the terminal curvature is in the Hessian (then DAQP); with the other
+models the unconstrained minimiser over the inputs not at a bound is taken when
+it lies in the box (_interior_step).  Either is the solution when it meets
+every row and the terminal cut.  C is the
 Gauss-Newton curvature of the terminal constraint ||e_N||, weighted by its
 multiplier mu_t in the previous QP (the Lagrangian's Hessian), so that steps
 follow the cone.  Rows
@@ -347,8 +347,10 @@ class VPCSolver:
                 hess_f += curvature * (p_f.T @ p_f)
             hess_f.flat[::columns.size + 1] += diagonal
             factor = _cholesky(hess_f)
-            # the step when no row, no cut and no bound of the free inputs is active: one solve
-            d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups, self._ROW_TOL, cut)
+            if blocks is None:
+                # the step when no row, no cut and no bound of the free inputs is active: one solve
+                # (with the global model box_qp has found those, and they are rare here)
+                d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups, self._ROW_TOL, cut)
             if d is None:
                 weights = [rho * self._WEIGHTS[name] for name in soft]
                 qp = _OuterApproximation(factor, grad[cols], box_lo[cols], box_hi[cols], weights,

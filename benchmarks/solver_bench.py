@@ -35,7 +35,9 @@ machine may run the solve slower after such a pause.
 pipeline: image stamp to cmd_vel over DDS with the Omega_6 settings and the
 feature extractor's throughput (benchmarks/pipeline_bench.py).
 
-Prints the tables; --json writes every figure.
+Prints the tables; --json writes every figure.  A pipeline run that cannot give a figure
+(pipeline_bench.PipelineError) is reported on one line, its entry in FILE is {"error": ...},
+the other figures are kept and the exit status is 1.
 """
 
 import argparse
@@ -262,15 +264,22 @@ def main(argv=None):
         result['scaling_slope'] = {f'Nc={k}': v for k, v in slopes(result['scaling']).items()}
         for key, value in result['scaling_slope'].items():
             print(f'  {key}: time ~ Np^{value:.2f}')
+    status = 0
     if not args.no_pipeline:
-        from pipeline_bench import pipeline_figures          # starts ROS 2 processes
+        from pipeline_bench import PipelineError, pipeline_figures      # starts ROS 2 processes
         print('pipeline (Omega_6 settings, over DDS):', flush=True)
-        result['pipeline'] = pipeline_figures()
-        print(f'  image stamp to cmd_vel: median {result["pipeline"]["latency_ms_median"]:.2f} ms; '
-              f'extractor {result["pipeline"]["extractor_images_per_s"]:.0f} images/s')
+        try:
+            result['pipeline'] = pipeline_figures()
+        except PipelineError as exc:         # the figures above are kept (in FILE too)
+            result['pipeline'] = {'error': str(exc)}
+            print(f'solver_bench: pipeline failed: {exc}', file=sys.stderr)
+            status = 1
+        else:
+            print(f'  image stamp to cmd_vel: median {result["pipeline"]["latency_ms_median"]:.2f} ms; '
+                  f'extractor {result["pipeline"]["extractor_images_per_s"]:.0f} images/s')
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + '\n', encoding='utf-8')
-    return 0
+    return status
 
 
 if __name__ == '__main__':

@@ -76,3 +76,25 @@ def test_pause_idles_before_each_step_outside_the_timed_solve(tmp_path):
     bad = subprocess.run([sys.executable, str(ROOT / 'benchmarks' / 'solver_bench.py'), '--pause', '-1'],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and '--pause must be >= 0' in bad.stderr, bad.stderr
+
+
+def test_a_failed_pipeline_run_keeps_the_other_figures(tmp_path, monkeypatch, capsys):
+    """When the pipeline cannot give a figure (pipeline_bench.PipelineError), the run says so on
+    one line, exits 1 and still writes the closed-loop figures, with the pipeline's error."""
+    monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
+    import pipeline_bench
+    import solver_bench
+
+    def fail(*args, **kwargs):
+        raise pipeline_bench.ColdStepMissed('the probe missed the first /clock five times')
+
+    monkeypatch.setattr(pipeline_bench, 'pipeline_figures', fail)
+    out = tmp_path / 'performance.json'
+    code = solver_bench.main(['--configs', 'omega02', '--reference', '', '--repeats', '1', '--no-scaling',
+                              '--json', str(out)])
+    assert code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ['solver_bench: pipeline failed: the probe missed the first /clock five times']
+    fig = json.loads(out.read_text())
+    assert fig['pipeline'] == {'error': 'the probe missed the first /clock five times'}
+    assert fig['configs']['omega02']['solver']['converged']

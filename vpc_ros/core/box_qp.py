@@ -37,9 +37,9 @@ import numpy as np
 
 _JIT = dict(cache=True, nogil=True, error_model='numpy')
 FREE, AT_LOWER, AT_UPPER, FIXED = 0, -1, 1, 2      # a component's place in the active set
-# iterative refinement of each Newton step against the exact product (the semi-separable
-# factorisation is not backward stable: on Omega_3's Hessian, condition number ~1e8, a
-# solve alone is off by ~1e-6 relative, where a dense Cholesky solve is off by ~1e-9)
+# iterative refinement of each Newton step against the exact product: the semi-separable
+# factorisation is not backward stable, and on the ill-conditioned Gauss-Newton Hessians of
+# long horizons a solve alone misses DAQP's solution (test_box_qp, to 1e-8 relative)
 REFINEMENTS = 1
 
 

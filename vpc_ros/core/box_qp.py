@@ -35,23 +35,14 @@ import math
 import numba
 import numpy as np
 
+from vpc_ros.core.prediction_kernel import b_matrices
+
 _JIT = dict(cache=True, nogil=True, error_model='numpy')
 FREE, AT_LOWER, AT_UPPER, FIXED = 0, -1, 1, 2      # a component's place in the active set
 # iterative refinement of each Newton step against the exact product: the semi-separable
 # factorisation is not backward stable, and on the ill-conditioned Gauss-Newton Hessians of
 # long horizons a solve alone misses DAQP's solution (test_box_qp, to 1e-8 relative)
 REFINEMENTS = 1
-
-
-@numba.njit(**_JIT)
-def _b_matrices(beta):
-    """B_i (m, 6, 3) from beta (m, 5) (prediction_kernel._b_transpose_times)."""
-    b = np.zeros((beta.shape[0], 6, 3))
-    for i in range(beta.shape[0]):
-        b[i, 0, 0], b[i, 1, 0] = beta[i, 0], beta[i, 1]
-        b[i, 2, 1], b[i, 3, 1], b[i, 4, 1] = beta[i, 2], beta[i, 3], beta[i, 4]
-        b[i, 5, 2] = beta[i, 4]
-    return b
 
 
 @numba.njit(**_JIT)
@@ -139,6 +130,22 @@ def _factorise(b, w, diag, damping, held, low, z, w_held):
 
 
 @numba.njit(**_JIT)
+def _add_product(t, gen, v):
+    """t (6,) += gen v for one input's generator gen (6, 3) and v (3,)."""
+    for r in range(6):
+        t[r] += gen[r, 0] * v[0] + gen[r, 1] * v[1] + gen[r, 2] * v[2]
+
+
+@numba.njit(**_JIT)
+def _transpose_product(gen, t, k):
+    """(gen' t)[k] for one input's generator gen (6, 3) and t (6,)."""
+    acc = 0.0
+    for r in range(6):
+        acc += gen[r, k] * t[r]
+    return acc
+
+
+@numba.njit(**_JIT)
 def _solve(low, z, w_held, rhs):
     """x (m, 3) with L L' x = rhs (m, 3) for the factor of _factorise."""
     m = low.shape[0]
@@ -148,23 +155,15 @@ def _solve(low, z, w_held, rhs):
     v = np.empty(3)
     for c in range(m):                      # L y = rhs: y_c = L_cc^-1 (rhs_c - W_c' sum_i<c Z_i y_i)
         for k in range(3):
-            acc = rhs[c, k]
-            for r in range(6):
-                acc -= w_held[c, r, k] * t[r]
-            v[k] = acc
+            v[k] = rhs[c, k] - _transpose_product(w_held[c], t, k)
         _forward3(low[c], v, y[c])
-        for r in range(6):
-            t[r] += z[c, r, 0] * y[c, 0] + z[c, r, 1] * y[c, 1] + z[c, r, 2] * y[c, 2]
+        _add_product(t, z[c], y[c])
     t[:] = 0.0
     for i in range(m - 1, -1, -1):          # L' x = y: x_i = L_ii^-T (y_i - Z_i' sum_c>i W_c x_c)
         for k in range(3):
-            acc = y[i, k]
-            for r in range(6):
-                acc -= z[i, r, k] * t[r]
-            v[k] = acc
+            v[k] = y[i, k] - _transpose_product(z[i], t, k)
         _backward3(low[i], v, x[i])
-        for r in range(6):
-            t[r] += w_held[i, r, 0] * x[i, 0] + w_held[i, r, 1] * x[i, 1] + w_held[i, r, 2] * x[i, 2]
+        _add_product(t, w_held[i], x[i])
     return x
 
 
@@ -176,23 +175,16 @@ def _hessian_times(b, w, diag, damping, x):
     t = np.zeros(6)
     for c in range(m):                      # D_c x_c + W_c' sum_i<c B_i x_i
         for k in range(3):
-            acc = damping * x[c, k]
+            acc = damping * x[c, k] + _transpose_product(w[c], t, k)
             for j in range(3):
                 acc += diag[c, k, j] * x[c, j]
-            for r in range(6):
-                acc += w[c, r, k] * t[r]
             out[c, k] = acc
-        for r in range(6):
-            t[r] += b[c, r, 0] * x[c, 0] + b[c, r, 1] * x[c, 1] + b[c, r, 2] * x[c, 2]
+        _add_product(t, b[c], x[c])
     t[:] = 0.0
     for c in range(m - 1, -1, -1):          # + B_c' sum_i>c W_i x_i
         for k in range(3):
-            acc = 0.0
-            for r in range(6):
-                acc += b[c, r, k] * t[r]
-            out[c, k] += acc
-        for r in range(6):
-            t[r] += w[c, r, 0] * x[c, 0] + w[c, r, 1] * x[c, 1] + w[c, r, 2] * x[c, 2]
+            out[c, k] += _transpose_product(b[c], t, k)
+        _add_product(t, w[c], x[c])
     return out
 
 
@@ -208,7 +200,7 @@ def box_qp(beta, w_gen, diag, scale, damping, grad, lo, hi, free, tol, max_chang
     solution.
     """
     m = beta.shape[0]
-    b = _b_matrices(beta)
+    b = b_matrices(beta)
     w = scale * w_gen
     diag = scale * diag
     d = np.zeros((m, 3))

@@ -109,6 +109,17 @@ def _b_transpose_times(beta, i, w, k):
 
 
 @numba.njit(**_JIT)
+def b_matrices(beta):
+    """B_i (m, 6, 3) from beta (m, 5), the layout _b_transpose_times multiplies by."""
+    b = np.zeros((beta.shape[0], 6, 3))
+    for i in range(beta.shape[0]):
+        b[i, 0, 0], b[i, 1, 0] = beta[i, 0], beta[i, 1]
+        b[i, 2, 1], b[i, 3, 1], b[i, 4, 1] = beta[i, 2], beta[i, 3], beta[i, 4]
+        b[i, 5, 2] = beta[i, 4]
+    return b
+
+
+@numba.njit(**_JIT)
 def _gram_blocks(beta, t_sum, p_sum, q_sum, w_gen, diag):
     """The Gram matrix's semi-separable form, from _gram_step's sums and the final B_i (beta (m, 5)).
 

@@ -447,12 +447,13 @@ class VPCSolver:
         except ValueError:
             return None
 
-    def _initial_guess(self, args):
+    def _initial_guess(self, args, key):
         """The best of the warm-start candidates and, when one crosses an obstacle, its braking twin.
 
         Braking (the same plan with v = 0) is always obstacle-feasible outside
         the safety zones, so a newly sensed obstacle across the previous plan
-        does not trap the solver in an infeasible start.  Returns (u, evaluation, rho).
+        does not trap the solver in an infeasible start.  ``key``: the measurements'
+        _measurement_key.  Returns (u, evaluation, rho).
         """
         # the first candidate (the shifted plan) is nearly always the start: its derivatives now;
         # a candidate whose prediction is not finite is dropped, zero inputs are the last resort
@@ -460,7 +461,7 @@ class VPCSolver:
                       for i, u in enumerate(self.warm_start(args[0]))]
         candidates = [c for c in candidates if c[1] is not None]
         if self._settled is not None and self._previous is self._last[0] and \
-                self._settled[2] == _measurement_key(args):
+                self._settled[2] == key:
             # the same measurements as the last solve, whose own plan is still evaluated: it
             # competes with the warm start that took its final step (unverified, see solve)
             candidates.append(self._settled[:2])
@@ -510,7 +511,8 @@ class VPCSolver:
             self._cold_pending = coarse.status in ('cold_start', 'time_budget')
             self._seed = self._previous = coarse.sequence[self._expand]
             expected = self._coarse.longest_iteration * self.problem.n_free / self._coarse.problem.n_free
-        u, ev, rho = self._initial_guess(args)
+        key = _measurement_key(args)
+        u, ev, rho = self._initial_guess(args, key)
         if self._cold_pending and max(self._violations(ev)) <= self._MET_TOL:
             self._cold_pending = False           # the coarse plan meets every constraint here
         status = 'cold_start' if self._cold_pending else 'max_iterations'
@@ -601,7 +603,7 @@ class VPCSolver:
             elif term > self._MET_TOL:
                 status = 'terminal_infeasible'
         self._previous = (u if polished is None else polished).reshape(-1, 3).copy()
-        self._settled = None if polished is None else (u, ev, _measurement_key(args))
+        self._settled = None if polished is None else (u, ev, key)
         self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features[0].copy())
         feasible, pred = None, ev.prediction
         if st.terminal_enabled:

@@ -179,13 +179,13 @@ def test_a_runtime_error_from_spin_during_the_signal_shutdown_is_a_clean_stop(mo
         threading.Timer(0.2, rclpy.try_shutdown).start()      # the signal handler, a bit later
         raise RuntimeError('Unable to convert call argument')
 
-    monkeypatch.setattr(node_main.rclpy, 'spin', spin_then_fail)
+    monkeypatch.setattr(node_main, '_spin', spin_then_fail)
     assert node_main.run_node(Quiet, []) == 0
 
     def spin_fail(node):
         raise RuntimeError('a real error')
 
-    monkeypatch.setattr(node_main.rclpy, 'spin', spin_fail)
+    monkeypatch.setattr(node_main, '_spin', spin_fail)
     monkeypatch.setattr(node_main, 'SHUTDOWN_WAIT', 0.3)
     with pytest.raises(RuntimeError, match='a real error'):
         node_main.run_node(Quiet, [])
@@ -218,6 +218,39 @@ def test_sigint_while_the_node_is_built_leaves_the_shutdown_to_rclpy(monkeypatch
     assert node_main.run_node(Interrupted, []) == 0
     assert still_ok == [True]           # the handler thread found the context up: nobody raced it
     assert not rclpy.ok()
+
+
+UNWOKEN_NODE = """
+import sys, threading
+from rclpy.node import Node
+from vpc_ros.nodes import node_main
+
+class Quiet(Node):
+    NAME = 'quiet'
+
+    def __init__(self):
+        super().__init__('quiet_node')
+        context = self.context           # shut down at the C level: no callback wakes the executor
+        threading.Timer(0.3, lambda: context._Context__context.shutdown()).start()
+
+sys.exit(node_main.run_node(Quiet, []))
+"""
+
+
+def test_a_shutdown_that_does_not_wake_the_executor_still_ends_the_spin():
+    """The context shut down at the C level, without rclpy's shutdown callbacks (nothing wakes
+    the executor: how a node once hung after SIGINT until the teardown watch ended it, exit
+    -SIGALRM): the node exits 0 within a few SPIN_WAKE, long before the watch's grace."""
+    import subprocess
+    import sys
+    import time
+
+    from vpc_ros.nodes import node_main
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, '-c', UNWOKEN_NODE], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert time.monotonic() - started < node_main.TEARDOWN_GRACE
 
 
 SIGINT_NODE = """
@@ -304,7 +337,7 @@ def spin(node):
 
 if sys.argv[1] == 'at_exit':
     atexit.register(with_gil, HANG)          # a hang in the interpreter's finalization
-node_main.rclpy.spin = spin
+node_main._spin = spin
 node_main.TEARDOWN_GRACE, node_main.SHUTDOWN_WAIT = 1, 0.1
 sys.exit(node_main.run_node(Stuck, []))
 """

@@ -14,6 +14,7 @@ from vpc_ros.core.scenario import ConfigError, parse_override, read_yaml_file
 # s a RuntimeError from spin, or the KeyboardInterrupt of a SIGINT while the node is built, may
 # precede the shutdown of the context by rclpy's signal handler thread
 SHUTDOWN_WAIT = 2.0
+SPIN_WAKE = 0.2       # s, longest wait of the spin between two checks of the context
 # s (whole: an alarm) the process gets to end once stopped (its context shut down by SIGINT or
 # SIGTERM, or the teardown begun); a node has hung for over 30 s there when all the processes
 # of a run stopped at once, twice in our runs, out of reach of a Python thread (TeardownWatch)
@@ -122,6 +123,22 @@ def await_signal_shutdown():
         time.sleep(0.01)
 
 
+def _spin(node):
+    """rclpy.spin(node) with its waits bounded by SPIN_WAKE.
+
+    A shutdown of the context that does not wake the executor still ends the spin: the signal
+    handler thread's, at the C level, rarely does not (the node then waited until TeardownWatch
+    ended it, exit status -SIGALRM).
+    """
+    executor = rclpy.get_global_executor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_WAKE)
+    finally:
+        executor.remove_node(node)
+
+
 def _init_and_spin(node_class, args, sigint):
     try:
         rclpy.init(args=args)
@@ -138,7 +155,7 @@ def _init_and_spin(node_class, args, sigint):
     watch = TeardownWatch()
     try:
         sigint.spinning = True
-        rclpy.spin(node)
+        _spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:

@@ -340,12 +340,14 @@ def test_solved_with_inactive_constraints_is_a_local_minimum(extra):
 
 # -- the QP in least-distance form, and the cold start ---------------------------------------
 
+@pytest.mark.parametrize('form', ('least_distance', 'direct'))
 @pytest.mark.parametrize('seed', range(4))
-def test_least_distance_qp_equals_the_qp_solved_directly(seed):
-    """_OuterApproximation (LAPACK factorisation, DAQP on rows A R^-1, rows added later, slacks,
-    a row with a lower bound only) against DAQP given H, g and A directly."""
+def test_grown_qp_equals_the_qp_solved_at_once(seed, form):
+    """_LeastDistanceQP (LAPACK factorisation, DAQP on rows A R^-1) and _DirectQP (DAQP on H):
+    rows added later, slacks, a row with a lower bound only, against DAQP given H, g and A
+    of the whole QP at once."""
     import daqp
-    from vpc_ros.core.solver import _cholesky, _OuterApproximation
+    from vpc_ros.core.solver import _cholesky, _DirectQP, _LeastDistanceQP
     rng = np.random.default_rng(seed)
     n = 12
     jac = rng.standard_normal((30, n)) * 10.0 ** rng.uniform(-2, 3)
@@ -354,7 +356,10 @@ def test_least_distance_qp_equals_the_qp_solved_directly(seed):
     rows, up = rng.standard_normal((6, n)), rng.uniform(-0.3, 0.3, 6)
     soft_row, soft_up, weight = rng.standard_normal(n), -2.0, 40.0     # elastic: a'd - s <= -2
     floor_row, floor_low = rng.standard_normal(n), 1.5                 # elastic: b'd + s >= 1.5
-    qp = _OuterApproximation(_cholesky(hess.copy()), grad, lo, hi, [weight])
+    if form == 'direct':
+        qp = _DirectQP(hess.copy(), grad, lo, hi, [weight])
+    else:
+        qp = _LeastDistanceQP(_cholesky(hess.copy()), grad, lo, hi, [weight])
     qp.add_rows(rows[:3], np.full(3, -1e30), up[:3])
     first, _ = qp.solve()
     qp.add_rows(rows[3:], np.full(3, -1e30), up[3:])
@@ -393,7 +398,8 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     and with some inputs at a bound starting free (``remembered``: freed by the previous QP).
     With the global model the QP is solved by box_qp (``box``, as many changes of its held set
     allowed as these far-from-optimal inputs need: no dense factorisation at all) or, when that
-    is not used (a row binds, too many changes), by that dense path."""
+    is not used (a row binds, too many changes), by that dense path (a small QP of the global
+    model given to DAQP as it is, _DirectQP)."""
     import daqp
     import vpc_ros.core.solver as solver_module
     sc = load_scenario(resolve_config('omega03'), horizons(12, n_c) + [f'vpc.prediction_model:={model}'])
@@ -409,13 +415,20 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     assert (ev.prediction.gram_blocks is not None) == (model == 'global')
     start_free = at & (rng.random(u.size) < 0.5) if remembered else np.zeros(u.size, dtype=bool)
     solver._freed = start_free.copy()
-    builds = []                                        # the size of each QP set up
-    original = solver_module._cholesky
+    builds, direct = [], []                            # the size of each QP set up; its form
+    original, original_direct = solver_module._cholesky, solver_module._DirectQP.__init__
 
     def counted(hess):
         builds.append(hess.shape[0])
+        direct.append(False)
         return original(hess)
+
+    def counted_direct(self, hess, *args):
+        builds.append(hess.shape[0])
+        direct.append(True)
+        original_direct(self, hess, *args)
     monkeypatch.setattr(solver_module, '_cholesky', counted)
+    monkeypatch.setattr(solver_module._DirectQP, '__init__', counted_direct)
     if box:
         monkeypatch.setattr(solver, '_BOX_CHANGES', 10 * u.size)
     else:
@@ -440,6 +453,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
         assert moved.any() == (len(builds) > 1), builds        # freed, and the QP solved again
     else:
         assert builds == [n]                                   # a small QP: over every input at once
+        assert direct == [model == 'global']                   # given to DAQP as it is (global model)
     assert remembered or moved.any()
     # the inputs at a bound that moved inward start free in the next QP
     np.testing.assert_array_equal(solver._freed, at & (np.abs(d) > 1e-12 * (ub - lb)))

@@ -12,7 +12,8 @@ sub-problem
            z_hat + dz d >= min_depth                            points in front of the camera
 
 with DAQP (dual active-set), in least-distance form after a LAPACK Cholesky
-factorisation (see _OuterApproximation), over the inputs not at a bound: those
+factorisation (_LeastDistanceQP; small QPs of the global model as they are,
+_DirectQP), over the inputs not at a bound: those
 at a bound stay there unless their multiplier shows the Lagrangian pushing
 them into the box, and then the QP is solved again with them.  When no row
 and no cut binds, DAQP is not called: with the global model the QP over the
@@ -213,7 +214,8 @@ class VPCSolver:
     # QPs over at most this many variables (3 per free input) are solved over all of them:
     # there, setting a QP up again (when an input held at a bound must be freed) costs more
     # than the factorisation the held inputs save (the coarse levels of Omega_6's cold start:
-    # 9 and 30 variables)
+    # 9 and 30 variables); with the global model they go to DAQP as they are (_DirectQP),
+    # larger ones in least-distance form (_LeastDistanceQP)
     _HOLD_MIN_VARIABLES = 30
     # changes of the held bounds box_qp may make (one factorisation each) before the QP is
     # left to DAQP
@@ -346,15 +348,16 @@ class VPCSolver:
                 p_f = proj[:, cols]
                 hess_f += curvature * (p_f.T @ p_f)
             hess_f.flat[::columns.size + 1] += diagonal
-            factor = _cholesky(hess_f)
+            direct = blocks is not None and n <= self._HOLD_MIN_VARIABLES
+            factor = hess_f if direct else _cholesky(hess_f)
             if blocks is None:
                 # the step when no row, no cut and no bound of the free inputs is active: one solve
                 # (with the global model box_qp has found those, and they are rare here)
                 d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups, self._ROW_TOL, cut)
             if d is None:
                 weights = [rho * self._WEIGHTS[name] for name in soft]
-                qp = _OuterApproximation(factor, grad[cols], box_lo[cols], box_hi[cols], weights,
-                                         None if whole else columns, n)
+                qp = (_DirectQP if direct else _LeastDistanceQP)(
+                    factor, grad[cols], box_lo[cols], box_hi[cols], weights, None if whole else columns, n)
                 for (_, rows, low, up), pick, slack in zip(groups, chosen, slack_of):
                     if pick.any():
                         qp.add_rows(rows[pick], low[pick], None if up is None else up[pick], slack)
@@ -696,41 +699,30 @@ def _beyond(lin, low, up, margin):
 
 
 class _OuterApproximation:
-    """A convex QP grown row by row, solved by DAQP in least-distance form.
+    """A convex QP grown row by row, solved by DAQP.
 
         min 1/2 d'Hd + g'd + sum_i w_i s_i   s.t.  box_lo <= d <= box_hi, s >= 0,
                                                   rows: low <= a'd (- s_i) <= up
 
-    Given H = R'R (``factor``, upper triangular); with d = R^-1 (y - v), v = R^-T g,
-    the QP becomes min 1/2 ||y||^2 over rows A R^-1, which DAQP solves without
-    factorising again.  Rows added later only cost their product with R^-1, and
-    each solve starts from the active set at d = 0 (the previous iterate).  The
-    objective is divided by the mean diagonal of H so that the rows A R^-1 are
-    of order one for DAQP's zero and pivot tolerances; multipliers are reported
-    in the original scale.  ``columns``: the QP's variables are d[columns] of a
-    d with ``n_full`` entries, the others held at 0 (default: all); rows are given
-    full width.
+    The slacks s get a tiny quadratic term (strict convexity).  The objective is
+    divided by the mean diagonal of H so that DAQP's zero and pivot tolerances
+    see numbers of order one; multipliers are reported in the original scale.
+    Each solve after the first starts from the previous active set (added rows
+    inactive); the first from the active set at d = 0.  ``columns``: the QP's
+    variables are d[columns] of a d with ``n_full`` entries, the others held at 0
+    (default: all); rows are given full width.  The form of the QP given to DAQP
+    is the subclass's: _LeastDistanceQP or _DirectQP.
     """
 
-    def __init__(self, factor, grad, box_lo, box_hi, slack_weights, columns=None, n_full=None):
-        n, k = factor.shape[0], len(slack_weights)
+    def __init__(self, n, scale, slack_weights, box_lo, box_hi, columns, n_full):
+        k = len(slack_weights)
         self.n, self.nx = n, n + k
         self.columns = columns        # None: every input
         self.n_full = n if n_full is None else n_full
-        self.general = []             # the full-width rows after the simple bounds, as appended
-        self.scale = float(np.vdot(factor, factor)) / n          # trace(H) / n, H = R'R
-        weights = np.asarray(slack_weights, dtype=float) / self.scale
-        # R of H / scale, inverted in place
-        self.r_inv = scipy.linalg.lapack.dtrtri(factor * (1.0 / np.sqrt(self.scale)), overwrite_c=1)[0]
-        # slacks: a tiny quadratic term keeps the problem strictly convex; y_s = s / slack_scale
-        self.slack_scale = 1.0 / np.sqrt(1e-6 * weights)
-        self.v = np.concatenate((self.r_inv.T @ (grad / self.scale), self.slack_scale * weights))
-        bounds = self.r_inv
-        if k:
-            bounds = np.zeros((self.nx, self.nx))
-            bounds[:n, :n] = self.r_inv
-            bounds.flat[n * (self.nx + 1)::self.nx + 1] = self.slack_scale
-        self.rows = [bounds]                                                  # simple bounds
+        self.scale = scale
+        self.weights = np.asarray(slack_weights, dtype=float) / scale
+        self.general = []             # the full-width rows, as appended
+        self.rows = []                # the rows given to DAQP
         self.low = [np.concatenate((box_lo, np.zeros(k)))]
         self.up = [np.concatenate((box_hi, np.full(k, _INF)))]
         self.duals = None
@@ -775,30 +767,98 @@ class _OuterApproximation:
         self.general.append(rows)
         on_d = rows if self.columns is None else rows[:, self.columns]
         if self.nx == self.n:
-            self.rows.append(on_d @ self.r_inv)
+            self.rows.append(self._on_variables(on_d))
         else:
             full = np.zeros((len(rows), self.nx))
-            np.matmul(on_d, self.r_inv, out=full[:, :self.n])
+            full[:, :self.n] = self._on_variables(on_d)
             if slack is not None:
-                full[:, self.n + slack] = -self.slack_scale[slack]
+                full[:, self.n + slack] = -self._slack_unit[slack]
             self.rows.append(full)
         self.low.append(np.asarray(low, dtype=float))
         self.up.append(np.asarray(up, dtype=float))
 
+    def _daqp(self, hess, f, rows, offset, primal_start):
+        """DAQP on min 1/2 x'(hess)x + f'x over the simple bounds and ``rows`` (their bounds + offset).
+
+        Returns x, or None when DAQP reports no optimum.
+        """
+        low, up = np.concatenate(self.low), np.concatenate(self.up)
+        if offset is not None:
+            low += offset
+            up += offset
+        if self.duals is None:     # first solve: the active set at primal_start (d = 0)
+            start = {'primal_start': primal_start}
+        else:                      # later ones: the previous active set, added rows inactive
+            start = {'dual_start': np.concatenate((self.duals, np.zeros(len(up) - len(self.duals))))}
+        x, _, flag, info = daqp.solve(hess, f, rows, up, low, np.zeros(len(up), dtype=np.int32), **start)
+        if flag not in _DAQP_OPTIMAL:
+            return None
+        self.duals = np.asarray(info['lam'])
+        return np.asarray(x)
+
+
+class _LeastDistanceQP(_OuterApproximation):
+    """The QP in least-distance form, for QPs over many variables.
+
+    Given H = R'R (``factor``, upper triangular); with d = R^-1 (y - v), v = R^-T g,
+    the QP becomes min 1/2 ||y||^2 over rows A R^-1 (the simple bounds too, rows
+    of R^-1), which DAQP solves without factorising again: rows added later only
+    cost their product with R^-1.  Slacks enter as y_s = s / slack_scale.
+    """
+
+    def __init__(self, factor, grad, box_lo, box_hi, slack_weights, columns=None, n_full=None):
+        n = factor.shape[0]
+        super().__init__(n, float(np.vdot(factor, factor)) / n,          # trace(H) / n, H = R'R
+                         slack_weights, box_lo, box_hi, columns, n_full)
+        # R of H / scale, inverted in place
+        self.r_inv = scipy.linalg.lapack.dtrtri(factor * (1.0 / np.sqrt(self.scale)), overwrite_c=1)[0]
+        self._slack_unit = 1.0 / np.sqrt(1e-6 * self.weights)          # slack_scale
+        self.v = np.concatenate((self.r_inv.T @ (grad / self.scale), self._slack_unit * self.weights))
+        bounds = self.r_inv
+        if self.nx > n:
+            bounds = np.zeros((self.nx, self.nx))
+            bounds[:n, :n] = self.r_inv
+            bounds.flat[n * (self.nx + 1)::self.nx + 1] = self._slack_unit
+        self.rows.append(bounds)                                              # simple bounds
+
+    def _on_variables(self, on_d):
+        return on_d @ self.r_inv
+
     def solve(self):
         """(d (n_full,), slacks), or (None, None) when DAQP reports no optimum."""
         m = np.vstack(self.rows) if len(self.rows) > 1 else self.rows[0]
-        offset = m @ self.v
-        low, up = np.concatenate(self.low) + offset, np.concatenate(self.up) + offset
-        if self.duals is None:     # first solve: the active set at d = 0
-            start = {'primal_start': self.v}
-        else:                      # later ones: the previous active set, added rows inactive
-            start = {'dual_start': np.concatenate((self.duals, np.zeros(len(up) - len(self.duals))))}
-        y, _, flag, info = daqp.solve(np.eye(self.nx), np.zeros(self.nx), m, up, low,
-                                      np.zeros(len(up), dtype=np.int32), **start)
-        if flag not in _DAQP_OPTIMAL:
+        y = self._daqp(np.eye(self.nx), np.zeros(self.nx), m, m @ self.v, self.v)
+        if y is None:
             return None, None
-        self.duals = np.asarray(info['lam'])
-        y = np.asarray(y) - self.v
+        y -= self.v
         d = _on_all_inputs(self.r_inv @ y[:self.n], self.columns, self.n_full)
-        return d, self.slack_scale * y[self.n:]
+        return d, self._slack_unit * y[self.n:]
+
+
+class _DirectQP(_OuterApproximation):
+    """The QP given to DAQP as it is (H, g, the box as DAQP's simple bounds), for small QPs.
+
+    DAQP factorises H itself at each solve; below some tens of variables that
+    costs less than the least-distance set-up done in Python (_LeastDistanceQP).
+    """
+
+    def __init__(self, hess, grad, box_lo, box_hi, slack_weights, columns=None, n_full=None):
+        n = hess.shape[0]
+        super().__init__(n, float(np.trace(hess)) / n, slack_weights, box_lo, box_hi, columns, n_full)
+        self.hess = np.zeros((self.nx, self.nx))
+        np.multiply(hess, 1.0 / self.scale, out=self.hess[:n, :n])
+        self.hess.flat[n * (self.nx + 1)::self.nx + 1] = 1e-6 * self.weights
+        self.f = np.concatenate((grad / self.scale, self.weights))
+        self._slack_unit = np.ones(self.nx - n)
+
+    @staticmethod
+    def _on_variables(on_d):
+        return on_d
+
+    def solve(self):
+        """(d (n_full,), slacks), or (None, None) when DAQP reports no optimum."""
+        m = np.vstack(self.rows) if self.rows else np.zeros((0, self.nx))
+        x = self._daqp(self.hess, self.f, m, None, np.zeros(self.nx))
+        if x is None:
+            return None, None
+        return _on_all_inputs(x[:self.n], self.columns, self.n_full), x[self.n:]

@@ -384,6 +384,48 @@ def test_grown_qp_equals_the_qp_solved_at_once(seed, form):
     assert first is not None
 
 
+@pytest.mark.parametrize('form', ('least_distance', 'direct'))
+@pytest.mark.parametrize('seed', range(3))
+def test_rebound_qp_equals_the_qp_set_up_with_those_bounds(seed, form):
+    """rebound() gives a grown QP other row bounds and another terminal cut: solved from its
+    last active set, it equals the QP set up afresh with them (rows, cut, slack)."""
+    from vpc_ros.core.solver import _cholesky, _DirectQP, _LeastDistanceQP
+    rng = np.random.default_rng(seed)
+    n, m = 10, 8
+    jac = rng.standard_normal((25, n))
+    hess, grad = jac.T @ jac + 1e-2 * np.eye(n), rng.standard_normal(n) * 20.0
+    lo, hi = -rng.uniform(0.1, 1.0, n), rng.uniform(0.1, 1.0, n)
+    rows, j_n, e_n = rng.standard_normal((m, n)), rng.standard_normal((4, n)), rng.standard_normal(4)
+
+    def make():
+        if form == 'direct':
+            return _DirectQP(hess.copy(), grad, lo, hi, [30.0])
+        return _LeastDistanceQP(_cholesky(hess.copy()), grad, lo, hi, [30.0])
+
+    def grown(qp, low, up, direction, target):
+        qp.add_rows(rows[:5], low[:5], up[:5], None, (0, np.arange(5)))
+        qp.add_cut(direction, j_n, e_n, target)
+        qp.add_rows(rows[5:], low[5:], None, None, (1, np.arange(5, m)))
+        return qp
+
+    qp = grown(make(), np.full(m, -1e30), rng.uniform(0.5, 1.0, m), np.ones(4) / 2.0, 1e3)
+    qp.solve()
+    low = -rng.uniform(0.0, 0.3, m)                                   # binding rows now
+    up = low + rng.uniform(0.05, 0.4, m)
+    direction = rng.standard_normal(4)
+    direction /= np.linalg.norm(direction)
+    target = direction @ e_n - 0.5                                    # the cut binds at d = 0
+    qp.rebound(lambda tag: (low[tag[1]], up[tag[1]] if tag[0] == 0 else np.full(tag[1].size, 1e30)),
+               direction, j_n, e_n, target)
+    d, slacks = qp.solve()
+    d_new, slacks_new = grown(make(), low, np.where(np.arange(m) < 5, up, 1e30), direction, target).solve()
+    assert d_new is not None
+    np.testing.assert_allclose(d, d_new, atol=1e-8)
+    np.testing.assert_allclose(slacks, slacks_new, atol=1e-8)
+    assert direction @ (e_n + j_n @ d) <= target + slacks[0] + 1e-8
+    assert np.any(rows[:5] @ d >= up[:5] - 1e-8) or np.any(rows @ d <= low + 1e-8)   # a row binds
+
+
 @pytest.mark.parametrize('radius', (1.0, 0.05))
 @pytest.mark.parametrize('seed', range(3))
 @pytest.mark.parametrize('model, remembered, n_c, box', (
@@ -547,6 +589,54 @@ def test_qp_without_binding_rows_skips_daqp_and_equals_the_whole_qp(seed, across
     np.testing.assert_allclose(d, x, rtol=0, atol=1e-9 * np.abs(x).max())
     unconstrained = -np.linalg.solve(hess, grad)
     assert np.any(a @ unconstrained < low - 1e-9) == across      # the obstacle's row binds
+
+
+@pytest.mark.parametrize('terminal', (False, True))
+@pytest.mark.parametrize('n_c', (12, 8))          # 36 variables: least-distance form; 24: direct
+def test_second_order_correction_equals_its_qp_set_up_afresh(n_c, terminal, monkeypatch):
+    """A second-order correction solves its step's QP again with the corrected bounds (rebound,
+    from that QP's active set; the terminal cut, inactive, made again): the same step as the
+    corrected QP set up from scratch."""
+    import copy
+    import vpc_ros.core.solver as solver_module
+    sc = load_scenario(resolve_config('omega06'), horizons(12, n_c) + [
+        f'vpc.terminal_constraint.enabled:={str(terminal).lower()}',
+        'vpc.terminal_constraint.threshold:=10000.0'])
+    st_ = sc.settings
+    solver = make_solver(sc)
+    state = np.array(sc.initial_state, dtype=float)
+    feats, depth = measure_features(sc, state)
+    lb, ub = solver._lb, solver._ub
+    u = lb + (ub - lb) * np.random.default_rng(1).uniform(0.3, 0.7, lb.size)
+    args = (feats, depth, state[3])
+    damping = 2.0
+    ev = solver.problem.evaluate(u, *args, np.array([[50.0, 50.0, 0.1]]))
+    d_free, _, _ = make_solver(sc)._qp(u, ev, 10.0, damping, 1.0, elastic=False)
+    # an obstacle across the step's last predicted base position: its (curved) row binds
+    p0 = ev.prediction.base_xy[-1]
+    dp = ev.prediction.d_base_xy.reshape(-1, 2, u.size)[-1] @ d_free
+    centre = p0 + (st_.safety_distance + st_.robot_radius + 0.05 + 0.5 * np.linalg.norm(dp)) * dp \
+        / np.linalg.norm(dp)
+    obstacles = np.array([[centre[0], centre[1], 0.05]])
+    ev = solver.problem.evaluate(u, *args, obstacles)
+    d0, _, _ = solver._qp(u, ev, 10.0, damping, 1.0, elastic=False)
+    assert solver._last_qp is not None and solver._terminal_multiplier == 0.0
+    trial = solver.problem.evaluate(solver._clip(u + d0), *args, obstacles)
+    fresh = copy.deepcopy(solver)
+    fresh._last_qp = None
+    rebounds = []
+    original = solver_module._OuterApproximation.rebound
+
+    def counted(self, *rest):
+        rebounds.append(1)
+        original(self, *rest)
+    monkeypatch.setattr(solver_module._OuterApproximation, 'rebound', counted)
+    d, _, _ = solver._qp(u, ev, 10.0, damping, 1.0, elastic=False, correction=(trial, d0))
+    assert rebounds == [1]
+    d_fresh, _, _ = fresh._qp(u, ev, 10.0, damping, 1.0, elastic=False, correction=(trial, d0))
+    assert rebounds == [1]
+    np.testing.assert_allclose(d, d_fresh, rtol=0, atol=1e-9 * np.abs(d_fresh).max())
+    assert np.abs(d - d0).max() > 1e-6 * np.abs(d0).max()       # the correction changed the step
 
 
 def test_cold_start_levels_expand_exactly():

@@ -43,7 +43,8 @@ every solve until a step is poor, then a quarter of that step, doubled again
 after good steps that reach it.  The damping alone left a long step unchanged
 over several rejections (cold starts, far from the optimum); a trust region
 kept small all the time would make every bound active and DAQP slow.  A rejected step whose
-constraint violation grew gets a second-order correction first.  The iteration
+constraint violation grew gets a second-order correction first: its QP is the step's with
+other row bounds, so that QP is solved again from its active set (rebound) when it can be.  The iteration
 stops when the predicted decrease falls below ``tolerance`` (relative) with the
 hard constraints met or with no step left (a violation the sub-problem cannot
 repair, reported), or before an iteration that would overrun
@@ -71,6 +72,7 @@ from vpc_ros.core.problem import VPCProblem
 
 _INF = 1e30
 _DAQP_OPTIMAL = (1, 2)
+_CUT = 'terminal cut'      # the tag of the terminal cut's row in _OuterApproximation
 
 
 @dataclass
@@ -170,6 +172,7 @@ class VPCSolver:
         self._terminal_multiplier = 0.0   # of the terminal constraint in the last QP
         self._settled = None              # (plan, evaluation, _measurement_key) when _previous is polished
         self._box_steps = True            # box_qp is tried (until it needs too many changes in a solve)
+        self._last_qp = None              # (evaluation, model, held inputs, QP, its rows) for a correction
 
     def warm_start(self, features=None):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.
@@ -326,6 +329,14 @@ class VPCSolver:
             cut = (tangent @ j_n, target - tangent @ e_n)
         tol = 1e-9 * (1.0 + grad_max)     # a multiplier's sign counts beyond this
         d, qp, slacks, d_hess_d = None, None, np.zeros(len(soft)), None
+        # a second-order correction differs from its step's QP in the rows' bounds only: that QP
+        # (factorised, its rows transformed, its active set) is solved again with the new bounds
+        # when it had the same Hessian, box and held inputs and no slacks but the terminal one
+        model = (rho, damping, radius, curvature)
+        again, self._last_qp = self._last_qp, None
+        if correction is None or again is None or again[0] is not ev or again[1] != model \
+                or not np.array_equal(again[2], free):
+            again = None
         if blocks is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
             # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
             d, solved, quadratic = _box_qp()(*blocks, gn, diagonal, grad, box_lo, box_hi, free, tol,
@@ -338,44 +349,60 @@ class VPCSolver:
             columns = np.flatnonzero(free)
             whole = columns.size == n
             cols = slice(None) if whole else columns      # every input: views, not gathered copies
-            if blocks is None:
-                j_f = jac[:, cols]
-                hess_f = gn * (j_f.T @ j_f)
+            p_f = None if proj is None else proj[:, cols]
+            if again is not None:
+                qp = again[3]
+                qp.rebound(lambda tag: _bounds_of(groups, tag), tangent, j_n, e_n, target)
+                for g, ((_, rows, low, up), pick, old) in enumerate(zip(groups, chosen, again[4])):
+                    new = pick & ~old
+                    if new.any():
+                        qp.add_rows(rows[new], low[new], None if up is None else up[new], None,
+                                    (g, np.flatnonzero(new)))
+                    pick |= old
+                again = None
             else:
-                gram = ev.prediction.feature_gram()
-                hess_f = gn * (gram if whole else gram.take(columns, 0).take(columns, 1))
-            if proj is not None:
-                p_f = proj[:, cols]
-                hess_f += curvature * (p_f.T @ p_f)
-            hess_f.flat[::columns.size + 1] += diagonal
-            direct = blocks is not None and n <= self._HOLD_MIN_VARIABLES
-            factor = hess_f if direct else _cholesky(hess_f)
-            if blocks is None:
-                # the step when no row, no cut and no bound of the free inputs is active: one solve
-                # (with the global model box_qp has found those, and they are rare here)
-                d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups, self._ROW_TOL, cut)
-            if d is None:
-                weights = [rho * self._WEIGHTS[name] for name in soft]
-                qp = (_DirectQP if direct else _LeastDistanceQP)(
-                    factor, grad[cols], box_lo[cols], box_hi[cols], weights, None if whole else columns, n)
-                for (_, rows, low, up), pick, slack in zip(groups, chosen, slack_of):
-                    if pick.any():
-                        qp.add_rows(rows[pick], low[pick], None if up is None else up[pick], slack)
-                if tangent is not None:
-                    qp.add_cut(tangent, j_n, e_n, target)
+                if blocks is None:
+                    j_f = jac[:, cols]
+                    hess_f = gn * (j_f.T @ j_f)
+                else:
+                    gram = ev.prediction.feature_gram()
+                    hess_f = gn * (gram if whole else gram.take(columns, 0).take(columns, 1))
+                if p_f is not None:
+                    hess_f += curvature * (p_f.T @ p_f)
+                hess_f.flat[::columns.size + 1] += diagonal
+                direct = blocks is not None and n <= self._HOLD_MIN_VARIABLES
+                factor = hess_f if direct else _cholesky(hess_f)
+                if blocks is None:
+                    # the step when no row, no cut and no bound of the free inputs is active: one
+                    # solve (with the global model box_qp has found those, and they are rare here)
+                    d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups,
+                                             self._ROW_TOL, cut)
+                if d is None:
+                    weights = [rho * self._WEIGHTS[name] for name in soft]
+                    qp = (_DirectQP if direct else _LeastDistanceQP)(
+                        factor, grad[cols], box_lo[cols], box_hi[cols], weights,
+                        None if whole else columns, n)
+                    for g, ((_, rows, low, up), pick, slack) in enumerate(zip(groups, chosen, slack_of)):
+                        if pick.any():
+                            qp.add_rows(rows[pick], low[pick], None if up is None else up[pick], slack,
+                                        (g, np.flatnonzero(pick)))
+                    if tangent is not None:
+                        qp.add_cut(tangent, j_n, e_n, target)
             while qp is not None:
                 d, slacks = qp.solve()
                 if d is None:
                     return None, 0.0, 0.0
                 lins = [rows @ d for _, rows, _, _ in groups]
                 added = False
-                for (_, rows, low, up), pick, lin, slack in zip(groups, chosen, lins, slack_of):
+                for g, (_, rows, low, up) in enumerate(groups):
+                    pick, lin, slack = chosen[g], lins[g], slack_of[g]
                     give = 0.0 if slack is None else slacks[slack]
                     new = _beyond(lin, low, up, give + self._ROW_TOL)
                     new &= ~pick
                     if new.any():
                         pick |= new
-                        qp.add_rows(rows[new], low[new], None if up is None else up[new], slack)
+                        qp.add_rows(rows[new], low[new], None if up is None else up[new], slack,
+                                    (g, np.flatnonzero(new)))
                         added = True
                 if not added:
                     break
@@ -392,6 +419,8 @@ class VPCSolver:
                 free |= wrong
                 d, qp, slacks = None, None, np.zeros(len(soft))
         self._freed = (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * self._range)
+        if correction is None and not elastic and qp is not None:
+            self._last_qp = (ev, model, free, qp, [pick.copy() for pick in chosen])
         # rows active at the solution start the next QP
         for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
             self._working[name] = pick & _near(lin, low, up, self._ACTIVE_TOL)
@@ -682,6 +711,13 @@ def _on_all_inputs(x, columns, n):
     return d
 
 
+def _bounds_of(groups, tag):
+    """(low, up) of the rows ``tag`` = (group index, row indices) of ``groups`` (up: _INF when none)."""
+    _, _, low, up = groups[tag[0]]
+    rows = tag[1]
+    return low[rows], np.full(rows.size, _INF) if up is None else up[rows]
+
+
 def _near(lin, low, up, margin):
     """Rows near or beyond a bound: lin <= low + margin or lin >= up - margin (up None: none)."""
     edge = lin <= low + margin
@@ -722,6 +758,7 @@ class _OuterApproximation:
         self.scale = scale
         self.weights = np.asarray(slack_weights, dtype=float) / scale
         self.general = []             # the full-width rows, as appended
+        self.tags = []                # ... and the tag each was added with
         self.rows = []                # the rows given to DAQP
         self.low = [np.concatenate((box_lo, np.zeros(k)))]
         self.up = [np.concatenate((box_hi, np.full(k, _INF)))]
@@ -729,12 +766,15 @@ class _OuterApproximation:
         self.count = self.nx          # rows so far (the simple bounds)
         self.cuts = []                # indices of the terminal cut rows
 
-    def add_rows(self, rows, low, up, slack=None):
-        """Rows low <= rows @ d <= up (up None: no upper bound); with ``slack`` (its index) relaxed by it."""
+    def add_rows(self, rows, low, up, slack=None, tag=None):
+        """Rows low <= rows @ d <= up (up None: no upper bound); with ``slack`` (its index) relaxed by it.
+
+        ``tag``: what rebound() is given to find the rows' new bounds (without a slack only).
+        """
         if not len(rows):
             return
         if slack is None:
-            self._append(rows, None, low, np.full(len(rows), _INF) if up is None else up)
+            self._append(rows, None, low, np.full(len(rows), _INF) if up is None else up, tag)
             return
         for sign, bound in ((1.0, up), (-1.0, -low)):        # rows - s <= up, -rows - s <= -low
             if bound is None:
@@ -746,7 +786,24 @@ class _OuterApproximation:
     def add_cut(self, direction, j_n, e_n, target):
         """Terminal tangent plane direction' (e_n + j_n d) <= target + s_0 (slack 0)."""
         self.cuts.append(self.count)
-        self._append((direction @ j_n)[None], 0, np.array([-_INF]), np.array([target - direction @ e_n]))
+        self._append((direction @ j_n)[None], 0, np.array([-_INF]), np.array([target - direction @ e_n]),
+                     _CUT)
+
+    def rebound(self, bounds_of, direction, j_n, e_n, target):
+        """The same QP with other bounds of its rows (a second-order correction).
+
+        solve() then goes on from the last active set.  ``bounds_of(tag)`` -> (low, up)
+        of the rows added with ``tag``; the cut is made again from the arguments of
+        add_cut.  Rows with slacks other than the cut's have no tag.
+        """
+        first = len(self.rows) - len(self.tags)        # the DAQP rows before the first added
+        for i, tag in enumerate(self.tags):
+            if tag is _CUT:
+                self.general[i] = (direction @ j_n)[None]
+                self.rows[first + i] = self._block(self.general[i], 0)
+                self.up[1 + i] = np.array([target - direction @ e_n])
+            else:
+                self.low[1 + i], self.up[1 + i] = bounds_of(tag)
 
     def cut_multiplier(self):
         """Sum of the terminal cuts' multipliers at the last solution (0 before any)."""
@@ -761,21 +818,25 @@ class _OuterApproximation:
             if duals.any():
                 out += self.scale * (np.vstack(self.general).T @ duals)
 
-    def _append(self, rows, slack, low, up):
+    def _append(self, rows, slack, low, up, tag=None):
         """Rows (m, n_full) on d, less slack ``slack`` (its index; None: no slack)."""
         self.count += len(rows)
         self.general.append(rows)
-        on_d = rows if self.columns is None else rows[:, self.columns]
-        if self.nx == self.n:
-            self.rows.append(self._on_variables(on_d))
-        else:
-            full = np.zeros((len(rows), self.nx))
-            full[:, :self.n] = self._on_variables(on_d)
-            if slack is not None:
-                full[:, self.n + slack] = -self._slack_unit[slack]
-            self.rows.append(full)
+        self.tags.append(tag)
+        self.rows.append(self._block(rows, slack))
         self.low.append(np.asarray(low, dtype=float))
         self.up.append(np.asarray(up, dtype=float))
+
+    def _block(self, rows, slack):
+        """The rows given to DAQP for ``rows`` (m, n_full) on d, less slack ``slack`` (None: none)."""
+        on_d = rows if self.columns is None else rows[:, self.columns]
+        if self.nx == self.n:
+            return self._on_variables(on_d)
+        full = np.zeros((len(rows), self.nx))
+        full[:, :self.n] = self._on_variables(on_d)
+        if slack is not None:
+            full[:, self.n + slack] = -self._slack_unit[slack]
+        return full
 
     def _daqp(self, hess, f, rows, offset, primal_start):
         """DAQP on min 1/2 x'(hess)x + f'x over the simple bounds and ``rows`` (their bounds + offset).

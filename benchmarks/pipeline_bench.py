@@ -573,12 +573,13 @@ def parse_args(argv):
 
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    from solver_bench import machine
+    from solver_bench import machine, steal_mark, steal_percent, steal_text
 
     def progress(done, run):
         print(f'  run {done}/{args.repeats}: {run["samples"]} steps measured, latency median '
               f'{_fmt(run["latency"]["median"], 0)} ms', file=sys.stderr, flush=True)
 
+    started_steal = steal_mark()
     try:
         fig = pipeline_figures(args.config, args.steps, args.repeats, args.domain_id, args.logs,
                                not args.no_extractor, progress, args.param)
@@ -589,7 +590,8 @@ def main(argv=None):
         print(f'pipeline_bench: failed: {exc}', file=sys.stderr)
         return 1
     fig['machine'] = machine()
-    print(f'machine: {fig["machine"]}')
+    fig['steal_percent'] = steal_percent(started_steal)
+    print(f'machine: {fig["machine"]}; hypervisor steal during the runs: {steal_text(fig["steal_percent"])}')
     print_table(fig)
     if args.json:
         Path(args.json).write_text(json.dumps(fig, indent=1) + '\n', encoding='utf-8')

@@ -35,6 +35,11 @@ machine may run the solve slower after such a pause.
 pipeline: image stamp to cmd_vel over DDS with the Omega_6 settings and the
 feature extractor's throughput (benchmarks/pipeline_bench.py).
 
+Hypervisor steal (the time this virtual machine's CPUs waited while the host ran
+something else, /proc/stat; in % of one CPU's time) is reported per configuration,
+for the scaling and for the pipeline: every timed figure of a moment with steal is
+slower by about that much or more.
+
 Prints the tables; --json writes every figure.  A pipeline run that cannot give a figure
 (pipeline_bench.PipelineError) is reported on one line, its entry in FILE is {"error": ...},
 the other figures are kept and the exit status is 1.
@@ -72,6 +77,33 @@ def machine():
     except (OSError, StopIteration):
         pass
     return f'{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}'
+
+
+def steal_mark(path='/proc/stat'):
+    """(hypervisor steal time of all CPUs so far in s, time.monotonic()): None off Linux.
+
+    Steal is the time a virtual machine's CPU wanted to run while the hypervisor ran
+    something else (the eighth field of the ``cpu`` line of /proc/stat, in clock ticks);
+    it slows every timed figure of that moment.
+    """
+    try:
+        with open(path, encoding='ascii') as stream:
+            fields = stream.readline().split()
+        return int(fields[8]) / os.sysconf('SC_CLK_TCK'), time.monotonic()
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def steal_percent(since, now=None):
+    """Steal from ``since`` to ``now`` (steal_mark()s; default: now) in % of one CPU's time, or None."""
+    now = steal_mark() if now is None else now
+    if since is None or now is None or now[1] <= since[1]:
+        return None
+    return 100.0 * (now[0] - since[0]) / (now[1] - since[1])
+
+
+def steal_text(percent):
+    return 'unknown' if percent is None else f'{percent:.1f} % of a CPU'
 
 
 def run_figures(scenario, solver, max_steps=None):
@@ -226,6 +258,7 @@ def main(argv=None):
         return (lambda: Paused(make(), args.pause)) if args.pause > 0 else make
 
     for name in names:
+        started_steal = steal_mark()
         scenario = scenarios[name]
         controller = paused(functools.partial(make_controller, budgeted[name]))
         entry = {'project': measure(budgeted[name], controller, args.repeats)}
@@ -245,6 +278,7 @@ def main(argv=None):
             entry['outcome_equal_or_better'] = all(outcome_ok(entry[who], scenario)
                                                    for who in ('project', 'solver')) \
                 or not outcome_ok(entry['reference'], scenario)
+        entry['steal_percent'] = steal_percent(started_steal)
         result['configs'][name] = entry
         for who in ('project', 'solver', 'reference'):
             if who in entry:
@@ -258,16 +292,23 @@ def main(argv=None):
         if 'median_ratio' in entry:
             print(f'{name:8s} median ratio reference / solver: {entry["median_ratio"]:.1f}x, outcome equal '
                   f'or better: {entry["outcome_equal_or_better"]}', flush=True)
+    if names:
+        print('hypervisor steal during each configuration: ' + ', '.join(
+            f'{name} {steal_text(result["configs"][name]["steal_percent"])}' for name in names))
     if not args.no_scaling:
         print(f'scaling (Omega_7 scene, median over warm steps 1..{args.scaling_steps}):')
+        started_steal = steal_mark()
         result['scaling'] = scaling(args.scaling_steps, args.repeats)
+        result['scaling_steal_percent'] = steal_percent(started_steal)
         result['scaling_slope'] = {f'Nc={k}': v for k, v in slopes(result['scaling']).items()}
         for key, value in result['scaling_slope'].items():
             print(f'  {key}: time ~ Np^{value:.2f}')
+        print(f'  hypervisor steal: {steal_text(result["scaling_steal_percent"])}')
     status = 0
     if not args.no_pipeline:
         from pipeline_bench import PipelineError, pipeline_figures      # starts ROS 2 processes
         print('pipeline (Omega_6 settings, over DDS):', flush=True)
+        started_steal = steal_mark()
         try:
             result['pipeline'] = pipeline_figures()
         except PipelineError as exc:         # the figures above are kept (in FILE too)
@@ -277,6 +318,8 @@ def main(argv=None):
         else:
             print(f'  image stamp to cmd_vel: median {result["pipeline"]["latency_ms_median"]:.2f} ms; '
                   f'extractor {result["pipeline"]["extractor_images_per_s"]:.0f} images/s')
+            result['pipeline']['steal_percent'] = steal_percent(started_steal)
+            print(f'  hypervisor steal: {steal_text(result["pipeline"]["steal_percent"])}')
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + '\n', encoding='utf-8')
     return status

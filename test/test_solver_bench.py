@@ -31,6 +31,25 @@ def test_the_figures_carry_the_issue_keys_and_a_consistent_ratio(figures):
     ratio = entry['reference']['median_ms'] / entry['solver']['median_ms']
     assert entry['median_ratio'] == pytest.approx(ratio)
     assert 'median ratio reference / solver' in stdout
+    assert entry['steal_percent'] is None or entry['steal_percent'] >= 0.0
+    assert 'hypervisor steal during each configuration: omega09 ' in stdout
+
+
+def test_steal_is_read_from_proc_stat_as_a_share_of_one_cpu(tmp_path, monkeypatch):
+    """steal_mark reads the steal ticks of /proc/stat's cpu line; steal_percent is their growth
+    over the wall time between two marks, in % of one CPU; unreadable: None."""
+    import os
+    monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
+    from solver_bench import steal_mark, steal_percent
+    hz = os.sysconf('SC_CLK_TCK')
+    stat = tmp_path / 'stat'
+    stat.write_text(f'cpu  4705 0 1338 9870 50 0 12 {3 * hz} 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n')
+    steal, _ = steal_mark(stat)
+    assert steal == pytest.approx(3.0)
+    assert steal_percent((2.0, 10.0), (2.5, 12.0)) == pytest.approx(25.0)
+    assert steal_mark(tmp_path / 'absent') is None and steal_percent(None, (2.5, 12.0)) is None
+    (tmp_path / 'short').write_text('cpu  1 2 3\n')
+    assert steal_mark(tmp_path / 'short') is None
 
 
 def test_the_solver_runs_before_and_after_the_reference(figures):

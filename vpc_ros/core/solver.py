@@ -44,8 +44,8 @@ after good steps that reach it.  The damping alone left a long step unchanged
 over several rejections (cold starts, far from the optimum); a trust region
 kept small all the time would make every bound active and DAQP slow.  A rejected step whose
 constraint violation grew gets a second-order correction first: its QP is the step's with
-other row bounds, so that QP is solved again from its active set (rebound) when it can be.  The iteration
-stops when the predicted decrease falls below ``tolerance`` (relative) with the
+other row bounds, so that QP is solved again from its active set (rebound) when it can be.
+The iteration stops when the predicted decrease falls below ``tolerance`` (relative) with the
 hard constraints met or with no step left (a violation the sub-problem cannot
 repair, reported), or before an iteration that would overrun
 ``time_budget`` (the next solve goes on from there: real-time iteration).  The
@@ -747,7 +747,9 @@ class _OuterApproximation:
     inactive); the first from the active set at d = 0.  ``columns``: the QP's
     variables are d[columns] of a d with ``n_full`` entries, the others held at 0
     (default: all); rows are given full width.  The form of the QP given to DAQP
-    is the subclass's: _LeastDistanceQP or _DirectQP.
+    is the subclass's (_LeastDistanceQP, _DirectQP): it sets ``_slack_unit`` (a
+    slack's coefficient in DAQP's variables) and the DAQP rows of the simple
+    bounds, and defines _on_variables (rows on d -> on DAQP's variables) and solve().
     """
 
     def __init__(self, n, scale, slack_weights, box_lo, box_hi, columns, n_full):

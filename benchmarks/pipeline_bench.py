@@ -37,13 +37,15 @@ camera_info published (after both images); to_features = features
 published; extraction = the extractor's extraction_ms.  The steps
 counted are the --steps steps from the first one the controller answers (its
 cold solve, counted with the others and also reported apart); steps published
-before it are start-up (discovery).  A run in which the controller answered a
-step before the probe heard that step's /clock (the probe still discovering the
-simulator) would miss the cold solve: it is made again, up to 5 attempts
-(runs_made_again).  Unanswered steps are counted, with their
-causes: the image pair never reached the extractor (sensor QoS is best effort
-in real time), or the controller stopped on stale features (such a stop
-carries the newest step's stamp but answers no image, so it is not a sample).
+before it are start-up (discovery).  The probe takes /clock transient local, as
+the simulator offers it, so a /clock published before the probe's subscription
+matched (its discovery lagging on a loaded machine) still arrives; a run in
+which the controller answered a step whose /clock the probe never heard would
+miss the cold solve: it is made again, up to 5 attempts (runs_made_again).
+Unanswered steps are counted, with their causes: the image pair never reached
+the extractor (sensor QoS is best effort in real time), or the controller
+stopped on stale features (such a stop carries the newest step's stamp but
+answers no image, so it is not a sample).
 A run ends after those steps or at convergence; every node gets SIGINT and
 must exit with 0 without a traceback in its log.  Per-run median, p95 and max;
 the figures are the medians over the runs.  Also measures the feature
@@ -126,7 +128,7 @@ class Probe:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, TwistStamped
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import CameraInfo
 
@@ -147,7 +149,10 @@ class Probe:
         # deep enough for the messages of a few steps between two drains
         sensor = QoSProfile(depth=20, reliability=ReliabilityPolicy.BEST_EFFORT)
         reliable = QoSProfile(depth=20)
-        topics = (('/clock', Clock, self.on_clock, reliable),
+        # transient local, as the simulator offers it: a /clock published before this
+        # subscription matched the simulator (discovery lagging) still arrives
+        clock = QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        topics = (('/clock', Clock, self.on_clock, clock),
                   ('camera/camera_info', CameraInfo, self.on_camera_info, sensor),
                   ('features', PoseArray, self.on_features, sensor),
                   ('feature_extractor/status', DiagnosticArray, self.on_extraction, reliable),

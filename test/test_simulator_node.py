@@ -138,6 +138,31 @@ def test_lockstep_publishes_an_unanswered_step_again(ros):
     node.destroy_node()
 
 
+def test_a_late_clock_subscriber_gets_the_steps_published_before_it(ros):
+    """/clock is transient local: a subscription created after steps 0 and 1 were published
+    (a tool started late, a discovery that lagged) gets both at once, without a new step; a
+    volatile subscription matches too but only hears later steps."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from rosgraph_msgs.msg import Clock
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.lockstep_timeout:=60.0')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = SimulatorNode()
+    probe = Controller(node)
+    probe.spin_until(lambda: probe.inbox['odom'])
+    probe.wait_heard()
+    probe.send(0.1, 0.0, 0.0)
+    probe.spin_until(lambda: len(probe.inbox['odom']) >= 2)            # step 1 published
+    late, volatile = [], []
+    probe.node.create_subscription(Clock, '/clock', late.append,
+                                   QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    probe.node.create_subscription(Clock, '/clock', volatile.append, 10)
+    probe.spin_until(lambda: len(late) >= 2)
+    assert [stamp_key(m.clock) for m in late] == [0, round(scenario.delta_t * 1e9)]
+    assert len(probe.inbox['odom']) == 2                              # no step since
+    assert node.pub_clock.get_subscription_count() >= 2 and volatile == []
+    node.destroy_node()
+
+
 def assert_depth_image(msg, encoding, exact_z):
     """The depth image holds each point's depth on its disc (16UC1: rounded to the mm), nothing else."""
     dtype = np.uint16 if encoding == '16UC1' else np.float32

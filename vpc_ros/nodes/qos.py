@@ -10,9 +10,14 @@ the run is deterministic; a best-effort subscriber still matches a reliable
 publisher, so tools with sensor QoS can listen in either mode.
 """
 
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# the simulator's /clock: a subscriber that matches late (a node or tool started after the
+# simulator, one whose discovery lagged) still gets the current step's time, and up to the
+# last 10 steps', at once instead of at the next step; volatile subscribers match it too
+CLOCK = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def stream_qos(params):

@@ -15,7 +15,8 @@ have come, the camera frame of step k+1 is rendered ahead for the state they
 give, and published as it is at t_k+1 unless the command applied differs (a
 later command, the watchdog).  Both modes say so on simulator/status
 (DiagnosticArray, WARN, stamp t_k of the step concerned).
-The simulator keeps its own clock: it publishes /clock and never uses sim time.
+The simulator keeps its own clock: it publishes /clock (transient local: a subscriber
+that matches late gets the current time at once, qos.CLOCK) and never uses sim time.
 """
 
 import sys
@@ -37,7 +38,7 @@ from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JO
                                     features_message, status_message, to_time, yaw_quaternion)
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
-from vpc_ros.nodes.qos import stream_qos
+from vpc_ros.nodes.qos import CLOCK, stream_qos
 from vpc_ros.vision.renderer import depth_to_millimetres, render
 
 # Lockstep starts no earlier than this after the simulator came up (s): Fast DDS announces a
@@ -71,7 +72,7 @@ class SimulatorNode(LeanNode):
 
         reliable = 10
         stream = stream_qos(p)
-        self.pub_clock = self.create_publisher(Clock, '/clock', reliable)
+        self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK)
         self.pub_odom = self.create_publisher(Odometry, 'odom', reliable)
         self.pub_joint = self.create_publisher(JointState, 'joint_states', reliable)
         self.pub_image = self.create_publisher(Image, 'camera/image_raw', stream)

@@ -103,6 +103,7 @@ def steal_percent(since, now=None):
 
 
 def steal_text(percent):
+    """A steal_percent() for the tables."""
     return 'unknown' if percent is None else f'{percent:.1f} % of a CPU'
 
 

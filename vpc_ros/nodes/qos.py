@@ -1,4 +1,4 @@
-"""QoS of the camera and feature streams.
+"""QoS of the camera and feature streams, and of the simulator's /clock (CLOCK).
 
 Real time: sensor data QoS (best effort), as ROS users expect for images; a
 late image is worth less than the next one.  Large images need a DDS transport

@@ -639,6 +639,28 @@ def test_second_order_correction_equals_its_qp_set_up_afresh(n_c, terminal, monk
     assert np.abs(d - d0).max() > 1e-6 * np.abs(d0).max()       # the correction changed the step
 
 
+@pytest.mark.parametrize('model', ('global', 'closed_form'))
+def test_load_compiled_code_imports_box_qp_for_the_global_model_only(model):
+    """In a fresh process, box_qp (Numba) is not loaded by building a solver; load_compiled_code()
+    loads it when the model is the global one (whose QPs use it), not otherwise."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    code = ('import sys\n'
+            'from vpc_ros.core.closed_loop import make_solver\n'
+            'from vpc_ros.core.scenario import load_scenario\n'
+            'from vpc_ros.tools.run import resolve_config\n'
+            f'scenario = load_scenario(resolve_config("omega06"), ["vpc.prediction_model:={model}"])\n'
+            'solver = make_solver(scenario)\n'
+            'before = "vpc_ros.core.box_qp" in sys.modules\n'
+            'solver.load_compiled_code()\n'
+            'print(before, "vpc_ros.core.box_qp" in sys.modules)\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=300,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ['False', str(model == 'global')], out.stdout
+
+
 def test_cold_start_levels_expand_exactly():
     """The move-blocked levels of the cold start: each coarse plan, expanded, is the same
     per-step input sequence, so the finer level starts from exactly the coarse prediction."""

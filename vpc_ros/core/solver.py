@@ -174,6 +174,17 @@ class VPCSolver:
         self._box_steps = True            # box_qp is tried (until it needs too many changes in a solve)
         self._last_qp = None              # (evaluation, model, held inputs, QP, its rows) for a correction
 
+    def load_compiled_code(self):
+        """Load box_qp's compiled code now (global model), not in the first solve that uses it.
+
+        box_qp is imported on first use, so that only the processes solving with the
+        global model load it; loading its code from Numba's cache takes tens of ms, which
+        would otherwise fall on the first control step.  (The global model's own pass is
+        compiled, or loaded, when its module is imported.)
+        """
+        if self.problem.model.name == 'global':
+            _box_qp()
+
     def warm_start(self, features=None):
         """Candidate initial guesses: the previous plan shifted by one step and unshifted.
 

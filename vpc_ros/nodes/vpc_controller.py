@@ -69,6 +69,9 @@ class VPCControllerNode(LeanNode):
         super().__init__('vpc_controller')
         sc = declare_scenario(self, LIVE, NOTES)
         self._install(sc)
+        # before the subscriptions (the simulator waits for this node meanwhile): the first
+        # control step does not load compiled code
+        self.controller.solver.load_compiled_code()
         self.params = dict(sc.params)            # accepted values (applied at the next step)
         self._pending, self._lock = None, threading.Lock()
         self.features, self.pan, self.obstacles = {}, {}, {}

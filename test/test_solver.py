@@ -340,6 +340,26 @@ def test_solved_with_inactive_constraints_is_a_local_minimum(extra):
 
 # -- the QP in least-distance form, and the cold start ---------------------------------------
 
+def grown_qp(form, hess, grad, lo, hi, weights):
+    """An empty QP of the solver in ``form``: least-distance (given R) or direct (given H)."""
+    from vpc_ros.core.solver import _cholesky, _DirectQP, _LeastDistanceQP
+    if form == 'direct':
+        return _DirectQP(hess.copy(), grad, lo, hi, weights)
+    return _LeastDistanceQP(_cholesky(hess.copy()), grad, lo, hi, weights)
+
+
+def obstacle_across_step(scenario, u, ev, damping):
+    """A small obstacle (1, 3) across the last predicted base position after the QP step at
+    ``ev`` (evaluated without a binding obstacle): with it, the obstacle's row binds."""
+    st_ = scenario.settings
+    d_free, _, _ = make_solver(scenario)._qp(u, ev, 10.0, damping, 1.0, elastic=False)
+    p0 = ev.prediction.base_xy[-1]
+    dp = ev.prediction.d_base_xy.reshape(-1, 2, u.size)[-1] @ d_free
+    reach = st_.safety_distance + st_.robot_radius + 0.05
+    centre = p0 + (reach + 0.5 * np.linalg.norm(dp)) * dp / np.linalg.norm(dp)
+    return np.array([[centre[0], centre[1], 0.05]])
+
+
 @pytest.mark.parametrize('form', ('least_distance', 'direct'))
 @pytest.mark.parametrize('seed', range(4))
 def test_grown_qp_equals_the_qp_solved_at_once(seed, form):
@@ -347,7 +367,6 @@ def test_grown_qp_equals_the_qp_solved_at_once(seed, form):
     rows added later, slacks, a row with a lower bound only, against DAQP given H, g and A
     of the whole QP at once."""
     import daqp
-    from vpc_ros.core.solver import _cholesky, _DirectQP, _LeastDistanceQP
     rng = np.random.default_rng(seed)
     n = 12
     jac = rng.standard_normal((30, n)) * 10.0 ** rng.uniform(-2, 3)
@@ -356,10 +375,7 @@ def test_grown_qp_equals_the_qp_solved_at_once(seed, form):
     rows, up = rng.standard_normal((6, n)), rng.uniform(-0.3, 0.3, 6)
     soft_row, soft_up, weight = rng.standard_normal(n), -2.0, 40.0     # elastic: a'd - s <= -2
     floor_row, floor_low = rng.standard_normal(n), 1.5                 # elastic: b'd + s >= 1.5
-    if form == 'direct':
-        qp = _DirectQP(hess.copy(), grad, lo, hi, [weight])
-    else:
-        qp = _LeastDistanceQP(_cholesky(hess.copy()), grad, lo, hi, [weight])
+    qp = grown_qp(form, hess, grad, lo, hi, [weight])
     qp.add_rows(rows[:3], np.full(3, -1e30), up[:3])
     first, _ = qp.solve()
     qp.add_rows(rows[3:], np.full(3, -1e30), up[3:])
@@ -389,7 +405,6 @@ def test_grown_qp_equals_the_qp_solved_at_once(seed, form):
 def test_rebound_qp_equals_the_qp_set_up_with_those_bounds(seed, form):
     """rebound() gives a grown QP other row bounds and another terminal cut: solved from its
     last active set, it equals the QP set up afresh with them (rows, cut, slack)."""
-    from vpc_ros.core.solver import _cholesky, _DirectQP, _LeastDistanceQP
     rng = np.random.default_rng(seed)
     n, m = 10, 8
     jac = rng.standard_normal((25, n))
@@ -397,18 +412,14 @@ def test_rebound_qp_equals_the_qp_set_up_with_those_bounds(seed, form):
     lo, hi = -rng.uniform(0.1, 1.0, n), rng.uniform(0.1, 1.0, n)
     rows, j_n, e_n = rng.standard_normal((m, n)), rng.standard_normal((4, n)), rng.standard_normal(4)
 
-    def make():
-        if form == 'direct':
-            return _DirectQP(hess.copy(), grad, lo, hi, [30.0])
-        return _LeastDistanceQP(_cholesky(hess.copy()), grad, lo, hi, [30.0])
-
-    def grown(qp, low, up, direction, target):
+    def grown(low, up, direction, target):
+        qp = grown_qp(form, hess, grad, lo, hi, [30.0])
         qp.add_rows(rows[:5], low[:5], up[:5], None, (0, np.arange(5)))
         qp.add_cut(direction, j_n, e_n, target)
         qp.add_rows(rows[5:], low[5:], None, None, (1, np.arange(5, m)))
         return qp
 
-    qp = grown(make(), np.full(m, -1e30), rng.uniform(0.5, 1.0, m), np.ones(4) / 2.0, 1e3)
+    qp = grown(np.full(m, -1e30), rng.uniform(0.5, 1.0, m), np.ones(4) / 2.0, 1e3)
     qp.solve()
     low = -rng.uniform(0.0, 0.3, m)                                   # binding rows now
     up = low + rng.uniform(0.05, 0.4, m)
@@ -418,7 +429,7 @@ def test_rebound_qp_equals_the_qp_set_up_with_those_bounds(seed, form):
     qp.rebound(lambda tag: (low[tag[1]], up[tag[1]] if tag[0] == 0 else np.full(tag[1].size, 1e30)),
                direction, j_n, e_n, target)
     d, slacks = qp.solve()
-    d_new, slacks_new = grown(make(), low, np.where(np.arange(m) < 5, up, 1e30), direction, target).solve()
+    d_new, slacks_new = grown(low, np.where(np.arange(m) < 5, up, 1e30), direction, target).solve()
     assert d_new is not None
     np.testing.assert_allclose(d, d_new, atol=1e-8)
     np.testing.assert_allclose(slacks, slacks_new, atol=1e-8)
@@ -557,13 +568,7 @@ def test_qp_without_binding_rows_skips_daqp_and_equals_the_whole_qp(seed, across
     damping, obstacles = 2.0, np.array([[50.0, 50.0, 0.1]])
     ev = solver.problem.evaluate(u, feats, depth, state[3], obstacles)
     if across:   # an obstacle the last predicted base position reaches when it takes that step
-        d_free, _, _ = make_solver(sc)._qp(u, ev, 10.0, damping, 1.0, elastic=False)
-        p0 = ev.prediction.base_xy[-1]
-        dp = ev.prediction.d_base_xy.reshape(-1, 2, u.size)[-1] @ d_free
-        reach = st_.safety_distance + st_.robot_radius + 0.05
-        centre = p0 + (reach + 0.5 * np.linalg.norm(dp)) * dp / np.linalg.norm(dp)
-        obstacles = np.array([[centre[0], centre[1], 0.05]])
-        ev = solver.problem.evaluate(u, feats, depth, state[3], obstacles)
+        ev = solver.problem.evaluate(u, feats, depth, state[3], obstacle_across_step(sc, u, ev, damping))
     assert max(solver._violations(ev)) == 0.0
     builds = []
     original = solver_module._OuterApproximation.__init__
@@ -602,7 +607,6 @@ def test_second_order_correction_equals_its_qp_set_up_afresh(n_c, terminal, monk
     sc = load_scenario(resolve_config('omega06'), horizons(12, n_c) + [
         f'vpc.terminal_constraint.enabled:={str(terminal).lower()}',
         'vpc.terminal_constraint.threshold:=10000.0'])
-    st_ = sc.settings
     solver = make_solver(sc)
     state = np.array(sc.initial_state, dtype=float)
     feats, depth = measure_features(sc, state)
@@ -611,13 +615,7 @@ def test_second_order_correction_equals_its_qp_set_up_afresh(n_c, terminal, monk
     args = (feats, depth, state[3])
     damping = 2.0
     ev = solver.problem.evaluate(u, *args, np.array([[50.0, 50.0, 0.1]]))
-    d_free, _, _ = make_solver(sc)._qp(u, ev, 10.0, damping, 1.0, elastic=False)
-    # an obstacle across the step's last predicted base position: its (curved) row binds
-    p0 = ev.prediction.base_xy[-1]
-    dp = ev.prediction.d_base_xy.reshape(-1, 2, u.size)[-1] @ d_free
-    centre = p0 + (st_.safety_distance + st_.robot_radius + 0.05 + 0.5 * np.linalg.norm(dp)) * dp \
-        / np.linalg.norm(dp)
-    obstacles = np.array([[centre[0], centre[1], 0.05]])
+    obstacles = obstacle_across_step(sc, u, ev, damping)      # its (curved) row binds
     ev = solver.problem.evaluate(u, *args, obstacles)
     d0, _, _ = solver._qp(u, ev, 10.0, damping, 1.0, elastic=False)
     assert solver._last_qp is not None and solver._terminal_multiplier == 0.0

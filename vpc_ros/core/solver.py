@@ -364,11 +364,8 @@ class VPCSolver:
             if again is not None:
                 qp = again[3]
                 qp.rebound(lambda tag: _bounds_of(groups, tag), tangent, j_n, e_n, target)
-                for g, ((_, rows, low, up), pick, old) in enumerate(zip(groups, chosen, again[4])):
-                    new = pick & ~old
-                    if new.any():
-                        qp.add_rows(rows[new], low[new], None if up is None else up[new], None,
-                                    (g, np.flatnonzero(new)))
+                for g, (pick, old) in enumerate(zip(chosen, again[4])):
+                    _add_group_rows(qp, groups, g, pick & ~old, None)
                     pick |= old
                 again = None
             else:
@@ -393,10 +390,8 @@ class VPCSolver:
                     qp = (_DirectQP if direct else _LeastDistanceQP)(
                         factor, grad[cols], box_lo[cols], box_hi[cols], weights,
                         None if whole else columns, n)
-                    for g, ((_, rows, low, up), pick, slack) in enumerate(zip(groups, chosen, slack_of)):
-                        if pick.any():
-                            qp.add_rows(rows[pick], low[pick], None if up is None else up[pick], slack,
-                                        (g, np.flatnonzero(pick)))
+                    for g, (pick, slack) in enumerate(zip(chosen, slack_of)):
+                        _add_group_rows(qp, groups, g, pick, slack)
                     if tangent is not None:
                         qp.add_cut(tangent, j_n, e_n, target)
             while qp is not None:
@@ -405,15 +400,14 @@ class VPCSolver:
                     return None, 0.0, 0.0
                 lins = [rows @ d for _, rows, _, _ in groups]
                 added = False
-                for g, (_, rows, low, up) in enumerate(groups):
+                for g, (_, _, low, up) in enumerate(groups):
                     pick, lin, slack = chosen[g], lins[g], slack_of[g]
                     give = 0.0 if slack is None else slacks[slack]
                     new = _beyond(lin, low, up, give + self._ROW_TOL)
                     new &= ~pick
                     if new.any():
                         pick |= new
-                        qp.add_rows(rows[new], low[new], None if up is None else up[new], slack,
-                                    (g, np.flatnonzero(new)))
+                        _add_group_rows(qp, groups, g, new, slack)
                         added = True
                 if not added:
                     break
@@ -720,6 +714,13 @@ def _on_all_inputs(x, columns, n):
     d = np.zeros(n)
     d[columns] = x
     return d
+
+
+def _add_group_rows(qp, groups, g, mask, slack):
+    """Add the rows ``mask`` of group ``g`` to ``qp`` (relaxed by slack ``slack``), tagged (g, indices)."""
+    if mask.any():
+        _, rows, low, up = groups[g]
+        qp.add_rows(rows[mask], low[mask], None if up is None else up[mask], slack, (g, np.flatnonzero(mask)))
 
 
 def _bounds_of(groups, tag):

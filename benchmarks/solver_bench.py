@@ -68,14 +68,30 @@ ALL_CONFIGS = [f'omega{i:02d}' for i in range(1, 11)]
 SCALING_NP = (10, 20, 40, 60, 100)
 
 
-def machine():
-    """One line naming the CPU, core count and library versions."""
+def machine(cpuinfo='/proc/cpuinfo'):
+    """One line naming the CPU, core count and library versions.
+
+    On Linux the CPU is the first processor's model name with its family, model and
+    clock (MHz) from ``cpuinfo``: machines sold under one name ("AMD EPYC") differ
+    by up to 2x in these benchmarks, and these tell them apart.
+    """
     cpu = platform.processor() or platform.machine()
+    info = {}
     try:
-        with open('/proc/cpuinfo', encoding='utf-8') as stream:
-            cpu = next(line.split(':', 1)[1].strip() for line in stream if line.startswith('model name'))
-    except (OSError, StopIteration):
+        with open(cpuinfo, encoding='utf-8') as stream:
+            for line in stream:
+                key, _, value = line.partition(':')
+                if not key.strip():
+                    break                        # the end of the first processor's block
+                info.setdefault(key.strip(), value.strip())
+    except OSError:
         pass
+    if 'model name' in info:
+        details = [f'{name} {info[key]}' for name, key in (('family', 'cpu family'), ('model', 'model'))
+                   if key in info]
+        if 'cpu MHz' in info:
+            details.append(f'{float(info["cpu MHz"]):.0f} MHz')
+        cpu = info['model name'] + (f' ({", ".join(details)})' if details else '')
     return f'{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}'
 
 

@@ -52,6 +52,19 @@ def test_steal_is_read_from_proc_stat_as_a_share_of_one_cpu(tmp_path, monkeypatc
     assert steal_mark(tmp_path / 'short') is None
 
 
+def test_the_machine_line_names_the_first_cpus_family_model_and_clock(tmp_path, monkeypatch):
+    """machine() takes the first processor's block of /proc/cpuinfo (not the last one's)."""
+    monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
+    from solver_bench import machine
+    block = 'processor\t: {}\ncpu family\t: {}\nmodel\t\t: 2\nmodel name\t: AMD EPYC\ncpu MHz\t\t: {}\n'
+    info = tmp_path / 'cpuinfo'
+    info.write_text(block.format(0, 26, '2695.948') + '\n' + block.format(1, 25, '2000.000') + '\n')
+    assert machine(info).startswith('AMD EPYC (family 26, model 2, 2696 MHz), ')
+    (tmp_path / 'bare').write_text('processor\t: 0\nmodel name\t: Some CPU\n')
+    assert machine(tmp_path / 'bare').startswith('Some CPU, ')
+    assert 'cores, Python' in machine(tmp_path / 'absent')
+
+
 def test_the_solver_runs_before_and_after_the_reference(figures):
     fig, _ = figures
     assert fig['configs']['omega09']['solver']['runs'] == 2

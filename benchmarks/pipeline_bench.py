@@ -13,7 +13,7 @@ profile in FASTRTPS_DEFAULT_PROFILES_FILE applies to every node and is named in
 the figures).  A probe node in this process subscribes to cmd_vel
 (TwistStamped, the stamp of the features it answers, which is the stamp of the
 image), vpc/status (solve_time_ms), features, feature_extractor/status,
-camera/camera_info and /clock, and takes the DDS sample times of each message
+camera/camera_info, joint_states, obstacles and /clock, and takes the DDS sample times of each message
 (source timestamp: published; reception timestamp: received; system clock).  It
 takes its messages half a period after each stamp, not as they come, so that it
 does not compete with the nodes for the cores while they answer the step.
@@ -34,7 +34,10 @@ solve_time_ms (and its SQP iterations, also in vpc/status); transport =
 latency - solve (rendering, image transport, extraction, feature transport,
 waiting for the pan angle and obstacles, the last hop); to_images =
 camera_info published (after both images); to_features = features
-published; extraction = the extractor's extraction_ms.  The steps
+published; extraction = the extractor's extraction_ms; to_pan = joint_states
+published (the simulator's pan angle); to_obstacles = obstacles published (the
+sensor's answer to odom): the controller solves once the features, the pan
+angle and the obstacles of a stamp have all come.  The steps
 counted are the --steps steps from the first one the controller answers (its
 cold solve, counted with the others and also reported apart); steps published
 before it are start-up (discovery).  The probe takes /clock transient local, as
@@ -82,7 +85,8 @@ from vpc_ros.tools.run import config_dirs, resolve_config  # noqa: E402
 
 OVERRIDES = ('simulator.mode:=realtime', 'enable_stamped_cmd_vel:=true')
 CONSUMERS = ('obstacle_sensor', 'feature_extractor', 'vpc_controller')   # started before the simulator
-STATS = ('latency', 'publish', 'solve', 'transport', 'to_images', 'to_features', 'extraction')
+STATS = ('latency', 'publish', 'solve', 'transport', 'to_images', 'to_features', 'extraction', 'to_pan',
+         'to_obstacles')
 STALE = 'features older than'
 SYSTEM_CLOCK_WINDOW_NS = 60 * 1_000_000_000
 
@@ -130,7 +134,8 @@ class Probe:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import CameraInfo
+        from sensor_msgs.msg import CameraInfo, JointState
+        from visualization_msgs.msg import MarkerArray
 
         from vpc_ros.nodes.lean_node import LeanNode
 
@@ -141,6 +146,8 @@ class Probe:
         self.published = []        # stamps of /clock in arrival order
         self.features = {}         # stamp -> publish time of the features
         self.images = {}           # stamp -> publish time of camera_info (published after both images)
+        self.pan = {}              # stamp -> publish time of joint_states
+        self.obstacles = {}        # stamp -> publish time of obstacles
         self.commands = {}         # stamp -> (publish, receive) of the first cmd_vel
         self.repeated = 0          # cmd_vel for a stamp answered already
         self.status = {}           # stamp -> {key: value} of vpc/status
@@ -153,8 +160,10 @@ class Probe:
         # subscription matched the simulator (discovery lagging) still arrives
         clock = QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         topics = (('/clock', Clock, self.on_clock, clock),
-                  ('camera/camera_info', CameraInfo, self.on_camera_info, sensor),
-                  ('features', PoseArray, self.on_features, sensor),
+                  ('camera/camera_info', CameraInfo, self._first_of(self.images), sensor),
+                  ('features', PoseArray, self._first_of(self.features), sensor),
+                  ('joint_states', JointState, self._first_of(self.pan), reliable),
+                  ('obstacles', MarkerArray, self.on_obstacles, reliable),
                   ('feature_extractor/status', DiagnosticArray, self.on_extraction, reliable),
                   ('cmd_vel', TwistStamped, self.on_cmd_vel, reliable),
                   ('vpc/status', DiagnosticArray, self.on_status, reliable))
@@ -197,11 +206,16 @@ class Probe:
             self.clock[key] = _times(info)[0]
             self.published.append(key)
 
-    def on_camera_info(self, msg, info):
-        self.images.setdefault(_key(msg.header.stamp), _times(info)[0])
+    @staticmethod
+    def _first_of(table):
+        """A callback keeping in ``table`` the publish time of the first message of each header stamp."""
+        def record(msg, info):
+            table.setdefault(_key(msg.header.stamp), _times(info)[0])
+        return record
 
-    def on_features(self, msg, info):
-        self.features.setdefault(_key(msg.header.stamp), _times(info)[0])
+    def on_obstacles(self, msg, info):
+        if msg.markers:                  # stamped like every marker (the first is DELETEALL)
+            self.obstacles.setdefault(_key(msg.markers[0].header.stamp), _times(info)[0])
 
     def on_cmd_vel(self, msg, info):
         key = _key(msg.header.stamp)
@@ -316,6 +330,8 @@ def analyse(probe, steps):
                'feature_error': _float(status.get('feature_error')),
                'to_images': (probe.images[key] - t0) / 1e6 if key in probe.images else None,
                'to_features': (probe.features[key] - t0) / 1e6 if key in probe.features else None,
+               'to_pan': (probe.pan[key] - t0) / 1e6 if key in probe.pan else None,
+               'to_obstacles': (probe.obstacles[key] - t0) / 1e6 if key in probe.obstacles else None,
                'extraction': _float(probe.extraction.get(key, (None, {}))[1].get('extraction_ms'))}
         row['transport'] = None if None in (row['solve'], row['latency']) else row['latency'] - row['solve']
         rows.append(row)
@@ -529,7 +545,9 @@ def print_table(fig):
           f'{_fmt(fig["transport_ms_median"], 0)} ms')
     print(f'  after the stamp, median: images published {_fmt(fig["to_images_ms_median"], 0)} ms, '
           f'features published {_fmt(fig["to_features_ms_median"], 0)} ms (extraction '
-          f'{_fmt(fig["extraction_ms_median"], 0)} ms of it); stamp reference: {fig["stamp_reference"]}')
+          f'{_fmt(fig["extraction_ms_median"], 0)} ms of it), pan angle '
+          f'{_fmt(fig["to_pan_ms_median"], 0)} ms, obstacles {_fmt(fig["to_obstacles_ms_median"], 0)} ms; '
+          f'stamp reference: {fig["stamp_reference"]}')
     cpu = fig['cpu_ms_per_step']
     if all(v is not None for v in cpu.values()):
         each = ', '.join(f'{name} {value:.1f} ms' for name, value in cpu.items())

@@ -57,7 +57,8 @@ def test_every_node_ran_in_its_own_process_and_exited_cleanly(figures):
 
 
 def test_each_step_is_consistent_in_time(figures):
-    """Stamp <= features published <= cmd_vel published <= received; the solve fits inside."""
+    """Stamp <= features, pan angle and obstacles published <= cmd_vel published <= received (the
+    controller answers a stamp once all three have come, omega06 senses obstacles); the solve fits inside."""
     fig, _ = figures
     (run,) = fig['runs']
     assert len(run['rows']) == fig['samples']
@@ -66,8 +67,12 @@ def test_each_step_is_consistent_in_time(figures):
     for row in run['rows']:
         assert math.isfinite(row['latency']) and row['publish'] > 0, row
         assert row['publish'] <= row['latency'], row
-        if row['to_features'] is not None:
-            assert 0 < row['to_features'] < row['publish'], row
+        for before in ('to_features', 'to_pan', 'to_obstacles'):
+            if row[before] is not None:
+                assert 0 < row[before] < row['publish'], (before, row)
+    assert all(row['to_pan'] is not None and row['to_obstacles'] is not None for row in run['rows'])
+    for key in ('to_pan_ms_median', 'to_obstacles_ms_median'):
+        assert positive(fig[key]), key
         if row['solve'] is not None:
             assert 0 < row['solve'] < row['publish'], row
             assert row['transport'] == pytest.approx(row['latency'] - row['solve'])

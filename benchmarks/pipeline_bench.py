@@ -37,7 +37,8 @@ camera_info published (after both images); to_features = features
 published; extraction = the extractor's extraction_ms; to_pan = joint_states
 published (the simulator's pan angle); to_obstacles = obstacles published (the
 sensor's answer to odom): the controller solves once the features, the pan
-angle and the obstacles of a stamp have all come.  The steps
+angle and the obstacles of a stamp have all come (either can be missing in the
+first steps: volatile topics, the probe's subscription still being matched).  The steps
 counted are the --steps steps from the first one the controller answers (its
 cold solve, counted with the others and also reported apart); steps published
 before it are start-up (discovery).  The probe takes /clock transient local, as

@@ -70,7 +70,9 @@ def test_each_step_is_consistent_in_time(figures):
         for before in ('to_features', 'to_pan', 'to_obstacles'):
             if row[before] is not None:
                 assert 0 < row[before] < row['publish'], (before, row)
-    assert all(row['to_pan'] is not None and row['to_obstacles'] is not None for row in run['rows'])
+    # volatile topics: the probe may miss the first steps' while its subscriptions are matched
+    heard = [row['to_pan'] is not None and row['to_obstacles'] is not None for row in run['rows']]
+    assert heard[-1] and heard == sorted(heard), heard
     for key in ('to_pan_ms_median', 'to_obstacles_ms_median'):
         assert positive(fig[key]), key
         if row['solve'] is not None:

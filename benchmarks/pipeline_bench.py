@@ -13,8 +13,9 @@ profile in FASTRTPS_DEFAULT_PROFILES_FILE applies to every node and is named in
 the figures).  A probe node in this process subscribes to cmd_vel
 (TwistStamped, the stamp of the features it answers, which is the stamp of the
 image), vpc/status (solve_time_ms), features, feature_extractor/status,
-camera/camera_info, joint_states, obstacles and /clock, and takes the DDS sample times of each message
-(source timestamp: published; reception timestamp: received; system clock).  It
+camera/camera_info, joint_states, obstacles and /clock, and takes the DDS
+sample times of each message (source timestamp: published; reception
+timestamp: received; system clock).  It
 takes its messages half a period after each stamp, not as they come, so that it
 does not compete with the nodes for the cores while they answer the step.
 
@@ -38,8 +39,8 @@ published; extraction = the extractor's extraction_ms; to_pan = joint_states
 published (the simulator's pan angle); to_obstacles = obstacles published (the
 sensor's answer to odom): the controller solves once the features, the pan
 angle and the obstacles of a stamp have all come (either can be missing in the
-first steps: volatile topics, the probe's subscription still being matched).  The steps
-counted are the --steps steps from the first one the controller answers (its
+first steps: volatile topics, the probe's subscription still being matched).
+The steps counted are the --steps steps from the first one the controller answers (its
 cold solve, counted with the others and also reported apart); steps published
 before it are start-up (discovery).  The probe takes /clock transient local, as
 the simulator offers it, so a /clock published before the probe's subscription

@@ -58,7 +58,8 @@ def test_every_node_ran_in_its_own_process_and_exited_cleanly(figures):
 
 def test_each_step_is_consistent_in_time(figures):
     """Stamp <= features, pan angle and obstacles published <= cmd_vel published <= received (the
-    controller answers a stamp once all three have come, omega06 senses obstacles); the solve fits inside."""
+    controller answers a stamp once all three have come; omega06 senses obstacles); the solve
+    fits inside."""
     fig, _ = figures
     (run,) = fig['runs']
     assert len(run['rows']) == fig['samples']
@@ -70,14 +71,14 @@ def test_each_step_is_consistent_in_time(figures):
         for before in ('to_features', 'to_pan', 'to_obstacles'):
             if row[before] is not None:
                 assert 0 < row[before] < row['publish'], (before, row)
+        if row['solve'] is not None:
+            assert 0 < row['solve'] < row['publish'], row
+            assert row['transport'] == pytest.approx(row['latency'] - row['solve'])
     # volatile topics: the probe may miss the first steps' while its subscriptions are matched
     heard = [row['to_pan'] is not None and row['to_obstacles'] is not None for row in run['rows']]
     assert heard[-1] and heard == sorted(heard), heard
     for key in ('to_pan_ms_median', 'to_obstacles_ms_median'):
         assert positive(fig[key]), key
-        if row['solve'] is not None:
-            assert 0 < row['solve'] < row['publish'], row
-            assert row['transport'] == pytest.approx(row['latency'] - row['solve'])
     # the first answered step (the cold solve) is measured with the others
     assert run['first_step']['latency'] == run['rows'][0]['latency']
 

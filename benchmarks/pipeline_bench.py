@@ -59,7 +59,8 @@ per step: the CPU time (user + system, all threads, from /proc on Linux) each
 node process, and this benchmark's process with the probe, used from the first
 step the probe saw to the end of the run, divided by the steps published in
 between: how much work a step gives a machine with few cores (not when in the
-step it is done).  Prints a table; --json writes the figures;
+step it is done; /proc counts in clock ticks, 10 ms, so a run of a few steps
+rounds a light node's share).  Prints a table; --json writes the figures;
 pipeline_figures() returns them to other benchmarks.
 """
 

@@ -84,12 +84,15 @@ def test_each_step_is_consistent_in_time(figures):
 
 
 def test_cpu_per_step_is_counted_for_every_process(figures):
-    """Each node and the probe use CPU; together no more than the cores give in a step period."""
+    """Each node and the probe are counted; together they use CPU, but no more than the cores
+    give in a step period.  /proc counts in clock ticks (10 ms on Linux): over the few steps of
+    this run a light node (the obstacle sensor) can show none, so only the whole must be positive."""
     import os
     fig, stdout = figures
     cpu = fig['cpu_ms_per_step']
     assert set(cpu) == NODES | {'benchmark (probe)'}
-    assert all(positive(value) for value in cpu.values()), cpu
+    assert all(value is not None and value >= 0 for value in cpu.values()), cpu
+    assert positive(sum(cpu.values())), cpu
     # steps are published every period from the simulator's start: a bound on the CPU available
     assert sum(cpu.values()) <= os.cpu_count() * fig['step_period_ms'] * 1.05, cpu
     assert 'CPU per step' in stdout

@@ -309,6 +309,11 @@ def is_stale_stop(status):
     return status.get('mode') == 'stop' and (status.get('reason') or '').startswith(STALE)
 
 
+def _ms_after(table, key, t0):
+    """ms from t0 (ns) to the publish time ``table`` holds for step ``key`` (None: not heard)."""
+    return (table[key] - t0) / 1e6 if key in table else None
+
+
 def analyse(probe, steps):
     """Per-step figures (ms) of the first ``steps`` published steps from the first answered one.
 
@@ -331,10 +336,9 @@ def analyse(probe, steps):
                'latency': (received - t0) / 1e6 if received else None, 'publish': (source - t0) / 1e6,
                'solve': _float(status.get('solve_time_ms')), 'iterations': _float(status.get('iterations')),
                'feature_error': _float(status.get('feature_error')),
-               'to_images': (probe.images[key] - t0) / 1e6 if key in probe.images else None,
-               'to_features': (probe.features[key] - t0) / 1e6 if key in probe.features else None,
-               'to_pan': (probe.pan[key] - t0) / 1e6 if key in probe.pan else None,
-               'to_obstacles': (probe.obstacles[key] - t0) / 1e6 if key in probe.obstacles else None,
+               'to_images': _ms_after(probe.images, key, t0),
+               'to_features': _ms_after(probe.features, key, t0),
+               'to_pan': _ms_after(probe.pan, key, t0), 'to_obstacles': _ms_after(probe.obstacles, key, t0),
                'extraction': _float(probe.extraction.get(key, (None, {}))[1].get('extraction_ms'))}
         row['transport'] = None if None in (row['solve'], row['latency']) else row['latency'] - row['solve']
         rows.append(row)

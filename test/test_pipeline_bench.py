@@ -13,7 +13,7 @@ from vpc_ros.tools.demo import STOPPED
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'benchmarks' / 'pipeline_bench.py'
 NODES = {'simulator', 'obstacle_sensor', 'feature_extractor', 'vpc_controller'}
-STEPS = 6
+STEPS = 20          # /proc counts CPU in 10 ms ticks: enough steps for each node to show some
 
 
 def bench(*args, timeout=150):
@@ -29,7 +29,7 @@ def positive(value):
 def figures(tmp_path_factory):
     out = tmp_path_factory.mktemp('pipeline') / 'pipeline.json'
     # the 16UC1 depth images through DDS too (the default, 32FC1, runs in the end-to-end tests)
-    # up to 5 attempts of about 20 s (a run whose cold step the probe missed is made again)
+    # up to 5 attempts of about 30 s (a run whose cold step the probe missed is made again)
     result = bench('--steps', STEPS, '--repeats', 1, '--json', out, '-p', 'simulator.depth_encoding:=16UC1',
                    timeout=400)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -84,15 +84,15 @@ def test_each_step_is_consistent_in_time(figures):
 
 
 def test_cpu_per_step_is_counted_for_every_process(figures):
-    """Each node and the probe are counted; together they use CPU, but no more than the cores
-    give in a step period.  /proc counts in clock ticks (10 ms on Linux): over the few steps of
-    this run a light node (the obstacle sensor) can show none, so only the whole must be positive."""
+    """Each node and the probe use CPU; together no more than the cores give in a step period.
+
+    /proc counts in clock ticks (10 ms on Linux): over 6 steps the obstacle sensor and the
+    extractor (2 to 4 ms a step) showed none once in 12 runs; over STEPS they show several."""
     import os
     fig, stdout = figures
     cpu = fig['cpu_ms_per_step']
     assert set(cpu) == NODES | {'benchmark (probe)'}
-    assert all(value is not None and value >= 0 for value in cpu.values()), cpu
-    assert positive(sum(cpu.values())), cpu
+    assert all(positive(value) for value in cpu.values()), cpu
     # steps are published every period from the simulator's start: a bound on the CPU available
     assert sum(cpu.values()) <= os.cpu_count() * fig['step_period_ms'] * 1.05, cpu
     assert 'CPU per step' in stdout

@@ -85,6 +85,23 @@ def test_package_xml_is_format3_vpc_ros():
     assert root.findtext('export/build_type') == 'ament_python'
 
 
+def test_package_xml_declares_what_the_code_imports_and_the_tests_use():
+    """Every ROS package imported under vpc_ros/ is an exec_depend; test_depends are what test/ uses."""
+    import re
+
+    root = ET.parse(ROOT / 'package.xml').getroot()
+    imported = set()
+    for path in (ROOT / 'vpc_ros').rglob('*.py'):
+        imported |= set(re.findall(r'^\s*(?:from|import) (\w+(?:_msgs|_interfaces)|rclpy)\b',
+                                   path.read_text(encoding='utf-8'), re.MULTILINE))
+    assert imported and imported <= {e.text for e in root.findall('exec_depend')}
+    used = set()
+    for path in (ROOT / 'test').rglob('*.py'):
+        used |= set(re.findall(r'^\s*(?:from|import) (\w+)', path.read_text(encoding='utf-8'), re.MULTILINE))
+    for dep in root.findall('test_depend'):
+        assert dep.text.removeprefix('python3-') in used, f'test_depend {dep.text} is used by no test'
+
+
 def test_setup_cfg_puts_scripts_in_lib_vpc_ros():
     cfg = configparser.ConfigParser(interpolation=None)
     cfg.read(ROOT / 'setup.cfg')

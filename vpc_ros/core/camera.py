@@ -1,8 +1,14 @@
-"""Pan camera geometry and pinhole projection (paper eqs. 3, 11, 16, corrected 17).
+"""Pan-tilt camera geometry and pinhole projection (paper eqs. 3, 11, 16, corrected 17).
 
-Camera frame F_c (GUIDE errata): z_c is the optical axis (horizontal, along
-the pan direction theta_c = theta_r + theta_p), y_c points to the left of the
-optical axis, x_c points down.  A point at (x, y, z) in F_c has image
+Camera frame F_c (GUIDE errata): z_c is the optical axis (along the pan
+direction theta_c = theta_r + theta_p, horizontal without tilt), y_c points to
+the left of the optical axis, x_c points down.  The tilt theta_t turns the
+optical axis down (positive towards the ground) about y_c, through O_c (which
+the tilt does not move); in the world
+
+    z_c = (cos t cos th, cos t sin th, -sin t), x_c = (-sin t cos th, -sin t sin th, -cos t),
+    y_c = (-sin th, cos th, 0)      (t = theta_t, th = theta_c).
+  A point at (x, y, z) in F_c has image
 coordinates S_j = (X, Y) = (f x / z, f y / z) in pixels, measured from the
 principal point: X is the vertical image coordinate (down), Y the horizontal
 one (left).  In a ROS image (column u to the right, row v down) that is
@@ -38,8 +44,13 @@ class Mounting:
         return np.stack((x, y, th_c), axis=-1)
 
     def camera_matrix(self, state):
-        """Homogeneous transform world <- camera (..., 4, 4) for states (..., 4)."""
-        return pose_matrix(self.camera_pose(state), self.height)
+        """Homogeneous transform world <- camera (..., 4, 4) for states (..., 4) or (..., 5).
+
+        The tilt is the state's theta_t (index 4), 0 for 4-value states.
+        """
+        state = np.asarray(state, dtype=float)
+        tilt = state[..., 4] if state.shape[-1] > 4 else 0.0
+        return pose_matrix(self.camera_pose(state), self.height, tilt)
 
     def robot_jacobian(self, theta_p):
         """J_r of eq. (16): [V_yc, V_zc, Omega_xc] = J_r @ [v, omega_r, omega_p]."""
@@ -49,6 +60,39 @@ class Mounting:
             [c, self.delta_rp * s - self.c_y, -self.c_y],
             [0.0, -1.0, -1.0],
         ])
+
+    def screw_jacobian(self, theta_p, theta_t, n_u=4):
+        """(6, n_u) matrix of the camera screw [Vx, Vy, Vz, Wx, Wy, Wz] in F_c (m/s, rad/s) per Q.
+
+        Q = [v, omega_r, omega_p(, omega_t)].  O_c moves horizontally with the forward and
+        left velocities V_zc, V_yc of eq. (16) (J_r); the tilt turns them into F_c, and
+        the angular velocity is (omega_r + omega_p) about the world's z plus omega_t
+        about y_c.  Without tilt, rows Vy, Vz, Wx are J_r and the others are zero.
+        """
+        jr = self.robot_jacobian(theta_p)
+        ct, st = np.cos(theta_t), np.sin(theta_t)
+        out = np.zeros((6, n_u))
+        out[0, :3] = -st * jr[1]
+        out[1, :3] = jr[0]
+        out[2, :3] = ct * jr[1]
+        out[3, 1:3] = -ct
+        out[5, 1:3] = -st
+        if n_u == 4:
+            out[4, 3] = 1.0
+        return out
+
+    def screw_jacobian_derivatives(self, theta_p, theta_t, n_u=4):
+        """(d / d theta_p, d / d theta_t) of :meth:`screw_jacobian`, each (6, n_u) (per rad)."""
+        s, c = np.sin(theta_p), np.cos(theta_p)
+        d_jr = np.array([[-c, -self.delta_rp * s, 0.0], [-s, self.delta_rp * c, 0.0]])
+        jr = self.robot_jacobian(theta_p)
+        ct, st = np.cos(theta_t), np.sin(theta_t)
+        d_p, d_t = np.zeros((6, n_u)), np.zeros((6, n_u))
+        d_p[0, :3], d_p[1, :3], d_p[2, :3] = -st * d_jr[1], d_jr[0], ct * d_jr[1]
+        d_t[0, :3], d_t[2, :3] = -ct * jr[1], -st * jr[1]
+        d_t[3, 1:3] = st
+        d_t[5, 1:3] = -ct
+        return d_p, d_t
 
 
 @dataclass(frozen=True)
@@ -75,15 +119,25 @@ class Intrinsics:
         return np.stack((p[..., 1] - self.height / 2.0, self.width / 2.0 - p[..., 0]), axis=-1)
 
 
-def pose_matrix(pose, height):
-    """Homogeneous transform world <- camera (..., 4, 4) for reduced poses (..., 3) [x_c, y_c, theta_c]."""
+def pose_matrix(pose, height, tilt=0.0):
+    """Homogeneous transform world <- camera (..., 4, 4) for reduced poses (..., 3) [x_c, y_c, theta_c].
+
+    height (m) of O_c above the ground; tilt theta_t (rad, scalar or (...,)): the optical
+    axis turned down by it about y_c (module docstring).
+    """
     pose = np.asarray(pose, dtype=float)
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     h = np.zeros(pose.shape[:-1] + (4, 4))
     # columns: x_c (down), y_c (left of the optical axis), z_c (optical axis)
-    h[..., 2, 0] = -1.0
+    tilt = np.asarray(tilt, dtype=float)
+    if np.any(tilt != 0.0):
+        ct, st = np.cos(tilt), np.sin(tilt)
+        h[..., 0, 0], h[..., 1, 0], h[..., 2, 0] = -st * c, -st * s, -ct
+        h[..., 0, 2], h[..., 1, 2], h[..., 2, 2] = ct * c, ct * s, -st
+    else:                      # no tilt: the exact zeros of the horizontal axis
+        h[..., 2, 0] = -1.0
+        h[..., 0, 2], h[..., 1, 2] = c, s
     h[..., 0, 1], h[..., 1, 1] = -s, c
-    h[..., 0, 2], h[..., 1, 2] = c, s
     h[..., 0, 3], h[..., 1, 3], h[..., 2, 3] = pose[..., 0], pose[..., 1], height
     h[..., 3, 3] = 1.0
     return h
@@ -110,6 +164,29 @@ def back_project(features, depth, focal_length):
     f = np.asarray(features, dtype=float)
     z = np.asarray(depth, dtype=float)
     return np.concatenate((f * (z / focal_length)[..., None], z[..., None]), axis=-1)
+
+
+def point_interaction_matrix(features, depth, focal_length):
+    """Full interaction matrix (Nv, 2, 6) of points for the screw [Vx, Vy, Vz, Wx, Wy, Wz] in F_c.
+
+    With X = f x / z (down), Y = f y / z (left) and the point velocity -V - W x p in F_c:
+    rows [-f/z, 0, X/z, X Y/f, -(f + X^2/f), Y] and [0, -f/z, Y/z, f + Y^2/f, -X Y/f, -X].
+    """
+    f = np.asarray(features, dtype=float)
+    big_x, big_y = f[..., 0], f[..., 1]
+    z = np.asarray(depth, dtype=float)
+    out = np.zeros(f.shape[:-1] + (2, 6))
+    out[..., 0, 0] = -focal_length / z
+    out[..., 0, 2] = big_x / z
+    out[..., 0, 3] = big_x * big_y / focal_length
+    out[..., 0, 4] = -(focal_length + big_x**2 / focal_length)
+    out[..., 0, 5] = big_y
+    out[..., 1, 1] = -focal_length / z
+    out[..., 1, 2] = big_y / z
+    out[..., 1, 3] = focal_length + big_y**2 / focal_length
+    out[..., 1, 4] = -big_x * big_y / focal_length
+    out[..., 1, 5] = -big_x
+    return out
 
 
 def interaction_matrix(features, depth, focal_length):

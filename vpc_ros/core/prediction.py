@@ -1,8 +1,10 @@
 """The three prediction models of section 4 behind one interface.
 
 Every model maps the measured features S(k) (Nv, 2) [X, Y] (px), their depths
-z(k) (Nv,) (m), the pan angle theta_p(k) (rad) and a per-step input sequence
-Q(k..k+Np-1) (Np, 3) to a :class:`Prediction` over p = k+1..k+Np.  Predicted
+z(k) (Nv,) (m), the joint angles (``joints``: theta_p(k), or the pair (theta_p(k),
+theta_t(k)) with the tilt, rad) and a per-step input sequence Q(k..k+Np-1)
+(Np, n_u), n_u = 3 [v, omega_r, omega_p] or 4 with omega_t, to a
+:class:`Prediction` over p = k+1..k+Np.  Predicted
 base positions are expressed in the robot frame at instant k (base_link at k:
 x forward, y left, origin O_r), so the controller needs no localisation.
 
@@ -12,6 +14,14 @@ x forward, y left, origin O_r), so the controller needs no localisation.
   depth dynamics, ``substeps`` sub-steps per sampling period (approximate).
 - ``closed_form``: eq. (19), the exact 3-DOF solution, rewritten with
   ``v T sinc(omega_r T / 2)`` so that it is continuous through omega_r = 0.
+  It needs a horizontal optical axis: refused with a tilt or omega_t.
+
+With no tilt and 3 inputs every model runs the pan-only code (the compiled
+kernel for the global model).  With a tilt (theta_t != 0) or omega_t, the
+camera has all six degrees of freedom: the global model moves the full camera
+pose (``_predict_tilt``, numpy) and the local model integrates the full point
+interaction matrix (camera.point_interaction_matrix) with the camera screw of
+Mounting.screw_jacobian.
 
 All three return exact derivatives of the predicted features, depths and
 base positions with respect to the free inputs U(0..m-1) that drive the
@@ -23,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vpc_ros.core.camera import interaction_matrix
+from vpc_ros.core.camera import back_project, interaction_matrix, point_interaction_matrix, pose_matrix
 from vpc_ros.core.kinematics import Rollout, sinc, sinc_derivative
 
 MODEL_NAMES = ('global', 'local', 'closed_form')
@@ -35,8 +45,8 @@ class Prediction:
 
     features (Np, Nv, 2) px; depth (Np, Nv) m; base_xy (Np, 2) m and
     camera_pose (Np, 3) [x_c, y_c, theta_c] in the robot frame at k;
-    d_features (Np, Nv, 2, m, 3), d_depth (Np, Nv, m, 3) and d_base_xy
-    (Np, 2, m, 3): derivatives with respect to the m free inputs U(i) (None
+    d_features (Np, Nv, 2, m, n_u), d_depth (Np, Nv, m, n_u) and d_base_xy
+    (Np, 2, m, n_u): derivatives with respect to the m free inputs U(i) (None
     when not requested); gram_blocks: (beta (m, 5), w_gen (m, 6, 3), diag
     (m, 3, 3)), the Gram matrix d_features' d_features, with d_features as a
     (Np Nv 2, 3m) matrix (px^2 per input unit squared), in semi-separable form
@@ -64,6 +74,16 @@ class Prediction:
         return self._feature_gram
 
 
+def split_joints(joints):
+    """(theta_p, theta_t) (rad) from ``joints``: a float theta_p (no tilt) or a pair (theta_p, theta_t)."""
+    values = np.asarray(joints, dtype=float).reshape(-1)
+    if values.size == 1:
+        return float(values[0]), 0.0
+    if values.size == 2:
+        return float(values[0]), float(values[1])
+    raise ValueError(f'joints must be theta_p or (theta_p, theta_t); got {values.size} values')
+
+
 class PredictionModel:
     """Common part: the base rollout (eq. 2) and the camera path."""
 
@@ -79,17 +99,25 @@ class PredictionModel:
         states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
         return rollout, self.mounting.camera_pose(states)
 
-    def predict(self, features, depth, theta_p, q, derivatives=True, free=None):
+    def predict(self, features, depth, joints, q, derivatives=True, free=None):
         """Predict over len(q) steps (see the module docstring for units and frames).
 
+        joints: theta_p, or (theta_p, theta_t) (rad); q (Np, 3) or (Np, 4) with omega_t.
         Derivatives are with respect to the free inputs indexed by ``free`` (default: one per step).
         Raises ValueError when the prediction is not finite: a landmark point predicted on the
         camera plane (z = 0), or the local model's Euler integration diverging.
         """
         q = np.asarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] not in (3, 4):
+            raise ValueError(f'inputs Q must be (Np, 3) or (Np, 4); got shape {q.shape}')
+        theta_p, theta_t = split_joints(joints)
         free = np.arange(q.shape[0]) if free is None else np.asarray(free)
-        feats, z, xy, cam, d_feats, d_z, d_xy, blocks, finite = self._predict(
-            np.asarray(features, float), np.asarray(depth, float), float(theta_p), q, derivatives, free)
+        args = (np.asarray(features, float), np.asarray(depth, float))
+        if theta_t == 0.0 and q.shape[1] == 3:          # pan only: today's code
+            out = self._predict(*args, theta_p, q, derivatives, free)
+        else:
+            out = self._predict_tilt(*args, theta_p, theta_t, q, derivatives, free)
+        feats, z, xy, cam, d_feats, d_z, d_xy, blocks, finite = out
         if not finite:
             depths = z[np.isfinite(z)]
             nearest = f'{np.abs(depths).min():.3g} m' if depths.size else 'none finite'
@@ -111,6 +139,23 @@ class PredictionModel:
                       and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all())))
         return (feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None, None,
                 finite)
+
+    def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free):
+        """As _predict, with the tilt theta_t (rad) and q (Np, n_u): the model's _features_tilt."""
+        rollout = Rollout((0.0, 0.0, 0.0, theta_p, theta_t), q, self.delta_t, derivatives, free)
+        states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
+        cam = self.mounting.camera_pose(states)
+        with np.errstate(all='ignore'):          # non-finite results are reported by predict
+            feats, z, d_feats, d_z = self._features_tilt(features, depth, theta_p, theta_t, q, rollout,
+                                                         cam, derivatives, free)
+        finite = bool(np.isfinite(feats).all() and np.isfinite(z).all()
+                      and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all())))
+        return (feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None, None,
+                finite)
+
+    def _features_tilt(self, features, depth, theta_p, theta_t, q, rollout, cam, derivatives, free):
+        raise ValueError(f'the {self.name} prediction model (eq. 19) needs a horizontal optical axis: '
+                         f'no tilt (theta_t = 0) and no omega_t input')
 
     def _project_metric(self, x, y, z, dy, dz):
         """Features and their derivatives from metric F_c coordinates.
@@ -151,6 +196,54 @@ class GlobalModel(PredictionModel):
         if not derivatives:
             return feats, z, xy, cam, None, None, None, None, finite
         return feats, z, xy, cam, d_feats, d_z, d_xy, (beta, w_gen, diag), finite
+
+    def _features_tilt(self, features, depth, theta_p, theta_t, q, rollout, cam, derivatives, free):
+        """Eq. (13) with the full camera pose: back-project at k, move O_c and turn F_c, re-project.
+
+        In the robot frame at k, a point is P = c(k) + R(k) p(k) and at p, p = R(p)' (P - c(p)),
+        R the rotation world <- camera of (theta_c, theta_t) (camera.pose_matrix) and c(p) =
+        (x_c, y_c, height).  Its derivative with respect to an input combines, per step, the
+        motion of O_c (horizontal, dc), of theta_c and of theta_t:
+            dp = -R' [dc, 0] + dtheta_c [-sin t y, sin t x - cos t z, cos t y] + dtheta_t [-z, 0, x].
+        """
+        mo, f = self.mounting, self.f
+        n, n_u = q.shape
+        height = mo.height
+        pose0 = mo.camera_pose(np.array([0.0, 0.0, 0.0, theta_p]))
+        h0 = pose_matrix(pose0, height, theta_t)
+        world = back_project(features, depth, f) @ h0[:3, :3].T + h0[:3, 3]          # (Nv, 3)
+        rot = pose_matrix(cam, height, rollout.theta_t)[:, :3, :3]                 # (Np, 3, 3)
+        centre = np.column_stack((cam[:, :2], np.full(n, height)))
+        pts = np.einsum('rjc,rca->rja', world[None] - centre[:, None], rot)          # (Np, Nv, 3)
+        x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
+        feats = np.stack((f * x / z, f * y / z), axis=-1)
+        if not derivatives:
+            return feats, z, None, None
+        m = int(free[-1]) + 1
+        th_r, th_c = rollout.theta_r, cam[:, 2]
+        # O_c moves with the base (dxy_dq), with theta_r (delta_rp and the pan arm) and theta_p
+        arm = np.stack((-mo.c_x * np.sin(th_c) - mo.c_y * np.cos(th_c),
+                        mo.c_x * np.cos(th_c) - mo.c_y * np.sin(th_c)), axis=1)     # dc / dtheta_p
+        turn = arm + mo.delta_rp * np.stack((-np.sin(th_r), np.cos(th_r)), axis=1)  # dc / dtheta_r
+        dc = rollout.dxy_dq.copy()                                                   # (Np, 2, m, n_u)
+        dc[:, :, :, 1] += turn[:, :, None] * rollout.dtheta[:, None]
+        dc[:, :, :, 2] += arm[:, :, None] * rollout.dtheta[:, None]
+        d_trans = -np.einsum('rac,ramk->rcmk', rot[:, :2, :], dc)                  # (Np, 3, m, n_u)
+        d_point = np.empty((n, x.shape[1], 3, m, n_u))                              # (Np, Nv, 3, m, n_u)
+        d_point[:] = d_trans[:, None]
+        ct, st = np.cos(rollout.theta_t)[:, None], np.sin(rollout.theta_t)[:, None]
+        by_pan = np.stack((-st * y, st * x - ct * z, ct * y), axis=-1)             # d p / d theta_c
+        turned = by_pan[..., None] * rollout.dtheta[:, None, None, :]               # (Np, Nv, 3, m)
+        d_point[..., 1] += turned                                                    # omega_r, omega_p
+        d_point[..., 2] += turned
+        if n_u == 4:                                                                 # d p / d theta_t
+            by_tilt = np.stack((-z, np.zeros_like(z), x), axis=-1)
+            d_point[..., 3] += by_tilt[..., None] * rollout.dtheta[:, None, None, :]
+        dx, dy, dz = d_point[:, :, 0], d_point[:, :, 1], d_point[:, :, 2]            # (Np, Nv, m, n_u)
+        inv_z = (1.0 / z)[..., None, None]
+        d_feats = np.stack(((f * dx - feats[..., 0, None, None] * dz) * inv_z,
+                            (f * dy - feats[..., 1, None, None] * dz) * inv_z), axis=2)
+        return feats, z, d_feats, dz
 
 
 class ClosedFormModel(PredictionModel):
@@ -292,6 +385,74 @@ class LocalModel(PredictionModel):
                     dthp[i, 2] += h
                 s = s + h * rate
                 th_p = th_p + h * qk[2]
+            out[k] = s
+            if derivatives:
+                d_out[k] = ds
+        if not derivatives:
+            return out[..., :2], out[..., 2], None, None
+        return out[..., :2], out[..., 2], d_out[:, :, :2], d_out[:, :, 2]
+
+
+    def _features_tilt(self, features, depth, theta_p, theta_t, q, rollout, cam, derivatives, free):
+        """Eq. (15) with the full point interaction matrix, Euler-integrated as _features.
+
+        Per point (X, Y, z): S_dot = L(X, Y, z) Gamma, z_dot = -Vz - Wx Y z / f + Wy X z / f,
+        Gamma = Mounting.screw_jacobian(theta_p, theta_t) Q the 6-DOF screw in F_c; theta_p and
+        theta_t advance with omega_p and omega_t.  Derivatives of the Euler scheme itself.
+        """
+        mo, f = self.mounting, self.f
+        n, n_u = q.shape
+        nv = features.shape[0]
+        h = self.delta_t / self.substeps
+        s = np.column_stack((features, depth))          # (Nv, 3): X, Y, z
+        th_p, th_t = theta_p, theta_t
+        out = np.empty((n, nv, 3))
+        if derivatives:
+            n_free = int(free[-1]) + 1
+            ds = np.zeros((nv, 3, n_free, n_u))
+            dthp = np.zeros((n_free, n_u))
+            dtht = np.zeros((n_free, n_u))
+            d_out = np.empty((n, nv, 3, n_free, n_u))
+        for k in range(n):
+            qk = q[k]
+            i = free[k]                             # the free input driving step k
+            for _ in range(self.substeps):
+                screw = mo.screw_jacobian(th_p, th_t, n_u)
+                gam = screw @ qk
+                vx, vy, vz, wx, wy, wz = gam
+                big_x, big_y, z = s[:, 0], s[:, 1], s[:, 2]
+                g = np.zeros((nv, 3, 6))                                       # d rate / d Gamma
+                g[:, :2] = point_interaction_matrix(s[:, :2], z, f)
+                g[:, 2, 2] = -1.0
+                g[:, 2, 3] = -big_y * z / f
+                g[:, 2, 4] = big_x * z / f
+                rate = g @ gam
+                if derivatives:
+                    a = np.empty((nv, 3, 3))                                   # d rate / d (X, Y, z)
+                    a[:, 0, 0] = vz / z + big_y * wx / f - 2.0 * big_x * wy / f
+                    a[:, 0, 1] = big_x * wx / f + wz
+                    a[:, 0, 2] = (f * vx - big_x * vz) / z**2
+                    a[:, 1, 0] = -big_y * wy / f - wz
+                    a[:, 1, 1] = vz / z + 2.0 * big_y * wx / f - big_x * wy / f
+                    a[:, 1, 2] = (f * vy - big_y * vz) / z**2
+                    a[:, 2, 0] = wy * z / f
+                    a[:, 2, 1] = -wx * z / f
+                    a[:, 2, 2] = (big_x * wy - big_y * wx) / f
+                    d_p, d_t = mo.screw_jacobian_derivatives(th_p, th_t, n_u)
+                    a_thp, a_tht = g @ (d_p @ qk), g @ (d_t @ qk)             # (Nv, 3)
+                    ds = ds + h * (np.einsum('nab,nbjc->najc', a, ds)
+                                   + a_thp[:, :, None, None] * dthp[None, None]
+                                   + a_tht[:, :, None, None] * dtht[None, None])
+                    ds[:, :, i, :] += h * (g @ screw)
+                    dthp = dthp.copy()
+                    dthp[i, 2] += h
+                    if n_u == 4:
+                        dtht = dtht.copy()
+                        dtht[i, 3] += h
+                s = s + h * rate
+                th_p = th_p + h * qk[2]
+                if n_u == 4:
+                    th_t = th_t + h * qk[3]
             out[k] = s
             if derivatives:
                 d_out[k] = ds

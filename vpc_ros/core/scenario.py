@@ -48,6 +48,11 @@ SCHEMA = {
     'robot.linear_velocity_bounds': P('double[]', [0.0, 0.4], 'm/s', '[min, max] of v'),
     'robot.angular_velocity_bounds': P('double[]', [-0.1, 0.1], 'rad/s', '[min, max] of omega_r'),
     'robot.pan_velocity_bounds': P('double[]', [-0.1, 0.1], 'rad/s', '[min, max] of omega_p'),
+    'robot.tilt_angle': P('double', 0.0, 'rad',
+                          'theta_t at the start: optical axis turned down by it (negative: up)'),
+    'robot.tilt_velocity_bounds': P('double[]', [0.0, 0.0], 'rad/s',
+                                    '[min, max] of omega_t; [0.0, 0.0]: fixed tilt, Q = [v, omega_r, '
+                                    'omega_p]; else omega_t is a 4th input'),
     'camera.focal_length': P('double', 400.0, 'px', 'f: focal length; principal point at the image centre'),
     'camera.image_size': P('int[]', [640, 480], 'px', '[width, height] of the image'),
     'landmark.points': P('double[]', [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7],
@@ -206,7 +211,9 @@ class Scenario:
     """A validated scenario: the world, the robot and the VPC settings.
 
     landmark (Nv, 3) and obstacles (No, 3) [x, y, r] in the world (m);
-    initial_state [x_r, y_r, theta_r, theta_p]; goal_pose [x_c, y_c, theta_c].
+    initial_state [x_r, y_r, theta_r, theta_p, theta_t] (robot.initial_pose and
+    robot.tilt_angle); goal_pose [x_c, y_c, theta_c].  tilt_is_input: omega_t is the
+    4th input of Q (non-zero robot.tilt_velocity_bounds).
     """
 
     params: dict
@@ -221,6 +228,12 @@ class Scenario:
     settings: VPCSettings
     model_name: str
     local_substeps: int
+    tilt_is_input: bool = False
+
+    @property
+    def n_inputs(self):
+        """n_u: 3 (Q = [v, omega_r, omega_p]) or 4 (with omega_t)."""
+        return 4 if self.tilt_is_input else 3
 
     def desired_features(self):
         """S* (Nv, 2) px: ``goal.desired_features`` if given, else the landmark seen from the goal pose."""
@@ -309,6 +322,9 @@ def build_scenario(params):
         raise ConfigError(f'parameter vpc.occultation_constraint.margin must be < half the image size; '
                           f'got {margin}')
     bounds = [_bounds(p, f'robot.{k}_velocity_bounds') for k in ('linear', 'angular', 'pan')]
+    tilt, tilt_is_input = _check_tilt(p)
+    if tilt_is_input:
+        bounds.append(_bounds(p, 'robot.tilt_velocity_bounds'))
     mounting = Mounting(p['robot.delta_rp'], c_x, c_y, p['robot.camera_height'])
     intrinsics = Intrinsics(p['camera.focal_length'], width, height)
     s_min, s_max = intrinsics.image_bounds(margin)
@@ -319,7 +335,7 @@ def build_scenario(params):
     if np.any(obstacles[:, 2] <= 0):
         raise ConfigError('parameter obstacles.circles: every radius (third value) must be > 0')
     goal = _list_of(p, 'goal.camera_pose', 3)
-    initial = _list_of(p, 'robot.initial_pose', 4)
+    initial = np.append(_list_of(p, 'robot.initial_pose', 4), tilt)
     for name, value in (('landmark.points', landmark), ('goal.camera_pose', goal),
                         ('robot.initial_pose', initial), ('obstacles.circles', obstacles)):
         if not np.all(np.isfinite(value)):
@@ -337,7 +353,7 @@ def build_scenario(params):
         max_iterations=p['vpc.max_iterations'], time_budget=p['vpc.time_budget'])
     scenario = Scenario(dict(p), delta_t, initial, mounting, intrinsics, landmark, goal, obstacles,
                         p['obstacles.sensor_range'], settings, p['vpc.prediction_model'],
-                        p['vpc.local_model_substeps'])
+                        p['vpc.local_model_substeps'], tilt_is_input)
     explicit = p['goal.desired_features']
     if explicit and (len(explicit) != 2 * len(landmark) or not np.all(np.isfinite(explicit))):
         raise ConfigError(f'parameter goal.desired_features must hold 2 x {len(landmark)} finite values '
@@ -345,6 +361,22 @@ def build_scenario(params):
     _check_visible(scenario, 'goal.camera_pose', pose_matrix(goal, mounting.height))
     _check_visible(scenario, 'robot.initial_pose', mounting.camera_matrix(initial))
     return scenario
+
+
+def _check_tilt(p):
+    """(theta_t at the start, whether omega_t is an input) from the robot.tilt_* parameters."""
+    tilt = p['robot.tilt_angle']
+    if not (np.isfinite(tilt) and abs(tilt) < np.pi / 2):
+        raise ConfigError(f'parameter robot.tilt_angle must be in (-pi/2, pi/2) rad; got {tilt}')
+    lo, hi = _bounds(p, 'robot.tilt_velocity_bounds')
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise ConfigError(f'parameter robot.tilt_velocity_bounds must be finite; got [{lo}, {hi}]')
+    tilt_is_input = bool(lo != 0.0 or hi != 0.0)
+    if p['vpc.prediction_model'] == 'closed_form' and (tilt != 0.0 or tilt_is_input):
+        raise ConfigError(f'parameter vpc.prediction_model closed_form (eq. 19) needs a horizontal '
+                          f'optical axis: robot.tilt_angle must be 0.0 and robot.tilt_velocity_bounds '
+                          f'[0.0, 0.0]; got {tilt} and [{lo}, {hi}] (use global or local)')
+    return float(tilt), tilt_is_input
 
 
 def _check_faults(p):

@@ -1,9 +1,10 @@
 """Independent references shared by the core tests.
 
 Nothing here calls the code under test: the robot is integrated numerically
-from eq. (2) (theta_p_dot = omega_p), the camera frame is built from its
-definition (z_c optical axis along theta_c, y_c to its left, x_c down) and
-points are projected with the pinhole model.  Derivatives are central finite
+from eq. (2) (theta_p_dot = omega_p, and theta_t_dot = omega_t for 5-value
+states), the camera frame is built from its definition (z_c optical axis along
+theta_c, tilted down by theta_t, y_c to its left, x_c down) and points are
+projected with the pinhole model.  Derivatives are central finite
 differences.
 """
 
@@ -22,16 +23,23 @@ V_MAX, OMEGA_MAX = 0.4, 0.1
 SAMPLING_TIME = 0.5
 
 
-def _rhs(_, s, v, w, wp):
-    return [v * np.cos(s[2]), v * np.sin(s[2]), w, wp]
+def _rhs(_, s, v, w, wp, wt=0.0):
+    return [v * np.cos(s[2]), v * np.sin(s[2]), w, wp, wt][:len(s)]
 
 
 def integrate(state0, q, delta_t):
-    """Exact states (Np, 4) after each period of the piecewise-constant inputs q (Np, 3)."""
+    """Exact states (Np, 4 or 5) after each period of the piecewise-constant inputs q (Np, 3 or 4).
+
+    A 5-value state [x_r, y_r, theta_r, theta_p, theta_t] integrates omega_t (0 with 3 inputs).
+    """
     state = np.asarray(state0, dtype=float)
+    q = np.asarray(q, dtype=float)
+    q = q.reshape(-1, q.shape[-1] if q.ndim == 2 else 3)
+    if q.shape[1] == 4 and state.size == 4:
+        state = np.append(state, 0.0)
     out = []
-    for v, w, wp in np.asarray(q, dtype=float).reshape(-1, 3):
-        sol = solve_ivp(_rhs, (0.0, delta_t), state, args=(v, w, wp), **ODE_TOLERANCE)
+    for qk in q:
+        sol = solve_ivp(_rhs, (0.0, delta_t), state, args=tuple(qk), **ODE_TOLERANCE)
         assert sol.success
         state = sol.y[:, -1]
         out.append(state)
@@ -39,7 +47,7 @@ def integrate(state0, q, delta_t):
 
 
 def integrate_for(state0, q, duration):
-    """Exact state after ``duration`` (may be negative) of constant input q (3,)."""
+    """Exact state after ``duration`` (may be negative) of constant input q (3,) or (4,)."""
     sol = solve_ivp(_rhs, (0.0, duration), np.asarray(state0, dtype=float), args=tuple(q),
                     **ODE_TOLERANCE)
     assert sol.success
@@ -48,7 +56,7 @@ def integrate_for(state0, q, duration):
 
 def camera_position(state, delta_rp, c_x, c_y):
     """O_c in the world (2,): O_p is delta_rp ahead of O_r; O_c is c_x forward, c_y left on the pan."""
-    x, y, th_r, th_p = state
+    x, y, th_r, th_p = state[:4]
     th_c = th_r + th_p
     forward = np.array([np.cos(th_c), np.sin(th_c)])
     left = np.array([-np.sin(th_c), np.cos(th_c)])
@@ -56,19 +64,26 @@ def camera_position(state, delta_rp, c_x, c_y):
             + c_x * forward + c_y * left)
 
 
-def camera_axes(theta_c):
-    """Rotation world <- camera: columns x_c (down), y_c (left of the axis), z_c (optical axis)."""
+def camera_axes(theta_c, theta_t=0.0):
+    """Rotation world <- camera: columns x_c (down), y_c (left of the axis), z_c (optical axis).
+
+    The tilt theta_t turns the horizontal frame about y_c by theta_t, z_c down (Rodrigues).
+    """
     c, s = np.cos(theta_c), np.sin(theta_c)
-    return np.array([[0.0, -s, c],
-                     [0.0, c, s],
-                     [-1.0, 0.0, 0.0]])
+    level = np.array([[0.0, -s, c],
+                      [0.0, c, s],
+                      [-1.0, 0.0, 0.0]])
+    axis = level[:, 1]                                     # y_c, the tilt axis
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    turn = np.eye(3) + np.sin(theta_t) * k + (1.0 - np.cos(theta_t)) * (k @ k)
+    return turn @ level
 
 
 def points_in_camera(state, mounting, world_points):
-    """World points (Nv, 3) in the camera frame (Nv, 3) for a robot state."""
-    origin = np.append(camera_position(state, mounting.delta_rp, mounting.c_x, mounting.c_y),
+    """World points (Nv, 3) in the camera frame (Nv, 3) for a robot state (4 or 5 values)."""
+    origin = np.append(camera_position(state[:4], mounting.delta_rp, mounting.c_x, mounting.c_y),
                        mounting.height)
-    rot = camera_axes(state[2] + state[3])
+    rot = camera_axes(state[2] + state[3], state[4] if len(state) > 4 else 0.0)
     return (np.asarray(world_points, dtype=float) - origin) @ rot
 
 

@@ -27,7 +27,7 @@ def test_defaults_build():
     assert sc.model_name == 'global'
     assert sc.settings.bounds.lower == (0.0, -0.1, -0.1)
     assert sc.settings.bounds.upper == (0.4, 0.1, 0.1)
-    np.testing.assert_array_equal(sc.initial_state, [0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(sc.initial_state, [0.0, 0.0, 0.0, 0.0, 0.0])   # theta_t appended
     assert sc.landmark.shape == (4, 3) and sc.obstacles.shape == (0, 3)
     np.testing.assert_allclose(sc.desired_features(), DEFAULT_S_STAR, atol=1e-12)
     assert (sc.intrinsics.width, sc.intrinsics.height, sc.intrinsics.focal_length) == (640, 480, 400.0)
@@ -58,7 +58,7 @@ def test_params_file_with_wildcard_section_and_nested_keys(tmp_path):
 """)
     sc = load_scenario(path, [])
     assert sc.delta_t == 0.25
-    np.testing.assert_array_equal(sc.initial_state, [0.5, -0.2, 0.1, 0.0])
+    np.testing.assert_array_equal(sc.initial_state, [0.5, -0.2, 0.1, 0.0, 0.0])
     assert sc.settings.bounds.upper[0] == 0.3
     assert (sc.settings.prediction_horizon, sc.settings.control_horizon) == (12, 4)
     assert sc.model_name == 'closed_form'
@@ -96,7 +96,7 @@ def test_overrides_apply():
                               'robot.initial_pose:=[0.0, -1.5, 0.0, 0.3]',
                               'vpc.local_model_substeps:=7', 'vpc.prediction_model:=local'])
     assert (sc.settings.prediction_horizon, sc.settings.control_horizon) == (12, 3)
-    np.testing.assert_array_equal(sc.initial_state, [0.0, -1.5, 0.0, 0.3])
+    np.testing.assert_array_equal(sc.initial_state, [0.0, -1.5, 0.0, 0.3, 0.0])
     assert sc.local_substeps == 7 and sc.model_name == 'local'
 
 
@@ -222,7 +222,7 @@ def test_short_closed_loop_reduces_the_feature_error():
 
     run = run_closed_loop(sc, max_steps=6)
     assert len(run.steps) == 6 and not run.converged
-    start = np.array([0.0, -1.5, 0.0, 0.3])
+    start = np.array([0.0, -1.5, 0.0, 0.3, 0.0])
     np.testing.assert_array_equal(run.steps[0].state, start)
     # the plant is exact: each recorded state follows from the previous command
     for before, after in zip(run.steps, run.steps[1:] + [None]):

@@ -21,7 +21,10 @@ from vpc_ros.core.solver import VPCSolver
 
 
 def measure_features(scenario, state):
-    """Exact image features (Nv, 2) px and depths (Nv,) m of the landmark for a robot state."""
+    """Exact image features (Nv, 2) px and depths (Nv,) m of the landmark for a robot state.
+
+    state: [x_r, y_r, theta_r, theta_p] or with theta_t (5 values), world frame (m, rad).
+    """
     pts = world_to_camera(scenario.mounting.camera_matrix(state), scenario.landmark)
     return project(pts, scenario.intrinsics.focal_length)
 
@@ -60,7 +63,16 @@ def make_controller(scenario):
     p = scenario.params
     return SafeController(solver, scenario.delta_t, scenario.settings,
                           stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
-                                      scenario.desired_features()))
+                                      scenario.desired_features()),
+                          goal_threshold=p['run.convergence_threshold'])
+
+
+def joints_of(scenario, state):
+    """The joints argument of the controllers for a 5-value state: theta_p alone when the tilt is 0
+    and not an input (the pan-only call), else (theta_p, theta_t) (rad)."""
+    if scenario.n_inputs == 3 and (len(state) < 5 or state[4] == 0.0):
+        return float(state[3])
+    return float(state[3]), float(state[4])
 
 
 @dataclass
@@ -107,7 +119,7 @@ def run_closed_loop(scenario, max_steps=None, progress=None, solver=None):
         if k == max_steps:
             break
         seen = sense_obstacles(scenario.obstacles, scenario.sensor_range, state)
-        result = solver.solve(features, depth, state[3], seen)
+        result = solver.solve(features, depth, joints_of(scenario, state), seen)
         record = StepRecord(k, state.copy(), features, error, len(seen), result)
         run.steps.append(record)
         if progress:

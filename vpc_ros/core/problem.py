@@ -1,6 +1,7 @@
 """The VPC optimisation problem of section 3: cost (6), constraints (8), (9), (10).
 
-Decision variables: the Nc free inputs U = [Q(k), ..., Q(k+Nc-1)] (Nc, 3);
+Decision variables: the Nc free inputs U = [Q(k), ..., Q(k+Nc-1)] (Nc, n_u),
+n_u = len(bounds.lower) = 3 [v, omega_r, omega_p] or 4 with omega_t;
 inputs Q(k+Nc..k+Np-1) repeat Q(k+Nc-1).  All quantities below are for the
 predicted instants p = k+1..k+Np (the measured S(k) cannot be changed, so
 eq. (9) is applied from k+1).  Obstacles are circles [x, y, r] (m) in the robot
@@ -17,7 +18,10 @@ from vpc_ros.core.kinematics import hold_last
 
 @dataclass(frozen=True)
 class InputBounds:
-    """Bounds on Q = [v, omega_r, omega_p] (m/s, rad/s, rad/s); defaults from section 5."""
+    """Bounds on Q = [v, omega_r, omega_p(, omega_t)] (m/s, rad/s, rad/s, rad/s); n_u = len(lower).
+
+    Defaults from section 5 (3 inputs: no tilt joint).
+    """
 
     lower: tuple = (0.0, -0.1, -0.1)
     upper: tuple = (0.4, 0.1, 0.1)
@@ -55,9 +59,10 @@ class VPCSettings:
     time_budget: float = 0.0
 
 
-def expand_controls(u, n_p):
-    """Per-step inputs Q (Np, 3) from the Nc free inputs u (Nc, 3)."""
-    u = np.asarray(u, dtype=float).reshape(-1, 3)
+def expand_controls(u, n_p, n_u=None):
+    """Per-step inputs Q (Np, n_u) from the Nc free inputs u (Nc, n_u), or flat with n_u given (default 3)."""
+    u = np.asarray(u, dtype=float)
+    u = u.reshape(-1, n_u or (u.shape[-1] if u.ndim == 2 else 3))
     return u[np.minimum(np.arange(n_p), u.shape[0] - 1)]
 
 
@@ -107,14 +112,16 @@ class VPCProblem:
         n_p = settings.prediction_horizon
         self.free = hold_last(n_p, settings.control_horizon) if free is None else np.asarray(free)
         self.n_free = int(self.free[-1]) + 1
+        self.n_u = len(settings.bounds.lower)
         self._s_min, self._s_max = np.asarray(settings.s_min, float), np.asarray(settings.s_max, float)
 
-    def evaluate(self, u, features, depth, theta_p, obstacles, derivatives=True):
-        """Evaluate at free inputs u (m, 3); obstacles (No, 3) in the robot frame."""
+    def evaluate(self, u, features, depth, joints, obstacles, derivatives=True):
+        """Evaluate at free inputs u (m, n_u); joints theta_p or (theta_p, theta_t) (rad); obstacles
+        (No, 3) in the robot frame."""
         st = self.settings
         n_p = st.prediction_horizon
-        q = np.asarray(u, dtype=float).reshape(-1, 3)[self.free]
-        pred = self.model.predict(features, depth, theta_p, q, derivatives, self.free)
+        q = np.asarray(u, dtype=float).reshape(-1, self.n_u)[self.free]
+        pred = self.model.predict(features, depth, joints, q, derivatives, self.free)
         err = pred.features - self.s_star                                # (Np, Nv, 2)
         residual = err.reshape(-1)
         term = err[-1].reshape(-1)
@@ -128,14 +135,14 @@ class VPCProblem:
         ev = Evaluation(pred, residual, float(residual @ residual), math.sqrt(float(term @ term)),
                         lower, upper, clearance, pred.depth - st.min_depth)
         if derivatives:
-            n = 3 * self.n_free
-            ev.d_features = pred.d_features.reshape(pred.features.shape + (n,))   # (Np, Nv, 2, 3Nc)
+            n = self.n_u * self.n_free
+            ev.d_features = pred.d_features.reshape(pred.features.shape + (n,))   # (Np, Nv, 2, n_u Nc)
             ev.d_residual = ev.d_features.reshape(residual.size, n)
             d_xy = pred.d_base_xy.reshape(n_p, 2, n)
-            if len(obstacles):                                             # (No, Np, 3Nc)
+            if len(obstacles):                                             # (No, Np, n_u Nc)
                 unit = delta / np.maximum(dist, 1e-12)[..., None]
                 ev.d_clearance = unit[..., 0, None] * d_xy[:, 0] + unit[..., 1, None] * d_xy[:, 1]
             else:
                 ev.d_clearance = np.zeros((0, n_p, n))
-            ev.d_depth = pred.d_depth.reshape(pred.depth.shape + (n,))     # (Np, Nv, 3Nc)
+            ev.d_depth = pred.d_depth.reshape(pred.depth.shape + (n,))     # (Np, Nv, n_u Nc)
         return ev

@@ -1,8 +1,14 @@
 """The guarded controller: a VPC solver wrapped in checks, a fallback, a recovery and a stop.
 
 :class:`SafeController` has the solver's interface, ``solve(features, depth,
-theta_p, obstacles) -> GuardedResult`` (obstacles [x, y, r] in the robot frame
-at k, m), and is what the headless loop and the vpc_controller node run.  The
+joints, obstacles, elapsed) -> GuardedResult`` (joints: theta_p or (theta_p,
+theta_t), rad; obstacles [x, y, r] in the robot frame at k, m; elapsed: s since
+the previous call's measurement), and is what the headless loop and the
+vpc_controller node run.  Commands and plans have n_u = len(bounds.lower)
+columns (3, or 4 with omega_t).  Features may come at another rate than the
+model's T_s: the warm start and the fallback plan are shifted by round(elapsed /
+T_s) whole steps (0 when they come faster than T_s: the same plan again), and
+the stall watchdog counts elapsed seconds.  The
 solver plans with the obstacle, depth and occultation constraints tightened by
 PLANNING_MARGIN (1e-5 m, 1e-3 px, :func:`planning_settings`); the guard checks
 the true ones.  Every control step ends in one of four modes:
@@ -38,7 +44,7 @@ the true ones.  Every control step ends in one of four modes:
   O_r with m . c_i < 0 the distance to c_i grows monotonically.  Otherwise it
   turns in place (v = 0) toward the usable direction reached soonest within
   the omega_r bounds (directions every 0.5 deg).  The pan velocity is zero, so
-  the camera turns with the base (the landmark may leave the image).  The
+  the camera turns with the base (the landmark may leave the image); omega_t is zero too.  The
   solver's warm start is reset; the VPC resumes once O_r is outside every
   zone.  Recovery needs 0 within the v, omega_r and pan bounds; no way out
   (surrounded, or every exit crosses another zone) is a stop.
@@ -52,6 +58,10 @@ the true ones.  Every control step ends in one of four modes:
   or the landmark was moved).  The stop is exactly zero even if a bound excludes zero.
   The solver keeps its warm start (the robot stands, so the unshifted plan is
   the right guess) unless it is non-finite or out of bounds.
+
+With a ``goal_threshold`` (px), once ||S - S*|| falls below it the mode is ``goal``:
+status 'goal reached', the zero command, latched (whatever is measured next) until
+reset().
 
 A final guard turns any other command that is non-finite or outside the input
 bounds into a stop.  The result keeps every field of VPCResult (cost, terminal
@@ -81,6 +91,9 @@ PLANNING_MARGIN_PX = 1e-3     # px by which the solver's S_min/S_max are tighten
 class Stall:
     """Progress watchdog on the feature error ||S - S*|| (px), one call per control step.
 
+    Time counts in seconds: each call adds the time since the previous one (``delta_t`` of
+    check), whatever the rate of the features.
+
     timeout (s) <= 0 disables it; progress (px): least improvement of the best error
     that counts; desired: S* (Nv, 2) px.  After a stall stop the error first settles
     (SETTLE consecutive values within progress / 2: the robot at rest is what the
@@ -100,7 +113,8 @@ class Stall:
         self.stopped, self.recent, self.settled = False, [], None
 
     def check(self, features, delta_t):
-        """The reason to stop (one line), or None; ``features`` (Nv, 2) px measured now."""
+        """The reason to stop (one line), or None; ``features`` (Nv, 2) px measured now, delta_t (s)
+        since the previous call's measurement."""
         if self.timeout <= 0:
             return None
         error = float(np.linalg.norm(np.asarray(features, dtype=float) - self.desired))
@@ -128,7 +142,7 @@ class Stall:
 class GuardedResult(VPCResult):
     """A VPCResult plus the guard's decision.
 
-    mode: 'vpc', 'fallback', 'recovery' or 'stop'; reason: one line; solver_status:
+    mode: 'vpc', 'fallback', 'recovery', 'stop' or 'goal'; reason: one line; solver_status:
     the solver's own status (None when it did not run).  The numbers (cost,
     terminal_error, violations, prediction) describe the applied plan: the
     solver's, the shifted previous plan, or the recovery / stop command held over Np.
@@ -178,10 +192,12 @@ class SafeController:
     solver: a VPCSolver (``solve``, ``settings``, ``problem.evaluate``, ``reset``,
     ``_previous``); delta_t: sampling period T_s (s); settings: defaults to
     ``solver.settings``; max_fallbacks: consecutive fallbacks allowed (default Np);
-    stall: a :class:`Stall` watchdog (default none).
+    stall: a :class:`Stall` watchdog (default none); goal_threshold (px): the goal latch
+    (module docstring; default none).
     """
 
-    def __init__(self, solver, delta_t, settings=None, max_fallbacks=None, stall=None):
+    def __init__(self, solver, delta_t, settings=None, max_fallbacks=None, stall=None,
+                 goal_threshold=None):
         self.solver = solver
         self.stall = stall
         self.settings = settings if settings is not None else solver.settings
@@ -189,14 +205,18 @@ class SafeController:
         st = self.settings
         self.lower = np.asarray(st.bounds.lower, dtype=float)
         self.upper = np.asarray(st.bounds.upper, dtype=float)
+        self.n_u = len(self.lower)
+        self.goal_threshold = None if goal_threshold is None else float(goal_threshold)
         self.max_fallbacks = st.prediction_horizon if max_fallbacks is None else max_fallbacks
-        self._plan = None          # (Nc, 3) plan whose first input was applied at the last step
+        self._goal = False         # the goal latch
+        self._plan = None          # (Nc, n_u) plan whose first input was applied at the last step
         self._fallbacks = 0
         self._margins = None       # (prediction, obstacles, their margins) of the last check
 
     def reset(self):
-        """Forget the previous plan, the solver's warm start and the stall watchdog's history."""
+        """Forget the previous plan, the solver's warm start, the goal latch and the stall history."""
         self._plan = None
+        self._goal = False
         self._fallbacks = 0
         self.solver.reset()
         if self.stall is not None:
@@ -205,9 +225,9 @@ class SafeController:
     # -- checks ----------------------------------------------------------------------------
 
     def in_bounds(self, q):
-        """True when every input of q (..., 3) is finite and within the bounds."""
+        """True when every input of q (..., n_u) is finite and within the bounds."""
         q = np.asarray(q, dtype=float)
-        return bool(q.size and q.shape[-1] == 3 and np.all(np.isfinite(q))
+        return bool(q.size and q.shape[-1] == self.n_u and np.all(np.isfinite(q))
                     and np.all(q >= self.lower) and np.all(q <= self.upper))
 
     def margins(self, prediction, obstacles):
@@ -275,9 +295,9 @@ class SafeController:
         plan = np.asarray(result.sequence, dtype=float)
         if result.status == 'qp_failed':
             return 'qp_failed'
-        if command.shape != (3,) or not np.all(np.isfinite(command)):
+        if command.shape != (self.n_u,) or not np.all(np.isfinite(command)):
             return f'returned a non-finite command ({result.status})'
-        if plan.shape != (st.control_horizon, 3) or not np.all(np.isfinite(plan)):
+        if plan.shape != (st.control_horizon, self.n_u) or not np.all(np.isfinite(plan)):
             return f'returned a malformed plan of shape {plan.shape} ({result.status})'
         if not np.array_equal(command, plan[0]):
             return 'returned a command that is not the first input of its plan'
@@ -291,7 +311,7 @@ class SafeController:
     # -- results ---------------------------------------------------------------------------
 
     def _evaluate(self, plan, args):
-        """Evaluation of a plan (Nc, 3) for the measurements, or None if that fails."""
+        """Evaluation of a plan (Nc, n_u) for the measurements, or None if that fails."""
         if args is None:
             return None
         try:
@@ -300,9 +320,9 @@ class SafeController:
             return None
 
     def _result(self, mode, reason, plan, ev, obstacles, start, solver_status=None, iterations=0):
-        """A GuardedResult for a plan (Nc, 3) and its evaluation (None: unknown)."""
+        """A GuardedResult for a plan (Nc, n_u) and its evaluation (None: unknown)."""
         st = self.settings
-        plan = np.asarray(plan, dtype=float).reshape(st.control_horizon, 3)
+        plan = np.asarray(plan, dtype=float).reshape(st.control_horizon, self.n_u)
         nan = float('nan')
         if ev is None:
             nv = len(self.solver.problem.s_star) if hasattr(self.solver, 'problem') else 0
@@ -315,11 +335,12 @@ class SafeController:
             viol = self.violations(prediction, obstacles)
             feasible = bool(term_error <= st.terminal_threshold + 1e-6) if st.terminal_enabled else None
         word = 'stopped' if mode == 'stop' else mode
+        status = reason if mode == 'goal' else f'{word}: {reason}'
         return GuardedResult(
             command=plan[0].copy(), sequence=plan.copy(), prediction=prediction, cost=cost,
             terminal_error=term_error, terminal_feasible=feasible, occultation_violation=viol[0],
             obstacle_violation=viol[1], depth_violation=viol[2], iterations=iterations,
-            solve_time_ms=1e3 * (time.perf_counter() - start), status=f'{word}: {reason}',
+            solve_time_ms=1e3 * (time.perf_counter() - start), status=status,
             mode=mode, reason=reason, solver_status=solver_status)
 
     def _stop(self, reason, args, start, solver_status=None, iterations=0):
@@ -328,48 +349,74 @@ class SafeController:
         previous = getattr(self.solver, '_previous', None)
         if previous is not None and not self.in_bounds(previous):
             self.solver.reset()                # a broken warm start; a sound one is kept:
-        zero = np.zeros((self.settings.control_horizon, 3))   # (the robot stands: the unshifted
+        zero = np.zeros((self.settings.control_horizon, self.n_u))   # (the robot stands: the unshifted
         obstacles = args[3] if args else np.zeros((0, 3))      # warm start is the right guess)
         return self._result('stop', reason, zero, self._evaluate(zero, args), obstacles, start,
                             solver_status, iterations)
 
     # -- the control step ------------------------------------------------------------------
 
-    def solve(self, features, depth, theta_p, obstacles=()):
-        """One guarded control step; same arguments as VPCSolver.solve (obstacles in the robot frame)."""
+    def solve(self, features, depth, joints, obstacles=(), elapsed=None):
+        """One guarded control step; the arguments of VPCSolver.solve, and ``elapsed``.
+
+        features (Nv, 2) px, depth (Nv,) m; joints: theta_p, or (theta_p, theta_t) (rad);
+        obstacles (No, 3) [x, y, r] in the robot frame at k (m).  elapsed (s): time since
+        the previous call's measurement (e.g. image-stamp differences); None means one T_s.
+        The warm start and the fallback plan are shifted by round(elapsed / T_s) whole steps
+        (0: the same plan again), and the stall watchdog counts elapsed seconds.
+        """
         start = time.perf_counter()
         try:
-            args = (np.asarray(features, dtype=float), np.asarray(depth, dtype=float), float(theta_p),
+            joints = np.asarray(joints, dtype=float)
+            if joints.size not in (1, 2):
+                raise ValueError(f'joints must be theta_p or (theta_p, theta_t); got {joints.size} values')
+            joints = float(joints.reshape(-1)[0]) if joints.size == 1 else tuple(float(j) for j in joints)
+            args = (np.asarray(features, dtype=float), np.asarray(depth, dtype=float), joints,
                     np.asarray(obstacles, dtype=float).reshape(-1, 3))
+            elapsed = self.delta_t if elapsed is None else float(elapsed)
         except (TypeError, ValueError) as exc:
             args = None
             result = self._stop(f'malformed measurements: {_first_line(exc)}', args, start)
         else:
-            result = self._step(args, start)
+            if not (np.isfinite(elapsed) and elapsed >= 0.0):
+                result = self._stop(f'elapsed time {elapsed} s since the previous measurement is not a '
+                                    f'finite number >= 0', args, start)
+            else:
+                result = self._step(args, start, elapsed)
         if result.mode != 'stop' and not self.in_bounds(result.command):
             result = self._stop(f'final guard: {result.mode} command {list(result.command)} is '
                                 f'non-finite or outside the input bounds', args, start)
         return result
 
-    def _step(self, args, start):
+    def _step(self, args, start, elapsed):
         st = self.settings
-        features, depth, theta_p, obstacles = args
+        features, depth, joints, obstacles = args
+        if self._goal:
+            return self._at_goal(args, start)
         if not (np.all(np.isfinite(obstacles)) and np.all(obstacles[:, 2] >= 0)):
             return self._stop('non-finite obstacle or negative radius', args, start)
         if st.obstacle_enabled and len(obstacles):
             clearance = safety_clearance(obstacles, st)
             if np.any(clearance < -ZONE_TOLERANCE):
                 return self._recover(obstacles, clearance, args, start)
-        if not (np.all(np.isfinite(features)) and np.all(np.isfinite(depth)) and np.isfinite(theta_p)):
-            return self._stop('non-finite feature, depth or pan angle', args, start)
+        if not (np.all(np.isfinite(features)) and np.all(np.isfinite(depth)) and np.all(np.isfinite(joints))):
+            return self._stop('non-finite feature, depth or joint angle', args, start)
         if np.any(depth <= 0):
             return self._stop('a landmark point at non-positive depth', args, start)
-        stalled = self.stall.check(features, self.delta_t) if self.stall is not None else None
+        if self.goal_threshold is not None and hasattr(self.solver, 'problem') and \
+                features.shape == np.shape(self.solver.problem.s_star) and \
+                float(np.linalg.norm(features - self.solver.problem.s_star)) < self.goal_threshold:
+            self._goal = True
+            return self._at_goal(args, start)
+        stalled = self.stall.check(features, elapsed) if self.stall is not None else None
         if stalled:
             return self._stop(stalled, args, start)
+        shift = int(round(elapsed / self.delta_t))
         result, status, iterations = None, None, 0
         try:
-            result = self.solver.solve(features, depth, theta_p, obstacles)
+            # a solver without the shift keyword (one T_s per call) still works at one T_s
+            more = {} if shift == 1 else {'shift': shift}
+            result = self.solver.solve(features, depth, joints, obstacles, **more)
             status, iterations = result.status, int(result.iterations)
             why = self._solver_problem(result, obstacles)
         except Exception as exc:               # the guard's purpose: no solver fault escapes
@@ -385,24 +432,35 @@ class SafeController:
             if status == 'constraints_violated':
                 reason += ' (planning margin only: the constraints hold)'
             return GuardedResult(**values, mode='vpc', reason=reason, solver_status=status)
-        plan, ev, refused = self._shifted_plan(args)
+        plan, ev, refused = self._shifted_plan(args, shift)
         if plan is None:
             return self._stop(f'solver {why}; no fallback: {refused}', args, start, status, iterations)
         self._plan = plan
         self._fallbacks += 1
         if hasattr(self.solver, '_previous') and status not in ('cold_start', 'time_budget'):
             self.solver._previous = plan.copy()        # warm start: the plan being executed
-        return self._result('fallback', f'solver {why}; previous plan shifted by one step '
+        steps = 'one step' if shift == 1 else f'{shift} steps'
+        return self._result('fallback', f'solver {why}; previous plan shifted by {steps} '
                             f'({self._fallbacks} in a row)', plan, ev, obstacles, start, status,
                             iterations)
 
-    def _shifted_plan(self, args):
-        """(plan, evaluation, None) of the previous plan shifted by one step, or (None, None, why not)."""
+    def _at_goal(self, args, start):
+        """The goal latch's result: mode 'goal', status 'goal reached', the zero command."""
+        self._plan = None
+        self._fallbacks = 0
+        zero = np.zeros((self.settings.control_horizon, self.n_u))
+        obstacles = args[3] if args else np.zeros((0, 3))
+        return self._result('goal', 'goal reached', zero, self._evaluate(zero, args), obstacles, start)
+
+    def _shifted_plan(self, args, shift=1):
+        """(plan, evaluation, None) of the previous plan shifted by ``shift`` steps (its last input
+        repeated; 0: the same plan), or (None, None, why not)."""
         if self._plan is None:
             return None, None, 'no previous plan'
         if self._fallbacks >= self.max_fallbacks:
             return None, None, f'{self._fallbacks} fallbacks in a row, the previous plan is used up'
-        plan = np.vstack((self._plan[1:], self._plan[-1:]))
+        shift = min(shift, len(self._plan))
+        plan = np.vstack((self._plan[shift:], np.repeat(self._plan[-1:], shift, axis=0)))
         if not self.in_bounds(plan):
             return None, None, 'the previous plan is outside the input bounds'
         ev = self._evaluate(plan, args)
@@ -423,12 +481,13 @@ class SafeController:
         inside = np.flatnonzero(clearance < -ZONE_TOLERANCE)
         where = 'inside the safety zone of obstacle ' + ', '.join(
             f'{i} (clearance {clearance[i]:.3f} m)' for i in inside)
-        if not self.in_bounds(np.zeros(3)):
+        if not self.in_bounds(np.zeros(self.n_u)):
             return self._stop(f'{where}; recovery needs 0 within the v, omega_r and pan velocity '
                               f'bounds', args, start)
         command, how = recovery_command(obstacles, inside, self.settings, self.delta_t)
         if command is None:
             return self._stop(f'{where}; {how}', args, start)
+        command = np.append(command, np.zeros(self.n_u - 3))          # omega_t = 0
         plan = np.tile(command, (self.settings.control_horizon, 1))
         return self._result('recovery', f'{where}: {how}', plan, self._evaluate(plan, args), obstacles,
                             start)

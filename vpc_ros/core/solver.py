@@ -79,7 +79,8 @@ _CUT = 'terminal cut'      # the tag of the terminal cut's row in _OuterApproxim
 class VPCResult:
     """Outcome of one VPC solve.
 
-    command: Q(k) to apply [v, omega_r, omega_p]; sequence: the Nc free inputs;
+    command: Q(k) to apply [v, omega_r, omega_p(, omega_t)] (n_u values); sequence: the Nc free
+    inputs (Nc, n_u);
     prediction: the predicted features and base path for the sequence (without the
     derivatives, about 1 MiB at Np = Nc = 60, which a run's records would keep);
     cost: J of eq. (6) (px^2); terminal_error: ||S_hat(k+Np) - S*|| (px);
@@ -163,7 +164,7 @@ class VPCSolver:
     def reset(self):
         """Forget the warm start (next solve starts from zero inputs)."""
         self._previous = None
-        self._last = (None, None, None)   # (own plan, the measured features, its prediction at k+1)
+        self._last = (None, None, None)   # (own plan, the measured features, its predicted features)
         self._seed = None                 # the expanded coarse plan of a cold start
         self._cold_pending = False        # the coarse level ran out of time: go on with it next solve
         self._resume_damping = None       # the damping an unfinished (time_budget) solve ended with
@@ -185,8 +186,8 @@ class VPCSolver:
         if self.problem.model.name == 'global':
             _box_qp()
 
-    def warm_start(self, features=None):
-        """Candidate initial guesses: the previous plan shifted by one step and unshifted.
+    def warm_start(self, features=None, shift=1):
+        """Candidate initial guesses: the previous plan shifted by ``shift`` steps and unshifted.
 
         The previous plan: the last solve's, with its final QP step when no constraint
         was active in it (module docstring); the expanded coarse plan at a cold start;
@@ -195,16 +196,22 @@ class VPCSolver:
         repeated or delayed message).  Given
         the measured ``features`` and this solver's own previous plan (not one set
         from outside), only the guess they agree with: shifted when they are nearer
-        the plan's prediction one step ahead than the previous measurement.
+        the plan's prediction ``shift`` steps ahead than the previous measurement.  ``shift``
+        (whole sampling periods since the previous measurement, >= 0): 0 keeps only the
+        unshifted plan; the shifted plan repeats its last input ``shift`` times.
         """
         if self._previous is None:
             return [self._clip(np.zeros(self._lb.size))]
         if self._previous is self._seed:             # a coarse plan for this very measurement
             return [self._clip(self._seed.reshape(-1))]
-        shifted = np.concatenate((self._previous[1:], self._previous[-1:]))
+        shift = min(max(int(shift), 0), len(self._previous))
+        if shift == 0:
+            return [self._clip(self._previous.reshape(-1))]
+        shifted = np.concatenate((self._previous[shift:], np.repeat(self._previous[-1:], shift, axis=0)))
         guesses = (shifted, self._previous)
-        plan, measured, ahead = self._last
+        plan, measured, predicted = self._last
         if features is not None and self._previous is plan:
+            ahead = predicted[min(shift, len(predicted)) - 1]
             features = np.asarray(features, dtype=float)
             to_ahead, to_measured = features - ahead, features - measured
             moved = np.vdot(to_ahead, to_ahead) <= np.vdot(to_measured, to_measured)
@@ -212,7 +219,7 @@ class VPCSolver:
         return [self._clip(u.reshape(-1)) for u in guesses]
 
     def _clip(self, u):
-        """u (3 Nc,) moved into the input bounds."""
+        """u (n_u Nc,) moved into the input bounds."""
         return np.minimum(np.maximum(u, self._lb), self._ub)
 
     # -- merit and violations -------------------------------------------------------------
@@ -254,7 +261,7 @@ class VPCSolver:
         """
         if ev.groups is None:
             st = self.settings
-            n = 3 * self.problem.n_free
+            n = self.problem.n_u * self.problem.n_free
             groups = []
             if st.occultation_enabled:
                 groups.append(('occultation', ev.d_features.reshape(-1, n),
@@ -484,7 +491,7 @@ class VPCSolver:
         except ValueError:
             return None
 
-    def _initial_guess(self, args, key):
+    def _initial_guess(self, args, key, shift=1):
         """The best of the warm-start candidates and, when one crosses an obstacle, its braking twin.
 
         Braking (the same plan with v = 0) is always obstacle-feasible outside
@@ -495,7 +502,7 @@ class VPCSolver:
         # the first candidate (the shifted plan) is nearly always the start: its derivatives now;
         # a candidate whose prediction is not finite is dropped, zero inputs are the last resort
         candidates = [(u, self._evaluate(u, args, derivatives=i == 0))
-                      for i, u in enumerate(self.warm_start(args[0]))]
+                      for i, u in enumerate(self.warm_start(args[0], shift))]
         candidates = [c for c in candidates if c[1] is not None]
         if self._settled is not None and self._previous is self._last[0] and \
                 self._settled[2] == key:
@@ -509,7 +516,7 @@ class VPCSolver:
         rho = 10.0 * (1.0 + np.sqrt(candidates[0][1].cost / self.settings.prediction_horizon))
         for u, ev in list(candidates):
             if self._violations(ev)[2] > 0:
-                brake = u.reshape(-1, 3).copy()
+                brake = u.reshape(-1, self.problem.n_u).copy()
                 brake[:, 0] = np.clip(0.0, self.settings.bounds.lower[0], self.settings.bounds.upper[0])
                 brake = brake.reshape(-1)
                 ev_brake = self._evaluate(brake, args, derivatives=False)
@@ -518,10 +525,13 @@ class VPCSolver:
         u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
         return u, (ev if ev.d_residual is not None else self.problem.evaluate(u, *args)), rho
 
-    def solve(self, features, depth, theta_p, obstacles=(), deadline=None):
-        """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, pan angle (rad).
+    def solve(self, features, depth, joints, obstacles=(), deadline=None, shift=1):
+        """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, joint angles (rad).
 
+        joints: theta_p, or the pair (theta_p, theta_t) with the tilt.
         obstacles: circles (No, 3) [x, y, r] (m) in the robot frame at k.
+        shift: whole sampling periods since the previous solve's measurement (the warm
+        start is the previous plan shifted by that many steps, see warm_start).
         deadline: time.perf_counter() instant after which no iteration starts when
         it would end later, judging by the longest iteration of this solve so far
         (default: settings.time_budget from now; none when that is 0).  The
@@ -535,7 +545,7 @@ class VPCSolver:
         if deadline is None:
             deadline = start + st.time_budget if st.time_budget > 0 else np.inf
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-        args = (features, depth, theta_p, obstacles)
+        args = (features, depth, joints, obstacles)
         self._seed = None
         self._box_steps = True
         expected = None                          # the first iteration's expected time (s)
@@ -549,7 +559,7 @@ class VPCSolver:
             self._seed = self._previous = coarse.sequence[self._expand]
             expected = self._coarse.longest_iteration * self.problem.n_free / self._coarse.problem.n_free
         key = _measurement_key(args)
-        u, ev, rho = self._initial_guess(args, key)
+        u, ev, rho = self._initial_guess(args, key, shift)
         if self._cold_pending and max(self._violations(ev)) <= self._MET_TOL:
             self._cold_pending = False           # the coarse plan meets every constraint here
         status = 'cold_start' if self._cold_pending else 'max_iterations'
@@ -639,14 +649,15 @@ class VPCSolver:
                 status = 'constraints_violated'
             elif term > self._MET_TOL:
                 status = 'terminal_infeasible'
-        self._previous = (u if polished is None else polished).reshape(-1, 3).copy()
+        n_u = self.problem.n_u
+        self._previous = (u if polished is None else polished).reshape(-1, n_u).copy()
         self._settled = None if polished is None else (u, ev, key)
-        self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features[0].copy())
+        self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features.copy())
         feasible, pred = None, ev.prediction
         if st.terminal_enabled:
             feasible = bool(ev.terminal_error <= st.terminal_threshold + self._MET_TOL)
         return VPCResult(
-            command=u[:3].copy(), sequence=u.reshape(-1, 3).copy(),
+            command=u[:n_u].copy(), sequence=u.reshape(-1, n_u).copy(),
             prediction=Prediction(pred.features, pred.depth, pred.base_xy, pred.camera_pose),
             cost=ev.cost, terminal_error=ev.terminal_error,
             terminal_feasible=feasible, occultation_violation=occ, obstacle_violation=obs,
@@ -656,7 +667,7 @@ class VPCSolver:
 
 
 def _measurement_key(args):
-    """The measurements of a solve (features, depth, theta_p, obstacles) as comparable bytes."""
+    """The measurements of a solve (features, depth, joints, obstacles) as comparable bytes."""
     return tuple((value.shape, value.tobytes()) for value in (np.asarray(a, dtype=float) for a in args))
 
 

@@ -160,7 +160,7 @@ def with_start(params, start):
 def run_record(scenario, run):
     """The per-run figures of a finished closed loop (see the module docstring)."""
     st = scenario.settings
-    states = np.array([rec.state for rec in run.steps]).reshape(-1, 4)
+    states = np.array([rec.state[:4] for rec in run.steps]).reshape(-1, 4)
     commands = np.array([rec.result.command for rec in run.steps]).reshape(-1, 3)
     clearance = arc_clearance(scenario.obstacles, st.robot_radius, states, commands, scenario.delta_t,
                               run.final_state)

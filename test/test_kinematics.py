@@ -10,7 +10,7 @@ from conftest import (OMEGA_MAX, SAMPLING_TIME, V_MAX, assert_jacobian_close, ca
                       camera_position, central_difference, integrate, integrate_for, pinhole,
                       points_in_camera)
 from vpc_ros.core.camera import (Intrinsics, Mounting, back_project, interaction_matrix,
-                                 pose_matrix, project, world_to_camera)
+                                 point_interaction_matrix, pose_matrix, project, world_to_camera)
 from vpc_ros.core.kinematics import Rollout, sinc, sinc_derivative, step
 
 # Turn rates that must be handled exactly, including the straight-line limit.
@@ -330,3 +330,142 @@ def test_rollout_rejects_a_bad_free_index():
     for free in ([1, 1, 2, 3], [0, 2, 2, 3], [0, 1, 0, 1], [0, 1, 2]):
         with pytest.raises(ValueError, match='free'):
             Rollout([0, 0, 0, 0], q, SAMPLING_TIME, free=free)
+
+
+# -- the tilt joint ---------------------------------------------------------------------------
+
+TILTS = (0.0, 0.3, -0.4, 1.2)
+
+
+def random_tilt_inputs(rng, n, special=None):
+    """Inputs [v, omega_r, omega_p, omega_t] within the paper's bounds (omega_t as omega_p)."""
+    q = np.column_stack((random_inputs(rng, n, special), rng.uniform(-OMEGA_MAX, OMEGA_MAX, n)))
+    return q
+
+
+@pytest.mark.parametrize('omega_r', SPECIAL_OMEGAS + (0.08,))
+def test_step_integrates_the_tilt_exactly(omega_r):
+    rng = np.random.default_rng(21)
+    for _ in range(5):
+        state = np.concatenate((rng.uniform(-5, 5, 2), rng.uniform(-np.pi, np.pi, 2), rng.uniform(-1, 1, 1)))
+        q = random_tilt_inputs(rng, 1)[0]
+        q[1] = omega_r
+        exact = integrate(state, [q], SAMPLING_TIME)[0]
+        np.testing.assert_allclose(step(state, q, SAMPLING_TIME), exact, rtol=0, atol=1e-9)
+        # three inputs: the tilt stands; a 4-value state with omega_t gains theta_t
+        fixed = step(state, q[:3], SAMPLING_TIME)
+        assert fixed.shape == (5,) and fixed[4] == state[4]
+        np.testing.assert_array_equal(fixed[:4], step(state[:4], q[:3], SAMPLING_TIME))
+        np.testing.assert_allclose(step(state[:4], q, SAMPLING_TIME),
+                                   integrate(np.append(state[:4], 0.0), [q], SAMPLING_TIME)[0], atol=1e-9)
+
+
+@pytest.mark.parametrize('special', (None, 0.0, 1e-12))
+def test_rollout_with_omega_t_equals_ode_and_finite_differences(special):
+    rng = np.random.default_rng(22)
+    state0 = [0.4, -0.3, 0.7, 0.2, 0.1]
+    q = random_tilt_inputs(rng, 7, special)
+    roll = Rollout(state0, q, SAMPLING_TIME)
+    exact = integrate(state0, q, SAMPLING_TIME)
+    np.testing.assert_allclose(roll.xy, exact[:, :2], atol=1e-9)
+    np.testing.assert_allclose(roll.theta_t, exact[:, 4], atol=1e-12)
+    assert roll.dxy_dq.shape == (7, 2, 7, 4)
+    fd_xy = central_difference(lambda qq: Rollout(state0, qq, SAMPLING_TIME, False).xy, q, 1e-6)
+    assert_jacobian_close(roll.dxy_dq, fd_xy, 28, 1e-6, 'dxy with omega_t')
+    fd_tht = central_difference(lambda qq: Rollout(state0, qq, SAMPLING_TIME, False).theta_t, q, 1e-6)
+    np.testing.assert_allclose(fd_tht[:, :, 3], roll.dtheta, atol=1e-8)
+    np.testing.assert_allclose(fd_tht[:, :, :3], 0.0, atol=1e-8)
+    # the 3-input rollout of the same base inputs is unchanged by the 4th column
+    three = Rollout(state0[:4], q[:, :3], SAMPLING_TIME)
+    np.testing.assert_array_equal(three.xy, roll.xy)
+    np.testing.assert_array_equal(three.dxy_dq, roll.dxy_dq[..., :3])
+
+
+@pytest.mark.parametrize('tilt', TILTS)
+def test_tilted_pose_matrix_matches_the_rotation_about_y_c(tilt):
+    rng = np.random.default_rng(23)
+    for th_c in (0.0, 0.7, -2.5):
+        h = pose_matrix([0.3, -0.2, th_c], 0.5, tilt)
+        rot = h[:3, :3]
+        np.testing.assert_allclose(rot, camera_axes(th_c, tilt), atol=1e-15)      # Rodrigues, y_c axis
+        np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-15)
+        assert np.isclose(np.linalg.det(rot), 1.0)
+        ct, st_, c, s = np.cos(tilt), np.sin(tilt), np.cos(th_c), np.sin(th_c)
+        np.testing.assert_allclose(rot[:, 2], [ct * c, ct * s, -st_], atol=1e-15)
+        np.testing.assert_allclose(rot[:, 0], [-st_ * c, -st_ * s, -ct], atol=1e-15)
+        np.testing.assert_allclose(rot[:, 1], [-s, c, 0.0], atol=1e-15)
+        np.testing.assert_array_equal(h[:3, 3], [0.3, -0.2, 0.5])                   # O_c does not move
+    # a positive tilt looks down: a point on the ground ahead comes to the image centre
+    d = 0.5 / np.tan(0.3)
+    feats, _ = project(world_to_camera(pose_matrix([0.0, 0.0, 0.0], 0.5, 0.3), [[d, 0.0, 0.0]]), 400.0)
+    np.testing.assert_allclose(feats, [[0.0, 0.0]], atol=1e-12)
+    # no tilt: bit-for-bit the pan-only matrix; a 5-state with theta_t = 0 as the 4-state
+    state = np.concatenate((rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi, 2)))
+    m = Mounting(0.2, 0.07, -0.03, 0.8)
+    np.testing.assert_array_equal(m.camera_matrix(np.append(state, 0.0)), m.camera_matrix(state))
+    np.testing.assert_allclose(m.camera_matrix(np.append(state, tilt))[:3, :3],
+                               camera_axes(state[2] + state[3], tilt), atol=1e-15)
+
+
+def test_point_interaction_matrix_is_the_velocity_of_a_moving_camera():
+    """S_dot = L(S, z) Gamma for a camera moving with a constant screw, against its motion."""
+    rng = np.random.default_rng(24)
+    f, h = 400.0, 1e-4
+    for _ in range(8):
+        p0 = np.column_stack((rng.uniform(-1, 1, (4, 2)), rng.uniform(2, 6, 4)))
+        gamma = rng.uniform(-0.5, 0.5, 6)
+        v, w = gamma[:3], gamma[3:]
+        # the camera moves by (V, W) in its own frame: points move by -V - W x p (rigid, exact)
+        ang = np.linalg.norm(w)
+        k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]) / ang
+
+        def points_at(t):
+            rot = np.eye(3) + np.sin(ang * t) * k + (1.0 - np.cos(ang * t)) * (k @ k)   # camera turn
+            # camera pose after t: R(t), centre c(t) = integral of R(s) V ds (numerically)
+            s = np.linspace(0.0, t, 201)
+            rs = [np.eye(3) + np.sin(ang * u) * k + (1.0 - np.cos(ang * u)) * (k @ k) for u in s]
+            centre = np.trapezoid(np.array([r @ v for r in rs]), s, axis=0)
+            return (p0 - centre) @ rot
+
+        (fp, zp), (fm, zm) = pinhole(points_at(h), f), pinhole(points_at(-h), f)
+        s_dot, z_dot = (fp - fm) / (2 * h), (zp - zm) / (2 * h)
+        feats, z = pinhole(p0, f)
+        np.testing.assert_allclose(point_interaction_matrix(feats, z, f) @ gamma, s_dot, rtol=1e-5,
+                                   atol=1e-5 * np.abs(s_dot).max())
+        np.testing.assert_allclose(-v[2] - w[0] * p0[:, 1] + w[1] * p0[:, 0], z_dot, atol=1e-6)
+    # without Vx, Wy, Wz its columns Vy, Vz, Wx are the reduced matrix of eq. (17)
+    feats, z = rng.uniform(-200, 200, (3, 2)), rng.uniform(1, 5, 3)
+    np.testing.assert_allclose(point_interaction_matrix(feats, z, f)[..., [1, 2, 3]],
+                               interaction_matrix(feats, z, f), rtol=1e-15)
+
+
+@pytest.mark.parametrize('mounting', MOUNTINGS)
+@pytest.mark.parametrize('tilt', TILTS)
+def test_screw_jacobian_is_the_camera_velocity(mounting, tilt):
+    """[V, W] in F_c from (v, omega_r, omega_p, omega_t): against the exact camera motion."""
+    rng = np.random.default_rng(25)
+    h = 1e-4
+    for omega_r in (0.0, 0.07):
+        state = np.concatenate((rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi, 2), [tilt]))
+        q = random_tilt_inputs(rng, 1)[0]
+        q[1] = omega_r
+        hp, hm = (mounting.camera_matrix(integrate_for(state, q, t)) for t in (h, -h))
+        h0 = mounting.camera_matrix(state)
+        rot = h0[:3, :3]
+        v_world = (hp[:3, 3] - hm[:3, 3]) / (2 * h)
+        skew = rot.T @ (hp[:3, :3] - hm[:3, :3]) / (2 * h)          # R' R_dot = [W]x in F_c
+        expected = np.concatenate((rot.T @ v_world, [skew[2, 1], skew[0, 2], skew[1, 0]]))
+        got = mounting.screw_jacobian(state[3], tilt) @ q
+        np.testing.assert_allclose(got, expected, atol=1e-7)
+        np.testing.assert_allclose(mounting.screw_jacobian(state[3], tilt, 3) @ q[:3],
+                                   mounting.screw_jacobian(state[3], tilt) @ np.append(q[:3], 0.0),
+                                   atol=1e-15)
+        d_p, d_t = mounting.screw_jacobian_derivatives(state[3], tilt)
+        fd_p = central_difference(lambda a: mounting.screw_jacobian(a[0], tilt), np.array([state[3]]), 1e-6)
+        fd_t = central_difference(lambda a: mounting.screw_jacobian(state[3], a[0]), np.array([tilt]), 1e-6)
+        np.testing.assert_allclose(d_p, fd_p[..., 0], atol=1e-9)
+        np.testing.assert_allclose(d_t, fd_t[..., 0], atol=1e-9)
+    if tilt == 0.0:     # rows Vy, Vz, Wx are J_r of eq. (16), the others zero
+        jac = mounting.screw_jacobian(0.4, 0.0, 3)
+        np.testing.assert_array_equal(jac[[1, 2, 3]], mounting.robot_jacobian(0.4))
+        np.testing.assert_array_equal(np.abs(jac[[0, 4, 5]]), 0.0)

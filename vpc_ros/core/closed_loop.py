@@ -68,8 +68,10 @@ def make_controller(scenario):
 
 
 def joints_of(scenario, state):
-    """The joints argument of the controllers for a 5-value state: theta_p alone when the tilt is 0
-    and not an input (the pan-only call), else (theta_p, theta_t) (rad)."""
+    """The joints argument of the controllers for a 5-value state (rad).
+
+    theta_p alone when the tilt is 0 and not an input (the pan-only call), else (theta_p, theta_t).
+    """
     if scenario.n_inputs == 3 and (len(state) < 5 or state[4] == 0.0):
         return float(state[3])
     return float(state[3]), float(state[4])

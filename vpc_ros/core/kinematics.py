@@ -95,11 +95,11 @@ def hold_last(n_p, n_c):
 
 
 class Rollout:
-    """Base and pan states over a horizon, with exact derivatives.
+    """Base, pan and tilt states over a horizon, with exact derivatives.
 
     Built from the initial state (4 or 5 values) and the per-step inputs Q(0..Np-1)
-    (shape (Np, n_u), n_u = 3 or 4 with omega_t).  Derivatives are taken with respect to the free inputs U(0..m-1)
-    that drive the steps, Q(j) = U(free[j]) with ``free`` a non-decreasing index
+    (shape (Np, n_u), n_u = 3 or 4 with omega_t).  Derivatives are taken with respect
+    to the free inputs U(0..m-1) that drive the steps, Q(j) = U(free[j]) with ``free`` a non-decreasing index
     from 0 (e.g. :func:`hold_last` for a control horizon, equal blocks for move
     blocking; default: one free input per step, d / d Q(j)).
     Attributes (p = 1..Np in rows 0..Np-1):
@@ -130,7 +130,7 @@ class Rollout:
         self.xy = np.array([x0, y0]) + np.cumsum(inc, axis=0)
         self.theta_r = th0 + np.cumsum(a)
         self.theta_p = thp0 + np.cumsum(wp) * delta_t
-        self.theta_t = tht0 + np.cumsum(q[:, 3]) * delta_t if n_u == 4 else np.full(n, tht0)
+        self.theta_t = (tht0 + np.cumsum(q[:, 3]) * delta_t) if n_u == 4 else np.full(n, tht0)
         self.delta_t = delta_t
         if not derivatives:
             return

@@ -116,8 +116,10 @@ class VPCProblem:
         self._s_min, self._s_max = np.asarray(settings.s_min, float), np.asarray(settings.s_max, float)
 
     def evaluate(self, u, features, depth, joints, obstacles, derivatives=True):
-        """Evaluate at free inputs u (m, n_u); joints theta_p or (theta_p, theta_t) (rad); obstacles
-        (No, 3) in the robot frame."""
+        """Evaluate at free inputs u (m, n_u).
+
+        joints: theta_p or (theta_p, theta_t) (rad); obstacles (No, 3) in the robot frame.
+        """
         st = self.settings
         n_p = st.prediction_horizon
         q = np.asarray(u, dtype=float).reshape(-1, self.n_u)[self.free]

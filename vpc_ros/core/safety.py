@@ -113,8 +113,10 @@ class Stall:
         self.stopped, self.recent, self.settled = False, [], None
 
     def check(self, features, delta_t):
-        """The reason to stop (one line), or None; ``features`` (Nv, 2) px measured now, delta_t (s)
-        since the previous call's measurement."""
+        """The reason to stop (one line), or None.
+
+        ``features`` (Nv, 2) px measured now; delta_t (s) since the previous call's measurement.
+        """
         if self.timeout <= 0:
             return None
         error = float(np.linalg.norm(np.asarray(features, dtype=float) - self.desired))
@@ -453,8 +455,10 @@ class SafeController:
         return self._result('goal', 'goal reached', zero, self._evaluate(zero, args), obstacles, start)
 
     def _shifted_plan(self, args, shift=1):
-        """(plan, evaluation, None) of the previous plan shifted by ``shift`` steps (its last input
-        repeated; 0: the same plan), or (None, None, why not)."""
+        """(plan, evaluation, None) of the previous plan shifted, or (None, None, why not).
+
+        Shifted by ``shift`` steps, its last input repeated (0: the same plan).
+        """
         if self._plan is None:
             return None, None, 'no previous plan'
         if self._fallbacks >= self.max_fallbacks:

@@ -234,7 +234,7 @@ class SimulatorNode(LeanNode):
         features, depth, *messages = camera
         for pub, msg in zip((self.pub_image, self.pub_depth, self.pub_info), messages):
             pub.publish(msg)
-        x, y, theta, pan = self.state
+        x, y, theta, pan = self.state[:4]
         odom = Odometry()
         odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, ODOM_FRAME, BASE_FRAME
         odom.pose.pose.position.x, odom.pose.pose.position.y = float(x), float(y)

@@ -45,7 +45,7 @@ from vpc_ros.nodes.parameters import declare_scenario, merged_params
 from vpc_ros.nodes.qos import stream_qos
 
 KEEP = 20  # stamps kept while waiting for the matching messages
-LEVELS = {'vpc': DiagnosticStatus.OK, 'fallback': DiagnosticStatus.WARN,
+LEVELS = {'vpc': DiagnosticStatus.OK, 'goal': DiagnosticStatus.OK, 'fallback': DiagnosticStatus.WARN,
           'recovery': DiagnosticStatus.WARN, 'stop': DiagnosticStatus.ERROR}
 
 # what the controller applies live: its model, constraints, bounds, goal and watchdog

@@ -52,7 +52,7 @@ def run_rows(run):
     for rec in run.steps:
         r = rec.result
         feasible = '' if r.terminal_feasible is None else int(r.terminal_feasible)
-        rows.append([rec.k * dt, rec.k, *rec.state, *r.command, *rec.features.reshape(-1),
+        rows.append([rec.k * dt, rec.k, *rec.state[:4], *r.command[:3], *rec.features.reshape(-1),
                      rec.feature_error, r.cost, r.terminal_error, feasible, r.occultation_violation,
                      r.obstacle_violation, rec.obstacles_seen, r.iterations, r.solve_time_ms,
                      r.status])
@@ -63,7 +63,7 @@ def run_rows(run):
             preds.append([rec.k, p + 1, *base[p], *cam[p], theta_c[p]])
     k = len(run.steps)
     final_error = float(np.linalg.norm(run.final_features - run.desired))
-    rows.append([k * dt, k, *run.final_state, '', '', '', *run.final_features.reshape(-1),
+    rows.append([k * dt, k, *run.final_state[:4], '', '', '', *run.final_features.reshape(-1),
                  final_error, '', '', '', '', '', '', '', '', 'final'])
     return rows, preds
 

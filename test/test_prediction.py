@@ -309,3 +309,129 @@ def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
     for name in set(MODEL_NAMES) - {'global'}:
         model = make_model(name, MOUNTINGS[0], INTRINSICS, SAMPLING_TIME, 4)
         assert predict(model, exact, q, derivatives=True).gram_blocks is None
+
+
+# -- the tilt joint: the global and local models with the full camera pose ------------------
+
+def random_tilt_scene(rng, mounting, n_p, n_u, special=None, max_tries=200):
+    """As random_scene with a tilt theta_t (fixed when n_u = 3, driven by omega_t when 4).
+
+    Landmark points lie within about 25 deg of the tilted optical axis, 2.5-8 m away (some
+    high above or below the camera); the truth integrates omega_t and tilts F_c (conftest).
+    """
+    for _ in range(max_tries):
+        state = np.concatenate((rng.uniform(-5, 5, 2), rng.uniform(-np.pi, np.pi, 2),
+                                rng.uniform(-0.7, 0.7, 1)))
+        origin = np.append(camera_position(state[:4], mounting.delta_rp, mounting.c_x, mounting.c_y),
+                           mounting.height)
+        nv = int(rng.integers(1, 6))
+        bearing = state[2] + state[3] + rng.uniform(-0.4, 0.4, nv)
+        down = state[4] + rng.uniform(-0.4, 0.4, nv)
+        r = rng.uniform(2.5, 8.0, nv)
+        world = origin + r[:, None] * np.column_stack((np.cos(down) * np.cos(bearing),
+                                                       np.cos(down) * np.sin(bearing), -np.sin(down)))
+        q = random_inputs(rng, n_p, special)
+        if n_u == 4:
+            q = np.column_stack((q, rng.uniform(-OMEGA_MAX, OMEGA_MAX, n_p)))
+        states = integrate(state, q, SAMPLING_TIME)
+        feats0, z0 = pinhole(points_in_camera(state, mounting, world), F)
+        feats, depth = zip(*(pinhole(points_in_camera(s, mounting, world), F) for s in states))
+        if np.min(depth) > 0.5:
+            return state, q, dict(features0=feats0, depth0=z0, joints=(state[3], state[4]),
+                                  features=np.array(feats), depth=np.array(depth),
+                                  base_xy=to_robot_frame(states[:, :2], state))
+    raise AssertionError('no valid scene drawn')
+
+
+@pytest.mark.parametrize('n_u', (3, 4))
+@pytest.mark.parametrize('mounting', MOUNTINGS)
+@pytest.mark.parametrize('special', (None, 0.0, 1e-12, 'all_zero'))
+def test_tilted_global_model_equals_simulation(n_u, mounting, special):
+    rng = np.random.default_rng(seed_of('tilt', n_u, special))
+    model = make_model('global', mounting, INTRINSICS, SAMPLING_TIME)
+    for _ in range(4):
+        state, q, exact = random_tilt_scene(rng, mounting, int(rng.integers(1, 12)), n_u, special)
+        pred = model.predict(exact['features0'], exact['depth0'], exact['joints'], q, False)
+        np.testing.assert_allclose(pred.features, exact['features'], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(pred.depth, exact['depth'], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(pred.base_xy, exact['base_xy'], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize('n_u', (3, 4))
+def test_tilted_local_model_error_decreases_with_substeps(n_u):
+    rng = np.random.default_rng(seed_of('tilt local', n_u))
+    mounting = Mounting(0.2, 0.07, -0.03, 0.8)
+    state, q, exact = random_tilt_scene(rng, mounting, 6, n_u)
+    errors = []
+    for substeps in (5, 20, 80):
+        model = make_model('local', mounting, INTRINSICS, SAMPLING_TIME, substeps)
+        pred = model.predict(exact['features0'], exact['depth0'], exact['joints'], q, False)
+        errors.append(np.abs(pred.features - exact['features']).max())
+    # explicit Euler: first order, the error about 4 times smaller for 4 times more sub-steps
+    assert errors[0] > 2.5 * errors[1] > 6.0 * errors[2], errors
+    assert errors[2] < 0.5, errors
+
+
+@pytest.mark.parametrize('name', ('global', 'local'))
+@pytest.mark.parametrize('n_u', (3, 4))
+@pytest.mark.parametrize('special', (None, 0.0, 1e-12))
+def test_tilted_model_derivatives_equal_finite_differences(name, n_u, special):
+    rng = np.random.default_rng(seed_of('tilt d', name, n_u, special))
+    mounting = Mounting(0.2, 0.07, -0.03, 0.8)
+    model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME, 4)
+    n_p, n_c = 7, 4
+    free = hold_last(n_p, n_c)
+    state, q, exact = random_tilt_scene(rng, mounting, n_p, n_u, special)
+    u = q[:n_c]
+    pred = model.predict(exact['features0'], exact['depth0'], exact['joints'], u[free], True, free)
+    assert pred.d_features.shape == (n_p, len(exact['depth0']), 2, n_c, n_u)
+    assert pred.gram_blocks is None                 # the solver's dense path
+
+    def field(key):
+        return lambda uu: getattr(model.predict(exact['features0'], exact['depth0'], exact['joints'],
+                                                uu[free], False), key)
+
+    for key, analytic, h in (('features', pred.d_features, 1e-6), ('depth', pred.d_depth, 1e-6),
+                             ('base_xy', pred.d_base_xy, 1e-6)):
+        fd = central_difference(field(key), u, h)
+        assert_jacobian_close(analytic, fd, n_c * n_u, 1e-5, f'{name} d {key}')
+    # d / d omega_t is non-zero exactly when omega_t is an input
+    if n_u == 4:
+        assert np.abs(pred.d_features[..., 3]).max() > 1.0
+
+
+@pytest.mark.parametrize('name', ('global', 'local'))
+def test_no_tilt_is_the_pan_only_path(name):
+    """(theta_p, 0.0) with 3 inputs runs the pan-only code bit-for-bit; the tilted code with
+    theta_t = 0 agrees with it to round-off (a different path: numpy / the full matrix)."""
+    rng = np.random.default_rng(seed_of('tilt 0', name))
+    mounting = Mounting(0.2, 0.07, -0.03, 0.8)
+    model = make_model(name, mounting, INTRINSICS, SAMPLING_TIME, 6)
+    state, world, q, exact = random_scene(rng, mounting, 9)
+    free = hold_last(9, 5)
+    old = model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q[free], True, free)
+    same = model.predict(exact['features0'], exact['depth0'], (exact['theta_p'], 0.0), q[free], True, free)
+    for key in ('features', 'depth', 'base_xy', 'camera_pose', 'd_features', 'd_depth', 'd_base_xy'):
+        np.testing.assert_array_equal(getattr(same, key), getattr(old, key), err_msg=key)
+    tilted = model._predict_tilt(exact['features0'], exact['depth0'], exact['theta_p'], 0.0, q[free],
+                                 True, free)
+    np.testing.assert_allclose(tilted[0], old.features, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(tilted[1], old.depth, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(tilted[4], old.d_features, rtol=1e-9, atol=1e-8)
+    np.testing.assert_allclose(tilted[5], old.d_depth, rtol=1e-9, atol=1e-10)
+    # omega_t = 0 as a 4th input predicts the same features, and adds a derivative column
+    four = model.predict(exact['features0'], exact['depth0'], exact['theta_p'],
+                         np.column_stack((q, np.zeros(len(q))))[free], True, free)
+    np.testing.assert_allclose(four.features, old.features, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(four.d_features[..., :3], old.d_features, rtol=1e-9, atol=1e-8)
+
+
+def test_closed_form_model_refuses_a_tilt():
+    rng = np.random.default_rng(3)
+    mounting = Mounting()
+    model = make_model('closed_form', mounting, INTRINSICS, SAMPLING_TIME)
+    state, world, q, exact = random_scene(rng, mounting, 4)
+    with_omega_t = np.column_stack((q, np.zeros(len(q))))
+    for joints, inputs in (((exact['theta_p'], 0.1), q), (exact['theta_p'], with_omega_t)):
+        with pytest.raises(ValueError, match='horizontal optical axis'):
+            model.predict(exact['features0'], exact['depth0'], joints, inputs)

@@ -233,3 +233,46 @@ def test_short_closed_loop_reduces_the_feature_error():
     np.testing.assert_allclose(run.final_features,
                                pinhole(points_in_camera(run.final_state, sc.mounting,
                                                         sc.landmark), f)[0], atol=1e-10)
+
+
+# -- the tilt joint ---------------------------------------------------------------------------
+
+def test_tilt_parameters_build_the_state_and_the_inputs():
+    sc = load_scenario(None, [])
+    assert not sc.tilt_is_input and sc.n_inputs == 3 and len(sc.settings.bounds.lower) == 3
+    sc = load_scenario(None, ['robot.tilt_angle:=-0.05', 'robot.tilt_velocity_bounds:=[-0.1, 0.2]',
+                              'robot.initial_pose:=[0.0, -1.5, 0.0, 0.3]'])
+    assert sc.tilt_is_input and sc.n_inputs == 4
+    np.testing.assert_array_equal(sc.initial_state, [0.0, -1.5, 0.0, 0.3, -0.05])
+    assert sc.settings.bounds.lower == (0.0, -0.1, -0.1, -0.1)
+    assert sc.settings.bounds.upper == (0.4, 0.1, 0.1, 0.2)
+    # the measured view is the tilted camera's (conftest: a rotation about y_c)
+    feats, depth = measure_features(sc, sc.initial_state)
+    ref, ref_depth = pinhole(points_in_camera(sc.initial_state, sc.mounting, sc.landmark), 400.0)
+    np.testing.assert_allclose(feats, ref, atol=1e-10)
+    np.testing.assert_allclose(depth, ref_depth, atol=1e-12)
+    # a fixed mounting angle: 3 inputs, theta_t in the state
+    sc = load_scenario(None, ['robot.tilt_angle:=0.1'])
+    assert not sc.tilt_is_input and sc.n_inputs == 3 and sc.initial_state[4] == 0.1
+
+
+@pytest.mark.parametrize('overrides, name', [
+    (['robot.tilt_angle:=1.6'], 'robot.tilt_angle'),
+    (['robot.tilt_angle:=-1.6'], 'robot.tilt_angle'),
+    (['robot.tilt_angle:=.nan'], 'robot.tilt_angle'),
+    (['robot.tilt_angle:=0'], 'robot.tilt_angle'),
+    (['robot.tilt_velocity_bounds:=[0.1, -0.1]'], 'robot.tilt_velocity_bounds'),
+    (['robot.tilt_velocity_bounds:=[-0.1]'], 'robot.tilt_velocity_bounds'),
+    (['robot.tilt_velocity_bounds:=[-.inf, 0.1]'], 'robot.tilt_velocity_bounds'),
+    (['robot.tilt_angle:=1.55'], 'robot.tilt_angle'),         # the landmark behind the camera
+])
+def test_bad_tilt_parameter_is_a_one_line_config_error(overrides, name):
+    expect_error(name, overrides=overrides)
+
+
+@pytest.mark.parametrize('overrides', (['robot.tilt_angle:=0.05'],
+                                       ['robot.tilt_velocity_bounds:=[-0.1, 0.1]']))
+def test_closed_form_is_refused_with_a_tilt(overrides):
+    msg = expect_error('vpc.prediction_model', overrides=['vpc.prediction_model:=closed_form', *overrides])
+    assert 'robot.tilt_angle' in msg and 'robot.tilt_velocity_bounds' in msg
+    load_scenario(None, ['vpc.prediction_model:=closed_form'])          # no tilt: accepted

@@ -359,7 +359,8 @@ def build_scenario(params):
         raise ConfigError(f'parameter goal.desired_features must hold 2 x {len(landmark)} finite values '
                           f'(X, Y per landmark point) or be empty; got {len(explicit)}')
     _check_visible(scenario, 'goal.camera_pose', pose_matrix(goal, mounting.height))
-    _check_visible(scenario, 'robot.initial_pose', mounting.camera_matrix(initial))
+    _check_visible(scenario, 'robot.initial_pose' + (' with robot.tilt_angle' if tilt else ''),
+                   mounting.camera_matrix(initial))
     return scenario
 
 

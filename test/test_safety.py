@@ -462,3 +462,133 @@ def test_guarded_loop_stops_a_stalled_robot_with_a_reason():
     errors = [rec.feature_error for rec in run.steps[:first]]
     # no improvement of 0.5 px over the last 10 s (20 steps) before the stop
     assert min(errors[-20:]) > min(errors[:-20]) - 0.5
+
+
+# -- features at another rate than T_s: the elapsed time ---------------------------------------
+
+def spy_warm_starts(controller):
+    """Record the warm-start guesses (flat) the solver starts from at each solve."""
+    seen = []
+    real = controller.solver.warm_start
+
+    def warm_start(*args, **kwargs):
+        guesses = real(*args, **kwargs)
+        seen.append([g.copy() for g in guesses])
+        return guesses
+
+    controller.solver.warm_start = warm_start
+    return seen
+
+
+@pytest.mark.parametrize('elapsed_steps', (0.1, 0.4, 1.0, 1.6, 2.0, 3.0))
+def test_elapsed_time_shifts_the_warm_start_by_whole_steps(elapsed_steps):
+    sc = scenario(n_p=10, n_c=10)
+    controller = make_controller(sc)
+    seen = spy_warm_starts(controller)
+    s0 = np.array(sc.initial_state)
+    first = controller.solve(*measure(sc, s0), s0[3], ())
+    assert first.mode == 'vpc'
+    plan = first.sequence
+    previous = controller.solver._previous.copy()     # the plan, or with its final QP step (solver)
+    # the plant runs the plan for the elapsed time (exact ODE), the next features are seen then
+    n = int(round(elapsed_steps))
+    done, t_left, state = 0, elapsed_steps * sc.delta_t, s0.copy()
+    while t_left > 1e-12:
+        dt = min(sc.delta_t, t_left)
+        state = integrate_for(state, plan[min(done, len(plan) - 1)], dt)
+        t_left -= dt
+        done += 1
+    result = controller.solve(*measure(sc, state), state[3], (), elapsed=elapsed_steps * sc.delta_t)
+    assert result.mode == 'vpc'
+    expected = previous if n == 0 else np.vstack((previous[n:], np.repeat(previous[-1:], n, axis=0)))
+    guesses = seen[-1]
+    assert any(np.array_equal(g, expected.reshape(-1)) for g in guesses), (n, len(guesses))
+    if n == 0:                    # faster than T_s: the same plan is the warm start again
+        assert len(guesses) == 1
+
+
+@pytest.mark.parametrize('elapsed_steps', (0.2, 1.0, 2.0, 3.4))
+def test_fallback_plan_is_shifted_by_the_elapsed_time(elapsed_steps):
+    sc = scenario()
+    controller = guarded(sc, [None, 'qp_failed'])
+    s0 = np.array(START)
+    plan = controller.solve(*measure(sc, s0), s0[3], ()).sequence
+    n = int(round(elapsed_steps))
+    state = integrate(s0, plan[:max(n, 1)], sc.delta_t)[-1] if n else s0
+    result = controller.solve(*measure(sc, state), state[3], (), elapsed=elapsed_steps * sc.delta_t)
+    assert result.mode == 'fallback', result.status
+    expected = plan if n == 0 else np.vstack((plan[n:], np.repeat(plan[-1:], n, axis=0)))
+    np.testing.assert_array_equal(result.sequence, expected)
+    np.testing.assert_array_equal(result.command, expected[0])
+
+
+@pytest.mark.parametrize('elapsed', (0.05, 0.5, 1.5))
+def test_stall_watchdog_counts_elapsed_seconds(elapsed):
+    sc = scenario('controller.stall_timeout:=2.0', n_p=6, n_c=3)
+    controller = make_controller(sc)
+    s0 = np.array(START)
+    feats, depth = measure(sc, s0)
+    calls = 0
+    while controller.solve(feats, depth, s0[3], (), elapsed=elapsed).mode != 'stop':
+        calls += 1
+        assert calls < 100
+    # the first call sets the best error; the stop comes once 2 s have elapsed without progress
+    assert calls == int(np.ceil(2.0 / elapsed - 1e-9)), calls
+
+
+def test_a_bad_elapsed_time_stops():
+    sc = scenario()
+    controller = make_controller(sc)
+    s0 = np.array(START)
+    for bad in (-0.1, float('nan'), float('inf')):
+        result = controller.solve(*measure(sc, s0), s0[3], (), elapsed=bad)
+        assert result.mode == 'stop' and 'elapsed' in result.reason
+        np.testing.assert_array_equal(result.command, np.zeros(3))
+
+
+# -- the goal latch ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('tilt', (False, True))
+def test_goal_is_latched_with_zero_command_until_reset(tilt):
+    extra = ['robot.tilt_velocity_bounds:=[-0.1, 0.1]'] if tilt else []
+    sc = scenario(*extra)
+    n_u = 4 if tilt else 3
+    controller = make_controller(sc)
+    assert controller.goal_threshold == sc.params['run.convergence_threshold'] == 1.0
+    s0 = np.array(sc.initial_state)
+    feats, depth = measure(sc, s0)
+    star = desired(sc)
+    joints = (s0[3], s0[4])
+    assert controller.solve(feats, depth, joints, ()).mode == 'vpc'
+    near = star + np.array([0.5, 0.5]) / np.sqrt(2.0 * len(star))       # ||S - S*|| = 0.5 px
+    result = controller.solve(near, depth, joints, ())
+    assert result.mode == 'goal' and result.status == 'goal reached'
+    np.testing.assert_array_equal(result.command, np.zeros(n_u))
+    assert result.sequence.shape == (sc.settings.control_horizon, n_u)
+    for later in (feats, near + 50.0):                                  # whatever comes next
+        again = controller.solve(later, depth, joints, ())
+        assert again.mode == 'goal' and again.status == 'goal reached'
+        np.testing.assert_array_equal(again.command, np.zeros(n_u))
+    controller.reset()
+    assert controller.solve(feats, depth, joints, ()).mode == 'vpc'
+    # just outside the threshold: no goal
+    outside = star + np.array([1.01, 1.01]) / np.sqrt(2.0 * len(star))
+    assert controller.solve(outside, depth, joints, ()).mode != 'goal'
+    assert SafeController(controller.solver, sc.delta_t).solve(near, depth, joints, ()).mode != 'goal'
+
+
+# -- four inputs: the tilt velocity ---------------------------------------------------------------
+
+def test_recovery_and_stop_give_zero_tilt_velocity():
+    sc, run = run_with([-0.3, -1.35, 0.2], 'robot.tilt_velocity_bounds:=[-0.1, 0.1]')
+    steps = check_recovery(sc, run, 0)
+    assert all(rec.result.command.shape == (4,) and rec.result.command[3] == 0.0 for rec in steps)
+    assert all(rec.result.sequence.shape == (5, 4) for rec in run.steps)
+    controller = make_controller(sc)
+    s0 = np.array(sc.initial_state)
+    feats, depth = measure(sc, s0)
+    stop = controller.solve(feats * np.nan, depth, (s0[3], s0[4]), ())
+    assert stop.mode == 'stop' and 'joint angle' in stop.reason
+    np.testing.assert_array_equal(stop.command, np.zeros(4))
+    assert controller.solve(feats, depth, (s0[3], float('nan')), ()).mode == 'stop'
+    assert not controller.in_bounds(np.zeros(3)) and controller.in_bounds(np.zeros(4))

@@ -71,6 +71,7 @@ constraints) and adds ``mode``, ``reason`` (one line) and ``solver_status``.
 otherwise (``'stopped: <reason>'``), the text the node publishes.
 """
 
+import inspect
 import time
 from dataclasses import dataclass, fields, replace
 
@@ -211,6 +212,11 @@ class SafeController:
         self.goal_threshold = None if goal_threshold is None else float(goal_threshold)
         self.max_fallbacks = st.prediction_horizon if max_fallbacks is None else max_fallbacks
         self._goal = False         # the goal latch
+        try:                       # a solver without VPCSolver.solve's shift keyword: one step per call
+            params = inspect.signature(solver.solve).parameters.values()
+            self._solver_shifts = any(p.name == 'shift' or p.kind is p.VAR_KEYWORD for p in params)
+        except (TypeError, ValueError):
+            self._solver_shifts = False
         self._plan = None          # (Nc, n_u) plan whose first input was applied at the last step
         self._fallbacks = 0
         self._margins = None       # (prediction, obstacles, their margins) of the last check
@@ -416,8 +422,7 @@ class SafeController:
         shift = int(round(elapsed / self.delta_t))
         result, status, iterations = None, None, 0
         try:
-            # a solver without the shift keyword (one T_s per call) still works at one T_s
-            more = {} if shift == 1 else {'shift': shift}
+            more = {'shift': shift} if self._solver_shifts else {}
             result = self.solver.solve(features, depth, joints, obstacles, **more)
             status, iterations = result.status, int(result.iterations)
             why = self._solver_problem(result, obstacles)

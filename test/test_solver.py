@@ -858,3 +858,79 @@ def test_warm_start_follows_what_the_measurement_says():
     np.testing.assert_array_equal(guess, plan.reshape(-1))
     solver._previous = plan.copy()                      # the same values, set from outside
     assert len(solver.warm_start(moved)) == 2
+
+
+# -- the tilt joint: four inputs ---------------------------------------------------------------
+
+WALL = [5.0, -0.3, 2.0, 5.0, 0.3, 2.0, 5.0, 0.3, 2.4, 5.0, -0.3, 2.4]     # a landmark high on a wall
+
+
+def wall_scenario(*overrides, goal_tilt=-0.5, n_p=20, n_c=10):
+    """The default scene with the landmark 1.5-1.9 m above the camera and S* seen from a camera
+    2 m from the wall, tilted up by 0.5 rad (conftest's rotation about y_c)."""
+    landmark = np.array(WALL).reshape(-1, 3)
+    goal = np.array([3.0, 0.0, 0.0])
+    origin = np.array([goal[0], goal[1], 0.5])
+    s_star = pinhole((landmark - origin) @ camera_axes(goal[2], goal_tilt), 400.0)[0]
+    return load_scenario(None, [*horizons(n_p, n_c), f'landmark.points:={WALL}',
+                                f'goal.camera_pose:={goal.tolist()}',
+                                f'goal.desired_features:={s_star.reshape(-1).tolist()}',
+                                'robot.initial_pose:=[0.0, -1.0, 0.0, 0.2]', *overrides])
+
+
+@pytest.mark.parametrize('name', ('global', 'local'))
+@pytest.mark.parametrize('tilt', (['robot.tilt_angle:=0.1'],
+                                  ['robot.tilt_velocity_bounds:=[-0.1, 0.1]']))
+def test_problem_with_a_tilt_equals_exact_simulation_and_finite_differences(name, tilt):
+    scenario = wall_scenario(*tilt, f'vpc.prediction_model:={name}', 'vpc.local_model_substeps:=400',
+                             n_p=8, n_c=4)
+    n_u = scenario.n_inputs
+    state = np.array(scenario.initial_state)
+    feats, depth = measure(scenario, state)
+    rng = np.random.default_rng(5)
+    lo, hi = np.array(scenario.settings.bounds.lower), np.array(scenario.settings.bounds.upper)
+    u = rng.uniform(lo, hi, (4, n_u))
+    solver = make_solver(scenario)
+    ev = solver.problem.evaluate(u, feats, depth, (state[3], state[4]), ())
+    q = np.vstack((u, np.repeat(u[-1:], 4, axis=0)))
+    states = integrate(state, q, scenario.delta_t)
+    exact = np.array([pinhole(points_in_camera(s, scenario.mounting, scenario.landmark), 400.0)[0]
+                      for s in states])
+    err = exact - scenario.desired_features()
+    tol = 1e-7 if name == 'global' else 2e-2 * np.sqrt(err.size)      # local: Euler, 400 sub-steps
+    assert abs(np.sqrt(ev.cost) - np.linalg.norm(err)) < tol
+    joints = (state[3], state[4])
+    fd = central_difference(lambda uu: solver.problem.evaluate(uu, feats, depth, joints, (), False).residual,
+                            u, 1e-6)
+    assert_jacobian_close(ev.d_residual, fd.reshape(ev.d_residual.shape), 4 * n_u, 1e-5, name)
+
+
+def test_solver_respects_the_tilt_velocity_bounds():
+    """Reaching S* needs the camera turned up: omega_t runs at its (asymmetric) lower bound."""
+    scenario = wall_scenario('robot.tilt_velocity_bounds:=[-0.04, 0.1]',
+                             'vpc.terminal_constraint.enabled:=true')
+    state = np.array(scenario.initial_state)
+    solver = make_solver(scenario)
+    lo, hi = np.array(scenario.settings.bounds.lower), np.array(scenario.settings.bounds.upper)
+    assert lo.size == 4
+    for _ in range(3):
+        feats, depth = measure(scenario, state)
+        result = solver.solve(feats, depth, (state[3], state[4]), ())
+        assert result.sequence.shape == (scenario.settings.control_horizon, 4)
+        assert np.all(result.sequence >= lo) and np.all(result.sequence <= hi), result.sequence
+        np.testing.assert_array_equal(result.command, result.sequence[0])
+        assert result.sequence[:, 3].min() == lo[3]          # the bound is active, and held exactly
+        assert result.command[3] == lo[3]                    # turning up as fast as allowed
+        state = integrate(state, [result.command], scenario.delta_t)[0]
+    assert state[4] == pytest.approx(3 * scenario.delta_t * lo[3], abs=1e-12)
+
+
+def test_warm_start_shift_by_whole_steps():
+    scenario, args = step0()
+    solver = make_solver(scenario)
+    solver.solve(*args)
+    plan = solver._previous.copy()
+    assert [g.tolist() for g in solver.warm_start(args[0], shift=0)] == [plan.reshape(-1).tolist()]
+    two = solver.warm_start(None, shift=2)
+    np.testing.assert_array_equal(two[0], np.vstack((plan[2:], plan[-1:], plan[-1:])).reshape(-1))
+    np.testing.assert_array_equal(two[1], plan.reshape(-1))

@@ -19,7 +19,7 @@ x forward, y left, origin O_r), so the controller needs no localisation.
 With no tilt and 3 inputs every model runs the pan-only code (the compiled
 kernel for the global model).  With a tilt (theta_t != 0) or omega_t, the
 camera has all six degrees of freedom: the global model moves the full camera
-pose (``_predict_tilt``, numpy) and the local model integrates the full point
+pose (compiled: pan_tilt_kernel, no gram_blocks) and the local model integrates the full point
 interaction matrix (camera.point_interaction_matrix) with the camera screw of
 Mounting.screw_jacobian.
 
@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vpc_ros.core.camera import back_project, interaction_matrix, point_interaction_matrix, pose_matrix
+from vpc_ros.core.camera import interaction_matrix, point_interaction_matrix
 from vpc_ros.core.kinematics import Rollout, sinc, sinc_derivative
 
 MODEL_NAMES = ('global', 'local', 'closed_form')
@@ -182,8 +182,10 @@ class GlobalModel(PredictionModel):
     def __init__(self, mounting, intrinsics, delta_t):
         super().__init__(mounting, intrinsics, delta_t)
         # Numba, a heavy import (memory, start-up time), is loaded only by the processes that predict
+        from vpc_ros.core.pan_tilt_kernel import pan_tilt_prediction
         from vpc_ros.core.prediction_kernel import global_prediction
         self._kernel = global_prediction
+        self._tilt_kernel = pan_tilt_prediction
 
     def _predict(self, features, depth, theta_p, q, derivatives, free):
         # one compiled pass (prediction_kernel): the Rollout, the camera path and eq. (13) with the
@@ -197,53 +199,17 @@ class GlobalModel(PredictionModel):
             return feats, z, xy, cam, None, None, None, None, finite
         return feats, z, xy, cam, d_feats, d_z, d_xy, (beta, w_gen, diag), finite
 
-    def _features_tilt(self, features, depth, theta_p, theta_t, q, rollout, cam, derivatives, free):
-        """Eq. (13) with the full camera pose: back-project at k, move O_c and turn F_c, re-project.
-
-        In the robot frame at k, a point is P = c(k) + R(k) p(k) and at p, p = R(p)' (P - c(p)),
-        R the rotation world <- camera of (theta_c, theta_t) (camera.pose_matrix) and c(p) =
-        (x_c, y_c, height).  Its derivative with respect to an input combines, per step, the
-        motion of O_c (horizontal, dc), of theta_c and of theta_t:
-            dp = -R' [dc, 0] + dtheta_c [-sin t y, sin t x - cos t z, cos t y] + dtheta_t [-z, 0, x].
-        """
-        mo, f = self.mounting, self.f
-        n, n_u = q.shape
-        height = mo.height
-        pose0 = mo.camera_pose(np.array([0.0, 0.0, 0.0, theta_p]))
-        h0 = pose_matrix(pose0, height, theta_t)
-        world = back_project(features, depth, f) @ h0[:3, :3].T + h0[:3, 3]          # (Nv, 3)
-        rot = pose_matrix(cam, height, rollout.theta_t)[:, :3, :3]                 # (Np, 3, 3)
-        centre = np.column_stack((cam[:, :2], np.full(n, height)))
-        pts = np.einsum('rjc,rca->rja', world[None] - centre[:, None], rot)          # (Np, Nv, 3)
-        x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
-        feats = np.stack((f * x / z, f * y / z), axis=-1)
+    def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free):
+        # eq. (13) with the full camera pose (back-project at k, move O_c, turn F_c by theta_c and
+        # theta_t, re-project): one compiled pass (pan_tilt_kernel), without gram_blocks
+        m = self.mounting
+        feats, z, xy, cam, _, d_feats, d_z, d_xy, finite = self._tilt_kernel(
+            np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, theta_t,
+            np.ascontiguousarray(q), np.ascontiguousarray(free, dtype=np.int64), self.delta_t, self.f,
+            float(m.delta_rp), float(m.c_x), float(m.c_y), float(m.height), bool(derivatives))
         if not derivatives:
-            return feats, z, None, None
-        m = int(free[-1]) + 1
-        th_r, th_c = rollout.theta_r, cam[:, 2]
-        # O_c moves with the base (dxy_dq), with theta_r (delta_rp and the pan arm) and theta_p
-        arm = np.stack((-mo.c_x * np.sin(th_c) - mo.c_y * np.cos(th_c),
-                        mo.c_x * np.cos(th_c) - mo.c_y * np.sin(th_c)), axis=1)     # dc / dtheta_p
-        turn = arm + mo.delta_rp * np.stack((-np.sin(th_r), np.cos(th_r)), axis=1)  # dc / dtheta_r
-        dc = rollout.dxy_dq.copy()                                                   # (Np, 2, m, n_u)
-        dc[:, :, :, 1] += turn[:, :, None] * rollout.dtheta[:, None]
-        dc[:, :, :, 2] += arm[:, :, None] * rollout.dtheta[:, None]
-        d_trans = -np.einsum('rac,ramk->rcmk', rot[:, :2, :], dc)                  # (Np, 3, m, n_u)
-        d_point = np.empty((n, x.shape[1], 3, m, n_u))                              # (Np, Nv, 3, m, n_u)
-        d_point[:] = d_trans[:, None]
-        ct, st = np.cos(rollout.theta_t)[:, None], np.sin(rollout.theta_t)[:, None]
-        by_pan = np.stack((-st * y, st * x - ct * z, ct * y), axis=-1)             # d p / d theta_c
-        turned = by_pan[..., None] * rollout.dtheta[:, None, None, :]               # (Np, Nv, 3, m)
-        d_point[..., 1] += turned                                                    # omega_r, omega_p
-        d_point[..., 2] += turned
-        if n_u == 4:                                                                 # d p / d theta_t
-            by_tilt = np.stack((-z, np.zeros_like(z), x), axis=-1)
-            d_point[..., 3] += by_tilt[..., None] * rollout.dtheta[:, None, None, :]
-        dx, dy, dz = d_point[:, :, 0], d_point[:, :, 1], d_point[:, :, 2]            # (Np, Nv, m, n_u)
-        inv_z = (1.0 / z)[..., None, None]
-        d_feats = np.stack(((f * dx - feats[..., 0, None, None] * dz) * inv_z,
-                            (f * dy - feats[..., 1, None, None] * dz) * inv_z), axis=2)
-        return feats, z, d_feats, dz
+            return feats, z, xy, cam, None, None, None, None, finite
+        return feats, z, xy, cam, d_feats, d_z, d_xy, None, finite
 
 
 class ClosedFormModel(PredictionModel):

@@ -55,9 +55,9 @@ def summarise(scenario, table):
     seen = np.nan_to_num(np.asarray(table['obstacles_seen'], dtype=float)[stepped])   # NaN: no status
     inputs = np.column_stack([np.asarray(table[c], dtype=float)[stepped]
                               for c in ('v', 'omega_r', 'omega_p')])
-    bounds = scenario.settings.bounds
-    within = bool(np.all(inputs >= np.asarray(bounds.lower) - 1e-9)
-                  and np.all(inputs <= np.asarray(bounds.upper) + 1e-9))
+    bounds = scenario.settings.bounds          # the table's inputs: v, omega_r, omega_p (not omega_t)
+    within = bool(np.all(inputs >= np.asarray(bounds.lower)[:3] - 1e-9)
+                  and np.all(inputs <= np.asarray(bounds.upper)[:3] + 1e-9))
     final_error = float(errors[-1])
     return {
         'converged': bool(final_error < p['run.convergence_threshold']),

@@ -27,7 +27,7 @@ def test_defaults_build():
     assert sc.model_name == 'global'
     assert sc.settings.bounds.lower == (0.0, -0.1, -0.1)
     assert sc.settings.bounds.upper == (0.4, 0.1, 0.1)
-    np.testing.assert_array_equal(sc.initial_state, [0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(sc.initial_state, [0.0, 0.0, 0.0, 0.0, 0.0])   # theta_t appended
     assert sc.landmark.shape == (4, 3) and sc.obstacles.shape == (0, 3)
     np.testing.assert_allclose(sc.desired_features(), DEFAULT_S_STAR, atol=1e-12)
     assert (sc.intrinsics.width, sc.intrinsics.height, sc.intrinsics.focal_length) == (640, 480, 400.0)
@@ -58,7 +58,7 @@ def test_params_file_with_wildcard_section_and_nested_keys(tmp_path):
 """)
     sc = load_scenario(path, [])
     assert sc.delta_t == 0.25
-    np.testing.assert_array_equal(sc.initial_state, [0.5, -0.2, 0.1, 0.0])
+    np.testing.assert_array_equal(sc.initial_state, [0.5, -0.2, 0.1, 0.0, 0.0])
     assert sc.settings.bounds.upper[0] == 0.3
     assert (sc.settings.prediction_horizon, sc.settings.control_horizon) == (12, 4)
     assert sc.model_name == 'closed_form'
@@ -96,7 +96,7 @@ def test_overrides_apply():
                               'robot.initial_pose:=[0.0, -1.5, 0.0, 0.3]',
                               'vpc.local_model_substeps:=7', 'vpc.prediction_model:=local'])
     assert (sc.settings.prediction_horizon, sc.settings.control_horizon) == (12, 3)
-    np.testing.assert_array_equal(sc.initial_state, [0.0, -1.5, 0.0, 0.3])
+    np.testing.assert_array_equal(sc.initial_state, [0.0, -1.5, 0.0, 0.3, 0.0])
     assert sc.local_substeps == 7 and sc.model_name == 'local'
 
 
@@ -222,7 +222,7 @@ def test_short_closed_loop_reduces_the_feature_error():
 
     run = run_closed_loop(sc, max_steps=6)
     assert len(run.steps) == 6 and not run.converged
-    start = np.array([0.0, -1.5, 0.0, 0.3])
+    start = np.array([0.0, -1.5, 0.0, 0.3, 0.0])
     np.testing.assert_array_equal(run.steps[0].state, start)
     # the plant is exact: each recorded state follows from the previous command
     for before, after in zip(run.steps, run.steps[1:] + [None]):
@@ -233,3 +233,46 @@ def test_short_closed_loop_reduces_the_feature_error():
     np.testing.assert_allclose(run.final_features,
                                pinhole(points_in_camera(run.final_state, sc.mounting,
                                                         sc.landmark), f)[0], atol=1e-10)
+
+
+# -- the tilt joint ---------------------------------------------------------------------------
+
+def test_tilt_parameters_build_the_state_and_the_inputs():
+    sc = load_scenario(None, [])
+    assert not sc.tilt_is_input and sc.n_inputs == 3 and len(sc.settings.bounds.lower) == 3
+    sc = load_scenario(None, ['robot.tilt_angle:=-0.05', 'robot.tilt_velocity_bounds:=[-0.1, 0.2]',
+                              'robot.initial_pose:=[0.0, -1.5, 0.0, 0.3]'])
+    assert sc.tilt_is_input and sc.n_inputs == 4
+    np.testing.assert_array_equal(sc.initial_state, [0.0, -1.5, 0.0, 0.3, -0.05])
+    assert sc.settings.bounds.lower == (0.0, -0.1, -0.1, -0.1)
+    assert sc.settings.bounds.upper == (0.4, 0.1, 0.1, 0.2)
+    # the measured view is the tilted camera's (conftest: a rotation about y_c)
+    feats, depth = measure_features(sc, sc.initial_state)
+    ref, ref_depth = pinhole(points_in_camera(sc.initial_state, sc.mounting, sc.landmark), 400.0)
+    np.testing.assert_allclose(feats, ref, atol=1e-10)
+    np.testing.assert_allclose(depth, ref_depth, atol=1e-12)
+    # a fixed mounting angle: 3 inputs, theta_t in the state
+    sc = load_scenario(None, ['robot.tilt_angle:=0.1'])
+    assert not sc.tilt_is_input and sc.n_inputs == 3 and sc.initial_state[4] == 0.1
+
+
+@pytest.mark.parametrize('overrides, name', [
+    (['robot.tilt_angle:=1.6'], 'robot.tilt_angle'),
+    (['robot.tilt_angle:=-1.6'], 'robot.tilt_angle'),
+    (['robot.tilt_angle:=.nan'], 'robot.tilt_angle'),
+    (['robot.tilt_angle:=0'], 'robot.tilt_angle'),
+    (['robot.tilt_velocity_bounds:=[0.1, -0.1]'], 'robot.tilt_velocity_bounds'),
+    (['robot.tilt_velocity_bounds:=[-0.1]'], 'robot.tilt_velocity_bounds'),
+    (['robot.tilt_velocity_bounds:=[-.inf, 0.1]'], 'robot.tilt_velocity_bounds'),
+    (['robot.tilt_angle:=1.55'], 'robot.tilt_angle'),         # the landmark behind the camera
+])
+def test_bad_tilt_parameter_is_a_one_line_config_error(overrides, name):
+    expect_error(name, overrides=overrides)
+
+
+@pytest.mark.parametrize('overrides', (['robot.tilt_angle:=0.05'],
+                                       ['robot.tilt_velocity_bounds:=[-0.1, 0.1]']))
+def test_closed_form_is_refused_with_a_tilt(overrides):
+    msg = expect_error('vpc.prediction_model', overrides=['vpc.prediction_model:=closed_form', *overrides])
+    assert 'robot.tilt_angle' in msg and 'robot.tilt_velocity_bounds' in msg
+    load_scenario(None, ['vpc.prediction_model:=closed_form'])          # no tilt: accepted

@@ -1,8 +1,10 @@
 """The three prediction models of section 4 behind one interface.
 
 Every model maps the measured features S(k) (Nv, 2) [X, Y] (px), their depths
-z(k) (Nv,) (m), the pan angle theta_p(k) (rad) and a per-step input sequence
-Q(k..k+Np-1) (Np, 3) to a :class:`Prediction` over p = k+1..k+Np.  Predicted
+z(k) (Nv,) (m), the joint angles (``joints``: theta_p(k), or the pair (theta_p(k),
+theta_t(k)) with the tilt, rad) and a per-step input sequence Q(k..k+Np-1)
+(Np, n_u), n_u = 3 [v, omega_r, omega_p] or 4 with omega_t, to a
+:class:`Prediction` over p = k+1..k+Np.  Predicted
 base positions are expressed in the robot frame at instant k (base_link at k:
 x forward, y left, origin O_r), so the controller needs no localisation.
 
@@ -12,6 +14,14 @@ x forward, y left, origin O_r), so the controller needs no localisation.
   depth dynamics, ``substeps`` sub-steps per sampling period (approximate).
 - ``closed_form``: eq. (19), the exact 3-DOF solution, rewritten with
   ``v T sinc(omega_r T / 2)`` so that it is continuous through omega_r = 0.
+  It needs a horizontal optical axis: refused with a tilt or omega_t.
+
+With no tilt and 3 inputs every model runs the pan-only code (the compiled
+kernel for the global model).  With a tilt (theta_t != 0) or omega_t, the
+camera has all six degrees of freedom: the global model moves the full camera
+pose (compiled: pan_tilt_kernel, no gram_blocks) and the local model integrates the full point
+interaction matrix (camera.point_interaction_matrix) with the camera screw of
+Mounting.screw_jacobian.
 
 All three return exact derivatives of the predicted features, depths and
 base positions with respect to the free inputs U(0..m-1) that drive the
@@ -23,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vpc_ros.core.camera import interaction_matrix
+from vpc_ros.core.camera import interaction_matrix, point_interaction_matrix
 from vpc_ros.core.kinematics import Rollout, sinc, sinc_derivative
 
 MODEL_NAMES = ('global', 'local', 'closed_form')
@@ -35,8 +45,8 @@ class Prediction:
 
     features (Np, Nv, 2) px; depth (Np, Nv) m; base_xy (Np, 2) m and
     camera_pose (Np, 3) [x_c, y_c, theta_c] in the robot frame at k;
-    d_features (Np, Nv, 2, m, 3), d_depth (Np, Nv, m, 3) and d_base_xy
-    (Np, 2, m, 3): derivatives with respect to the m free inputs U(i) (None
+    d_features (Np, Nv, 2, m, n_u), d_depth (Np, Nv, m, n_u) and d_base_xy
+    (Np, 2, m, n_u): derivatives with respect to the m free inputs U(i) (None
     when not requested); gram_blocks: (beta (m, 5), w_gen (m, 6, 3), diag
     (m, 3, 3)), the Gram matrix d_features' d_features, with d_features as a
     (Np Nv 2, 3m) matrix (px^2 per input unit squared), in semi-separable form
@@ -64,6 +74,16 @@ class Prediction:
         return self._feature_gram
 
 
+def split_joints(joints):
+    """(theta_p, theta_t) (rad) from ``joints``: a float theta_p (no tilt) or a pair (theta_p, theta_t)."""
+    values = np.asarray(joints, dtype=float).reshape(-1)
+    if values.size == 1:
+        return float(values[0]), 0.0
+    if values.size == 2:
+        return float(values[0]), float(values[1])
+    raise ValueError(f'joints must be theta_p or (theta_p, theta_t); got {values.size} values')
+
+
 class PredictionModel:
     """Common part: the base rollout (eq. 2) and the camera path."""
 
@@ -79,17 +99,25 @@ class PredictionModel:
         states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
         return rollout, self.mounting.camera_pose(states)
 
-    def predict(self, features, depth, theta_p, q, derivatives=True, free=None):
+    def predict(self, features, depth, joints, q, derivatives=True, free=None):
         """Predict over len(q) steps (see the module docstring for units and frames).
 
+        joints: theta_p, or (theta_p, theta_t) (rad); q (Np, 3) or (Np, 4) with omega_t.
         Derivatives are with respect to the free inputs indexed by ``free`` (default: one per step).
         Raises ValueError when the prediction is not finite: a landmark point predicted on the
         camera plane (z = 0), or the local model's Euler integration diverging.
         """
         q = np.asarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] not in (3, 4):
+            raise ValueError(f'inputs Q must be (Np, 3) or (Np, 4); got shape {q.shape}')
+        theta_p, theta_t = split_joints(joints)
         free = np.arange(q.shape[0]) if free is None else np.asarray(free)
-        feats, z, xy, cam, d_feats, d_z, d_xy, blocks, finite = self._predict(
-            np.asarray(features, float), np.asarray(depth, float), float(theta_p), q, derivatives, free)
+        args = (np.asarray(features, float), np.asarray(depth, float))
+        if theta_t == 0.0 and q.shape[1] == 3:          # pan only: today's code
+            out = self._predict(*args, theta_p, q, derivatives, free)
+        else:
+            out = self._predict_tilt(*args, theta_p, theta_t, q, derivatives, free)
+        feats, z, xy, cam, d_feats, d_z, d_xy, blocks, finite = out
         if not finite:
             depths = z[np.isfinite(z)]
             nearest = f'{np.abs(depths).min():.3g} m' if depths.size else 'none finite'
@@ -111,6 +139,23 @@ class PredictionModel:
                       and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all())))
         return (feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None, None,
                 finite)
+
+    def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free):
+        """As _predict, with the tilt theta_t (rad) and q (Np, n_u): the model's _features_tilt."""
+        rollout = Rollout((0.0, 0.0, 0.0, theta_p, theta_t), q, self.delta_t, derivatives, free)
+        states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
+        cam = self.mounting.camera_pose(states)
+        with np.errstate(all='ignore'):          # non-finite results are reported by predict
+            feats, z, d_feats, d_z = self._features_tilt(features, depth, theta_p, theta_t, q, rollout,
+                                                         cam, derivatives, free)
+        finite = bool(np.isfinite(feats).all() and np.isfinite(z).all()
+                      and (d_feats is None or (np.isfinite(d_feats).all() and np.isfinite(d_z).all())))
+        return (feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None, None,
+                finite)
+
+    def _features_tilt(self, features, depth, theta_p, theta_t, q, rollout, cam, derivatives, free):
+        raise ValueError(f'the {self.name} prediction model (eq. 19) needs a horizontal optical axis: '
+                         f'no tilt (theta_t = 0) and no omega_t input')
 
     def _project_metric(self, x, y, z, dy, dz):
         """Features and their derivatives from metric F_c coordinates.
@@ -137,8 +182,10 @@ class GlobalModel(PredictionModel):
     def __init__(self, mounting, intrinsics, delta_t):
         super().__init__(mounting, intrinsics, delta_t)
         # Numba, a heavy import (memory, start-up time), is loaded only by the processes that predict
+        from vpc_ros.core.pan_tilt_kernel import pan_tilt_prediction
         from vpc_ros.core.prediction_kernel import global_prediction
         self._kernel = global_prediction
+        self._tilt_kernel = pan_tilt_prediction
 
     def _predict(self, features, depth, theta_p, q, derivatives, free):
         # one compiled pass (prediction_kernel): the Rollout, the camera path and eq. (13) with the
@@ -151,6 +198,18 @@ class GlobalModel(PredictionModel):
         if not derivatives:
             return feats, z, xy, cam, None, None, None, None, finite
         return feats, z, xy, cam, d_feats, d_z, d_xy, (beta, w_gen, diag), finite
+
+    def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free):
+        # eq. (13) with the full camera pose (back-project at k, move O_c, turn F_c by theta_c and
+        # theta_t, re-project): one compiled pass (pan_tilt_kernel), without gram_blocks
+        m = self.mounting
+        feats, z, xy, cam, _, d_feats, d_z, d_xy, finite = self._tilt_kernel(
+            np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, theta_t,
+            np.ascontiguousarray(q), np.ascontiguousarray(free, dtype=np.int64), self.delta_t, self.f,
+            float(m.delta_rp), float(m.c_x), float(m.c_y), float(m.height), bool(derivatives))
+        if not derivatives:
+            return feats, z, xy, cam, None, None, None, None, finite
+        return feats, z, xy, cam, d_feats, d_z, d_xy, None, finite
 
 
 class ClosedFormModel(PredictionModel):
@@ -292,6 +351,74 @@ class LocalModel(PredictionModel):
                     dthp[i, 2] += h
                 s = s + h * rate
                 th_p = th_p + h * qk[2]
+            out[k] = s
+            if derivatives:
+                d_out[k] = ds
+        if not derivatives:
+            return out[..., :2], out[..., 2], None, None
+        return out[..., :2], out[..., 2], d_out[:, :, :2], d_out[:, :, 2]
+
+
+    def _features_tilt(self, features, depth, theta_p, theta_t, q, rollout, cam, derivatives, free):
+        """Eq. (15) with the full point interaction matrix, Euler-integrated as _features.
+
+        Per point (X, Y, z): S_dot = L(X, Y, z) Gamma, z_dot = -Vz - Wx Y z / f + Wy X z / f,
+        Gamma = Mounting.screw_jacobian(theta_p, theta_t) Q the 6-DOF screw in F_c; theta_p and
+        theta_t advance with omega_p and omega_t.  Derivatives of the Euler scheme itself.
+        """
+        mo, f = self.mounting, self.f
+        n, n_u = q.shape
+        nv = features.shape[0]
+        h = self.delta_t / self.substeps
+        s = np.column_stack((features, depth))          # (Nv, 3): X, Y, z
+        th_p, th_t = theta_p, theta_t
+        out = np.empty((n, nv, 3))
+        if derivatives:
+            n_free = int(free[-1]) + 1
+            ds = np.zeros((nv, 3, n_free, n_u))
+            dthp = np.zeros((n_free, n_u))
+            dtht = np.zeros((n_free, n_u))
+            d_out = np.empty((n, nv, 3, n_free, n_u))
+        for k in range(n):
+            qk = q[k]
+            i = free[k]                             # the free input driving step k
+            for _ in range(self.substeps):
+                screw = mo.screw_jacobian(th_p, th_t, n_u)
+                gam = screw @ qk
+                vx, vy, vz, wx, wy, wz = gam
+                big_x, big_y, z = s[:, 0], s[:, 1], s[:, 2]
+                g = np.zeros((nv, 3, 6))                                       # d rate / d Gamma
+                g[:, :2] = point_interaction_matrix(s[:, :2], z, f)
+                g[:, 2, 2] = -1.0
+                g[:, 2, 3] = -big_y * z / f
+                g[:, 2, 4] = big_x * z / f
+                rate = g @ gam
+                if derivatives:
+                    a = np.empty((nv, 3, 3))                                   # d rate / d (X, Y, z)
+                    a[:, 0, 0] = vz / z + big_y * wx / f - 2.0 * big_x * wy / f
+                    a[:, 0, 1] = big_x * wx / f + wz
+                    a[:, 0, 2] = (f * vx - big_x * vz) / z**2
+                    a[:, 1, 0] = -big_y * wy / f - wz
+                    a[:, 1, 1] = vz / z + 2.0 * big_y * wx / f - big_x * wy / f
+                    a[:, 1, 2] = (f * vy - big_y * vz) / z**2
+                    a[:, 2, 0] = wy * z / f
+                    a[:, 2, 1] = -wx * z / f
+                    a[:, 2, 2] = (big_x * wy - big_y * wx) / f
+                    d_p, d_t = mo.screw_jacobian_derivatives(th_p, th_t, n_u)
+                    a_thp, a_tht = g @ (d_p @ qk), g @ (d_t @ qk)             # (Nv, 3)
+                    ds = ds + h * (np.einsum('nab,nbjc->najc', a, ds)
+                                   + a_thp[:, :, None, None] * dthp[None, None]
+                                   + a_tht[:, :, None, None] * dtht[None, None])
+                    ds[:, :, i, :] += h * (g @ screw)
+                    dthp = dthp.copy()
+                    dthp[i, 2] += h
+                    if n_u == 4:
+                        dtht = dtht.copy()
+                        dtht[i, 3] += h
+                s = s + h * rate
+                th_p = th_p + h * qk[2]
+                if n_u == 4:
+                    th_t = th_t + h * qk[3]
             out[k] = s
             if derivatives:
                 d_out[k] = ds

@@ -42,6 +42,8 @@ def summarise(scenario, table):
     feats = feats.reshape(len(errors), n_points, 2)
     s_min, s_max = np.asarray(scenario.settings.s_min), np.asarray(scenario.settings.s_max)
     in_bounds = bool(np.all((feats >= s_min - 1e-6) & (feats <= s_max + 1e-6)))   # 1e-6 px: round-off
+    i_min, i_max = scenario.intrinsics.image_bounds()
+    in_image = np.all((feats >= i_min) & (feats <= i_max), axis=(1, 2))            # per row
     clearance = None
     if len(scenario.obstacles):
         xy = np.column_stack((table['x_r'], table['y_r']))
@@ -53,11 +55,11 @@ def summarise(scenario, table):
         <= scenario.settings.terminal_threshold
     first_reachable = int(np.argmax(reachable)) if reachable.any() else None
     seen = np.nan_to_num(np.asarray(table['obstacles_seen'], dtype=float)[stepped])   # NaN: no status
+    bounds = scenario.settings.bounds
     inputs = np.column_stack([np.asarray(table[c], dtype=float)[stepped]
-                              for c in ('v', 'omega_r', 'omega_p')])
-    bounds = scenario.settings.bounds          # the table's inputs: v, omega_r, omega_p (not omega_t)
-    within = bool(np.all(inputs >= np.asarray(bounds.lower)[:3] - 1e-9)
-                  and np.all(inputs <= np.asarray(bounds.upper)[:3] + 1e-9))
+                              for c in ('v', 'omega_r', 'omega_p', 'omega_t')[:len(bounds.lower)]])
+    within = bool(np.all(inputs >= np.asarray(bounds.lower) - 1e-9)
+                  and np.all(inputs <= np.asarray(bounds.upper) + 1e-9))
     final_error = float(errors[-1])
     return {
         'converged': bool(final_error < p['run.convergence_threshold']),
@@ -69,6 +71,8 @@ def summarise(scenario, table):
         'terminal_reachable_at_start': bool(reachable[0]) if reachable.size else None,
         'first_step_terminal_reachable': first_reachable,
         'features_in_bounds_always': in_bounds,
+        'features_in_image_always': bool(in_image.all()),
+        'first_step_out_of_image': int(np.argmin(in_image)) if not in_image.all() else None,
         'inputs_within_bounds': within,
         'min_obstacle_clearance_m': clearance,
         'collision': bool(clearance is not None and clearance < 0.0),

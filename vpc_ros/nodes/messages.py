@@ -16,6 +16,7 @@ CAMERA_FRAME = 'camera_optical_frame'
 BASE_FRAME = 'base_link'
 ODOM_FRAME = 'odom'
 PAN_JOINT = 'pan_joint'
+TILT_JOINT = 'tilt_joint'
 
 
 def to_time(seconds):

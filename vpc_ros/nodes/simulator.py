@@ -1,16 +1,19 @@
-"""simulator: the kinematic robot + pan camera, integrated exactly at sampling_time.
+"""simulator: the kinematic robot + pan-tilt camera, integrated exactly at sampling_time.
 
 Publishes, for each step k at simulated time t_k = k T_s, in this order: /clock,
 the synthetic camera (mono8 image, depth image, camera_info), odom, joint_states
-and the exact features (features/ground_truth).  Applies the latest cmd_vel and pan command
-over [t_k, t_k+1) (saturated to the robot's bounds, NaN/Inf rejected).  Modes
+(pan_joint and tilt_joint) and the exact features (features/ground_truth).  Applies
+the latest cmd_vel, pan command and, when the tilt is an input
+(`robot.tilt_velocity_bounds` not zero), tilt command (tilt_velocity, or the second
+entry of pan_controller/commands) over [t_k, t_k+1) (saturated to the robot's
+bounds, NaN/Inf rejected).  Modes
 (`simulator.mode`): lockstep advances when the commands answering step k have
 arrived, and publishes step k again (same state and stamp) when they have not
 come within `simulator.lockstep_timeout` (a lost message, a restarted
 controller; the controller answers a stamp once, so a late answer is never
 taken for the next step); realtime advances on a wall-clock timer, and its
-watchdog applies zero base and/or pan velocity over a step whose last command
-is older than `simulator.command_timeout`; there, once both commands of a step
+watchdog applies zero base, pan and/or tilt velocity over a step whose last command
+is older than `simulator.command_timeout`; there, once every command of a step
 have come, the camera frame of step k+1 is rendered ahead for the state they
 give, and published as it is at t_k+1 unless the command applied differs (a
 later command, the watchdog).  Both modes say so on simulator/status
@@ -34,7 +37,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.kinematics import step
 from vpc_ros.nodes.lean_node import LeanNode
-from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JOINT,
+from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JOINT, TILT_JOINT,
                                     features_message, status_message, to_time, yaw_quaternion)
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
@@ -60,10 +63,12 @@ class SimulatorNode(LeanNode):
         self.upper = np.asarray(sc.settings.bounds.upper, dtype=float)
         self.state = np.array(sc.initial_state, dtype=float)
         self.k = 0
-        self.command = np.zeros(3)           # latest [v, omega_r, omega_p] received
-        self.applied = np.zeros(3)           # what was applied over the last period
-        self.fresh = [False, False]          # base / pan command received since step k published
-        self.last_command_wall = [-np.inf, -np.inf]
+        self.tilt_input = sc.tilt_is_input
+        self.commands = ('base', 'pan', 'tilt')[:3 if self.tilt_input else 2]
+        self.command = np.zeros(sc.n_inputs)  # latest Q = [v, omega_r, omega_p(, omega_t)] received
+        self.applied = np.zeros(sc.n_inputs)  # what was applied over the last period
+        self.fresh = [False] * len(self.commands)   # each command received since step k published
+        self.last_command_wall = [-np.inf] * len(self.commands)
         self.rng = np.random.default_rng(0)
         self.published_wall = None
         self.ahead = None                    # (k, state, camera messages) rendered ahead (realtime)
@@ -85,6 +90,8 @@ class SimulatorNode(LeanNode):
         self.create_subscription(Float64, 'pan_velocity', lambda m: self.on_pan(m.data), reliable)
         self.create_subscription(Float64MultiArray, 'pan_controller/commands', self.on_pan_array,
                                  reliable)
+        if self.tilt_input:
+            self.create_subscription(Float64, 'tilt_velocity', lambda m: self.on_tilt(m.data), reliable)
         if self.mode == 'realtime':
             self.create_timer(sc.delta_t, self.on_realtime_tick)
         else:
@@ -114,15 +121,24 @@ class SimulatorNode(LeanNode):
         self._received(0)
 
     def on_pan_array(self, msg):
-        if len(msg.data) < 1:
-            self.get_logger().warning('pan_controller/commands: empty data ignored',
-                                      throttle_duration_sec=2.0)
+        """A forward command controller's array: [omega_p] or, with a tilt input, [omega_p, omega_t]."""
+        if len(msg.data) != len(self.commands) - 1:
+            self.get_logger().warning(
+                f'pan_controller/commands: {len(msg.data)} values ignored, expected '
+                f'{len(self.commands) - 1} ({", ".join(self.commands[1:])} velocity)',
+                throttle_duration_sec=2.0)
             return
         self.on_pan(msg.data[0])
+        if self.tilt_input:
+            self.on_tilt(msg.data[1])
 
     def on_pan(self, value):
         self.command[2] = self._accept(2, value, 'pan velocity')
         self._received(1)
+
+    def on_tilt(self, value):
+        self.command[3] = self._accept(3, value, 'tilt velocity')
+        self._received(2)
 
     def _received(self, which):
         self.last_command_wall[which] = time.monotonic()
@@ -148,19 +164,19 @@ class SimulatorNode(LeanNode):
     def on_realtime_tick(self):
         timeout = self.scenario.params['simulator.command_timeout']
         now = time.monotonic()
-        base, pan = (now - self.last_command_wall[i] > timeout for i in (0, 1))
+        old = [now - wall > timeout for wall in self.last_command_wall]
         command = self.command.copy()
-        if base:
-            command[:2] = 0.0
-        if pan:
-            command[2] = 0.0
+        for name, stopped in zip(self.commands, old):
+            if stopped:
+                command[{'base': slice(0, 2), 'pan': 2, 'tilt': 3}[name]] = 0.0
         if self.published_wall is None:
             self.publish_step()
             return
-        if base or pan:
-            which = 'base and pan' if base and pan else 'base' if base else 'pan'
+        if any(old):
+            which = ' and '.join(name for name, stopped in zip(self.commands, old) if stopped)
             self.report(f'watchdog: {which} command older than simulator.command_timeout ({timeout} s); '
-                        f'zero velocity over step {self.k}', base_stopped=base, pan_stopped=pan)
+                        f'zero velocity over step {self.k}',
+                        **{f'{name}_stopped': stopped for name, stopped in zip(self.commands, old)})
         self.advance(command)
 
     def on_lockstep_watch(self):
@@ -178,7 +194,7 @@ class SimulatorNode(LeanNode):
             return
         timeout = self.scenario.params['simulator.lockstep_timeout']
         if time.monotonic() - self.published_wall > timeout:
-            missing = ' and '.join(name for name, got in zip(('base', 'pan'), self.fresh) if not got)
+            missing = ' and '.join(name for name, got in zip(self.commands, self.fresh) if not got)
             self.report(f'no {missing} command for step {self.k} within simulator.lockstep_timeout '
                         f'({timeout} s): step {self.k} published again (is vpc_controller running?)')
             self.publish_step(again=True)
@@ -212,7 +228,9 @@ class SimulatorNode(LeanNode):
         # every subscription in the graph (a recorder's too) is matched to our publishers
         matched = all(pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
                       for pub in self.publishers)
-        return bool(matched and controllers & pan
+        tilt = nodes(self.get_publishers_info_by_topic('tilt_velocity')) | nodes(
+            self.get_publishers_info_by_topic('pan_controller/commands'))
+        return bool(matched and controllers & pan and (controllers & tilt or not self.tilt_input)
                     and (wants_extracted or controllers & truth)
                     and (self.count_publishers('features') or not wants_extracted)
                     and (self.count_publishers('obstacles') or not self.scenario.settings.obstacle_enabled))
@@ -222,7 +240,7 @@ class SimulatorNode(LeanNode):
         sc = self.scenario
         stamp = to_time(self.k * sc.delta_t)
         if not again:
-            self.fresh = [False, False]
+            self.fresh = [False] * len(self.commands)
         self.published_wall = time.monotonic()
         ahead, self.ahead = self.ahead, None
         if ahead is not None and ahead[0] == self.k and np.array_equal(ahead[1], self.state):
@@ -234,7 +252,7 @@ class SimulatorNode(LeanNode):
         features, depth, *messages = camera
         for pub, msg in zip((self.pub_image, self.pub_depth, self.pub_info), messages):
             pub.publish(msg)
-        x, y, theta, pan = self.state[:4]
+        x, y, theta, pan, tilt = self.state
         odom = Odometry()
         odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, ODOM_FRAME, BASE_FRAME
         odom.pose.pose.position.x, odom.pose.pose.position.y = float(x), float(y)
@@ -242,7 +260,9 @@ class SimulatorNode(LeanNode):
         q.x, q.y, q.z, q.w = yaw_quaternion(float(theta))
         odom.twist.twist.linear.x, odom.twist.twist.angular.z = float(self.applied[0]), float(self.applied[1])
         self.pub_odom.publish(odom)
-        joint = JointState(name=[PAN_JOINT], position=[float(pan)], velocity=[float(self.applied[2])])
+        tilt_rate = float(self.applied[3]) if self.tilt_input else 0.0
+        joint = JointState(name=[PAN_JOINT, TILT_JOINT], position=[float(pan), float(tilt)],
+                           velocity=[float(self.applied[2]), tilt_rate])
         joint.header.stamp = stamp
         self.pub_joint.publish(joint)
         self.pub_truth.publish(features_message(features, depth, stamp))

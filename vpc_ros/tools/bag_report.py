@@ -5,11 +5,14 @@
 
 - step k is a stamp t_k of ``odom`` (the first message of each stamp; lockstep may
   publish a step again): x_r, y_r (m, world ``odom`` frame), theta_r (rad, from the
-  quaternion, unwrapped and taken nearest to the scenario's start); theta_p is the
-  ``pan_joint`` position of ``joint_states`` at t_k; X, Y (px) are the positions of
+  quaternion, unwrapped and taken nearest to the scenario's start); theta_p and theta_t
+  are the ``pan_joint`` and ``tilt_joint`` positions of ``joint_states`` at t_k (theta_t:
+  ``robot.tilt_angle`` when no tilt joint is published); X, Y (px) are the positions of
   ``features/ground_truth`` at t_k, else of ``features``.
 - the input of step k: the controller publishes ``cmd_vel`` (Twist or TwistStamped),
-  ``pan_velocity`` (or ``pan_controller/commands``) and ``vpc/status`` once per solve on
+  ``pan_velocity`` (or ``pan_controller/commands``), with a tilt input ``tilt_velocity``
+  (or the second entry of ``pan_controller/commands``; omega_t is 0 without one), and
+  ``vpc/status`` once per solve on
   reliable topics, so when the three counts agree the i-th of each belong together and
   the status key ``stamp`` gives t_k (the first answer to a stamp is the one applied).
   Otherwise the input of step k is the first command after the step-k odometry and
@@ -39,11 +42,13 @@ from rosbags.typesys import Stores, TypesysError, get_typestore
 
 from vpc_ros.core.kinematics import robot_to_world
 from vpc_ros.core.metrics import summarise
-from vpc_ros.nodes.messages import PAN_JOINT, quaternion_yaw, stamp_key
-from vpc_ros.tools.trajectory_file import PREDICTION_COLUMNS, columns, trajectory_header, write_csv
+from vpc_ros.nodes.messages import PAN_JOINT, TILT_JOINT, quaternion_yaw, stamp_key
+from vpc_ros.tools.trajectory_file import (INPUTS, PREDICTION_COLUMNS, columns, input_values,
+                                           trajectory_header, write_csv)
 
 TOPICS = {'odom': 'odom', 'joints': 'joint_states', 'truth': 'features/ground_truth', 'features': 'features',
           'cmd': 'cmd_vel', 'pan': 'pan_velocity', 'pan_array': 'pan_controller/commands',
+          'tilt': 'tilt_velocity',
           'status': 'vpc/status', 'path': 'vpc/predicted_path'}
 STATUS_NAME = 'vpc_controller'
 _FEASIBLE = {'true': 1, '1': 1, 'false': 0, '0': 0}
@@ -136,7 +141,9 @@ def _first_between(items, lo, hi):
 
 
 def _inputs(steps, cmds, pans, statuses):
-    """{stamp ns: (v, omega_r, omega_p)}; steps: [(stamp, bag position)] sorted by stamp.
+    """{stamp ns: (v, omega_r, omega_p(, omega_t))}; steps: [(stamp, bag position)] sorted by stamp.
+
+    pans: [(bag position, omega_p or (omega_p, omega_t))], one per pan (and tilt) command.
 
     The controller publishes one command pair and one status per solve, on reliable
     topics, so the i-th of each belong together (a recording that stops mid-solve
@@ -146,14 +153,14 @@ def _inputs(steps, cmds, pans, statuses):
     if statuses:
         answers = {}
         for (_, stamp, _), (_, c), (_, p) in zip(statuses, cmds, pans):
-            answers.setdefault(stamp, (*c, p))
+            answers.setdefault(stamp, (*c, *np.atleast_1d(p)))
         return answers
     answers = {}
     for j, (stamp, pos) in enumerate(steps):
         nxt = steps[j + 1][1] if j + 1 < len(steps) else math.inf
         c, p = _first_between(cmds, pos, nxt), _first_between(pans, pos, nxt)
         if c is not None:
-            answers[stamp] = (*c, math.nan if p is None else p)
+            answers[stamp] = (*c, *(np.atleast_1d(p) if p is not None else [math.nan]))
     return answers
 
 
@@ -168,10 +175,11 @@ def bag_rows(bag_path, scenario, namespace='', stop_at_convergence=True):
         odom.setdefault(stamp_key(m.header.stamp), (pos, m.pose.pose))
     if not odom:
         raise BagError(f'no {names["odom"]} messages in bag {bag_path}')
-    pan_angle = {}
+    joint_angles = {PAN_JOINT: {}, TILT_JOINT: {}}
     for _, m in by_topic[names['joints']]:
-        if PAN_JOINT in list(m.name):
-            pan_angle.setdefault(stamp_key(m.header.stamp), float(m.position[list(m.name).index(PAN_JOINT)]))
+        for joint, angles in joint_angles.items():
+            if joint in list(m.name) and len(m.position) == len(m.name):
+                angles.setdefault(stamp_key(m.header.stamp), float(m.position[list(m.name).index(joint)]))
     features = {}
     for key in ('truth', 'features'):
         for _, m in by_topic[names[key]]:
@@ -179,8 +187,12 @@ def bag_rows(bag_path, scenario, namespace='', stop_at_convergence=True):
                                 np.array([[p.position.x, p.position.y] for p in m.poses], dtype=float))
     cmds = [(pos, (float(getattr(m, 'twist', m).linear.x), float(getattr(m, 'twist', m).angular.z)))
             for pos, m in by_topic[names['cmd']]]
-    pans = ([(pos, float(m.data)) for pos, m in by_topic[names['pan']]] or
-            [(pos, float(m.data[0])) for pos, m in by_topic[names['pan_array']] if len(m.data)])
+    pans = [(pos, float(m.data)) for pos, m in by_topic[names['pan']]]
+    if scenario.tilt_is_input and pans:                  # the i-th pan and tilt commands together
+        tilts = [float(m.data) for _, m in by_topic[names['tilt']]]
+        pans = [(pos, (p, t)) for (pos, p), t in zip(pans, tilts)]
+    pans = pans or [(pos, tuple(float(v) for v in m.data) if scenario.tilt_is_input else float(m.data[0]))
+                    for pos, m in by_topic[names['pan_array']] if len(m.data)]
     statuses = [(pos, *_status(m)) for pos, m in by_topic[names['status']]]
     status_at = {}
     for _, stamp, values, message in statuses:
@@ -208,14 +220,15 @@ def bag_rows(bag_path, scenario, namespace='', stop_at_convergence=True):
         k = int(round(t / dt))
         pose = odom[stamp][1]
         state = [float(pose.position.x), float(pose.position.y), float(theta[j]),
-                 pan_angle.get(stamp, math.nan)]
+                 joint_angles[PAN_JOINT].get(stamp, math.nan),
+                 joint_angles[TILT_JOINT].get(stamp, scenario.initial_state[4])]
         s = features.get(stamp, np.full((n_points, 2), np.nan))
         error = float(np.linalg.norm(s - desired)) if s.shape == desired.shape else math.nan
         if j == len(stamps) - 1 or (stop_at_convergence and (error < threshold or j == max_steps)):
-            rows.append([t, k, *state, '', '', '', *s.reshape(-1), error, *[''] * 8, 'final'])
+            rows.append([t, k, *state, *[''] * len(INPUTS), *s.reshape(-1), error, *[''] * 8, 'final'])
             break
         q = inputs.get(stamp)
-        rows.append([t, k, *state, *(q if q else ('', '', '')), *s.reshape(-1), error,
+        rows.append([t, k, *state, *(input_values(q) if q else [''] * len(INPUTS)), *s.reshape(-1), error,
                      *_tail(status_at.get(stamp))])
         if q and stamp in paths:
             preds.extend(_prediction_rows(k, state, paths[stamp], scenario.settings.prediction_horizon))

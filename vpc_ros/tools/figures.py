@@ -43,7 +43,7 @@ def make_figures(scenario, trajectory, predictions, title=''):
 
 
 def _states(trajectory):
-    return np.column_stack([trajectory[n] for n in ('x_r', 'y_r', 'theta_r', 'theta_p')])
+    return np.column_stack([trajectory[n] for n in ('x_r', 'y_r', 'theta_r', 'theta_p', 'theta_t')])
 
 
 def _features(trajectory, n_points):
@@ -60,7 +60,7 @@ def _legend_circle(legend, orig_handle, xdescent, ydescent, width, height, fonts
 def _draw_robot(ax, scenario, state, label=None):
     """Base circle of radius r_r with its heading, and the camera heading (world frame, m)."""
     r_r = scenario.settings.robot_radius
-    x, y, th_r, _ = state
+    x, y, th_r = state[:3]
     ax.add_patch(Circle((x, y), r_r, fill=False, color=ROBOT, lw=1.5, label=label))
     ax.plot([x, x + 1.3 * r_r * np.cos(th_r)], [y, y + 1.3 * r_r * np.sin(th_r)], color=ROBOT, lw=1.5)
     cx, cy, th_c = scenario.mounting.camera_pose(state)
@@ -165,12 +165,17 @@ def image_plane(scenario, trajectory, title=''):
 
 
 def inputs(scenario, trajectory, title=''):
-    """v (m/s), omega_r and omega_p (rad/s) with their bounds, and the feature errors (px), against step k."""
+    """Inputs Q against step k with their bounds, and the feature errors (px).
+
+    v (m/s), omega_r, omega_p and, when the tilt is an input, omega_t (rad/s).
+    """
     k = trajectory['k']
     bounds = scenario.settings.bounds
-    fig = Figure(figsize=(7, 8.5), layout='constrained')
-    axes = fig.subplots(4, 1, sharex=True)
-    for i, (name, unit) in enumerate((('v', 'm/s'), ('omega_r', 'rad/s'), ('omega_p', 'rad/s'))):
+    names = (('v', 'm/s'), ('omega_r', 'rad/s'), ('omega_p', 'rad/s'), ('omega_t', 'rad/s'))
+    names = names[:len(bounds.lower)]
+    fig = Figure(figsize=(7, 2.1 * (len(names) + 1)), layout='constrained')
+    axes = fig.subplots(len(names) + 1, 1, sharex=True)
+    for i, (name, unit) in enumerate(names):
         ax = axes[i]
         ax.plot(k, trajectory[name], color=ROBOT, drawstyle='steps-post', lw=1.5)
         ax.axhline(bounds.lower[i], color='0.3', ls='--', lw=0.8, label='bounds')
@@ -178,7 +183,7 @@ def inputs(scenario, trajectory, title=''):
         ax.set_ylabel(f'{name} ({unit})')
         ax.grid(True, alpha=0.3)
 
-    ax = axes[3]
+    ax = axes[-1]
     error, terminal = trajectory['feature_error'], trajectory['terminal_error']
     ax.plot(k, error, '.-', color=ROBOT, lw=1.5, ms=4, label='||S - S*||')
     ax.plot(k, terminal, '-', color=PATH, lw=1.2, label='terminal ||S(k+Np) - S*||')

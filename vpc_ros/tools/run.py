@@ -21,7 +21,8 @@ from vpc_ros.core.closed_loop import run_closed_loop
 from vpc_ros.core.kinematics import robot_to_world
 from vpc_ros.core.metrics import summarise
 from vpc_ros.core.scenario import ConfigError, load_scenario
-from vpc_ros.tools.trajectory_file import PREDICTION_COLUMNS, columns, trajectory_header, write_csv
+from vpc_ros.tools.trajectory_file import (INPUTS, PREDICTION_COLUMNS, columns, input_values,
+                                           trajectory_header, write_csv)
 
 
 def config_dirs():
@@ -52,7 +53,7 @@ def run_rows(run):
     for rec in run.steps:
         r = rec.result
         feasible = '' if r.terminal_feasible is None else int(r.terminal_feasible)
-        rows.append([rec.k * dt, rec.k, *rec.state[:4], *r.command[:3], *rec.features.reshape(-1),
+        rows.append([rec.k * dt, rec.k, *rec.state, *input_values(r.command), *rec.features.reshape(-1),
                      rec.feature_error, r.cost, r.terminal_error, feasible, r.occultation_violation,
                      r.obstacle_violation, rec.obstacles_seen, r.iterations, r.solve_time_ms,
                      r.status])
@@ -63,7 +64,7 @@ def run_rows(run):
             preds.append([rec.k, p + 1, *base[p], *cam[p], theta_c[p]])
     k = len(run.steps)
     final_error = float(np.linalg.norm(run.final_features - run.desired))
-    rows.append([k * dt, k, *run.final_state[:4], '', '', '', *run.final_features.reshape(-1),
+    rows.append([k * dt, k, *run.final_state, *[''] * len(INPUTS), *run.final_features.reshape(-1),
                  final_error, '', '', '', '', '', '', '', '', 'final'])
     return rows, preds
 
@@ -97,7 +98,7 @@ def _printer(scenario, max_steps, stream):
     def show(rec):
         r = rec.result
         line = (f'step {rec.k + 1:4d}/{max_steps}  error {rec.feature_error:8.2f} px  '
-                f'Q=[{r.command[0]:.3f} {r.command[1]:+.3f} {r.command[2]:+.3f}]  '
+                f'Q=[{" ".join(f"{q:+.3f}" for q in r.command)}]  '
                 f'terminal {r.terminal_error:7.1f} px  solve {r.solve_time_ms:6.1f} ms  {r.status}')
         if tty:
             stream.write('\r' + line)
@@ -142,6 +143,8 @@ def main(argv=None):
         sys.stderr.write('\n')
     summary = write_run(run, out, title=path.stem)
     verdict = 'converged' if summary['converged'] else 'did not converge'
+    if summary['first_step_out_of_image'] is not None:
+        verdict += f' (the landmark left the image at step {summary["first_step_out_of_image"]})'
     print(f'{path.stem}: {verdict} in {summary["steps"]} steps, final error '
           f'{summary["final_feature_error_px"]:.2f} px, median solve '
           f'{summary["solve_time_ms"]["median"]:.1f} ms -> {out}')

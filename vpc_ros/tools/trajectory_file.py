@@ -1,7 +1,8 @@
 """trajectory.csv and predictions.csv: the per-step record of a closed-loop run.
 
 trajectory.csv, one row per control step k (state before the step, input applied):
-  time (s), k, x_r, y_r (m), theta_r, theta_p (rad), v (m/s), omega_r, omega_p (rad/s),
+  time (s), k, x_r, y_r (m), theta_r, theta_p, theta_t (rad), v (m/s), omega_r, omega_p,
+  omega_t (rad/s; 0 when the tilt is a fixed mounting angle),
   X1, Y1, ..., XNv, YNv (px, measured S(k)), feature_error (px, ||S(k) - S*||),
   cost (px^2, J of eq. 6), terminal_error (px), terminal_feasible (1/0, empty when the
   constraint is disabled), occultation_violation (px), obstacle_violation (m),
@@ -18,11 +19,17 @@ import csv
 
 import numpy as np
 
-STATE = ('x_r', 'y_r', 'theta_r', 'theta_p')
-INPUTS = ('v', 'omega_r', 'omega_p')
+STATE = ('x_r', 'y_r', 'theta_r', 'theta_p', 'theta_t')
+INPUTS = ('v', 'omega_r', 'omega_p', 'omega_t')
 TAIL = ('feature_error', 'cost', 'terminal_error', 'terminal_feasible', 'occultation_violation',
         'obstacle_violation', 'obstacles_seen', 'iterations', 'solve_time_ms', 'status')
 PREDICTION_COLUMNS = ('k', 'p', 'x_r', 'y_r', 'x_c', 'y_c', 'theta_c')
+
+
+def input_values(command):
+    """The INPUTS columns of a command Q (3 or 4 values): omega_t 0.0 when it has none."""
+    values = [float(v) for v in command]
+    return values + [0.0] * (len(INPUTS) - len(values))
 
 
 def feature_columns(n_points):

@@ -80,6 +80,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from extractor_bench import throughput  # noqa: E402
+from machine import machine, steal_mark, steal_percent, steal_text  # noqa: E402
 
 from vpc_ros.core.scenario import ConfigError, load_scenario, parse_override  # noqa: E402
 from vpc_ros.tools.demo import STOPPED, start_nodes, stop_nodes  # noqa: E402
@@ -603,7 +604,6 @@ def parse_args(argv):
 
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    from solver_bench import machine, steal_mark, steal_percent, steal_text
 
     def progress(done, run):
         print(f'  run {done}/{args.repeats}: {run["samples"]} steps measured, latency median '

@@ -48,7 +48,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from solver_bench import machine  # noqa: E402
+from machine import machine  # noqa: E402
 
 from vpc_ros.core.closed_loop import (make_controller, make_solver, measure_features,  # noqa: E402
                                       run_closed_loop)

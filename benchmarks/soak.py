@@ -40,7 +40,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from robustness_study import OneLineParser, draw_start, with_start  # noqa: E402
-from solver_bench import machine  # noqa: E402
+from machine import machine  # noqa: E402
 
 from vpc_ros.core.closed_loop import make_controller, run_closed_loop  # noqa: E402
 from vpc_ros.core.scenario import ConfigError, load_params  # noqa: E402

@@ -2,9 +2,12 @@
 
     .venv/bin/python benchmarks/solver_bench.py [--configs omega01,...] [--reference omega03,...]
         [--time-budget 0.015] [--repeats 3] [--reference-repeats 1] [--scaling-steps 20]
-        [--no-scaling] [--no-pipeline] [--pause S] [--json FILE]
+        [--no-scaling] [--no-pipeline] [--pause S] [--json FILE] [--report FILE.md]
+    .venv/bin/python benchmarks/solver_bench.py --from-json FILE --report FILE.md
 
-configs: each configuration of Table 1 runs its whole closed loop (exact plant,
+configs: each configuration of Table 1, and omega07_tilt (the Omega_7 scene with
+a tilt joint: robot.tilt_velocity_bounds [-0.1, 0.1], so Q has four inputs, Np =
+Nc = 60), runs its whole closed loop (exact plant,
 every step counted, the cold first step included), `--repeats` times; per run
 the median, p95 and max of the wall-clock solve time and the SQP iterations of
 all its steps (iters; SLSQP's for the reference) are taken, then the median
@@ -40,7 +43,10 @@ something else, /proc/stat; in % of one CPU's time) is reported per configuratio
 for the scaling and for the pipeline: every timed figure of a moment with steal is
 slower by about that much or more.
 
-Prints the tables; --json writes every figure.  A pipeline run that cannot give a figure
+Prints the tables; --json writes every figure; --report writes docs/performance.md:
+the machine, date and command, each target of TARGETS read against this run's
+figure (met / NOT MET), and the tables; --from-json makes that report from an
+earlier run's --json file without running anything.  A pipeline run that cannot give a figure
 (pipeline_bench.PipelineError) is reported on one line, its entry in FILE is {"error": ...},
 the other figures are kept and the exit status is 1.
 """
@@ -48,8 +54,6 @@ the other figures are kept and the exit status is 1.
 import argparse
 import functools
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -58,69 +62,23 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from machine import machine, steal_mark, steal_percent, steal_text  # noqa: E402
 from reference_solver import FiniteDifferenceSLSQP  # noqa: E402
 
 from vpc_ros.core.closed_loop import make_controller, make_solver, run_closed_loop  # noqa: E402
 from vpc_ros.core.scenario import ConfigError, load_scenario  # noqa: E402
 from vpc_ros.tools.run import resolve_config, run_summary  # noqa: E402
 
-ALL_CONFIGS = [f'omega{i:02d}' for i in range(1, 11)]
+# rows beyond Table 1: a shipped scene with overrides
+VARIANTS = {'omega07_tilt': ('omega07', ('robot.tilt_velocity_bounds:=[-0.1, 0.1]',))}
+ALL_CONFIGS = [f'omega{i:02d}' for i in range(1, 11)] + list(VARIANTS)
 SCALING_NP = (10, 20, 40, 60, 100)
 
 
-def machine(cpuinfo='/proc/cpuinfo'):
-    """One line naming the CPU, core count and library versions.
-
-    On Linux the CPU is the first processor's model name with its family, model and
-    clock (MHz) from ``cpuinfo``: machines sold under one name ("AMD EPYC") differ
-    by up to 2x in these benchmarks, and these tell them apart.
-    """
-    cpu = platform.processor() or platform.machine()
-    info = {}
-    try:
-        with open(cpuinfo, encoding='utf-8') as stream:
-            for line in stream:
-                key, _, value = line.partition(':')
-                if not key.strip():
-                    break                        # the end of the first processor's block
-                info.setdefault(key.strip(), value.strip())
-    except OSError:
-        pass
-    if 'model name' in info:
-        details = [f'{name} {info[key]}' for name, key in (('family', 'cpu family'), ('model', 'model'))
-                   if key in info]
-        if 'cpu MHz' in info:
-            details.append(f'{float(info["cpu MHz"]):.0f} MHz')
-        cpu = info['model name'] + (f' ({", ".join(details)})' if details else '')
-    return f'{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}'
-
-
-def steal_mark(path='/proc/stat'):
-    """(hypervisor steal time of all CPUs so far in s, time.monotonic()): None off Linux.
-
-    Steal is the time a virtual machine's CPU wanted to run while the hypervisor ran
-    something else (the eighth field of the ``cpu`` line of /proc/stat, in clock ticks);
-    it slows every timed figure of that moment.
-    """
-    try:
-        with open(path, encoding='ascii') as stream:
-            fields = stream.readline().split()
-        return int(fields[8]) / os.sysconf('SC_CLK_TCK'), time.monotonic()
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def steal_percent(since, now=None):
-    """Steal from ``since`` to ``now`` (steal_mark()s; default: now) in % of one CPU's time, or None."""
-    now = steal_mark() if now is None else now
-    if since is None or now is None or now[1] <= since[1]:
-        return None
-    return 100.0 * (now[0] - since[0]) / (now[1] - since[1])
-
-
-def steal_text(percent):
-    """A steal_percent() for the tables."""
-    return 'unknown' if percent is None else f'{percent:.1f} % of a CPU'
+def bench_scenario(name, overrides=()):
+    """The scenario of a configuration name: a shipped or given file, or one of VARIANTS."""
+    base, extra = VARIANTS.get(name, (name, ()))
+    return load_scenario(resolve_config(base), [*extra, *overrides])
 
 
 def run_figures(scenario, solver, max_steps=None):
@@ -210,9 +168,13 @@ def scaling(steps, repeats, base='omega07'):
                 per_iteration.append(np.median([r.solve_time_ms / max(1, r.iterations) for r in warm]))
             rows.append({'Np': n_p, 'Nc': n_c, 'median_ms': float(np.median(per_step)),
                          'ms_per_iteration': float(np.median(per_iteration))})
-            print(f'  Np {n_p:3d}  Nc {n_c:3d}  median {rows[-1]["median_ms"]:8.2f} ms/step '
-                  f'{rows[-1]["ms_per_iteration"]:8.2f} ms/iteration', flush=True)
+            print(_scaling_row(rows[-1]), flush=True)
     return rows
+
+
+def _scaling_row(row):
+    return (f'  Np {row["Np"]:3d}  Nc {row["Nc"]:3d}  median {row["median_ms"]:8.2f} ms/step '
+            f'{row["ms_per_iteration"]:8.2f} ms/iteration')
 
 
 def slopes(rows):
@@ -224,6 +186,111 @@ def slopes(rows):
             x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
             out[n_c] = float(np.polyfit(x, y, 1)[0])
     return out
+
+
+HEADER = (f'{"config":12s} {"solver":10s} {"steps":>5s} {"iters":>5s} {"median ms":>10s} {"p95 ms":>9s} '
+          f'{"max ms":>9s} {"first ms":>9s} {"converged":>9s} {"clearance m":>11s} {"in image":>8s}')
+
+
+def config_lines(name, entry):
+    """The table rows of one configuration's entry, then its ratio line."""
+    lines = []
+    for who in ('project', 'solver', 'reference'):
+        if who in entry:
+            e = entry[who]
+            cl = e['min_obstacle_clearance_m']
+            clear = '-' if cl is None else f'{cl:.3f}'
+            inside = '-' if e['features_in_bounds'] is None else str(e['features_in_bounds'])
+            lines.append(f'{name:12s} {who:10s} {e["steps"]:5d} {e["iterations"]:5d} {e["median_ms"]:10.2f} '
+                         f'{e["p95_ms"]:9.2f} {e["max_ms"]:9.2f} {e["first_ms"]:9.2f} '
+                         f'{str(e["converged"]):>9s} {clear:>11s} {inside:>8s}  '
+                         f'{e["budget_steps"]} ({e["cold_start_steps"]})')
+    if 'median_ratio' in entry:
+        lines.append(f'{name:12s} median ratio reference / solver: {entry["median_ratio"]:.1f}x, '
+                     f'outcome equal or better: {entry["outcome_equal_or_better"]}')
+    return lines
+
+
+def steal_line(result):
+    return 'hypervisor steal during each configuration: ' + ', '.join(
+        f"{name} {steal_text(entry.get('steal_percent'))}" for name, entry in result['configs'].items())
+
+
+def scaling_lines(result):
+    """The scaling table: a title, a row per (Np, Nc), the slopes and the steal."""
+    lines = [f'scaling (Omega_7 scene, median over warm steps 1..{result.get("scaling_steps", 20)}):']
+    lines += [_scaling_row(row) for row in result['scaling']]
+    lines += [f'  {key}: time ~ Np^{value:.2f}' for key, value in result['scaling_slope'].items()]
+    return lines + [f'  hypervisor steal: {steal_text(result["scaling_steal_percent"])}']
+
+
+def pipeline_lines(result):
+    """The pipeline's headline figures (or its error)."""
+    fig = result['pipeline']
+    if 'error' in fig:
+        return ['pipeline (Omega_6 settings, over DDS):', f'  failed: {fig["error"]}']
+    return ['pipeline (Omega_6 settings, over DDS):',
+            f'  image stamp to cmd_vel: median {fig["latency_ms_median"]:.2f} ms; '
+            f'extractor {fig["extractor_images_per_s"]:.0f} images/s',
+            f'  hypervisor steal: {steal_text(fig.get("steal_percent"))}']
+
+
+def _solver(name, key):
+    return lambda result: result['configs'][name]['solver'][key]
+
+
+# (what, figure of a run's result, bound, at most?): the targets the figures are read against
+TARGETS = [
+    ('Omega_6 solver median ms', _solver('omega06', 'median_ms'), 2.0, True),
+    ('Omega_7 solver median ms', _solver('omega07', 'median_ms'), 3.0, True),
+    ('Omega_6 worst step ms', _solver('omega06', 'max_ms'), 20.0, True),
+    ('Omega_7 worst step ms', _solver('omega07', 'max_ms'), 20.0, True),
+    ('worst step over Table 1 ms', lambda r: max(r['configs'][f'omega{i:02d}']['solver']['max_ms']
+                                                 for i in range(1, 11)), 50.0, True),
+    ('median ratio reference / solver (least)', lambda r: min(
+        e['median_ratio'] for e in r['configs'].values() if 'median_ratio' in e), 50.0, False),
+    ('Omega_7 with a tilt joint: solver median ms', _solver('omega07_tilt', 'median_ms'), 3.0, True),
+    ('Omega_7 with a tilt joint: worst step ms', _solver('omega07_tilt', 'max_ms'), 20.0, True),
+    ('pipeline image stamp to cmd_vel median ms', lambda r: r['pipeline']['latency_ms_median'], 10.0, True),
+    ('feature extraction images/s', lambda r: r['pipeline']['extractor_images_per_s'], 500.0, False),
+]
+
+
+def target_lines(result):
+    """One line per target this run measured: the figure, the bound, met or NOT MET."""
+    lines = []
+    for what, figure, bound, at_most in TARGETS:
+        try:
+            value = figure(result)
+        except (KeyError, ValueError, TypeError):
+            continue                                  # not measured in this run
+        met = value <= bound if at_most else value >= bound
+        lines.append(f'| {what} | {value:.2f} | {"<=" if at_most else ">="} {bound:g} | '
+                     f'{"met" if met else "NOT MET"} |')
+    if not lines:
+        return []
+    return ['## Targets', '', '| figure | this run | target | |', '|---|---|---|---|', *lines, '']
+
+
+def report(result):
+    """docs/performance.md from a run's figures (the --json content): machine, date, command, tables."""
+    lines = [HEADER + '  budget steps (cold start)', '-' * len(HEADER)]
+    for name, entry in result['configs'].items():
+        lines += config_lines(name, entry)
+    if result['configs']:
+        lines.append(steal_line(result))
+    if 'scaling' in result:
+        lines += scaling_lines(result)
+    if 'pipeline' in result:
+        lines += pipeline_lines(result)
+    return '\n'.join([
+        '# Performance', '',
+        'Generated by `benchmarks/solver_bench.py` (see its docstring for what each figure is);',
+        'every figure is in [performance.json](performance.json). Older runs are in git.', '',
+        f'- machine: {result["machine"]}',
+        f'- date: {result.get("date", "unknown")}',
+        f'- command: `.venv/bin/python {result["command"]}`', '',
+        *target_lines(result), '## Tables', '', '```', *lines, '```', ''])
 
 
 def parse_args(argv):
@@ -241,6 +308,9 @@ def parse_args(argv):
     parser.add_argument('--pause', type=float, default=0.0,
                         help='s of sleep before each step, not timed (as a node between messages)')
     parser.add_argument('--json', help='write the figures to this file')
+    parser.add_argument('--report', help='write the markdown report (docs/performance.md) to this file')
+    parser.add_argument('--from-json', metavar='FILE',
+                        help='run nothing: write --report from the figures of an earlier --json')
     args = parser.parse_args(argv)
     for name in ('repeats', 'reference_repeats', 'scaling_steps'):
         if getattr(args, name) < 1:
@@ -254,21 +324,31 @@ def parse_args(argv):
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.from_json:
+        if not args.report:
+            print('solver_bench: --from-json needs --report FILE', file=sys.stderr)
+            return 2
+        try:
+            result = json.loads(Path(args.from_json).read_text(encoding='utf-8'))
+            Path(args.report).write_text(report(result), encoding='utf-8')
+        except (OSError, ValueError, KeyError) as exc:
+            print(f'solver_bench: cannot make a report from {args.from_json}: {exc}', file=sys.stderr)
+            return 2
+        return 0
     reference = [c for c in args.reference.split(',') if c]
     names = [c for c in args.configs.split(',') if c]
     try:
-        scenarios = {name: load_scenario(resolve_config(name)) for name in set(names) | set(reference)}
-        budgeted = {name: load_scenario(resolve_config(name), [f'vpc.time_budget:={args.time_budget!r}'])
+        scenarios = {name: bench_scenario(name) for name in set(names) | set(reference)}
+        budgeted = {name: bench_scenario(name, [f'vpc.time_budget:={args.time_budget!r}'])
                     for name in names}
     except (ConfigError, OSError) as exc:
         print(f'solver_bench: {exc}', file=sys.stderr)
         return 2
     print(f'machine: {machine()}')
-    header = (f'{"config":8s} {"solver":10s} {"steps":>5s} {"iters":>5s} {"median ms":>10s} {"p95 ms":>9s} '
-              f'{"max ms":>9s} {"first ms":>9s} {"converged":>9s} {"clearance m":>11s} {"in image":>8s}')
-    print(header + '  budget steps (cold start)')
-    print('-' * len(header))
-    result = {'machine': machine(), 'command': 'benchmarks/solver_bench.py ' + ' '.join(argv or sys.argv[1:]),
+    print(HEADER + '  budget steps (cold start)')
+    print('-' * len(HEADER))
+    result = {'machine': machine(), 'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()),
+              'command': 'benchmarks/solver_bench.py ' + ' '.join(argv or sys.argv[1:]),
               'time_budget_s': args.time_budget, 'pause_s': args.pause, 'configs': {}}
 
     def paused(make):
@@ -297,30 +377,17 @@ def main(argv=None):
                 or not outcome_ok(entry['reference'], scenario)
         entry['steal_percent'] = steal_percent(started_steal)
         result['configs'][name] = entry
-        for who in ('project', 'solver', 'reference'):
-            if who in entry:
-                e = entry[who]
-                cl = e['min_obstacle_clearance_m']
-                clear = '-' if cl is None else f'{cl:.3f}'
-                inside = '-' if e['features_in_bounds'] is None else str(e['features_in_bounds'])
-                print(f'{name:8s} {who:10s} {e["steps"]:5d} {e["iterations"]:5d} {e["median_ms"]:10.2f} '
-                      f'{e["p95_ms"]:9.2f} {e["max_ms"]:9.2f} {e["first_ms"]:9.2f} {str(e["converged"]):>9s} '
-                      f'{clear:>11s} {inside:>8s}  {e["budget_steps"]} ({e["cold_start_steps"]})', flush=True)
-        if 'median_ratio' in entry:
-            print(f'{name:8s} median ratio reference / solver: {entry["median_ratio"]:.1f}x, outcome equal '
-                  f'or better: {entry["outcome_equal_or_better"]}', flush=True)
+        print('\n'.join(config_lines(name, entry)), flush=True)
     if names:
-        print('hypervisor steal during each configuration: ' + ', '.join(
-            f'{name} {steal_text(result["configs"][name]["steal_percent"])}' for name in names))
+        print(steal_line(result))
     if not args.no_scaling:
         print(f'scaling (Omega_7 scene, median over warm steps 1..{args.scaling_steps}):')
         started_steal = steal_mark()
+        result['scaling_steps'] = args.scaling_steps
         result['scaling'] = scaling(args.scaling_steps, args.repeats)
         result['scaling_steal_percent'] = steal_percent(started_steal)
         result['scaling_slope'] = {f'Nc={k}': v for k, v in slopes(result['scaling']).items()}
-        for key, value in result['scaling_slope'].items():
-            print(f'  {key}: time ~ Np^{value:.2f}')
-        print(f'  hypervisor steal: {steal_text(result["scaling_steal_percent"])}')
+        print('\n'.join(scaling_lines(result)[1 + len(result['scaling']):]))
     status = 0
     if not args.no_pipeline:
         from pipeline_bench import PipelineError, pipeline_figures      # starts ROS 2 processes
@@ -333,12 +400,12 @@ def main(argv=None):
             print(f'solver_bench: pipeline failed: {exc}', file=sys.stderr)
             status = 1
         else:
-            print(f'  image stamp to cmd_vel: median {result["pipeline"]["latency_ms_median"]:.2f} ms; '
-                  f'extractor {result["pipeline"]["extractor_images_per_s"]:.0f} images/s')
             result['pipeline']['steal_percent'] = steal_percent(started_steal)
-            print(f'  hypervisor steal: {steal_text(result["pipeline"]["steal_percent"])}')
+            print('\n'.join(pipeline_lines(result)[1:]))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + '\n', encoding='utf-8')
+    if args.report:
+        Path(args.report).write_text(report(result), encoding='utf-8')
     return status
 
 

@@ -40,7 +40,7 @@ def test_steal_is_read_from_proc_stat_as_a_share_of_one_cpu(tmp_path, monkeypatc
     over the wall time between two marks, in % of one CPU; unreadable: None."""
     import os
     monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
-    from solver_bench import steal_mark, steal_percent
+    from machine import steal_mark, steal_percent
     hz = os.sysconf('SC_CLK_TCK')
     stat = tmp_path / 'stat'
     stat.write_text(f'cpu  4705 0 1338 9870 50 0 12 {3 * hz} 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n')
@@ -55,7 +55,7 @@ def test_steal_is_read_from_proc_stat_as_a_share_of_one_cpu(tmp_path, monkeypatc
 def test_the_machine_line_names_the_first_cpus_family_model_and_clock(tmp_path, monkeypatch):
     """machine() takes the first processor's block of /proc/cpuinfo (not the last one's)."""
     monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
-    from solver_bench import machine
+    from machine import machine
     block = 'processor\t: {}\ncpu family\t: {}\nmodel\t\t: 2\nmodel name\t: AMD EPYC\ncpu MHz\t\t: {}\n'
     info = tmp_path / 'cpuinfo'
     info.write_text(block.format(0, 26, '2695.948') + '\n' + block.format(1, 25, '2000.000') + '\n')
@@ -130,3 +130,30 @@ def test_a_failed_pipeline_run_keeps_the_other_figures(tmp_path, monkeypatch, ca
     fig = json.loads(out.read_text())
     assert fig['pipeline'] == {'error': 'the probe missed the first /clock five times'}
     assert fig['configs']['omega02']['solver']['converged']
+
+
+def test_the_report_is_made_from_the_figures_file(figures, tmp_path):
+    """--from-json FILE --report MD writes the markdown report (machine, date, command, the table
+    rows as printed during the run) from a run's figures, and reads each measured target against
+    its bound: a figure past it is NOT MET."""
+    fig, stdout = figures
+    source = tmp_path / 'performance.json'
+    fig['configs']['omega06'] = {who: dict(fig['configs']['omega09'][who], median_ms=2.5)
+                                 for who in ('project', 'solver')}
+    source.write_text(json.dumps(fig))
+    md = tmp_path / 'performance.md'
+    script = str(ROOT / 'benchmarks' / 'solver_bench.py')
+    result = subprocess.run([sys.executable, script, '--from-json', str(source), '--report', str(md)],
+                            cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    text = md.read_text()
+    assert f'- machine: {fig["machine"]}' in text and f'- date: {fig["date"]}' in text
+    rows = [line for line in stdout.splitlines() if line.startswith('omega09 ')]
+    assert rows and all(row in text for row in rows)
+    assert '| Omega_6 solver median ms | 2.50 | <= 2 | NOT MET |' in text
+    ratio = fig['configs']['omega09']['median_ratio']
+    assert f'| median ratio reference / solver (least) | {ratio:.2f} | >= 50 | ' \
+           f'{"met" if ratio >= 50 else "NOT MET"} |' in text
+    bad = subprocess.run([sys.executable, script, '--from-json', str(tmp_path / 'missing.json'),
+                          '--report', str(md)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.startswith('solver_bench: cannot make a report'), bad.stderr

@@ -64,17 +64,32 @@ class ControllerProbe(Probe):
         feats, depth = pinhole(points_in_camera(state, sc.mounting, sc.landmark), sc.intrinsics.focal_length)
         joint = JointState(name=[PAN_JOINT], position=[float(state[3])], velocity=[0.0])
         joint.header.stamp = stamp
-        count, paths = len(self.inbox['vpc/status']), len(self.inbox['vpc/predicted_path'])
         self.pub_j.publish(joint)
         if circles is not None:
             self.pub_o.publish(obstacles_message(circles, range(len(circles)), stamp))
         self.pub_f.publish(features_message(feats, depth, stamp))
-        self.spin_until(lambda: len(self.inbox['vpc/status']) > count and len(self.inbox['cmd_vel']) > count
-                        and len(self.inbox['pan_velocity']) > count
-                        and len(self.inbox['vpc/predicted_path']) > paths)
-        status = self.inbox['vpc/status'][-1].status[0]
-        cmd, pan = self.inbox['cmd_vel'][-1], self.inbox['pan_velocity'][-1]
-        return status, np.array([cmd.linear.x, cmd.angular.z, pan.data]), feats, depth
+        status, command = self.answer(t)
+        return status, command, feats, depth
+
+    def answer(self, t):
+        """The status and command answering the feature set stamped t (s), once they arrived.
+
+        Every status but a refusal's ('refused', 'qos') comes with one command, published
+        first: the i-th such status goes with the i-th cmd_vel and pan_velocity.
+        """
+        def carrying():
+            return [m.status[0] for m in self.inbox['vpc/status']
+                    if key_values(m.status[0])['mode'] not in ('refused', 'qos')]
+
+        def index():     # (a staleness stop is stamped with the node clock, wall time here)
+            return next((i for i, st in enumerate(carrying()) if float(key_values(st)['stamp']) == t), None)
+        self.spin_until(lambda: index() is not None and len(self.inbox['cmd_vel']) > index()
+                        and len(self.inbox['pan_velocity']) > index())
+        i = index()
+        if key_values(carrying()[i])['mode'] != 'stop':
+            self.spin_until(lambda: any(p.header.stamp == to_time(t) for p in self.inbox['vpc/predicted_path']))
+        cmd, pan = self.inbox['cmd_vel'][i], self.inbox['pan_velocity'][i]
+        return carrying()[i], np.array([cmd.linear.x, cmd.angular.z, pan.data])
 
 
 def key_values(status):
@@ -97,12 +112,15 @@ def test_recovery_and_guard_stop_are_reported(ros):
     assert key_values(status)['mode'] == 'recovery' and key_values(status)['reason'] == expected.reason
     np.testing.assert_allclose(command, expected.command, atol=1e-12)
     assert command[2] == 0.0 and command[0] == 0.0 and command[1] < 0     # turning right, away
-    # a non-finite obstacle: the guard stops
+    # a non-finite obstacle: refused at the input (WARN, counted); the circles of 0.0, 0.5 s old
+    # (controller.obstacle_timeout), stay in use: recovery again
     status, command, _, _ = probe.send(0.5, state, np.array([[np.nan, 1.0, 0.2]]))
-    assert status.level == DiagnosticStatus.ERROR
-    assert status.message.startswith('stopped: non-finite obstacle')
-    assert key_values(status)['mode'] == 'stop'
-    np.testing.assert_array_equal(command, np.zeros(3))
+    refusals = [m.status[0] for m in probe.inbox['vpc/status'] if key_values(m.status[0])['mode'] == 'refused']
+    assert len(refusals) == 1 and refusals[0].level == DiagnosticStatus.WARN
+    assert refusals[0].message == 'obstacles refused: non-finite obstacle position or radius'
+    assert key_values(status)['refused_obstacles'] == '1'
+    assert key_values(status)['mode'] == 'recovery' and int(key_values(status)['obstacles_seen']) == 1
+    assert command[0] == 0.0 and command[1] < 0
     # good data: the VPC again, level OK
     status, command, _, _ = probe.send(1.0, state, np.zeros((0, 3)))
     assert status.level == DiagnosticStatus.OK and key_values(status)['mode'] == 'vpc', status.message

@@ -18,6 +18,7 @@ from vpc_ros.core.problem import InputBounds, VPCSettings
 
 
 SIMULATOR_MODES = ('lockstep', 'realtime')
+QOS_CHOICES = ('sensor', 'reliable')
 DEPTH_ENCODINGS = ('32FC1', '16UC1')
 
 
@@ -92,6 +93,9 @@ SCHEMA = {
     'feature_extractor.min_area': P('int', 3, 'px', 'smaller blobs are ignored'),
     'feature_extractor.threads': P('int', 1, '',
                                    "OpenCV threads of the extraction; 0: OpenCV's default (one per core)"),
+    'feature_extractor.image_qos': P('string', 'sensor', '',
+                                     'reliability of the image subscriptions and of features: sensor '
+                                     '(best effort, matches any publisher) or reliable'),
     'controller.feature_timeout': P('double', 1.0, 's', 'stop when the last features are older'),
     'controller.stall_timeout': P('double', 30.0, 's',
                                   'stop when ||S - S*|| has not improved by controller.stall_progress '
@@ -99,6 +103,21 @@ SCHEMA = {
     'controller.stall_progress': P('double', 0.5, 'px', 'least improvement of ||S - S*|| that counts'),
     'controller.use_ground_truth': P('bool', False, '',
                                      'subscribe to features/ground_truth instead of features'),
+    'controller.feature_qos': P('string', 'sensor', '',
+                                'reliability of the feature subscription: sensor (best effort, matches '
+                                'any publisher) or reliable'),
+    'controller.pan_joint': P('string', 'pan_joint', '', 'joint_states name of the pan joint (theta_p)'),
+    'controller.tilt_joint': P('string', 'tilt_joint', '',
+                               'joint_states name of the tilt joint, read when the tilt is an input'),
+    'controller.joint_state_tolerance': P('double', 0.1, 's',
+                                          'longest extrapolation of a joint angle past its newest '
+                                          'joint_states (reported velocity); interpolation gaps up to '
+                                          'twice this'),
+    'controller.obstacle_timeout': P('double', 0.5, 's',
+                                     'obstacles older than this before the image stamp are not used'),
+    'controller.input_wait': P('double', 0.05, 's',
+                               'a feature set waits this long (steady clock) for joint_states and '
+                               'obstacles stamped at or after it, then uses the newest; 0: no wait'),
     'fault_injector.drop_probability': P('double', 0.0, '', 'probability of dropping a feature message'),
     'fault_injector.pixel_noise_std': P('double', 0.0, 'px', 'std of the Gaussian noise added to X and Y'),
     'fault_injector.depth_noise_fraction': P('double', 0.0, '',
@@ -254,6 +273,25 @@ def _positive(params, name, allow_zero=False):
     return value
 
 
+def _check_inputs(p):
+    """The controller's and feature extractor's input parameters (QoS, joint names, time bounds)."""
+    for name in ('controller.feature_qos', 'feature_extractor.image_qos'):
+        if p[name] not in QOS_CHOICES:
+            raise ConfigError(f"parameter {name} must be one of {', '.join(QOS_CHOICES)}; got {p[name]!r}")
+    for name in ('controller.pan_joint', 'controller.tilt_joint'):
+        if not p[name].strip():
+            raise ConfigError(f'parameter {name} must be a non-empty joint name')
+    if p['controller.pan_joint'] == p['controller.tilt_joint']:
+        raise ConfigError('parameter controller.tilt_joint must differ from controller.pan_joint; '
+                          f"both are {p['controller.pan_joint']!r}")
+    for name in ('controller.joint_state_tolerance', 'controller.obstacle_timeout'):
+        if not (np.isfinite(p[name]) and p[name] > 0):
+            raise ConfigError(f'parameter {name} must be a finite number > 0; got {p[name]}')
+    if not (np.isfinite(p['controller.input_wait']) and p['controller.input_wait'] >= 0):
+        raise ConfigError(f"parameter controller.input_wait must be a finite number >= 0; "
+                          f"got {p['controller.input_wait']}")
+
+
 def build_scenario(params):
     """Validate a flat parameter dict and build the :class:`Scenario`."""
     p = params
@@ -288,6 +326,7 @@ def build_scenario(params):
         raise ConfigError(f"parameter controller.feature_timeout must be >= 2 x sampling_time "
                           f"({2.0 * delta_t} s); got {p['controller.feature_timeout']}")
     _positive(p, 'controller.stall_progress')
+    _check_inputs(p)
     _check_faults(p)
     if not np.isfinite(p['obstacles.sensor_range']):
         raise ConfigError('parameter obstacles.sensor_range must be a finite number (<= 0: unlimited)')

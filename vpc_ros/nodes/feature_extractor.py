@@ -1,14 +1,18 @@
 """feature_extractor node: the landmark features S and depths from a camera and its depth image.
 
 Subscribes ``camera/image_raw`` (mono8) and ``camera/depth/image_raw`` (32FC1 m,
-or 16UC1 mm), sensor data QoS, and pairs them by exact header stamp (the last
+or 16UC1 mm) with the QoS `feature_extractor.image_qos` (sensor: best effort,
+or reliable; qos.named_qos), and pairs them by exact header stamp (the last
 UNPAIRED of each wait for their partner).  Each pair goes through
 vpc_ros.vision.FeatureExtractor (the scenario's intrinsics, landmark and S*
 give the expected number and pattern of the points).  Publishes ``features``
-(geometry_msgs/PoseArray, the README mapping, stamp of the images, sensor data
+(geometry_msgs/PoseArray, the README mapping, stamp of the images, the same
 QoS) only when the extraction is ok, and ``feature_extractor/status``
 (diagnostic_msgs/DiagnosticArray, reliable) for every pair: level OK or WARN,
-message 'ok' or why not, values blob_count, extraction_ms, unpaired_dropped.
+message 'ok' or why not, values blob_count, extraction_ms, unpaired_dropped,
+refused.  An image it cannot use (wrong encoding or size, a negative stamp, an
+error of the extraction) gives a WARN status and a throttled log line naming
+the topic, and is counted in ``refused``; it never ends the node.
 """
 
 import sys
@@ -24,7 +28,7 @@ from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import features_message, stamp_key, status_message
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
-from vpc_ros.nodes.qos import stream_qos
+from vpc_ros.nodes.qos import named_qos
 from vpc_ros.vision.extractor import FeatureExtractor, use_opencv_threads
 
 UNPAIRED = 5        # images kept per topic while waiting for the other image of the same stamp
@@ -73,15 +77,31 @@ class FeatureExtractorNode(LeanNode):
                                           p['feature_extractor.threshold'], p['feature_extractor.min_area'])
         self.pending = ({}, {})            # unpaired image / depth messages by stamp (ns), oldest first
         self.unpaired_dropped = 0
+        self.refused = 0
+        qos = named_qos(p['feature_extractor.image_qos'])
         # subscriptions before publishers: a publisher in the graph means this node listens
-        self.create_subscription(Image, 'camera/image_raw', lambda m: self.on_image(0, m),
-                                 stream_qos(p))
-        self.create_subscription(Image, 'camera/depth/image_raw', lambda m: self.on_image(1, m),
-                                 stream_qos(p))
-        self.pub_features = self.create_publisher(PoseArray, 'features', stream_qos(p))
+        self.create_subscription(Image, 'camera/image_raw', lambda m: self.guarded(0, m), qos)
+        self.create_subscription(Image, 'camera/depth/image_raw', lambda m: self.guarded(1, m), qos)
+        self.pub_features = self.create_publisher(PoseArray, 'features', qos)
         self.pub_status = self.create_publisher(DiagnosticArray, 'feature_extractor/status', 10)
         self.get_logger().info(f'{len(sc.landmark)} landmark points, threshold '
                                f'{self.extractor.threshold}, min area {self.extractor.min_area} px')
+
+    def guarded(self, which, msg):
+        """on_image, with any failure refused (status WARN, log, count) instead of ending the node."""
+        topic = ('camera/image_raw', 'camera/depth/image_raw')[which]
+        try:
+            if stamp_key(msg.header.stamp) < 0:
+                raise ValueError('negative stamp')
+            self.on_image(which, msg)
+        except Exception as exc:    # noqa: BLE001  (an image must never end the node)
+            self.refused += 1
+            why = f'{topic} refused: {type(exc).__name__}: {exc}'
+            self.get_logger().warning(why, throttle_duration_sec=2.0)
+            self.pub_status.publish(status_message(
+                self.NAME, DiagnosticStatus.WARN, why, msg.header.stamp,
+                {'blob_count': 0, 'extraction_ms': '', 'unpaired_dropped': self.unpaired_dropped,
+                 'refused': self.refused}, hardware_id='camera'))
 
     def on_image(self, which, msg):
         """Image (which 0) or depth (1) message: process it with its partner, or keep it waiting.
@@ -134,7 +154,7 @@ class FeatureExtractorNode(LeanNode):
         self.pub_status.publish(status_message(
             self.NAME, level, message, stamp,
             {'blob_count': result.blob_count if result else 0, 'extraction_ms': f'{elapsed_ms:.3f}',
-             'unpaired_dropped': self.unpaired_dropped}, hardware_id='camera'))
+             'unpaired_dropped': self.unpaired_dropped, 'refused': self.refused}, hardware_id='camera'))
 
 
 def main(args=None):

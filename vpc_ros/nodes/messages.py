@@ -64,6 +64,15 @@ def features_from_message(msg):
     return values[:, :2], values[:, 2]
 
 
+def joint_state_fields(msg):
+    """(stamp ns, names, positions, velocities, efforts) of a sensor_msgs/JointState, as lists.
+
+    Plain values for vpc_ros.core.input_sync.JointHistory, which validates them.
+    """
+    return (stamp_key(msg.header.stamp), list(msg.name), list(msg.position), list(msg.velocity),
+            list(msg.effort))
+
+
 def path_message(camera_pose, stamp, frame=BASE_FRAME):
     """nav_msgs/Path of predicted camera poses (Np, 3) [x_c, y_c, theta_c] in ``frame``."""
     msg = Path()

@@ -1,18 +1,36 @@
-"""vpc_controller: the guarded VPC controller on ROS topics.
+"""vpc_controller: the guarded VPC controller on ROS topics, its inputs at their own rates.
 
 For each new feature set (features, or features/ground_truth with
-`controller.use_ground_truth`) it waits for the pan angle (joint_states) and,
-when the obstacle constraint is on, the sensed obstacles with the same stamp,
-runs the guarded controller (vpc_ros.core.safety: VPC, fallback, recovery or
-stop) and publishes Q(k): cmd_vel (v, omega_r) and pan_velocity (omega_p), the
+`controller.use_ground_truth`) it takes the pan angle at the image stamp from
+the recent joint_states (`controller.pan_joint`, looked up by name among any
+other joints; vpc_ros.core.input_sync: exact at a held stamp, interpolated
+between two, extrapolated with the reported velocity for at most
+`controller.joint_state_tolerance`) and, when the obstacle constraint is on,
+the newest obstacles not older than `controller.obstacle_timeout` before the
+image stamp; a feature set first waits up to `controller.input_wait` (steady
+clock) for joint_states and obstacles stamped at or after it, so that in
+lockstep, where all of a step's inputs carry its stamp, exactly those are used.
+It runs the guarded controller (vpc_ros.core.safety: VPC, fallback, recovery,
+stop or goal) with the time elapsed since the previous solved image stamp and
+publishes Q(k): cmd_vel (v, omega_r) and pan_velocity (omega_p), the
 predicted camera path and a status with the mode.  The control law needs no
 localisation: obstacles come in the robot frame.  S* is the landmark seen
 from `goal.camera_pose` (teach by showing) unless `goal.desired_features`
-gives it explicitly.  A feature set it cannot use (wrong count, non-finite
-values or depths) makes it publish zero velocity and say why in the status,
-as it does while the newest features are older than
-`controller.feature_timeout` (on the node clock: simulated time under
-use_sim_time); it resumes with the next good feature set.
+gives it explicitly.
+
+Never silent: a feature set it cannot use (empty, wrong count, non-finite
+values or depths, a stamp more than FUTURE s ahead of the node clock) or whose
+inputs are missing or too old is answered with zero velocity and an ERROR
+status saying why (`waiting for joint_states 'pan_joint'`, `obstacles older
+than 0.5 s`); so is the absence of features for `controller.feature_timeout`
+(`waiting for features`, `features older than ...`) on the node clock
+(simulated time under use_sim_time: a lockstep simulator waiting for a
+command never sees the controller time out), checked every T_s / 2 of the
+steady clock.  A malformed joint_states or obstacles message is refused: a
+WARN status names the topic and why, the `refused_<topic>` count of the status
+values grows, the log says so (throttled); the previous good inputs stay in use.
+An incompatible QoS offered on a subscribed topic is reported in the log
+(error) and in vpc/status.
 
 Live parameters (LIVE): a change is validated as a whole with the core's
 build_scenario (a bad one is refused with its one-line reason) and applied
@@ -21,8 +39,10 @@ half-applied parameters.  Change Np and Nc together with
 set_parameters_atomically.  The other parameters are read-only (NOTES say why).
 """
 
+import inspect
 import sys
 import threading
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -30,34 +50,51 @@ from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import qos_policy_name_from_kind
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
 from vpc_ros.core.closed_loop import make_controller
+from vpc_ros.core.input_sync import JointHistory, ObstacleHistory
+from vpc_ros.core.safety import SafeController
 from vpc_ros.core.scenario import SCHEMA, ConfigError, build_scenario
 from vpc_ros.nodes.lean_node import LeanNode
-from vpc_ros.nodes.messages import (BASE_FRAME, PAN_JOINT, features_from_message, path_message,
-                                    stamp_key, status_message, to_seconds)
+from vpc_ros.nodes.messages import (BASE_FRAME, features_from_message, joint_state_fields,
+                                    path_message, stamp_key, status_message, to_seconds, to_time)
 from vpc_ros.nodes.node_main import run_node
-from vpc_ros.nodes.obstacle_sensor import circles_from_message
+from vpc_ros.nodes.obstacle_sensor import obstacles_from_message
 from vpc_ros.nodes.parameters import declare_scenario, merged_params
-from vpc_ros.nodes.qos import stream_qos
+from vpc_ros.nodes.qos import named_qos
 
-KEEP = 20  # stamps kept while waiting for the matching messages
-LEVELS = {'vpc': DiagnosticStatus.OK, 'fallback': DiagnosticStatus.WARN,
+KEEP = 20           # answered stamps kept (a later delivery of one is a duplicate)
+FUTURE = 1.0        # s: a feature stamp further ahead of the node clock is refused
+THROTTLE = 2.0      # s between two log lines of the same kind
+LEVELS = {'vpc': DiagnosticStatus.OK, 'goal': DiagnosticStatus.OK, 'fallback': DiagnosticStatus.WARN,
           'recovery': DiagnosticStatus.WARN, 'stop': DiagnosticStatus.ERROR}
+TOPICS = ('features', 'joint_states', 'obstacles')
+# the core's SafeController.solve takes the time between image stamps (s) when it has the argument
+CORE_TAKES_ELAPSED = 'elapsed' in inspect.signature(SafeController.solve).parameters
 
 # what the controller applies live: its model, constraints, bounds, goal and watchdog
 LIVE = frozenset(name for name in SCHEMA if name.startswith(('vpc.', 'goal.', 'camera.', 'landmark.'))) | {
     'robot.delta_rp', 'robot.camera_offset', 'robot.camera_height', 'robot.radius',
     'robot.linear_velocity_bounds', 'robot.angular_velocity_bounds', 'robot.pan_velocity_bounds',
-    'controller.feature_timeout', 'controller.stall_timeout', 'controller.stall_progress'}
+    'controller.feature_timeout', 'controller.stall_timeout', 'controller.stall_progress',
+    'controller.joint_state_tolerance', 'controller.obstacle_timeout'}
 _RESTART = 'read-only: changing it needs a restart of the nodes'
 _UNUSED = 'read-only on vpc_controller: not used by this node'
 NOTES = {name: _UNUSED for name in SCHEMA if name not in LIVE} | {
     'sampling_time': 'read-only: the control period of every node; needs a restart of all of them',
-    'enable_stamped_cmd_vel': _RESTART, 'controller.use_ground_truth': _RESTART}
+    'enable_stamped_cmd_vel': _RESTART, 'controller.use_ground_truth': _RESTART,
+    'controller.feature_qos': _RESTART, 'controller.pan_joint': _RESTART,
+    'controller.tilt_joint': _RESTART, 'controller.input_wait': _RESTART}
+
+
+def tilt_is_input(scenario):
+    """Whether the scenario's tilt angle is measured (read from controller.tilt_joint)."""
+    return bool(getattr(scenario, 'tilt_is_input', False))   # the core's flag, False until it has one
 
 
 class VPCControllerNode(LeanNode):
@@ -68,46 +105,88 @@ class VPCControllerNode(LeanNode):
     def __init__(self):
         super().__init__('vpc_controller')
         sc = declare_scenario(self, LIVE, NOTES)
+        p = sc.params
+        self.pan_joint, self.tilt_joint = p['controller.pan_joint'], p['controller.tilt_joint']
+        self.joints = JointHistory((self.pan_joint, self.tilt_joint), p['controller.joint_state_tolerance'])
+        self.obstacle_track = ObstacleHistory(p['controller.obstacle_timeout'])
         self._install(sc)
         # before the subscriptions (the simulator waits for this node meanwhile): the first
         # control step does not load compiled code
         self.controller.solver.load_compiled_code()
         self.params = dict(sc.params)            # accepted values (applied at the next step)
         self._pending, self._lock = None, threading.Lock()
-        self.features, self.pan, self.obstacles = {}, {}, {}
-        self.answered = {}                       # stamp -> command published for it
-        self.stamped = sc.params['enable_stamped_cmd_vel']
+        self.answered = {}                       # stamp (ns) -> command published for it
+        self.held = None                         # feature set waiting for its inputs (dict)
+        self.last_solved = None                  # stamp (ns) of the last feature set the core solved
+        self.refused = dict.fromkeys(TOPICS, 0)
+        self.qos_problems = {}                   # topic -> the incompatible policy offered
+        self.stamped = p['enable_stamped_cmd_vel']
+        self.input_wait = p['controller.input_wait']
         # subscriptions before publishers: a publisher in the graph means this node listens
-        topic = 'features/ground_truth' if sc.params['controller.use_ground_truth'] else 'features'
-        self.create_subscription(PoseArray, topic, self.on_features, stream_qos(sc.params))
-        self.create_subscription(JointState, 'joint_states', self.on_joint_state, 10)
-        self.create_subscription(MarkerArray, 'obstacles', self.on_obstacles, 10)
+        topic = 'features/ground_truth' if p['controller.use_ground_truth'] else 'features'
+        self.feature_topic = topic
+        self._subscribe(PoseArray, topic, self.on_features, named_qos(p['controller.feature_qos']))
+        self._subscribe(JointState, 'joint_states', self.on_joint_state, 10)
+        self._subscribe(MarkerArray, 'obstacles', self.on_obstacles, 10)
         self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
         self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
         self.pub_path = self.create_publisher(Path, 'vpc/predicted_path', 10)
         self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
         self.latest_stamp = None                 # stamp of the newest feature message
+        self.clock_start = None                  # first non-zero node clock reading (ns)
         self.stale = False
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # a feature set waiting for its joint_states / obstacles is released by this one-shot
+        # timer (re-armed for each wait) at the latest
+        self.hold_timer = None
+        if self.input_wait > 0:
+            self.hold_timer = self.create_timer(self.input_wait, self.on_hold_expired, clock=steady)
+            self.hold_timer.cancel()
         # the age is on the node clock: with use_sim_time it only advances with the simulation,
         # so a lockstep simulator waiting for a command never makes the features look stale;
         # the check runs every T_s / 2 (at most a quarter of any valid feature timeout, >= 2 T_s)
         # of the steady clock: a timer on simulated time would fire on the /clock message of
         # each step, the moment the pipeline is busiest
-        self.create_timer(sc.delta_t / 2.0, self.check_staleness,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(sc.delta_t / 2.0, self.check_staleness, clock=steady)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.on_parameters_set)
-        self.get_logger().info(f'{self._describe()}, features from {topic}')
+        self.get_logger().info(f'{self._describe()}, features from {topic}, pan from joint_states '
+                               f"'{self.pan_joint}'")
+
+    def _subscribe(self, msg_type, topic, callback, qos):
+        """A subscription whose incompatible-QoS event is an error in the log and in vpc/status."""
+        def incompatible_qos(event):
+            policy = qos_policy_name_from_kind(event.last_policy_kind)
+            self.qos_problems[topic] = policy
+            why = (f"incompatible QoS on '{topic}': a publisher offers an incompatible {policy}; "
+                   'no messages will be received from it')
+            self.get_logger().error(why)
+            self.publish_status(DiagnosticStatus.ERROR, why, self.get_clock().now().to_msg(),
+                                {'mode': 'qos', 'reason': why})
+
+        def guarded(msg):
+            try:
+                callback(msg)
+            except Exception as exc:    # noqa: BLE001  (a message must never end the node)
+                self._refuse(topic if topic in TOPICS else 'features', f'{type(exc).__name__}: {exc}',
+                             self.get_clock().now().to_msg())
+        events = SubscriptionEventCallbacks(incompatible_qos=incompatible_qos, use_default_callbacks=False)
+        return self.create_subscription(msg_type, topic, guarded, qos, event_callbacks=events)
 
     # -- parameters ----------------------------------------------------------------------
 
     def _install(self, scenario):
-        """Use a validated scenario: guarded controller, S*, obstacle wait, feature timeout."""
+        """Use a validated scenario: guarded controller, S*, obstacle wait, timeouts."""
+        p = scenario.params
         self.scenario = scenario
         self.controller = make_controller(scenario)
         self.s_star = scenario.desired_features()
         self.need_obstacles = scenario.settings.obstacle_enabled
-        self.feature_timeout = scenario.params['controller.feature_timeout']   # >= 2 T_s (checked)
+        self.need_tilt = tilt_is_input(scenario)
+        self.feature_timeout = p['controller.feature_timeout']   # >= 2 T_s (checked)
+        self.joints.tolerance = p['controller.joint_state_tolerance']
+        self.joints.max_gap = 2.0 * self.joints.tolerance
+        self.obstacle_track.timeout = p['controller.obstacle_timeout']
 
     def _describe(self):
         st, model = self.scenario.settings, self.scenario.model_name
@@ -139,83 +218,175 @@ class VPCControllerNode(LeanNode):
 
     # -- inputs ------------------------------------------------------------------------
 
+    def _now_ns(self):
+        return self.get_clock().now().nanoseconds
+
     def on_features(self, msg):
-        if self.latest_stamp is None or stamp_key(msg.header.stamp) > stamp_key(self.latest_stamp):
-            self.latest_stamp = msg.header.stamp
-            self.stale = False
-        key = stamp_key(msg.header.stamp)
+        """Check a feature set; answer a bad one with a stop, hold a good one for its inputs."""
+        stamp = msg.header.stamp
+        key = stamp_key(stamp)
         if key in self.answered:                 # a duplicate delivery: answered already
             return
-        self.features[key] = msg
-        self.try_solve()
-
-    def on_joint_state(self, msg):
-        if PAN_JOINT in msg.name:
-            self.pan[stamp_key(msg.header.stamp)] = msg.position[msg.name.index(PAN_JOINT)]
-            self.try_solve()
-
-    def on_obstacles(self, msg):
-        stamps = [m.header.stamp for m in msg.markers]
-        if stamps:
-            self.obstacles[stamp_key(stamps[0])] = circles_from_message(msg)
-            self.try_solve()
-
-    # -- solving -----------------------------------------------------------------------
-
-    def try_solve(self):
-        """Solve for the newest feature set whose pan angle (and obstacles) have arrived."""
-        self._apply_pending()                    # between control steps, never within one
-        ready = [k for k in self.features
-                 if k in self.pan and (k in self.obstacles or not self.need_obstacles)]
-        if not ready:
-            self._trim()
+        now = self._now_ns()
+        if key < 0:
+            self._refuse('features', f'negative stamp {to_seconds(stamp):.9f} s', stamp, answer=True)
             return
-        key = max(ready)
-        msg = self.features.pop(key)
-        for older in [k for k in self.features if k < key]:
-            del self.features[older]
-        self.solve(msg, self.pan[key], self.obstacles.get(key, np.zeros((0, 3))))
-        self._trim()
-
-    def _trim(self):
-        for table in (self.features, self.pan, self.obstacles, self.answered):
-            for k in sorted(table)[:-KEEP]:
-                del table[k]
-
-    def solve(self, msg, theta_p, obstacles):
+        if now > 0 and key - now > FUTURE * 1e9:   # (a node clock at 0: no /clock received yet)
+            self._refuse('features', f'stamp {(key - now) * 1e-9:.3f} s ahead of the node clock '
+                         f'(more than {FUTURE} s)', stamp, answer=True)
+            return
+        if self.latest_stamp is None or key > stamp_key(self.latest_stamp):
+            self.latest_stamp = stamp
+            self.stale = False
+        if self.last_solved is not None and key < self.last_solved:
+            self._refuse('features', f'stamp {to_seconds(stamp):.9f} s older than the feature set '
+                         f'answered last ({self.last_solved * 1e-9:.9f} s)', stamp)
+            return
         features, depth = features_from_message(msg)
-        stamp = msg.header.stamp
         why = None
-        if features.shape != self.s_star.shape:
+        if len(features) == 0:
+            why = 'no features (empty PoseArray)'
+        elif features.shape != self.s_star.shape:
             why = f'got {len(features)} features, expected {len(self.s_star)}'
         elif not (np.all(np.isfinite(features)) and np.all(np.isfinite(depth))):
             why = 'non-finite feature or depth'
         elif np.any(depth <= 0):
             why = 'non-positive depth'
         if why:
+            self.refused['features'] += 1
             self.stop(stamp, why)
             return
-        result = self.controller.solve(features, depth, theta_p, obstacles)   # never out of bounds
-        if result.mode != 'vpc':
-            self.get_logger().warning(result.status, throttle_duration_sec=2.0)
-        self.answered[stamp_key(stamp)] = result.command
+        if self.held is not None and self.held['key'] < key:
+            self.get_logger().warning(f"feature set at {to_seconds(self.held['stamp']):.3f} s dropped: "
+                                      'a newer one came before its inputs', throttle_duration_sec=THROTTLE)
+        self.held = {'key': key, 'stamp': stamp, 'features': features, 'depth': depth,
+                     'since': time.monotonic()}
+        self.try_solve()
+
+    def on_joint_state(self, msg):
+        stamp_ns, names, positions, velocities, efforts = joint_state_fields(msg)
+        stored, reasons = self.joints.add(stamp_ns, names, positions, velocities, efforts)
+        for why in reasons:
+            self._refuse('joint_states', why, msg.header.stamp)
+        if stored:
+            self.try_solve()
+
+    def on_obstacles(self, msg):
+        try:
+            stamp_ns, circles = obstacles_from_message(msg)
+        except ValueError as exc:
+            self._refuse('obstacles', str(exc), self.get_clock().now().to_msg())
+            return
+        why = self.obstacle_track.add(stamp_ns, circles)
+        if why:
+            self._refuse('obstacles', why, to_time(stamp_ns * 1e-9) if stamp_ns >= 0
+                         else self.get_clock().now().to_msg())
+            return
+        self.try_solve()
+
+    def _refuse(self, topic, why, stamp, answer=False):
+        """Count and report a refused message; ``answer``: a feature set, answered with a stop."""
+        self.refused[topic] += 1
+        if answer:
+            self.stop(stamp, f'{topic} refused: {why}')
+            return
+        self.get_logger().warning(f'{topic} refused: {why}', throttle_duration_sec=THROTTLE)
+        self.publish_status(DiagnosticStatus.WARN, f'{topic} refused: {why}', stamp,
+                            {'mode': 'refused', 'reason': why})
+
+    # -- solving -----------------------------------------------------------------------
+
+    def _covered(self, key):
+        """Whether every input of the held feature set stamped ``key`` has come at or after it."""
+        names = (self.pan_joint, self.tilt_joint) if self.need_tilt else (self.pan_joint,)
+        if any((self.joints.newest(n) or -1) < key for n in names):
+            return False
+        return not self.need_obstacles or (self.obstacle_track.stamp or -1) >= key
+
+    def try_solve(self, expired=False):
+        """Solve the held feature set once its inputs cover its stamp (or its wait is over)."""
+        self._apply_pending()                    # between control steps, never within one
+        held = self.held
+        if held is None:
+            return
+        if not (expired or self.input_wait <= 0 or self._covered(held['key'])):
+            if self.hold_timer is not None and self.hold_timer.is_canceled():
+                self.hold_timer.reset()
+            return
+        self.held = None
+        if self.hold_timer is not None:
+            self.hold_timer.cancel()
+        self.solve(held)
+
+    def on_hold_expired(self):
+        """The wait of a held feature set is over: solve it with the newest inputs."""
+        self.hold_timer.cancel()
+        if self.held is not None and time.monotonic() - self.held['since'] >= 0.999 * self.input_wait:
+            self.try_solve(expired=True)
+        elif self.held is not None:
+            self.hold_timer.reset()
+
+    def _inputs(self, key):
+        """(joints, obstacles, '') at the image stamp ``key`` (ns), or (None, None, what is missing)."""
+        pan, why = self.joints.at(self.pan_joint, key)
+        if why:
+            return None, None, why
+        joints = pan
+        if self.need_tilt:
+            tilt, why = self.joints.at(self.tilt_joint, key)
+            if why:
+                return None, None, why
+            joints = (pan, tilt)
+        obstacles = np.zeros((0, 3))
+        if self.need_obstacles:
+            obstacles, why = self.obstacle_track.at(key)
+            if why:
+                return None, None, why
+        return joints, obstacles, ''
+
+    def solve(self, held):
+        stamp, key = held['stamp'], held['key']
+        features, depth = held['features'], held['depth']
+        joints, obstacles, why = self._inputs(key)
+        if why:
+            self.stop(stamp, why)
+            return
+        elapsed = None if self.last_solved is None else (key - self.last_solved) * 1e-9
+        extra = {'elapsed': elapsed} if CORE_TAKES_ELAPSED else {}
+        result = self.controller.solve(features, depth, joints, obstacles, **extra)   # never out of bounds
+        self.last_solved = key
+        if result.mode not in ('vpc', 'goal'):
+            self.get_logger().warning(result.status, throttle_duration_sec=THROTTLE)
+        self.answered[key] = result.command
+        self._trim()
         self.publish_command(result.command, stamp)
         self.pub_path.publish(path_message(result.prediction.camera_pose, stamp))
         error = float(np.linalg.norm(features - self.s_star))
-        self.publish_status(LEVELS[result.mode], result.status, stamp, {
+        pan = joints[0] if isinstance(joints, tuple) else joints
+        self.publish_status(LEVELS.get(result.mode, DiagnosticStatus.ERROR), result.status, stamp, {
             'mode': result.mode, 'reason': result.reason,
             'cost': result.cost, 'terminal_error': result.terminal_error,
             'terminal_feasible': result.terminal_feasible, 'iterations': result.iterations,
             'solve_time_ms': result.solve_time_ms, 'feature_error': error,
             'obstacles_seen': len(obstacles), 'occultation_violation': result.occultation_violation,
-            'obstacle_violation': result.obstacle_violation})
+            'obstacle_violation': result.obstacle_violation, 'theta_p': pan,
+            'elapsed': '' if elapsed is None else elapsed})
+
+    def _trim(self):
+        for k in sorted(self.answered)[:-KEEP]:
+            del self.answered[k]
 
     def check_staleness(self):
-        """Zero velocity while the newest features are older than controller.feature_timeout."""
+        """Zero velocity while features are missing or older than controller.feature_timeout."""
         self._apply_pending()
-        if self.latest_stamp is None:
-            return
         now = self.get_clock().now()
+        if self.clock_start is None and now.nanoseconds > 0:
+            self.clock_start = now.nanoseconds
+        if self.latest_stamp is None:
+            if (self.clock_start is not None
+                    and (now.nanoseconds - self.clock_start) * 1e-9 > self.feature_timeout):
+                self.stop(now.to_msg(), f"waiting for features on '{self.feature_topic}'", answers=False)
+            return
         age = now.nanoseconds * 1e-9 - to_seconds(self.latest_stamp)
         if age > self.feature_timeout:
             if not self.stale:
@@ -231,9 +402,10 @@ class VPCControllerNode(LeanNode):
         delivery of it is a duplicate).  A staleness stop is not: under simulated time its
         stamp is the current step's, whose features may still arrive and must be solved.
         """
-        self.get_logger().warning(f'stopping: {why}', throttle_duration_sec=2.0)
+        self.get_logger().warning(f'stopping: {why}', throttle_duration_sec=THROTTLE)
         if answers:
             self.answered[stamp_key(stamp)] = np.zeros(3)
+            self._trim()
         self.publish_command(np.zeros(3), stamp)
         self.publish_status(DiagnosticStatus.ERROR, f'stopped: {why}', stamp,
                             {'mode': 'stop', 'reason': why})
@@ -252,8 +424,12 @@ class VPCControllerNode(LeanNode):
         self.pub_pan.publish(Float64(data=float(command[2])))
 
     def publish_status(self, level, message, stamp, values):
+        counts = {f'refused_{t}': n for t, n in self.refused.items()}
+        counts['ignored_joint_states'] = self.joints.ignored
+        if self.qos_problems:
+            counts['incompatible_qos'] = ', '.join(f'{t}: {p}' for t, p in sorted(self.qos_problems.items()))
         self.pub_status.publish(status_message(self.NAME, level, message, stamp,
-                                               {'stamp': to_seconds(stamp), **values}))
+                                               {'stamp': to_seconds(stamp), **values, **counts}))
 
 
 def main(args=None):

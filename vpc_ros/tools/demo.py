@@ -56,6 +56,20 @@ CUT_SHORT = -signal.SIGALRM
 STOPPED = (0, -signal.SIGINT, CUT_SHORT)
 
 
+def bringup_overrides(params):
+    """The -p overrides the bring-up adds before the user's: lockstep needs reliable streams.
+
+    In lockstep every message of a step must arrive (the run is deterministic and equals
+    vpc_run): the controller's and the feature extractor's subscriptions are reliable, and a
+    feature set waits for the step's joint_states and obstacles as long as the simulator
+    waits for its answer (its node clock, simulated time, stands still meanwhile).
+    """
+    if params['simulator.mode'] != 'lockstep':
+        return []
+    return ['controller.feature_qos:=reliable', 'feature_extractor.image_qos:=reliable',
+            f"controller.input_wait:={float(params['simulator.lockstep_timeout'])}"]
+
+
 def load_demo_scenario(config, faults=None, overrides=()):
     """The scenario of CONFIG, then the params file ``faults`` (if any), then the -p overrides."""
     params = load_params(config)
@@ -117,10 +131,11 @@ def interface_topics(scenario, injector=False):
     """{topic: (type, QoS)} of the README's ROS 2 interface, recorded from the first message."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from vpc_ros.nodes.qos import stream_qos
+    from vpc_ros.nodes.qos import named_qos, stream_qos
 
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     stream = stream_qos(scenario.params)
+    extracted = named_qos(scenario.params['feature_extractor.image_qos'])
     twist = 'geometry_msgs/msg/TwistStamped' if scenario.params['enable_stamped_cmd_vel'] \
         else 'geometry_msgs/msg/Twist'
     topics = {
@@ -131,7 +146,7 @@ def interface_topics(scenario, injector=False):
         'camera/depth/image_raw': ('sensor_msgs/msg/Image', stream),
         'camera/camera_info': ('sensor_msgs/msg/CameraInfo', stream),
         'features/ground_truth': ('geometry_msgs/msg/PoseArray', stream),
-        'features': ('geometry_msgs/msg/PoseArray', stream),
+        'features': ('geometry_msgs/msg/PoseArray', extracted),
         'feature_extractor/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
         'obstacles': ('visualization_msgs/msg/MarkerArray', reliable),
         'cmd_vel': (twist, reliable),
@@ -141,7 +156,7 @@ def interface_topics(scenario, injector=False):
         'simulator/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
     }
     if injector:
-        topics['features/raw'] = ('geometry_msgs/msg/PoseArray', stream)
+        topics['features/raw'] = ('geometry_msgs/msg/PoseArray', extracted)
         topics['fault_injector/status'] = ('diagnostic_msgs/msg/DiagnosticArray', reliable)
     return topics
 
@@ -317,6 +332,8 @@ def main(argv=None):
         config = resolve_config(args.config)
         faults = Path(args.faults) if args.faults else None
         scenario = load_demo_scenario(config, faults, args.overrides)
+        overrides = bringup_overrides(scenario.params) + list(args.overrides)
+        scenario = load_demo_scenario(config, faults, overrides)
     except ConfigError as exc:
         print(f'vpc_demo: error: {exc}', file=sys.stderr)
         return 2
@@ -342,7 +359,7 @@ def main(argv=None):
                else None)
 
     def launch(names, append=False):
-        return start_nodes(names, config, args.overrides, logs, env, args.ground_truth, faults, injector,
+        return start_nodes(names, config, overrides, logs, env, args.ground_truth, faults, injector,
                            append)
 
     reason, recorder, codes = monitor(scenario, bag, launch, args.timeout, args.ground_truth, injector,

@@ -87,7 +87,8 @@ class ControllerProbe(Probe):
                         and len(self.inbox['pan_velocity']) > index())
         i = index()
         if key_values(carrying()[i])['mode'] != 'stop':
-            self.spin_until(lambda: any(p.header.stamp == to_time(t) for p in self.inbox['vpc/predicted_path']))
+            self.spin_until(lambda: any(p.header.stamp == to_time(t)
+                                        for p in self.inbox['vpc/predicted_path']))
         cmd, pan = self.inbox['cmd_vel'][i], self.inbox['pan_velocity'][i]
         return carrying()[i], np.array([cmd.linear.x, cmd.angular.z, pan.data])
 
@@ -115,7 +116,8 @@ def test_recovery_and_guard_stop_are_reported(ros):
     # a non-finite obstacle: refused at the input (WARN, counted); the circles of 0.0, 0.5 s old
     # (controller.obstacle_timeout), stay in use: recovery again
     status, command, _, _ = probe.send(0.5, state, np.array([[np.nan, 1.0, 0.2]]))
-    refusals = [m.status[0] for m in probe.inbox['vpc/status'] if key_values(m.status[0])['mode'] == 'refused']
+    refusals = [m.status[0] for m in probe.inbox['vpc/status']
+                if key_values(m.status[0])['mode'] == 'refused']
     assert len(refusals) == 1 and refusals[0].level == DiagnosticStatus.WARN
     assert refusals[0].message == 'obstacles refused: non-finite obstacle position or radius'
     assert key_values(status)['refused_obstacles'] == '1'

@@ -77,6 +77,9 @@ def test_out_of_order_and_repeated_stamps_refused_and_counted():
     stored, why = h.add(ns(1.02), [PAN], [9.0], [])
     assert stored == [] and 'repeated stamp' in why[0]
     assert h.refused == 2
+    # the same message again (delivered or published twice): a duplicate, not a refusal
+    assert h.add(ns(1.02), [PAN], [0.3], [0.0]) == ([], [])
+    assert h.refused == 2 and h.duplicates == 1 and h.ignored == 0
     assert h.at(PAN, ns(1.01))[0] == pytest.approx(0.25, abs=1e-12)   # the history is unchanged
 
 

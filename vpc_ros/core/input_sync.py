@@ -21,7 +21,9 @@ A message is validated before use: a negative stamp, a ``position`` whose
 length differs from ``name``, a non-empty ``velocity`` (or ``effort``) of
 another length, or a name listed twice refuse the whole message; a
 non-finite position or velocity, or a stamp equal to or older than the newest
-one held for that joint, refuse that joint's sample.  Out-of-order samples
+one held for that joint, refuse that joint's sample -- except an exact repeat
+of the newest sample (same stamp and values: a message delivered or published
+again), which is a duplicate, counted in ``duplicates``, not a refusal.  Out-of-order samples
 are refused, not inserted: the history only grows forwards, so an answer
 once given is never revised by a late sample.
 
@@ -38,6 +40,7 @@ from collections import deque
 import numpy as np
 
 NS = 1_000_000_000
+DUPLICATE = 'duplicate'   # the outcome of an exact repeat of the newest sample
 KEEP = 256          # samples per joint: 2.5 s at 100 Hz, far more than any feature latency
 
 
@@ -60,6 +63,7 @@ class JointHistory:
         self._samples = {n: deque(maxlen=keep) for n in self.names}    # (position, velocity)
         self.refused = 0            # messages or samples refused
         self.ignored = 0            # valid messages without any tracked joint
+        self.duplicates = 0         # exact repeats of the newest sample of a joint
 
     def newest(self, name):
         """Stamp (ns) of the newest sample of ``name``, or None."""
@@ -75,17 +79,20 @@ class JointHistory:
         if reason:
             self.refused += 1
             return [], [reason]
-        stored, reasons = [], []
+        stored, reasons, tracked = [], [], False
         for i, name in enumerate(names):
             if name not in self._stamps:
                 continue
+            tracked = True
             why = self._store(name, stamp_ns, positions[i], velocities[i] if len(velocities) else 0.0)
-            if why:
+            if why is DUPLICATE:
+                self.duplicates += 1
+            elif why:
                 self.refused += 1
                 reasons.append(why)
             else:
                 stored.append(name)
-        if not stored and not reasons:
+        if not tracked:
             self.ignored += 1
         return stored, reasons
 
@@ -113,6 +120,8 @@ class JointHistory:
         if not math.isfinite(velocity):
             return f"'{name}': non-finite velocity {velocity}"
         newest = self.newest(name)
+        if newest == stamp_ns and self._samples[name][-1] == (position, velocity):
+            return DUPLICATE
         if newest is not None and stamp_ns <= newest:
             word = 'repeated' if stamp_ns == newest else 'older'
             return (f"'{name}': {word} stamp {_seconds(stamp_ns):.9f} s (newest held "

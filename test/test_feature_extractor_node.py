@@ -313,3 +313,26 @@ def test_executable_serves_features_and_stops_on_sigint(ros_env, scenario):
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
+
+
+def test_an_image_it_cannot_use_is_refused_and_the_node_goes_on(probe, scenario):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    # a negative stamp: refused before pairing, on both topics, counted
+    image, depth, _, _ = rendered_pair(scenario, -1_000_000_000)
+    status = probe.send(image, depth)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message.endswith('refused: ValueError: negative stamp'), status.message
+    assert int(values(status)['refused']) >= 1
+    # data shorter than height x step: the conversion says so for that pair
+    stamp = 3_000_000_000
+    image, depth, _, _ = rendered_pair(scenario, stamp)
+    image.data = image.data[:1000]
+    status = probe.send(image, depth)
+    assert status.level == DiagnosticStatus.WARN and 'does not fit its 1000 data bytes' in status.message
+    # alive: the next good pair gives its features
+    stamp = 3_500_000_000
+    image, depth, features, _ = rendered_pair(scenario, stamp)
+    assert probe.send(image, depth).level == DiagnosticStatus.OK
+    probe.spin_until(lambda: probe.features_of(stamp), 'features after the refusals')
+    np.testing.assert_allclose(positions(probe.features_of(stamp)[0])[:, :2], features, atol=0.01)

@@ -6,6 +6,7 @@ for its outputs; expected values come from the core, computed independently.
 
 
 import numpy as np
+from builtin_interfaces.msg import Time
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist
@@ -45,6 +46,36 @@ def test_obstacle_sensor_reports_circles_in_range_in_the_robot_frame(ros):
     np.testing.assert_allclose(circles_from_message(msg), [[0.2, -0.5, 0.2]], atol=1e-12)
     assert all(m.header.stamp == odom.header.stamp for m in msg.markers)
     assert all(m.header.frame_id == 'base_link' for m in msg.markers)
+    node.destroy_node()
+
+
+def test_obstacle_sensor_refuses_odometry_it_cannot_use(ros):
+    ros('--params-file', CONFIG / 'omega09.yaml', '-p', 'obstacles.circles:=[1.5, -1.0, 0.2]')
+    node = ObstacleSensorNode()
+    probe = Probe(node)
+    probe.listen(MarkerArray, 'obstacles')
+    pub = probe.node.create_publisher(Odometry, 'odom', 10)
+    probe.wait_matched(pub)
+
+    def odom(t, x=1.0, quaternion=(0.0, 0.0, 0.0, 1.0), sec=None):
+        msg = Odometry()
+        msg.header.stamp = to_time(t) if sec is None else Time(sec=sec)
+        msg.pose.pose.position.x, msg.pose.pose.position.y = x, -1.2
+        q = msg.pose.pose.orientation
+        q.x, q.y, q.z, q.w = quaternion
+        return msg
+    for bad in (odom(1.0, x=float('nan')), odom(1.5, quaternion=(0.0, 0.0, 0.0, 0.0)),
+                odom(2.0, quaternion=(0.0, 0.0, float('inf'), 1.0)), odom(0.0, sec=-3)):
+        pub.publish(bad)
+    good = odom(2.5)
+    pub.publish(good)
+    probe.spin_until(lambda: probe.inbox['obstacles'])
+    # nothing was published for the bad ones (not even an empty set): only the good one's answer
+    assert [m.markers[0].header.stamp for m in probe.inbox['obstacles']] == [good.header.stamp]
+    assert node.refused == 4
+    # heading 0: world offset (0.5, 0.2) of the circle is (0.5, 0.2) in base_link
+    np.testing.assert_allclose(circles_from_message(probe.inbox['obstacles'][0]), [[0.5, 0.2, 0.2]],
+                               atol=1e-12)
     node.destroy_node()
 
 

@@ -306,3 +306,25 @@ def test_each_malformed_message_is_refused_and_good_input_still_answered(ros):
         good(t + 0.005)
     assert rig.controller.context.ok()
     rig.controller.destroy_node()
+
+
+def test_the_core_mode_goal_is_reported_ok_with_its_zero_command(ros):
+    import dataclasses
+
+    rig = Rig(ros, ['controller.input_wait:=1.0'])
+    core = rig.controller.controller
+    solve = core.solve
+
+    def at_goal(*args, **kwargs):          # the core's answer at the goal (a goal threshold given)
+        result = solve(*args, **kwargs)
+        return dataclasses.replace(result, mode='goal', reason='goal reached', status='goal reached',
+                                   command=np.zeros(3))
+    core.solve = at_goal
+    t = rig.now() - 1.0
+    rig.joints(t, ['pan_joint'], [rig.state[3]], [0.0])
+    rig.features(t)
+    status, command = rig.answer(t)
+    assert status.level == DiagnosticStatus.OK and status.message == 'goal reached'
+    assert values(status)['mode'] == 'goal'
+    np.testing.assert_array_equal(command, np.zeros(3))
+    rig.controller.destroy_node()

@@ -233,3 +233,28 @@ def test_short_closed_loop_reduces_the_feature_error():
     np.testing.assert_allclose(run.final_features,
                                pinhole(points_in_camera(run.final_state, sc.mounting,
                                                         sc.landmark), f)[0], atol=1e-10)
+
+
+@pytest.mark.parametrize('overrides, name', [
+    (['controller.feature_qos:=best_effort'], 'controller.feature_qos'),
+    (['feature_extractor.image_qos:=RELIABLE'], 'feature_extractor.image_qos'),
+    (['controller.pan_joint:=" "'], 'controller.pan_joint'),
+    (['controller.tilt_joint:=pan_joint'], 'controller.tilt_joint'),
+    (['controller.joint_state_tolerance:=0.0'], 'controller.joint_state_tolerance'),
+    (['controller.joint_state_tolerance:=.nan'], 'controller.joint_state_tolerance'),
+    (['controller.obstacle_timeout:=-0.5'], 'controller.obstacle_timeout'),
+    (['controller.obstacle_timeout:=.inf'], 'controller.obstacle_timeout'),
+    (['controller.input_wait:=-0.01'], 'controller.input_wait'),
+    (['controller.input_wait:=.inf'], 'controller.input_wait'),
+])
+def test_bad_input_parameter_is_a_one_line_config_error(overrides, name):
+    expect_error(name, overrides=overrides)
+
+
+def test_input_parameters_default_to_a_real_robot():
+    p = load_scenario(None).params
+    assert (p['controller.feature_qos'], p['feature_extractor.image_qos']) == ('sensor', 'sensor')
+    assert (p['controller.pan_joint'], p['controller.tilt_joint']) == ('pan_joint', 'tilt_joint')
+    sc = load_scenario(None, ['controller.feature_qos:=reliable', 'controller.input_wait:=0.0',
+                              'controller.pan_joint:=head_pan'])
+    assert sc.params['controller.feature_qos'] == 'reliable' and sc.params['controller.input_wait'] == 0.0

@@ -101,6 +101,14 @@ def test_each_malformed_message_refused_with_a_reason(names, positions, velociti
     assert h.refused == 1 and h.newest(PAN) is None
 
 
+def test_values_that_are_no_sequences_are_refused_not_raised():
+    h = JointHistory([PAN], 0.1)
+    stored, reasons = h.add(ns(1.0), [PAN], None)
+    assert stored == [] and reasons[0].startswith('malformed message') and h.refused == 1
+    stored, reasons = h.add(ns(1.0), [PAN], ['a'])
+    assert stored == [] and 'not a number' in reasons[0] and h.refused == 2
+
+
 def test_other_joints_kept_apart_and_a_message_without_tracked_joints_ignored():
     h = JointHistory([PAN, 'tilt_joint'], 0.1)
     assert h.add(ns(1.0), ['wheel_l', PAN, 'wheel_r'], [5.0, 0.2, 6.0], [1.0, 0.0, 1.0]) == ([PAN], [])

@@ -27,7 +27,8 @@ again), which is a duplicate, counted in ``duplicates``, not a refusal.  Out-of-
 are refused, not inserted: the history only grows forwards, so an answer
 once given is never revised by a late sample.
 
-ObstacleHistory keeps the newest validated obstacles message; at an image
+ObstacleHistory keeps the newest validated obstacles message (one with the same
+stamp replaces it; an older one is refused); at an image
 stamp it answers those circles unless their stamp is more than ``timeout`` s
 older than the image (an obstacle message newer than the image is used as
 is: the freshest knowledge of the surroundings).
@@ -75,7 +76,10 @@ class JointHistory:
 
         A valid message that carries none of the tracked joints is counted in ``ignored``.
         """
-        reason = self._check_message(stamp_ns, names, positions, velocities, efforts)
+        try:
+            reason = self._check_message(stamp_ns, names, positions, velocities, efforts)
+        except TypeError as exc:        # not sequences / not a number: no ROS message does that
+            reason = f'malformed message: {exc}'
         if reason:
             self.refused += 1
             return [], [reason]

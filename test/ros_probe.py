@@ -45,6 +45,12 @@ class Probe:
             assert time.monotonic() < deadline, 'timed out waiting for the node'
             self.executor.spin_once(timeout_sec=0.05)
 
+    def spin_for(self, seconds):
+        """Spin both nodes for ``seconds`` (s), whatever arrives."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+
     def wait_matched(self, publisher, timeout=10.0):
         self.spin_until(lambda: publisher.get_subscription_count() > 0, timeout)
 

@@ -331,15 +331,13 @@ def test_the_core_mode_goal_is_reported_ok_with_its_zero_command(ros):
 
 
 def test_the_time_between_image_stamps_is_the_elapsed_time_of_the_step(ros):
-    from vpc_ros.nodes.vpc_controller import CORE_TAKES_ELAPSED
-
     rig = Rig(ros, ['controller.input_wait:=1.0'])
     core = rig.controller.controller
     solve, calls = core.solve, []
 
-    def spy(*args, **kwargs):
-        calls.append(kwargs)
-        return solve(*args, **kwargs)
+    def spy(features, depth, joints, obstacles, elapsed):
+        calls.append(elapsed)
+        return solve(features, depth, joints, obstacles, elapsed)
     core.solve = spy
     t = rig.now() - 1.0
     for dt in (0.0, 0.3, 1.25):                 # features at 3.3 Hz, then at 0.8 Hz
@@ -350,8 +348,5 @@ def test_the_time_between_image_stamps_is_the_elapsed_time_of_the_step(ros):
         got = values(status)['elapsed']
         expected = {0.0: '', 0.3: 0.3, 1.25: 0.95}[dt]
         assert got == expected if expected == '' else abs(float(got) - expected) < 1e-9, (dt, got)
-        if CORE_TAKES_ELAPSED:
-            assert calls[-1]['elapsed'] == (None if expected == '' else float(got))
-        else:
-            assert 'elapsed' not in calls[-1]
+        assert calls[-1] == (None if expected == '' else float(got))
     rig.controller.destroy_node()

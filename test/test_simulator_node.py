@@ -7,6 +7,7 @@ and the exact projection, computed independently of the node.
 import time
 
 import numpy as np
+import pytest
 from rclpy.qos import qos_profile_sensor_data
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
@@ -35,7 +36,7 @@ def pose_of(odom, reference_yaw=0.0):
 class Controller(Probe):
     """The probe subscribes to the camera side and publishes commands, as vpc_controller does."""
 
-    def __init__(self, node, stamped=False, pan_array=False):
+    def __init__(self, node, stamped=False, pan_array=False, tilt=False):
         super().__init__(node)
         for msg_type, topic, qos in ((Odometry, 'odom', 10), (JointState, 'joint_states', 10),
                                      (DiagnosticArray, 'simulator/status', 10),
@@ -50,16 +51,22 @@ class Controller(Probe):
         self.pan = self.node.create_publisher(Float64MultiArray if pan_array else Float64,
                                               'pan_controller/commands' if pan_array else 'pan_velocity',
                                               10)
+        self.tilt = (self.node.create_publisher(Float64, 'tilt_velocity', 10)
+                     if tilt and not pan_array else None)
 
     def wait_heard(self):
         """Until the simulator's command subscriptions are matched to our publishers."""
         self.spin_until(lambda: self.cmd.get_subscription_count() and self.pan.get_subscription_count())
 
-    def send(self, v, w, wp):
+    def send(self, v, w, wp, wt=None):
+        """Q = [v, omega_r, omega_p(, omega_t)]: omega_t on tilt_velocity, or the array's second entry."""
         twist = Twist()
         twist.linear.x, twist.angular.z = v, w
         self.cmd.publish(TwistStamped(twist=twist) if self.stamped else twist)
-        self.pan.publish(Float64MultiArray(data=[wp]) if self.pan_array else Float64(data=wp))
+        joints = [wp] if wt is None else [wp, wt]
+        if self.tilt is not None and wt is not None:
+            self.tilt.publish(Float64(data=wt))
+        self.pan.publish(Float64MultiArray(data=joints) if self.pan_array else Float64(data=wp))
 
 
 def test_lockstep_step_is_the_exact_kinematics(ros):
@@ -103,6 +110,40 @@ def test_stamped_commands_and_forward_command_pan(ros):
     probe.spin_until(lambda: len(probe.inbox['odom']) >= 2)
     expected = step(scenario.initial_state, [0.2, 0.0, 0.07], scenario.delta_t)
     np.testing.assert_allclose(pose_of(probe.inbox['odom'][1], expected[2]), expected[:3], atol=1e-12)
+    node.destroy_node()
+
+
+@pytest.mark.parametrize('pan_array', (False, True))
+def test_lockstep_with_a_tilt_joint(ros, pan_array):
+    """With tilt bounds the tilt is a 4th input: the step waits for it, integrates it exactly
+    (tilt_velocity, or the second entry of the forward-command array), publishes tilt_joint and
+    renders the tilted camera; an array with one entry is refused (the step is not taken)."""
+    overrides = ['robot.tilt_angle:=-0.1', 'robot.tilt_velocity_bounds:=[-0.05, 0.05]']
+    ros('--params-file', CONFIG / 'omega03.yaml', *[a for o in overrides for a in ('-p', o)])
+    scenario = load_scenario(CONFIG / 'omega03.yaml', overrides)
+    node = SimulatorNode()
+    probe = Controller(node, pan_array=pan_array, tilt=True)
+    probe.spin_until(lambda: probe.inbox['odom'] and probe.inbox['camera/image_raw'])
+    state0 = scenario.initial_state
+    joint = probe.inbox['joint_states'][0]
+    assert list(joint.name) == ['pan_joint', 'tilt_joint']
+    np.testing.assert_allclose(joint.position, state0[3:5], atol=1e-12)
+    probe.wait_heard()
+    probe.send(0.2, 0.05, 0.02)     # no omega_t: the array is refused, or lockstep waits for the tilt
+    probe.spin_for(0.5)
+    assert len(probe.inbox['odom']) == 1
+    probe.send(0.2, 0.05, 0.02, 0.2)                # omega_t saturated to 0.05
+    probe.spin_until(lambda: len(probe.inbox['joint_states']) >= 2
+                     and len(probe.inbox['camera/image_raw']) >= 2)
+    expected = step(state0, [0.2, 0.05, 0.02, 0.05], scenario.delta_t)
+    joint = probe.inbox['joint_states'][1]
+    np.testing.assert_allclose(joint.position, expected[3:5], atol=1e-12)
+    np.testing.assert_allclose(joint.velocity, [0.02, 0.05], atol=1e-12)
+    image = probe.inbox['camera/image_raw'][1]
+    mono = exact_image(scenario, expected)
+    np.testing.assert_array_equal(np.frombuffer(image.data, dtype=np.uint8).reshape(mono.shape), mono)
+    untilted = exact_image(scenario, np.append(expected[:4], 0.0))
+    assert np.abs(untilted.astype(int) - mono).max() > 0
     node.destroy_node()
 
 
@@ -239,7 +280,7 @@ def start_realtime(ros, command_timeout):
     probe.spin_until(lambda: len(probe.inbox['odom']) > count)
     odom = probe.inbox['odom'][-1]
     probe.spin_until(lambda: probe.inbox['joint_states'][-1].header.stamp == odom.header.stamp)
-    state = np.append(pose_of(odom, node.state[2]), probe.inbox['joint_states'][-1].position[0])
+    state = np.append(pose_of(odom, node.state[2]), probe.inbox['joint_states'][-1].position[:2])
     return scenario, node, probe, images, odom, state
 
 

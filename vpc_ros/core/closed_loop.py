@@ -67,14 +67,14 @@ def make_controller(scenario):
                           goal_threshold=p['run.convergence_threshold'])
 
 
-def joints_of(scenario, state):
-    """The joints argument of the controllers for a 5-value state (rad).
+def joints_of(scenario, theta_p, theta_t=0.0):
+    """The joints argument of the controllers for pan and tilt angles (rad).
 
     theta_p alone when the tilt is 0 and not an input (the pan-only call), else (theta_p, theta_t).
     """
-    if scenario.n_inputs == 3 and (len(state) < 5 or state[4] == 0.0):
-        return float(state[3])
-    return float(state[3]), float(state[4])
+    if scenario.n_inputs == 3 and theta_t == 0.0:
+        return float(theta_p)
+    return float(theta_p), float(theta_t)
 
 
 @dataclass
@@ -121,7 +121,7 @@ def run_closed_loop(scenario, max_steps=None, progress=None, solver=None):
         if k == max_steps:
             break
         seen = sense_obstacles(scenario.obstacles, scenario.sensor_range, state)
-        result = solver.solve(features, depth, joints_of(scenario, state), seen)
+        result = solver.solve(features, depth, joints_of(scenario, *state[3:5]), seen)
         record = StepRecord(k, state.copy(), features, error, len(seen), result)
         run.steps.append(record)
         if progress:

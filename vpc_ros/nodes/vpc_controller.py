@@ -10,10 +10,13 @@ the newest obstacles not older than `controller.obstacle_timeout` before the
 image stamp; a feature set first waits up to `controller.input_wait` (steady
 clock) for joint_states and obstacles stamped at or after it, so that in
 lockstep, where all of a step's inputs carry its stamp, exactly those are used.
-It runs the guarded controller (vpc_ros.core.safety: VPC, fallback, recovery,
-stop or goal) with the time elapsed since the previous solved image stamp and
-publishes Q(k): cmd_vel (v, omega_r) and pan_velocity (omega_p), the
-predicted camera path and a status with the mode.  The control law needs no
+With a tilt joint (`robot.tilt_velocity_bounds` not zero) the tilt angle at the
+image stamp comes from `controller.tilt_joint` the same way; a fixed tilt is
+`robot.tilt_angle`.  It runs the guarded controller (vpc_ros.core.safety: VPC,
+fallback, recovery, stop or goal) with the time elapsed since the previous
+solved image stamp and publishes Q(k): cmd_vel (v, omega_r), pan_velocity
+(omega_p), with a tilt joint tilt_velocity (omega_t), the predicted camera path
+and a status with the mode.  The control law needs no
 localisation: obstacles come in the robot frame.  S* is the landmark seen
 from `goal.camera_pose` (teach by showing) unless `goal.desired_features`
 gives it explicitly.
@@ -39,7 +42,6 @@ half-applied parameters.  Change Np and Nc together with
 set_parameters_atomically.  The other parameters are read-only (NOTES say why).
 """
 
-import inspect
 import sys
 import threading
 import time
@@ -56,9 +58,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
-from vpc_ros.core.closed_loop import make_controller
+from vpc_ros.core.closed_loop import joints_of, make_controller
 from vpc_ros.core.input_sync import JointHistory, ObstacleHistory
-from vpc_ros.core.safety import SafeController
 from vpc_ros.core.scenario import SCHEMA, ConfigError, build_scenario
 from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import (BASE_FRAME, features_from_message, joint_state_fields,
@@ -74,8 +75,6 @@ THROTTLE = 2.0      # s between two log lines of the same kind
 LEVELS = {'vpc': DiagnosticStatus.OK, 'goal': DiagnosticStatus.OK, 'fallback': DiagnosticStatus.WARN,
           'recovery': DiagnosticStatus.WARN, 'stop': DiagnosticStatus.ERROR}
 TOPICS = ('features', 'joint_states', 'obstacles')
-# the core's SafeController.solve takes the time between image stamps (s) when it has the argument
-CORE_TAKES_ELAPSED = 'elapsed' in inspect.signature(SafeController.solve).parameters
 
 # what the controller applies live: its model, constraints, bounds, goal and watchdog
 LIVE = frozenset(name for name in SCHEMA if name.startswith(('vpc.', 'goal.', 'camera.', 'landmark.'))) | {
@@ -89,12 +88,8 @@ NOTES = {name: _UNUSED for name in SCHEMA if name not in LIVE} | {
     'sampling_time': 'read-only: the control period of every node; needs a restart of all of them',
     'enable_stamped_cmd_vel': _RESTART, 'controller.use_ground_truth': _RESTART,
     'controller.feature_qos': _RESTART, 'controller.pan_joint': _RESTART,
-    'controller.tilt_joint': _RESTART, 'controller.input_wait': _RESTART}
-
-
-def tilt_is_input(scenario):
-    """Whether the scenario's tilt angle is measured (read from controller.tilt_joint)."""
-    return bool(getattr(scenario, 'tilt_is_input', False))   # the core's flag, False until it has one
+    'controller.tilt_joint': _RESTART, 'controller.input_wait': _RESTART,
+    'robot.tilt_angle': _RESTART, 'robot.tilt_velocity_bounds': _RESTART}
 
 
 class VPCControllerNode(LeanNode):
@@ -130,6 +125,7 @@ class VPCControllerNode(LeanNode):
         self._subscribe(MarkerArray, 'obstacles', self.on_obstacles, 10)
         self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
         self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
+        self.pub_tilt = self.create_publisher(Float64, 'tilt_velocity', 10) if sc.tilt_is_input else None
         self.pub_path = self.create_publisher(Path, 'vpc/predicted_path', 10)
         self.pub_status = self.create_publisher(DiagnosticArray, 'vpc/status', 10)
         self.latest_stamp = None                 # stamp of the newest feature message
@@ -182,7 +178,7 @@ class VPCControllerNode(LeanNode):
         self.controller = make_controller(scenario)
         self.s_star = scenario.desired_features()
         self.need_obstacles = scenario.settings.obstacle_enabled
-        self.need_tilt = tilt_is_input(scenario)
+        self.need_tilt = scenario.tilt_is_input
         self.feature_timeout = p['controller.feature_timeout']   # >= 2 T_s (checked)
         self.joints.tolerance = p['controller.joint_state_tolerance']
         self.joints.max_gap = 2.0 * self.joints.tolerance
@@ -331,12 +327,12 @@ class VPCControllerNode(LeanNode):
         pan, why = self.joints.at(self.pan_joint, key)
         if why:
             return None, None, why
-        joints = pan
+        tilt = self.scenario.initial_state[4]                  # a fixed tilt: robot.tilt_angle
         if self.need_tilt:
             tilt, why = self.joints.at(self.tilt_joint, key)
             if why:
                 return None, None, why
-            joints = (pan, tilt)
+        joints = joints_of(self.scenario, pan, tilt)
         obstacles = np.zeros((0, 3))
         if self.need_obstacles:
             obstacles, why = self.obstacle_track.at(key)
@@ -352,8 +348,7 @@ class VPCControllerNode(LeanNode):
             self.stop(stamp, why)
             return
         elapsed = None if self.last_solved is None else (key - self.last_solved) * 1e-9
-        extra = {'elapsed': elapsed} if CORE_TAKES_ELAPSED else {}
-        result = self.controller.solve(features, depth, joints, obstacles, **extra)   # never out of bounds
+        result = self.controller.solve(features, depth, joints, obstacles, elapsed)   # never out of bounds
         self.last_solved = key
         if result.mode not in ('vpc', 'goal'):
             self.get_logger().warning(result.status, throttle_duration_sec=THROTTLE)
@@ -362,14 +357,14 @@ class VPCControllerNode(LeanNode):
         self.publish_command(result.command, stamp)
         self.pub_path.publish(path_message(result.prediction.camera_pose, stamp))
         error = float(np.linalg.norm(features - self.s_star))
-        pan = joints[0] if isinstance(joints, tuple) else joints
+        pan, tilt = joints if isinstance(joints, tuple) else (joints, 0.0)
         self.publish_status(LEVELS.get(result.mode, DiagnosticStatus.ERROR), result.status, stamp, {
             'mode': result.mode, 'reason': result.reason,
             'cost': result.cost, 'terminal_error': result.terminal_error,
             'terminal_feasible': result.terminal_feasible, 'iterations': result.iterations,
             'solve_time_ms': result.solve_time_ms, 'feature_error': error,
             'obstacles_seen': len(obstacles), 'occultation_violation': result.occultation_violation,
-            'obstacle_violation': result.obstacle_violation, 'theta_p': pan,
+            'obstacle_violation': result.obstacle_violation, 'theta_p': pan, 'theta_t': tilt,
             'elapsed': '' if elapsed is None else elapsed})
 
     def _trim(self):
@@ -404,9 +399,9 @@ class VPCControllerNode(LeanNode):
         """
         self.get_logger().warning(f'stopping: {why}', throttle_duration_sec=THROTTLE)
         if answers:
-            self.answered[stamp_key(stamp)] = np.zeros(3)
+            self.answered[stamp_key(stamp)] = np.zeros(self.scenario.n_inputs)
             self._trim()
-        self.publish_command(np.zeros(3), stamp)
+        self.publish_command(np.zeros(self.scenario.n_inputs), stamp)
         self.publish_status(DiagnosticStatus.ERROR, f'stopped: {why}', stamp,
                             {'mode': 'stop', 'reason': why})
 
@@ -422,6 +417,8 @@ class VPCControllerNode(LeanNode):
         else:
             self.pub_cmd.publish(twist)
         self.pub_pan.publish(Float64(data=float(command[2])))
+        if self.pub_tilt is not None:
+            self.pub_tilt.publish(Float64(data=float(command[3])))
 
     def publish_status(self, level, message, stamp, values):
         counts = {f'refused_{t}': n for t, n in self.refused.items()}

@@ -155,6 +155,8 @@ def interface_topics(scenario, injector=False):
         'vpc/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
         'simulator/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
     }
+    if scenario.tilt_is_input:
+        topics['tilt_velocity'] = ('std_msgs/msg/Float64', reliable)
     if injector:
         topics['features/raw'] = ('geometry_msgs/msg/PoseArray', extracted)
         topics['fault_injector/status'] = ('diagnostic_msgs/msg/DiagnosticArray', reliable)
@@ -215,6 +217,8 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, r
     procs = launch(names)
     started_order = list(procs.items())
     outputs = ['cmd_vel', 'pan_velocity', 'vpc/status', 'vpc/predicted_path', 'obstacles']
+    if scenario.tilt_is_input:
+        outputs.append('tilt_velocity')
     if not ground_truth:
         outputs += ['features', 'feature_extractor/status']
     if injector:

@@ -28,7 +28,7 @@ def throughput(runs=5, rounds=40):
     extractor = FeatureExtractor(sc.intrinsics, sc.desired_features(), p['feature_extractor.threshold'],
                                  p['feature_extractor.min_area'])
     rng = np.random.default_rng(6)
-    states = [sc.initial_state] + [sc.initial_state + rng.normal(0.0, [0.3, 0.3, 0.05, 0.05])
+    states = [sc.initial_state] + [sc.initial_state + rng.normal(0.0, [0.3, 0.3, 0.05, 0.05, 0.0])
                                    for _ in range(3)]
     images = []
     for state in states:

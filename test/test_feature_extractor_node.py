@@ -211,7 +211,7 @@ def test_wrong_encoding_warns_without_crashing(probe, scenario):
     assert values(status)['blob_count'] == '0'
     # still alive: padded rows and a big-endian depth image are decoded right
     stamp = 2_500_000_000
-    state = np.array(scenario.initial_state) + [0.3, 0.1, 0.05, -0.02]
+    state = np.array(scenario.initial_state) + [0.3, 0.1, 0.05, -0.02, 0.0]   # theta_t kept
     image, depth, features, z = rendered_pair(scenario, stamp, state=state)
     mono = np.frombuffer(image.data, np.uint8).reshape(480, 640)
     depth_m = np.frombuffer(depth.data, np.float32).reshape(480, 640)

@@ -25,7 +25,7 @@ def write_run(run, out_dir):
     rows, preds = [], []
     for s in run.steps:
         r = s.result
-        rows.append([s.k * sc.delta_t, s.k, *s.state, *r.command, *s.features.ravel(), s.feature_error,
+        rows.append([s.k * sc.delta_t, s.k, *s.state[:4], *r.command, *s.features.ravel(), s.feature_error,
                      r.cost, r.terminal_error, _cell(r.terminal_feasible), r.occultation_violation,
                      r.obstacle_violation, s.obstacles_seen, r.iterations, r.solve_time_ms, r.status])
         x, y, th = s.state[:3]
@@ -37,7 +37,7 @@ def write_run(run, out_dir):
             preds.append([s.k, p + 1, *base[p], *cam_xy[p], cam[p, 2] + th])
     k = len(run.steps)
     error = float(np.linalg.norm(run.final_features - run.desired))
-    rows.append([k * sc.delta_t, k, *run.final_state, '', '', '', *run.final_features.ravel(), error,
+    rows.append([k * sc.delta_t, k, *run.final_state[:4], '', '', '', *run.final_features.ravel(), error,
                  *[''] * 9])
     header = trajectory_header(len(run.desired))
     write_csv(out_dir / 'trajectory.csv', header, rows)

@@ -281,7 +281,8 @@ def test_realtime_frame_rendered_ahead_is_dropped_when_the_watchdog_stops(ros):
     scenario, node, probe, images, odom, state = start_realtime(ros, 0.2)
     probe.send(0.4, 0.1, 0.1)
     probe.spin_until(lambda: node.ahead is not None)
-    np.testing.assert_allclose(node.ahead[1], step(state, [0.4, 0.1, 0.1], scenario.delta_t), atol=1e-9)
+    tilted = np.append(state, scenario.initial_state[4])         # the simulator's state holds theta_t
+    np.testing.assert_allclose(node.ahead[1], step(tilted, [0.4, 0.1, 0.1], scenario.delta_t), atol=1e-9)
     probe.spin_until(lambda: any(m.header.stamp != odom.header.stamp for m in images[-1:]))
     mono = exact_image(scenario, state)                         # the watchdog held the robot
     np.testing.assert_array_equal(np.frombuffer(images[-1].data, dtype=np.uint8).reshape(mono.shape), mono)

@@ -934,3 +934,28 @@ def test_warm_start_shift_by_whole_steps():
     two = solver.warm_start(None, shift=2)
     np.testing.assert_array_equal(two[0], np.vstack((plan[2:], plan[-1:], plan[-1:])).reshape(-1))
     np.testing.assert_array_equal(two[1], plan.reshape(-1))
+
+
+def test_a_landmark_high_on_a_wall_needs_the_tilt():
+    """Omega_7 with the landmark 1.5-1.9 m above the camera and S* seen 2 m from the wall with the
+    camera turned up by 0.5 rad: a fixed horizontal camera never meets the terminal constraint
+    nor converges; with omega_t in [-0.1, 0.1] the loop converges, turning the camera up."""
+    landmark = np.array(WALL).reshape(-1, 3)
+    s_star = pinhole((landmark - [3.0, 0.0, 0.5]) @ camera_axes(0.0, -0.5), 400.0)[0]
+    common = [f'landmark.points:={WALL}', 'goal.camera_pose:=[3.0, 0.0, 0.0]',
+              f'goal.desired_features:={s_star.reshape(-1).tolist()}']
+    fixed = run_closed_loop(load_scenario(resolve_config('omega07'), common), max_steps=120)
+    assert not fixed.converged
+    assert not any(rec.result.terminal_feasible for rec in fixed.steps)
+    assert min(rec.feature_error for rec in fixed.steps) > 30.0
+    scenario = load_scenario(resolve_config('omega07'), [*common, 'robot.tilt_velocity_bounds:=[-0.1, 0.1]'])
+    run = run_closed_loop(scenario, max_steps=120)
+    assert run.converged and len(run.steps) < 120
+    assert all(rec.result.mode == 'vpc' and rec.result.command.shape == (4,) for rec in run.steps)
+    assert run.final_state[4] == pytest.approx(-0.5, abs=0.02)
+    s_min, s_max = scenario.intrinsics.image_bounds()
+    assert all(np.all((rec.features >= s_min) & (rec.features <= s_max)) for rec in run.steps)
+    # the plant is exact: the recorded tilt follows the applied omega_t
+    tilts = np.array([rec.state[4] for rec in run.steps] + [run.final_state[4]])
+    applied = [rec.result.command[3] * scenario.delta_t for rec in run.steps]
+    np.testing.assert_allclose(np.diff(tilts), applied, atol=1e-12)

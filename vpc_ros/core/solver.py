@@ -20,8 +20,9 @@ and no cut binds, DAQP is not called: with the global model the QP over the
 bounds alone is solved exactly in O(Nc) on the semi-separable form of its
 Gauss-Newton Hessian (box_qp), unless a row was active or violated at the
 start or the terminal curvature is in the Hessian (then DAQP); with the other
-models the unconstrained minimiser over the inputs not at a bound is taken when
-it lies in the box (_interior_step).  Either is the solution when it meets
+models, and with the global model of a tilted camera (no gram_blocks: the dense
+J'J over n_u = 3 or 4 inputs per free input), the unconstrained minimiser over
+the inputs not at a bound is taken when it lies in the box (_interior_step).  Either is the solution when it meets
 every row and the terminal cut.  C is the
 Gauss-Newton curvature of the terminal constraint ||e_N||, weighted by its
 multiplier mu_t in the previous QP (the Lagrangian's Hessian), so that steps
@@ -232,7 +233,7 @@ class VPCSolver:
     _CUT_BACKOFF = 1e-2  # the terminal tangent plane aims at (1 - this) * delta_tc: room for curvature
     _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
     _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
-    # QPs over at most this many variables (3 per free input) are solved over all of them:
+    # QPs over at most this many variables (n_u per free input) are solved over all of them:
     # there, setting a QP up again (when an input held at a bound must be freed) costs more
     # than the factorisation the held inputs save (the coarse levels of Omega_6's cold start:
     # 9 and 30 variables); with the global model they go to DAQP as they are (_DirectQP),

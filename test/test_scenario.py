@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from conftest import integrate, pinhole, points_in_camera
+from conftest import camera_axes, integrate, pinhole, points_in_camera
 from vpc_ros.core.closed_loop import measure_features, run_closed_loop, sense_obstacles
 from vpc_ros.core.scenario import SCHEMA, ConfigError, load_params, load_scenario
 
@@ -301,3 +301,25 @@ def test_input_parameters_default_to_a_real_robot():
     sc = load_scenario(None, ['controller.feature_qos:=reliable', 'controller.input_wait:=0.0',
                               'controller.pan_joint:=head_pan'])
     assert sc.params['controller.feature_qos'] == 'reliable' and sc.params['controller.input_wait'] == 0.0
+
+
+def test_the_goal_view_is_that_of_the_tilted_camera():
+    """S* is the landmark seen from goal.camera_pose with the goal tilt: its 4th value with a tilt
+    joint, else the fixed robot.tilt_angle (a fixed tilt cannot reach another)."""
+    wall = [5.0, -0.3, 2.0, 5.0, 0.3, 2.0, 5.0, 0.3, 2.4, 5.0, -0.3, 2.4]
+    landmark = np.reshape(wall, (-1, 3))
+    for overrides, tilt in ((['goal.camera_pose:=[3.0, 0.0, 0.0, -0.5]',
+                              'robot.tilt_velocity_bounds:=[-0.1, 0.1]'], -0.5),
+                            (['goal.camera_pose:=[3.0, 0.0, 0.0]', 'robot.tilt_angle:=-0.3',
+                              'robot.initial_pose:=[0.0, 0.0, 0.0, 0.0]'], -0.3)):
+        sc = load_scenario(None, [f'landmark.points:={wall}', *overrides])
+        expected = pinhole((landmark - [3.0, 0.0, 0.5]) @ camera_axes(0.0, tilt), 400.0)[0]
+        np.testing.assert_allclose(sc.desired_features(), expected, atol=1e-9)
+        assert sc.goal_tilt == tilt and list(sc.goal_pose) == [3.0, 0.0, 0.0]
+    level = load_scenario(None, [f'landmark.points:={wall}', 'goal.camera_pose:=[3.0, 0.0, 0.0]',
+                                 'robot.initial_pose:=[0.0, 0.0, 0.0, 0.0]'])
+    assert np.abs(level.desired_features() - expected).max() > 50.0     # the tilt matters here
+    expect_error('goal.camera_pose', overrides=['goal.camera_pose:=[4.0, 0.0, 0.0, 0.2]'])   # fixed tilt 0
+    expect_error('goal.camera_pose', overrides=['goal.camera_pose:=[4.0, 0.0]'])
+    expect_error('goal.camera_pose', overrides=['goal.camera_pose:=[4.0, 0.0, 0.0, 1.6]',
+                                                'robot.tilt_velocity_bounds:=[-0.1, 0.1]'])

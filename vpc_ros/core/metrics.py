@@ -81,4 +81,5 @@ def summarise(scenario, table):
         'forward_stops': forward_stops(np.asarray(table['v'], dtype=float)[stepped],
                                        p['run.forward_stop_speed']),
         'solve_time_ms': _stats(np.asarray(table['solve_time_ms'], dtype=float)[stepped]),
+        'last_status': str(np.asarray(table['status'])[stepped][-1]) if stepped.any() else None,
     }

@@ -59,7 +59,8 @@ SCHEMA = {
     'landmark.points': P('double[]', [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7],
                          'm', '[x, y, z, ...] world coordinates of the N_v landmark points'),
     'goal.camera_pose': P('double[]', [4.0, 0.0, 0.0], 'm, m, rad',
-                          '[x_c, y_c, theta_c]: camera pose whose view defines S*'),
+                          '[x_c, y_c, theta_c] or [x_c, y_c, theta_c, theta_t]: camera pose whose view '
+                          'defines S*; without theta_t the goal tilt is robot.tilt_angle'),
     'goal.desired_features': P('double[]', [], 'px',
                                'explicit S* [X1, Y1, ...]; empty: teach by showing from goal.camera_pose'),
     'obstacles.circles': P('double[]', [], 'm', '[x, y, r, ...] world circles (static)'),
@@ -231,8 +232,9 @@ class Scenario:
 
     landmark (Nv, 3) and obstacles (No, 3) [x, y, r] in the world (m);
     initial_state [x_r, y_r, theta_r, theta_p, theta_t] (robot.initial_pose and
-    robot.tilt_angle); goal_pose [x_c, y_c, theta_c].  tilt_is_input: omega_t is the
-    4th input of Q (non-zero robot.tilt_velocity_bounds).
+    robot.tilt_angle); goal_pose [x_c, y_c, theta_c] and goal_tilt theta_t (rad) of the
+    camera that defines S*.  tilt_is_input: omega_t is the 4th input of Q (non-zero
+    robot.tilt_velocity_bounds).
     """
 
     params: dict
@@ -248,18 +250,23 @@ class Scenario:
     model_name: str
     local_substeps: int
     tilt_is_input: bool = False
+    goal_tilt: float = 0.0
 
     @property
     def n_inputs(self):
         """n_u: 3 (Q = [v, omega_r, omega_p]) or 4 (with omega_t)."""
         return 4 if self.tilt_is_input else 3
 
+    def goal_matrix(self):
+        """World <- camera (4, 4) of the goal camera pose, with its tilt."""
+        return pose_matrix(self.goal_pose, self.mounting.height, self.goal_tilt)
+
     def desired_features(self):
         """S* (Nv, 2) px: ``goal.desired_features`` if given, else the landmark seen from the goal pose."""
         explicit = self.params['goal.desired_features']
         if explicit:
             return np.asarray(explicit, dtype=float).reshape(-1, 2)
-        pts = world_to_camera(pose_matrix(self.goal_pose, self.mounting.height), self.landmark)
+        pts = world_to_camera(self.goal_matrix(), self.landmark)
         return project(pts, self.intrinsics.focal_length)[0]
 
 
@@ -373,7 +380,7 @@ def build_scenario(params):
     obstacles = _list_of(p, 'obstacles.circles', multiple=3).reshape(-1, 3)
     if np.any(obstacles[:, 2] <= 0):
         raise ConfigError('parameter obstacles.circles: every radius (third value) must be > 0')
-    goal = _list_of(p, 'goal.camera_pose', 3)
+    goal, goal_tilt = _goal_pose(p, tilt, tilt_is_input)
     initial = np.append(_list_of(p, 'robot.initial_pose', 4), tilt)
     for name, value in (('landmark.points', landmark), ('goal.camera_pose', goal),
                         ('robot.initial_pose', initial), ('obstacles.circles', obstacles)):
@@ -392,15 +399,34 @@ def build_scenario(params):
         max_iterations=p['vpc.max_iterations'], time_budget=p['vpc.time_budget'])
     scenario = Scenario(dict(p), delta_t, initial, mounting, intrinsics, landmark, goal, obstacles,
                         p['obstacles.sensor_range'], settings, p['vpc.prediction_model'],
-                        p['vpc.local_model_substeps'], tilt_is_input)
+                        p['vpc.local_model_substeps'], tilt_is_input, goal_tilt)
     explicit = p['goal.desired_features']
     if explicit and (len(explicit) != 2 * len(landmark) or not np.all(np.isfinite(explicit))):
         raise ConfigError(f'parameter goal.desired_features must hold 2 x {len(landmark)} finite values '
                           f'(X, Y per landmark point) or be empty; got {len(explicit)}')
-    _check_visible(scenario, 'goal.camera_pose', pose_matrix(goal, mounting.height))
     _check_visible(scenario, 'robot.initial_pose' + (' with robot.tilt_angle' if tilt else ''),
                    mounting.camera_matrix(initial))
+    _check_visible(scenario, 'goal.camera_pose', scenario.goal_matrix())
     return scenario
+
+
+def _goal_pose(p, tilt, tilt_is_input):
+    """([x_c, y_c, theta_c], theta_t) of goal.camera_pose; theta_t is robot.tilt_angle if not given."""
+    name = 'goal.camera_pose'
+    value = _list_of(p, name)
+    if value.size not in (3, 4):
+        raise ConfigError(f'parameter {name} must have 3 values [x_c, y_c, theta_c] or 4 with theta_t; '
+                          f'got {value.size}')
+    if value.size == 3:
+        return value, tilt
+    goal_tilt = float(value[3])
+    if not abs(goal_tilt) < np.pi / 2:
+        raise ConfigError(f'parameter {name}: theta_t must be within (-pi/2, pi/2) rad; got {goal_tilt}')
+    if not tilt_is_input and goal_tilt != tilt:
+        raise ConfigError(f'parameter {name}: theta_t {goal_tilt} differs from the fixed tilt '
+                          f'robot.tilt_angle {tilt}; give 3 values or a tilt joint '
+                          f'(robot.tilt_velocity_bounds)')
+    return value[:3], goal_tilt
 
 
 def _check_tilt(p):

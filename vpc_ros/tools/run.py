@@ -142,9 +142,9 @@ def main(argv=None):
     if progress and sys.stderr.isatty():
         sys.stderr.write('\n')
     summary = write_run(run, out, title=path.stem)
-    verdict = 'converged' if summary['converged'] else 'did not converge'
+    verdict = 'converged' if summary['converged'] else f'did not converge ({summary["last_status"]})'
     if summary['first_step_out_of_image'] is not None:
-        verdict += f' (the landmark left the image at step {summary["first_step_out_of_image"]})'
+        verdict += f', the landmark left the image at step {summary["first_step_out_of_image"]}'
     print(f'{path.stem}: {verdict} in {summary["steps"]} steps, final error '
           f'{summary["final_feature_error_px"]:.2f} px, median solve '
           f'{summary["solve_time_ms"]["median"]:.1f} ms -> {out}')

@@ -1,0 +1,143 @@
+"""Accuracy of the marker front-end: detected corners and PnP depths against the exact projection.
+
+    .venv/bin/python benchmarks/marker_accuracy.py            # full table, writes docs/marker_accuracy.md
+    .venv/bin/python benchmarks/marker_accuracy.py --quick    # a few views per bin, prints only
+
+The shipped landmark (config/omega07.yaml: a 0.4 m square at x = 5 facing -x) as an
+AprilTag 36h11 marker (id 0, white quiet zone of one bit, grey 128 background), camera
+f = 400 px, 640 x 480.  Each view: camera at ``distance`` (m) from the marker centre, at the
+marker centre's height, its bearing from the marker's normal ``angle`` (deg, either side), its
+optical axis turned off the marker centre at random while every corner stays 5 px inside the
+image.  Corner error: |detected - exact| (px, Euclidean, each corner); depth error:
+|z_pnp - z| / z (%, each corner).  'clean': no noise, no blur; 'noisy': Gaussian blur 3 px then
+noise of 5 grey levels.
+"""
+
+import argparse
+import datetime
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from vpc_ros.core.camera import Intrinsics, pose_matrix, project, world_to_camera  # noqa: E402
+from vpc_ros.sensing.marker import MarkerGeometry, get_dictionary  # noqa: E402
+from vpc_ros.sensing.marker_detect import MarkerDetector, marker_pose  # noqa: E402
+from vpc_ros.sensing.marker_render import render_marker  # noqa: E402
+
+POINTS = [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7]
+DICTIONARY, MARKER_ID = 'DICT_APRILTAG_36h11', 0
+DISTANCES = ((0.5, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 6.0))     # m
+ANGLES = ((0.0, 20.0), (20.0, 40.0), (40.0, 60.0))                 # deg
+CONDITIONS = {'clean': (0.0, 0), 'noisy': (5.0, 3)}                 # (noise std grey levels, blur px)
+MARGIN = 5.0                                                        # px inside the image
+
+
+def machine_line():
+    """One line naming the machine (benchmarks/machine.py when present, else platform basics)."""
+    try:
+        from machine import machine                                 # noqa: PLC0415
+        return machine()
+    except ImportError:
+        return (f'{platform.processor() or platform.machine()}, {os.cpu_count()} cores, '
+                f'Python {platform.python_version()}, numpy {np.__version__}')
+
+
+def sample_views(rng, distance_bin, angle_bin, count, intrinsics, geometry, tries=400):
+    """Up to ``count`` world <- camera matrices (4, 4) in a bin, every corner MARGIN px inside the image."""
+    views = []
+    lo, hi = intrinsics.image_bounds(MARGIN)
+    for _ in range(tries * count):
+        if len(views) == count:
+            break
+        d = rng.uniform(*distance_bin)
+        a = np.radians(rng.uniform(*angle_bin)) * rng.choice((-1.0, 1.0))
+        x, y = geometry.centre[0] - d * np.cos(a), geometry.centre[1] - d * np.sin(a)
+        theta = np.arctan2(geometry.centre[1] - y, geometry.centre[0] - x) + rng.uniform(-0.5, 0.5)
+        cam = pose_matrix([x, y, theta], geometry.centre[2])
+        s, z = project(world_to_camera(cam, geometry.corners), intrinsics.focal_length)
+        if np.all(z > 0) and np.all(s > lo) and np.all(s < hi):
+            views.append(cam)
+    return views
+
+
+def measure(count=30, seed=1, conditions=CONDITIONS, distances=DISTANCES, angles=ANGLES):
+    """{(condition, distance_bin, angle_bin): dict(corner (px, all corners), depth (%), views, missed)}."""
+    intrinsics = Intrinsics(400.0, 640, 480)
+    geometry = MarkerGeometry.from_points(POINTS)
+    dictionary = get_dictionary(DICTIONARY)
+    detector = MarkerDetector(DICTIONARY, MARKER_ID, intrinsics)
+    rng = np.random.default_rng(seed)
+    out = {}
+    for cname, (noise, blur) in conditions.items():
+        for dbin in distances:
+            for abin in angles:
+                corner, depth, missed = [], [], 0
+                views = sample_views(rng, dbin, abin, count, intrinsics, geometry)
+                for cam in views:
+                    image = render_marker(geometry, dictionary, MARKER_ID, cam, intrinsics, noise_std=noise,
+                                          blur=blur, rng=rng)
+                    s, z = project(world_to_camera(cam, geometry.corners), intrinsics.focal_length)
+                    found = detector.detect(image)
+                    pose = marker_pose(found.features, geometry.side, intrinsics) if found.ok else None
+                    if pose is None or not pose.ok:
+                        missed += 1
+                        continue
+                    corner.extend(np.linalg.norm(found.features - s, axis=1))
+                    depth.extend(100.0 * np.abs(pose.depths - z) / z)
+                out[cname, dbin, abin] = dict(corner=np.array(corner), depth=np.array(depth),
+                                              views=len(views), missed=missed)
+    return out
+
+
+def stats(values):
+    """(median, p95, max) of ``values``, NaN when empty."""
+    if not len(values):
+        return (float('nan'),) * 3
+    return float(np.median(values)), float(np.percentile(values, 95)), float(np.max(values))
+
+
+def table(results):
+    """The Markdown table of ``results`` (measure's)."""
+    lines = ['| condition | distance (m) | angle (deg) | views | missed | corner px median / p95 / max '
+             '| depth % median / p95 / max |', '|---|---|---|---|---|---|---|']
+    for (cname, dbin, abin), r in results.items():
+        c, d = stats(r['corner']), stats(r['depth'])
+        lines.append(f'| {cname} | {dbin[0]:g}-{dbin[1]:g} | {abin[0]:g}-{abin[1]:g} | {r["views"]} | '
+                     f'{r["missed"]} | {c[0]:.3f} / {c[1]:.3f} / {c[2]:.3f} '
+                     f'| {d[0]:.2f} / {d[1]:.2f} / {d[2]:.2f} |')
+    return '\n'.join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='3 views per bin, print only')
+    parser.add_argument('--views', type=int, default=30, help='views per bin (default 30)')
+    here = os.path.dirname(os.path.abspath(__file__))
+    parser.add_argument('--output', default=os.path.join(here, '..', 'docs', 'marker_accuracy.md'))
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    results = measure(3 if args.quick else args.views)
+    text = table(results)
+    line = machine_line()
+    print(f'machine: {line}')
+    print(text)
+    print(f'({time.perf_counter() - start:.1f} s)')
+    if not args.quick:
+        command = 'benchmarks/marker_accuracy.py' + (f' --views {args.views}' if args.views != 30 else '')
+        doc = (f'# Marker front-end accuracy (generated)\n\n'
+               f'Generated by `.venv/bin/python {command}` on {datetime.date.today().isoformat()}; '
+               f'machine: {line}.\n\n'
+               + '\n'.join(__doc__.strip().splitlines()[4:]).strip() + '\n\n' + text + '\n')
+        with open(args.output, 'w', encoding='utf-8') as stream:
+            stream.write(doc)
+        print(f'wrote {os.path.normpath(args.output)}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

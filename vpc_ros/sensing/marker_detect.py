@@ -1,0 +1,156 @@
+"""Detect a square fiducial marker in a mono8 image and estimate its pose: corners as features, depths.
+
+Detection: ``cv2.aruco.ArucoDetector`` with sub-pixel corner refinement
+(CORNER_REFINE_SUBPIX); the configured id's four corners, in detector order (= landmark order,
+see ``marker``), become features [X, Y] (px, from the principal point, X down, Y left;
+``Intrinsics.from_pixels``).  Pose: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` on those
+corners with K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]] and no distortion; of its two solutions
+the one with the smaller reprojection error is kept.  The depths z_j (m) are the corners' z in
+the camera frame F_c (x_c down, y_c left, z_c optical axis).
+"""
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from vpc_ros.sensing.marker import get_dictionary, square_object_points
+
+# F_c (x_c down, y_c left, z_c forward) <- OpenCV camera frame (x right, y down, z forward)
+CAMERA_FROM_OPENCV = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+BORDER_MARGIN = 3.0     # px: a corner nearer the image border than this is a marker cut by the border
+
+
+@dataclass
+class MarkerDetection:
+    """One detection: ``features`` (4, 2) [X, Y] px in landmark order, NaN unless ``ok``.
+
+    ``status``: 'ok' or why not; ``ids``: every marker id decoded in the image (sorted).
+    """
+
+    ok: bool
+    status: str
+    features: np.ndarray
+    ids: tuple = ()
+
+
+@dataclass
+class MarkerPose:
+    """A marker pose: ``depths`` (4,) z_c of the corners (m); ``camera_from_marker`` (4, 4) F_c <- marker.
+
+    ``reprojection_error``: RMS (px) of the kept solution; ``alternative_error``: the other IPPE
+    solution's (px, a small ratio between them means an ambiguous pose); NaN depths unless ``ok``.
+    """
+
+    ok: bool
+    status: str
+    depths: np.ndarray
+    camera_from_marker: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    reprojection_error: float = float('nan')
+    alternative_error: float = float('nan')
+
+    def corners_camera(self, side):
+        """The corners (4, 3) in F_c (m) for a marker of ``side`` m."""
+        obj = np.c_[square_object_points(side), np.ones(4)]
+        return (self.camera_from_marker @ obj.T).T[:, :3]
+
+
+def camera_matrix_k(intrinsics):
+    """OpenCV's K (3, 3) for ROS pixels [u, v]: focal length f (px), principal point at the image centre."""
+    f = intrinsics.focal_length
+    return np.array([[f, 0.0, intrinsics.width / 2.0], [0.0, f, intrinsics.height / 2.0], [0.0, 0.0, 1.0]])
+
+
+class MarkerDetector:
+    """Find one marker (``dictionary_name``, ``marker_id``) in mono8 images of a camera (``intrinsics``).
+
+    ``border_margin`` (px): a detection with a corner this near the image border, or a rejected
+    candidate quad touching the border while the id is not found, is reported as cut by the border.
+    ``refine_window`` (px): half size of the sub-pixel corner search window, at most one bit of the
+    marker image (3 px: median corner error 0.23 px over 40 random views against 0.31 px for 5 px).
+    """
+
+    def __init__(self, dictionary_name, marker_id, intrinsics, border_margin=BORDER_MARGIN, refine_window=3):
+        self.dictionary = get_dictionary(dictionary_name)
+        self.marker_id = int(marker_id)
+        self.intrinsics = intrinsics
+        self.border_margin = float(border_margin)
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.cornerRefinementWinSize = int(refine_window)
+        params.relativeCornerRefinmentWinSize = 1.0     # and at most one bit of the marker image (px)
+        params.cornerRefinementMinAccuracy = 0.01
+        params.cornerRefinementMaxIterations = 50
+        # OpenCV's default (0.125) takes the black square and the outer edge of a one-bit quiet zone on a
+        # darker background for one marker and at times keeps the wrong one: 3 of 150 views at 0.5-1 m
+        # missed; with 0.02 none of 400 views (0.5-6 m, with and without noise) is missed.
+        params.minMarkerDistanceRate = 0.02
+        self.detector = cv2.aruco.ArucoDetector(self.dictionary, params)
+
+    def detect(self, image):
+        """MarkerDetection of the configured id in ``image`` (uint8 (H, W) mono8)."""
+        image = np.asarray(image)
+        none = np.full((4, 2), np.nan)
+        if image.dtype != np.uint8 or image.shape != (self.intrinsics.height, self.intrinsics.width):
+            return MarkerDetection(False, f'expected a mono8 image of {self.intrinsics.height} x '
+                                          f'{self.intrinsics.width}; got {image.dtype} {image.shape}', none)
+        corners, ids, rejected = self.detector.detectMarkers(image)
+        ids = [] if ids is None else [int(i) for i in np.ravel(ids)]
+        seen = tuple(sorted(ids))
+        mine = [c.reshape(4, 2).astype(float) for c, i in zip(corners, ids) if i == self.marker_id]
+        others = sorted({i for i in ids if i != self.marker_id})
+        if not mine:
+            cut = any(self._touches_border(c.reshape(-1, 2)) for c in rejected)
+            status = f'marker id {self.marker_id} not found' + (
+                ' (a candidate touches the image border: partly out of the image)' if cut else '')
+            if others:
+                status += f'; other marker ids in view: {others}'
+            return MarkerDetection(False, status, none, seen)
+        if len(mine) > 1:
+            return MarkerDetection(False, f'marker id {self.marker_id} seen {len(mine)} times', none, seen)
+        if others:
+            return MarkerDetection(False, f'other marker ids in view: {others}', none, seen)
+        if self._touches_border(mine[0]):
+            return MarkerDetection(False, f'marker id {self.marker_id} touches the image border '
+                                          f'(within {self.border_margin:g} px)', none, seen)
+        return MarkerDetection(True, 'ok', self.intrinsics.from_pixels(mine[0]), seen)
+
+    def _touches_border(self, pixels):
+        m = self.border_margin
+        u, v = pixels[:, 0], pixels[:, 1]
+        return bool(np.any(u < m - 0.5) or np.any(v < m - 0.5) or np.any(u > self.intrinsics.width - 0.5 - m)
+                    or np.any(v > self.intrinsics.height - 0.5 - m))
+
+
+def marker_pose(features, side, intrinsics):
+    """MarkerPose from the four corners' features (4, 2) [X, Y] px (landmark order) of a ``side`` m marker.
+
+    solvePnP with SOLVEPNP_IPPE_SQUARE, K from ``intrinsics`` (camera_matrix_k), no distortion.
+    """
+    f = np.asarray(features, dtype=float).reshape(-1, 2)
+    if f.shape != (4, 2) or not np.all(np.isfinite(f)):
+        return MarkerPose(False, 'marker pose needs four finite corner features', np.full(4, np.nan))
+    pixels = intrinsics.to_pixels(f).reshape(4, 1, 2)
+    obj = square_object_points(side).reshape(4, 1, 3)
+    k = camera_matrix_k(intrinsics)
+    count, rvecs, tvecs, errors = cv2.solvePnPGeneric(obj, pixels, k, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    if not count:
+        return MarkerPose(False, 'solvePnP (IPPE_SQUARE) found no pose', np.full(4, np.nan))
+    errors = np.ravel(errors) if errors is not None else np.zeros(count)
+    best = int(np.argmin(errors))
+    rot, _ = cv2.Rodrigues(rvecs[best])
+    h = np.eye(4)
+    h[:3, :3] = CAMERA_FROM_OPENCV @ rot
+    h[:3, 3] = CAMERA_FROM_OPENCV @ np.ravel(tvecs[best])
+    other = float(errors[1 - best]) if count > 1 else float('nan')
+    pose = MarkerPose(True, 'ok', np.zeros(4), h, float(errors[best]), other)
+    pose.depths = pose.corners_camera(side)[:, 2]
+    if np.any(pose.depths <= 0):
+        return MarkerPose(False, 'marker pose puts a corner behind the camera', np.full(4, np.nan), h,
+                          float(errors[best]), other)
+    return pose
+
+
+def world_from_camera(pose, geometry):
+    """The camera pose world <- camera (4, 4) from a MarkerPose and the marker's MarkerGeometry."""
+    return geometry.world_from_marker() @ np.linalg.inv(pose.camera_from_marker)

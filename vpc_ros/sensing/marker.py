@@ -87,13 +87,13 @@ class MarkerGeometry:
         if worst_side > tolerance:
             raise ConfigError(f'{parameter}: not a square marker: sides {np.round(sides, 4).tolist()} m '
                               f'differ by {worst_side:.2%} of the side (at most {tolerance:.2%})')
+        if flat > tolerance:
+            raise ConfigError(f'{parameter}: not a square marker: the corners are not coplanar '
+                              f'({flat * side:.4f} m off the plane, at most {tolerance * side:.4f} m)')
         if max(cosines) > tolerance:
             raise ConfigError(f'{parameter}: not a square marker: corner angle off 90 deg by '
                               f'{np.degrees(np.arcsin(min(max(cosines), 1.0))):.2f} deg '
                               f'(cosine at most {tolerance})')
-        if flat > tolerance:
-            raise ConfigError(f'{parameter}: not a square marker: the corners are not coplanar '
-                              f'({flat * side:.4f} m off the plane, at most {tolerance * side:.4f} m)')
         x_axis = edges[0] / np.linalg.norm(edges[0])
         y_axis = edges[3] / np.linalg.norm(edges[3])
         return cls(p.copy(), side, p.mean(axis=0), x_axis, y_axis, normal / np.linalg.norm(normal))

@@ -4,9 +4,9 @@ Detection: ``cv2.aruco.ArucoDetector`` with sub-pixel corner refinement
 (CORNER_REFINE_SUBPIX); the configured id's four corners, in detector order (= landmark order,
 see ``marker``), become features [X, Y] (px, from the principal point, X down, Y left;
 ``Intrinsics.from_pixels``).  Pose: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` on those
-corners with K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]] and no distortion; of its two solutions
-the one with the smaller reprojection error is kept.  The depths z_j (m) are the corners' z in
-the camera frame F_c (x_c down, y_c left, z_c optical axis).
+corners with K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]] and no distortion (SOLVEPNP_IPPE where it
+gives NaN); of its two solutions the one with the smaller reprojection error is kept.  The depths
+z_j (m) are the corners' z in the camera frame F_c (x_c down, y_c left, z_c optical axis).
 """
 
 from dataclasses import dataclass, field
@@ -19,6 +19,7 @@ from vpc_ros.sensing.marker import get_dictionary, square_object_points
 # F_c (x_c down, y_c left, z_c forward) <- OpenCV camera frame (x right, y down, z forward)
 CAMERA_FROM_OPENCV = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 BORDER_MARGIN = 3.0     # px: a corner nearer the image border than this is a marker cut by the border
+BORDER_WATCH = 30.0     # px: a marker last seen this near the border, then lost, has likely left the image
 
 
 @dataclass
@@ -64,17 +65,23 @@ def camera_matrix_k(intrinsics):
 class MarkerDetector:
     """Find one marker (``dictionary_name``, ``marker_id``) in mono8 images of a camera (``intrinsics``).
 
-    ``border_margin`` (px): a detection with a corner this near the image border, or a rejected
-    candidate quad touching the border while the id is not found, is reported as cut by the border.
+    ``border_margin`` (px): a detection with a corner this near the image border is reported as
+    touching the border (not returned).  A marker partly out of the image is mostly not decoded at
+    all; its 'not found' then says 'partly out of the image?' when a rejected candidate quad touches
+    the border or the last detection (this detector keeps it; ``reset`` forgets it) had a corner
+    within ``border_watch`` px of the border.
     ``refine_window`` (px): half size of the sub-pixel corner search window, at most one bit of the
     marker image (3 px: median corner error 0.23 px over 40 random views against 0.31 px for 5 px).
     """
 
-    def __init__(self, dictionary_name, marker_id, intrinsics, border_margin=BORDER_MARGIN, refine_window=3):
+    def __init__(self, dictionary_name, marker_id, intrinsics, border_margin=BORDER_MARGIN, refine_window=3,
+                 border_watch=BORDER_WATCH):
         self.dictionary = get_dictionary(dictionary_name)
         self.marker_id = int(marker_id)
         self.intrinsics = intrinsics
         self.border_margin = float(border_margin)
+        self.border_watch = float(border_watch)
+        self.last_pixels = None                         # (4, 2) [u, v] of the last detection
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.cornerRefinementWinSize = int(refine_window)
@@ -100,9 +107,14 @@ class MarkerDetector:
         mine = [c.reshape(4, 2).astype(float) for c, i in zip(corners, ids) if i == self.marker_id]
         others = sorted({i for i in ids if i != self.marker_id})
         if not mine:
-            cut = any(self._touches_border(c.reshape(-1, 2)) for c in rejected)
-            status = f'marker id {self.marker_id} not found' + (
-                ' (a candidate touches the image border: partly out of the image)' if cut else '')
+            if any(self._touches_border(c.reshape(-1, 2)) for c in rejected):
+                why = ' (a candidate quad touches the image border: partly out of the image?)'
+            elif self.last_pixels is not None and self._touches_border(self.last_pixels, self.border_watch):
+                why = (f' (last seen within {self.border_watch:g} px of the image border: '
+                       f'partly out of the image?)')
+            else:
+                why = ''
+            status = f'marker id {self.marker_id} not found{why}'
             if others:
                 status += f'; other marker ids in view: {others}'
             return MarkerDetection(False, status, none, seen)
@@ -110,13 +122,18 @@ class MarkerDetector:
             return MarkerDetection(False, f'marker id {self.marker_id} seen {len(mine)} times', none, seen)
         if others:
             return MarkerDetection(False, f'other marker ids in view: {others}', none, seen)
+        self.last_pixels = mine[0]
         if self._touches_border(mine[0]):
             return MarkerDetection(False, f'marker id {self.marker_id} touches the image border '
                                           f'(within {self.border_margin:g} px)', none, seen)
         return MarkerDetection(True, 'ok', self.intrinsics.from_pixels(mine[0]), seen)
 
-    def _touches_border(self, pixels):
-        m = self.border_margin
+    def reset(self):
+        """Forget the last detection."""
+        self.last_pixels = None
+
+    def _touches_border(self, pixels, margin=None):
+        m = self.border_margin if margin is None else margin
         u, v = pixels[:, 0], pixels[:, 1]
         return bool(np.any(u < m - 0.5) or np.any(v < m - 0.5) or np.any(u > self.intrinsics.width - 0.5 - m)
                     or np.any(v > self.intrinsics.height - 0.5 - m))
@@ -125,7 +142,9 @@ class MarkerDetector:
 def marker_pose(features, side, intrinsics):
     """MarkerPose from the four corners' features (4, 2) [X, Y] px (landmark order) of a ``side`` m marker.
 
-    solvePnP with SOLVEPNP_IPPE_SQUARE, K from ``intrinsics`` (camera_matrix_k), no distortion.
+    solvePnP with SOLVEPNP_IPPE_SQUARE, K from ``intrinsics`` (camera_matrix_k), no distortion.  For a
+    view symmetric to the pixel (a marker's image symmetric about the principal point's row or column)
+    OpenCV 5.1's IPPE_SQUARE returns NaN; the general planar SOLVEPNP_IPPE then gives the pose.
     """
     f = np.asarray(features, dtype=float).reshape(-1, 2)
     if f.shape != (4, 2) or not np.all(np.isfinite(f)):
@@ -133,16 +152,21 @@ def marker_pose(features, side, intrinsics):
     pixels = intrinsics.to_pixels(f).reshape(4, 1, 2)
     obj = square_object_points(side).reshape(4, 1, 3)
     k = camera_matrix_k(intrinsics)
-    count, rvecs, tvecs, errors = cv2.solvePnPGeneric(obj, pixels, k, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-    if not count:
-        return MarkerPose(False, 'solvePnP (IPPE_SQUARE) found no pose', np.full(4, np.nan))
-    errors = np.ravel(errors) if errors is not None else np.zeros(count)
-    best = int(np.argmin(errors))
+    for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE):
+        count, rvecs, tvecs, errors = cv2.solvePnPGeneric(obj, pixels, k, None, flags=flags)
+        errors = np.ravel(errors) if errors is not None else np.zeros(count)
+        finite = [j for j in range(count) if np.isfinite(errors[j]) and np.all(np.isfinite(rvecs[j]))
+                  and np.all(np.isfinite(tvecs[j]))]
+        if finite:
+            break
+    else:
+        return MarkerPose(False, 'solvePnP (IPPE_SQUARE, IPPE) found no pose', np.full(4, np.nan))
+    best = min(finite, key=lambda j: errors[j])
     rot, _ = cv2.Rodrigues(rvecs[best])
     h = np.eye(4)
     h[:3, :3] = CAMERA_FROM_OPENCV @ rot
     h[:3, 3] = CAMERA_FROM_OPENCV @ np.ravel(tvecs[best])
-    other = float(errors[1 - best]) if count > 1 else float('nan')
+    other = float(errors[1 - best]) if count > 1 and (1 - best) in finite else float('nan')
     pose = MarkerPose(True, 'ok', np.zeros(4), h, float(errors[best]), other)
     pose.depths = pose.corners_camera(side)[:, 2]
     if np.any(pose.depths <= 0):

@@ -1,0 +1,206 @@
+"""Marker front-end: geometry from the landmark points, rendering, detection and PnP depths against
+the exact projection (camera.world_to_camera, camera.project)."""
+
+import os
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from vpc_ros.core.camera import Intrinsics, pose_matrix, project, world_to_camera
+from vpc_ros.core.scenario import ConfigError, load_scenario
+from vpc_ros.sensing.marker import MarkerGeometry, check_marker, get_dictionary, marker_image
+from vpc_ros.sensing.marker_detect import MarkerDetector, marker_pose, world_from_camera
+from vpc_ros.sensing.marker_render import render_marker
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..', 'benchmarks'))
+import marker_accuracy  # noqa: E402
+
+POINTS = [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7]
+NAME = 'DICT_APRILTAG_36h11'
+K = Intrinsics(400.0, 640, 480)
+GEOMETRY = MarkerGeometry.from_points(POINTS)
+DICTIONARY = get_dictionary(NAME)
+START = pose_matrix([0.15, -1.45, 0.3], 0.5)       # roughly the camera of omega07's start pose
+
+
+def exact(camera, geometry=GEOMETRY):
+    return project(world_to_camera(camera, geometry.corners), K.focal_length)
+
+
+def test_geometry_of_the_shipped_landmark():
+    points = load_scenario(None).params['landmark.points']
+    g = MarkerGeometry.from_points(points)
+    assert g.side == pytest.approx(0.4)
+    np.testing.assert_allclose(g.normal, [-1.0, 0.0, 0.0], atol=1e-12)      # faces the robot
+    np.testing.assert_allclose(g.centre, [5.0, 0.0, 0.5])
+    corners = (g.world_from_marker() @ np.c_[g.object_points(), np.ones(4)].T).T[:, :3]
+    np.testing.assert_allclose(corners, np.reshape(points, (4, 3)), atol=1e-12)
+    assert g.faces(START) and not g.faces(pose_matrix([6.0, 0.0, np.pi], 0.5))
+
+
+@pytest.mark.parametrize('points, words', [
+    ([5, -0.2, 0.3, 5, 0.2, 0.3, 5, 0.2, 0.7, 5, -0.2, 0.72], 'sides'),
+    ([5, -0.2, 0.3, 5, 0.2, 0.3, 5, 0.3, 0.3 + 0.15 ** 0.5, 5, -0.1, 0.3 + 0.15 ** 0.5], 'angle'),   # rhombus
+    ([5, -0.2, 0.3, 5, 0.2, 0.3, 5.02, 0.2, 0.7, 5, -0.2, 0.7], 'coplanar'),
+    ([5, -0.2, 0.3, 5, 0.2, 0.3, 5, 0.2, 0.7], 'four'),
+    ([5, 0, 0.5] * 4, 'coincide'),
+])
+def test_geometry_rejects_what_is_not_a_square(points, words):
+    with pytest.raises(ConfigError, match=f'^landmark.points: .*{words}') as info:
+        MarkerGeometry.from_points(points)
+    assert '\n' not in str(info.value)
+
+
+def test_check_marker_names_the_parameter():
+    assert check_marker(GEOMETRY, NAME, 586, 0.4) is not None
+    for args, name in [(('DICT_NOPE', 0, 0.4), 'marker.dictionary'), ((NAME, 587, 0.4), 'marker.id'),
+                       ((NAME, -1, 0.4), 'marker.id'), ((NAME, True, 0.4), 'marker.id'),
+                       ((NAME, 0, 0.35), 'marker.size'), ((NAME, 0, -1.0), 'marker.size')]:
+        with pytest.raises(ConfigError, match=f'^{name}: '):
+            check_marker(GEOMETRY, *args)
+
+
+def test_rendered_bits_sit_where_the_exact_projection_puts_them():
+    """Every bit cell's centre, projected exactly, shows that bit of the marker image (corner order kept)."""
+    camera = pose_matrix([4.0, 0.1, 0.05], 0.5)
+    image = render_marker(GEOMETRY, DICTIONARY, 7, camera, K, background=100)
+    bits = marker_image(DICTIONARY, 7, 1)                    # (8, 8): 0 black, 255 white
+    n = bits.shape[0]
+    g = GEOMETRY
+    for row in range(n):
+        for col in range(n):
+            # cell centre in the marker frame: x right from corner 0, y down from corner 0
+            a, b = (col + 0.5) / n * g.side, (row + 0.5) / n * g.side
+            world = g.corners[0] + a * g.x_axis - b * g.y_axis
+            (s,), _ = project(world_to_camera(camera, world[None]), K.focal_length)
+            u, v = np.rint(K.to_pixels(s)).astype(int)
+            assert image[v, u] == bits[row, col]
+    assert image[5, 5] == 100
+
+
+def test_detected_corners_are_the_landmark_points_in_order():
+    image = render_marker(GEOMETRY, DICTIONARY, 0, START, K)
+    found = MarkerDetector(NAME, 0, K).detect(image)
+    s, _ = exact(START)
+    assert found.ok, found.status
+    assert found.ids == (0,)
+    # upside down in this view, 32 px wide: a wrong order would be off by 32 px or more
+    assert np.max(np.linalg.norm(found.features - s, axis=1)) < 1.514      # table, 4-6 m: max 1.514 px
+
+
+def test_pose_gives_depths_and_the_camera_pose():
+    camera = pose_matrix([3.2, 0.4, -0.1], 0.5)
+    found = MarkerDetector(NAME, 0, K).detect(render_marker(GEOMETRY, DICTIONARY, 0, camera, K))
+    pose = marker_pose(found.features, GEOMETRY.side, K)
+    _, z = exact(camera)
+    assert pose.ok
+    np.testing.assert_allclose(pose.depths, z, rtol=0.0182)       # table, 1-2 m, 0-20 deg: max 1.82 %
+    # with the exact features the pose is exact
+    s, z = exact(camera)
+    pose = marker_pose(s, GEOMETRY.side, K)
+    np.testing.assert_allclose(pose.depths, z, rtol=1e-9)
+    np.testing.assert_allclose(world_from_camera(pose, GEOMETRY), camera, atol=1e-9)
+    assert not marker_pose(np.full((4, 2), np.nan), 0.4, K).ok
+    # a view symmetric about the image's middle row (IPPE_SQUARE gives NaN there, IPPE the pose)
+    camera = pose_matrix([3.5, 0.0, 0.0], 0.5)
+    s, z = exact(camera)
+    pose = marker_pose(s, GEOMETRY.side, K)
+    assert pose.ok
+    np.testing.assert_allclose(pose.depths, z, rtol=1e-9)
+
+
+# Bounds from docs/marker_accuracy.md (100 views per bin), per condition, over the bins of 0.5-2 m and
+# of 0.5-6 m: (largest corner p95 px, corner max px, depth max %, views missed).
+BOUNDS = {('clean', 2.0): (0.349, 0.423, 2.37, 1), ('clean', 6.0): (1.023, 1.514, 7.22, 1),
+          ('noisy', 2.0): (0.447, 3.285, 1.51, 0), ('noisy', 6.0): (0.947, 3.285, 6.05, 2)}
+
+
+def test_accuracy_short_form_within_the_measured_table():
+    results = marker_accuracy.measure(count=3, seed=11)
+    for (condition, far), (p95, corner_max, depth_max, missed) in BOUNDS.items():
+        rows = [r for (c, d, _), r in results.items() if c == condition and d[1] <= far]
+        assert all(r['views'] == 3 for r in rows)
+        assert sum(r['missed'] for r in rows) <= missed
+        corner = np.concatenate([r['corner'] for r in rows])
+        depth = np.concatenate([r['depth'] for r in rows])
+        assert np.median(corner) <= p95, (condition, far)
+        assert np.max(corner) <= corner_max, (condition, far)
+        assert np.max(depth) <= depth_max, (condition, far)
+
+
+def test_benchmark_short_form_prints_the_table(capsys):
+    assert marker_accuracy.main(['--quick']) == 0
+    out = capsys.readouterr().out
+    assert out.startswith('machine: ')
+    rows = [line for line in out.splitlines() if line.startswith('| clean') or line.startswith('| noisy')]
+    assert len(rows) == 2 * len(marker_accuracy.DISTANCES) * len(marker_accuracy.ANGLES)
+
+
+def test_id_not_found_and_other_marker_in_view():
+    camera = pose_matrix([3.0, 0.0, 0.0], 0.5)
+    other = render_marker(GEOMETRY, DICTIONARY, 5, camera, K)
+    found = MarkerDetector(NAME, 0, K).detect(other)
+    assert not found.ok and 'marker id 0 not found' in found.status and '[5]' in found.status
+    assert np.all(np.isnan(found.features))
+    # marker 0 on the left and marker 5 on the right of the same view
+    left = MarkerGeometry.from_points(np.reshape(POINTS, (4, 3)) + [0.0, 0.35, 0.0])
+    right = MarkerGeometry.from_points(np.reshape(POINTS, (4, 3)) - [0.0, 0.35, 0.0])
+    a = render_marker(left, DICTIONARY, 0, camera, K)
+    b = render_marker(right, DICTIONARY, 5, camera, K)
+    both = np.where(b != 128, b, a)
+    found = MarkerDetector(NAME, 0, K).detect(both)
+    assert not found.ok and found.status == 'other marker ids in view: [5]' and found.ids == (0, 5)
+    assert MarkerDetector(NAME, 0, K).detect(a).ok
+
+
+def test_marker_cut_by_the_border():
+    # the camera turns left: the marker slides out over the right border
+    detector = MarkerDetector(NAME, 0, K)
+    seen = []
+    for yaw in np.linspace(0.0, 0.7, 36):
+        camera = pose_matrix([3.5, 0.0, yaw], 0.5)
+        u = K.to_pixels(exact(camera)[0])[:, 0]
+        found = detector.detect(render_marker(GEOMETRY, DICTIONARY, 0, camera, K))
+        seen.append((u.max(), found))
+        if u.max() < 640 - 3.5:
+            assert found.ok, (yaw, found.status)
+        else:                                              # a corner within 3 px of the border or out
+            assert not found.ok and 'border' in found.status and np.all(np.isnan(found.features)), yaw
+    assert any(u > 640 and u - 0.4 * 400 / 1.5 < 640 for u, _ in seen)     # partly out in some views
+    # inside, within a wider border margin: reported, not returned
+    camera = pose_matrix([3.5, 0.0, 0.3], 0.5)
+    gap = 640 - K.to_pixels(exact(camera)[0])[:, 0].max()
+    image = render_marker(GEOMETRY, DICTIONARY, 0, camera, K)
+    assert MarkerDetector(NAME, 0, K, border_margin=gap - 5).detect(image).ok
+    found = MarkerDetector(NAME, 0, K, border_margin=gap + 5).detect(image)
+    assert not found.ok and 'touches the image border' in found.status
+
+
+def test_nothing_drawn_behind_the_camera_or_from_the_back():
+    for camera in (pose_matrix([6.0, 0.0, 0.0], 0.5),          # past the marker, looking away
+                   pose_matrix([6.0, 0.0, np.pi], 0.5),        # behind the marker, looking at its back
+                   pose_matrix([4.9, 0.0, np.pi / 2], 0.5)):   # beside it: corners on both sides of z = 0
+        image = render_marker(GEOMETRY, DICTIONARY, 0, camera, K, background=90)
+        assert np.all(image == 90)
+        assert 'not found' in MarkerDetector(NAME, 0, K).detect(image).status
+
+
+def test_noise_and_blur_change_the_image_as_asked():
+    clean = render_marker(GEOMETRY, DICTIONARY, 0, START, K).astype(float)
+    blurred = render_marker(GEOMETRY, DICTIONARY, 0, START, K, blur=5).astype(float)
+    expected = np.rint(cv2.GaussianBlur(clean.astype(np.float32), (5, 5), 0))
+    np.testing.assert_allclose(blurred, expected, atol=1)
+    noisy = render_marker(GEOMETRY, DICTIONARY, 0, START, K, noise_std=4.0, rng=np.random.default_rng(0))
+    background = noisy[:100, :100].astype(float)
+    assert abs(background.std() - 4.0) < 0.2 and abs(background.mean() - 128) < 0.2
+    for kwargs, words in [({'blur': 4}, 'blur'), ({'background': 300}, 'background'),
+                          ({'quiet_zone': -1}, 'quiet_zone'), ({'supersample': 0}, 'supersample')]:
+        with pytest.raises(ValueError, match=words):
+            render_marker(GEOMETRY, DICTIONARY, 0, START, K, **kwargs)
+
+
+def test_wrong_image_is_reported_not_raised():
+    found = MarkerDetector(NAME, 0, K).detect(np.zeros((10, 10), np.uint8))
+    assert not found.ok and 'mono8 image of 480 x 640' in found.status

@@ -3,9 +3,9 @@
 Segmentation (REP-117 readings): valid readings (finite, within [range_min, range_max]) are
 grouped along the scan; a NaN (erroneous reading) is skipped without splitting, its neighbours
 compared across it; +inf (no return), -inf (too close) and finite readings out of
-[range_min, range_max] end a cluster; so does a jump of more than ``jump`` (m) between the
-ranges of neighbouring valid readings.  The scan is not wrapped around (a post across
-angle_min / angle_max is two clusters).
+[range_min, range_max] end a cluster; so does a jump between the ranges of neighbouring valid
+readings of more than ``jump`` (m) or 5 sqrt(2) ``range_noise`` (a 5-sigma difference of noise).
+The scan is not wrapped around (a post across angle_min / angle_max is two clusters).
 
 Fit of a cluster (points in the scan frame, m): an algebraic least-squares circle (Kasa),
 refined geometrically with scipy.optimize.least_squares on the centre in polar form (rho, phi)
@@ -13,7 +13,9 @@ from the sensor and the radius r, minimising sum((|p_i - c| - r) / sigma)^2 + ((
 (sigma = ``range_noise``, r0 = ``radius_prior``, sigma_r = ``radius_prior_std``) within the bounds
 r in ``radius_bounds`` and rho >= the cluster's nearest range: the scanner sees only the near side
 of a post, so its centre lies behind the visible arc.  Dropped, with a reason: fewer than
-``min_points`` readings; a straight (wall-like) segment; a fit whose RMS residual exceeds
+``min_points`` readings; a straight (wall-like) segment (a line within ``max_rms`` whose free
+circle is huge, or that the circle does not beat by CURVATURE_F while the cluster is longer than
+a post's diameter or the circle's radius is at its bound); a fit whose RMS residual exceeds
 ``max_rms`` after trying to split the cluster in two (two touching posts give no jump).
 """
 
@@ -23,6 +25,9 @@ import numpy as np
 from scipy.optimize import least_squares
 
 STRAIGHT_RADIUS = 5.0     # x the radius bound: a free circle this large fits a straight segment
+# the circle's curvature must explain the points better than a line by an F statistic
+# n (line_rms^2 - circle_rms^2) / circle_rms^2 above this (F(1, n - 3) at 0.1 % is under 11 for n >= 50)
+CURVATURE_F = 16.0
 
 
 @dataclass(frozen=True)
@@ -154,6 +159,11 @@ def _fit_cluster(points, index, params, depth):
                                          f'free circle radius {free_radius:.2f} m > '
                                          f'{STRAIGHT_RADIUS * hi:g} m)')]
     centre, radius, rms = fit_circle(points, params)
+    chord = float(np.linalg.norm(points[-1] - points[0]))
+    flat = n * (line_rms**2 - rms**2) <= CURVATURE_F * rms**2
+    if line_rms <= params.max_rms and flat and (chord > 2.0 * hi or radius >= 0.98 * hi):
+        return [], [Dropped(first, last, f'straight segment, wall-like (line RMS {line_rms:.3f} m, '
+                                         f'circle RMS {rms:.3f} m)')]
     if rms <= params.max_rms:
         return [Circle(centre, radius, rms, first, last, n)], []
     if depth > 0 and n >= 2 * params.min_points:
@@ -191,7 +201,7 @@ def fit_scan(ranges, scan, params=FitParams(), splits=2):
                          f'got shape {ranges.shape}')
     points = scan.points(ranges)
     circles, dropped = [], []
-    for index in segment(ranges, scan, params.jump):
+    for index in segment(ranges, scan, max(params.jump, 5.0 * np.sqrt(2.0) * params.range_noise)):
         c, d = _fit_cluster(points[index], index, params, splits)
         circles += c
         dropped += d

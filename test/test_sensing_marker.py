@@ -77,6 +77,13 @@ def test_rendered_bits_sit_where_the_exact_projection_puts_them():
             (s,), _ = project(world_to_camera(camera, world[None]), K.focal_length)
             u, v = np.rint(K.to_pixels(s)).astype(int)
             assert image[v, u] == bits[row, col]
+    # the quiet zone (one bit) is white just outside the black square, the background beyond it
+    for row, col, grey in [(-0.5, 3.5, 255), (3.5, -0.5, 255), (n + 0.5, 3.5, 255), (3.5, n + 0.5, 255),
+                           (-1.5, 3.5, 100), (3.5, n + 1.5, 100)]:
+        world = g.corners[0] + (col / n * g.side) * g.x_axis - (row / n * g.side) * g.y_axis
+        (s,), _ = project(world_to_camera(camera, world[None]), K.focal_length)
+        u, v = np.rint(K.to_pixels(s)).astype(int)
+        assert image[v, u] == grey, (row, col)
     assert image[5, 5] == 100
 
 

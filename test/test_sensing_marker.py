@@ -94,7 +94,7 @@ def test_detected_corners_are_the_landmark_points_in_order():
     assert found.ok, found.status
     assert found.ids == (0,)
     # upside down in this view, 32 px wide: a wrong order would be off by 32 px or more
-    assert np.max(np.linalg.norm(found.features - s, axis=1)) < 1.514      # table, 4-6 m: max 1.514 px
+    assert np.max(np.linalg.norm(found.features - s, axis=1)) < 0.219   # table, 4-6 m, 0-20 deg: max
 
 
 def test_pose_gives_depths_and_the_camera_pose():
@@ -103,25 +103,27 @@ def test_pose_gives_depths_and_the_camera_pose():
     pose = marker_pose(found.features, GEOMETRY.side, K)
     _, z = exact(camera)
     assert pose.ok
-    np.testing.assert_allclose(pose.depths, z, rtol=0.0182)       # table, 1-2 m, 0-20 deg: max 1.82 %
+    np.testing.assert_allclose(pose.depths, z, rtol=0.0119)       # table, 1-2 m, 0-20 deg: max 1.19 %
     # with the exact features the pose is exact
     s, z = exact(camera)
     pose = marker_pose(s, GEOMETRY.side, K)
     np.testing.assert_allclose(pose.depths, z, rtol=1e-9)
     np.testing.assert_allclose(world_from_camera(pose, GEOMETRY), camera, atol=1e-9)
     assert not marker_pose(np.full((4, 2), np.nan), 0.4, K).ok
-    # a view symmetric about the image's middle row (IPPE_SQUARE gives NaN there, IPPE the pose)
-    camera = pose_matrix([3.5, 0.0, 0.0], 0.5)
-    s, z = exact(camera)
+    # corners detected in a view symmetric about the image's middle row: IPPE_SQUARE and IPPE give
+    # NaN for them; the pose (SQPNP) must reproject onto them
+    s = np.array([[80.85637445610797, -25.499911980070237], [85.97490129931498, 142.99805163491004],
+                  [-85.97490263724666, 142.99804790286169], [-80.85637242983267, -25.499911980070237]])
     pose = marker_pose(s, GEOMETRY.side, K)
-    assert pose.ok
-    np.testing.assert_allclose(pose.depths, z, rtol=1e-9)
+    assert pose.ok and np.all(pose.depths > 0)
+    back, _ = project(pose.corners_camera(GEOMETRY.side), K.focal_length)
+    np.testing.assert_allclose(back, s, atol=0.05)
 
 
 # Bounds from docs/marker_accuracy.md (100 views per bin), per condition, over the bins of 0.5-2 m and
 # of 0.5-6 m: (largest corner p95 px, corner max px, depth max %, views missed).
-BOUNDS = {('clean', 2.0): (0.349, 0.423, 2.37, 1), ('clean', 6.0): (1.023, 1.514, 7.22, 1),
-          ('noisy', 2.0): (0.447, 3.285, 1.51, 0), ('noisy', 6.0): (0.947, 3.285, 6.05, 2)}
+BOUNDS = {('clean', 2.0): (0.128, 0.234, 1.40, 0), ('clean', 6.0): (0.425, 0.768, 3.62, 0),
+          ('noisy', 2.0): (0.348, 0.614, 2.08, 0), ('noisy', 6.0): (0.671, 0.976, 4.88, 2)}
 
 
 def test_accuracy_short_form_within_the_measured_table():

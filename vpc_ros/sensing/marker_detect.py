@@ -1,12 +1,13 @@
 """Detect a square fiducial marker in a mono8 image and estimate its pose: corners as features, depths.
 
-Detection: ``cv2.aruco.ArucoDetector`` with sub-pixel corner refinement
-(CORNER_REFINE_SUBPIX); the configured id's four corners, in detector order (= landmark order,
-see ``marker``), become features [X, Y] (px, from the principal point, X down, Y left;
-``Intrinsics.from_pixels``).  Pose: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` on those
-corners with K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]] and no distortion (SOLVEPNP_IPPE where it
-gives NaN); of its two solutions the one with the smaller reprojection error is kept.  The depths
-z_j (m) are the corners' z in the camera frame F_c (x_c down, y_c left, z_c optical axis).
+Detection: ``cv2.aruco.ArucoDetector`` with sub-pixel corner refinement (CORNER_REFINE_SUBPIX),
+then a line fitted to each edge of the black square; the configured id's four corners, in detector
+order (= landmark order, see ``marker``), become features [X, Y] (px, from the principal point,
+X down, Y left; ``Intrinsics.from_pixels``).  Pose: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``
+on those corners with K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]] and no distortion (SOLVEPNP_IPPE,
+then SQPNP, where it gives NaN); of its solutions the one with the smaller reprojection error is
+kept.  The depths z_j (m) are the corners' z in the camera frame F_c (x_c down, y_c left, z_c
+optical axis).
 """
 
 from dataclasses import dataclass, field
@@ -56,6 +57,59 @@ class MarkerPose:
         return (self.camera_from_marker @ obj.T).T[:, :3]
 
 
+def refine_corners_by_edges(image, pixels, bits, samples=24, iterations=2, min_bit=2.5):
+    """Corners (4, 2) [u, v] (px) refined by fitting a line to each outer edge of the black square.
+
+    image: mono8 (H, W); pixels: (4, 2) detector corners [u, v] in detector order; bits: the marker
+    image's side in bits (border included).  On each side, ``samples`` points between 15 % and 85 %
+    of its length each give the edge's offset along the outward normal as the centroid of the
+    rising (dark inside to bright outside) intensity gradient within under half a bit of the
+    current edge; a total least-squares line through them is the side, and adjacent sides
+    intersect in the corners; ``iterations`` passes.  A side shorter than ``min_bit`` px per bit
+    keeps the line through its two corners.  Edges stay straight in a pinhole image, so the line
+    fit is unbiased where the L-corner window of cornerSubPix is not (its inner bits pull it).
+    """
+    img = np.asarray(image, dtype=np.float32)
+    p = np.asarray(pixels, dtype=float).reshape(4, 2).copy()
+    for _ in range(iterations):
+        centre = p.mean(axis=0)
+        lines = []
+        for j in range(4):
+            a, b = p[j], p[(j + 1) % 4]
+            length = float(np.linalg.norm(b - a))
+            t = (b - a) / length
+            n = np.array([t[1], -t[0]])
+            if np.dot(n, (a + b) / 2.0 - centre) < 0:
+                n = -n                                   # outward normal
+            line = (a, t)
+            if length >= min_bit * bits:
+                half = 0.45 * length / bits              # px: under half a bit either side of the edge
+                offsets = np.linspace(-half, half, max(int(np.ceil(2 * half / 0.25)), 5))
+                base = a + np.linspace(0.15, 0.85, samples)[:, None] * (b - a)
+                coords = (base[:, None, :] + offsets[None, :, None] * n).astype(np.float32)
+                profile = cv2.remap(img, coords[..., 0], coords[..., 1], cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_REPLICATE)
+                rise = np.clip(np.diff(profile, axis=1), 0.0, None)
+                weight = rise.sum(axis=1)
+                good = weight > 1e-3
+                if good.sum() >= 3:
+                    mid = (offsets[1:] + offsets[:-1]) / 2.0
+                    points = base[good] + ((rise[good] @ mid) / weight[good])[:, None] * n
+                    c = points.mean(axis=0)
+                    line = (c, np.linalg.svd(points - c)[2][0])
+            lines.append(line)
+        new = np.empty((4, 2))
+        for j in range(4):
+            (c1, d1), (c2, d2) = lines[j - 1], lines[j]
+            m = np.array([d1, -d2]).T
+            if abs(np.linalg.det(m)) < 1e-9:
+                return np.asarray(pixels, dtype=float).reshape(4, 2)
+            s1, _ = np.linalg.solve(m, c2 - c1)
+            new[j] = c1 + s1 * d1
+        p = new
+    return p
+
+
 def camera_matrix_k(intrinsics):
     """OpenCV's K (3, 3) for ROS pixels [u, v]: focal length f (px), principal point at the image centre."""
     f = intrinsics.focal_length
@@ -72,15 +126,18 @@ class MarkerDetector:
     within ``border_watch`` px of the border.
     ``refine_window`` (px): half size of the sub-pixel corner search window, at most one bit of the
     marker image (3 px: median corner error 0.23 px over 40 random views against 0.31 px for 5 px).
+    ``edge_refine``: then fit lines to the four edges (refine_corners_by_edges): median corner error
+    0.06-0.17 px instead of 0.19-0.64 px over 0.5-6 m (docs/marker_accuracy.md).
     """
 
     def __init__(self, dictionary_name, marker_id, intrinsics, border_margin=BORDER_MARGIN, refine_window=3,
-                 border_watch=BORDER_WATCH):
+                 border_watch=BORDER_WATCH, edge_refine=True):
         self.dictionary = get_dictionary(dictionary_name)
         self.marker_id = int(marker_id)
         self.intrinsics = intrinsics
         self.border_margin = float(border_margin)
         self.border_watch = float(border_watch)
+        self.edge_refine = bool(edge_refine)
         self.last_pixels = None                         # (4, 2) [u, v] of the last detection
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -122,6 +179,8 @@ class MarkerDetector:
             return MarkerDetection(False, f'marker id {self.marker_id} seen {len(mine)} times', none, seen)
         if others:
             return MarkerDetection(False, f'other marker ids in view: {others}', none, seen)
+        if self.edge_refine:
+            mine[0] = refine_corners_by_edges(image, mine[0], self.dictionary.markerSize + 2)
         self.last_pixels = mine[0]
         if self._touches_border(mine[0]):
             return MarkerDetection(False, f'marker id {self.marker_id} touches the image border '
@@ -142,9 +201,9 @@ class MarkerDetector:
 def marker_pose(features, side, intrinsics):
     """MarkerPose from the four corners' features (4, 2) [X, Y] px (landmark order) of a ``side`` m marker.
 
-    solvePnP with SOLVEPNP_IPPE_SQUARE, K from ``intrinsics`` (camera_matrix_k), no distortion.  For a
-    view symmetric to the pixel (a marker's image symmetric about the principal point's row or column)
-    OpenCV 5.1's IPPE_SQUARE returns NaN; the general planar SOLVEPNP_IPPE then gives the pose.
+    solvePnP with SOLVEPNP_IPPE_SQUARE, K from ``intrinsics`` (camera_matrix_k), no distortion.  For
+    corners symmetric about the image's middle row (the camera at the marker centre's height, as
+    here), OpenCV 5.1's IPPE_SQUARE and often IPPE return NaN; then IPPE, then SQPNP give the pose.
     """
     f = np.asarray(features, dtype=float).reshape(-1, 2)
     if f.shape != (4, 2) or not np.all(np.isfinite(f)):
@@ -152,7 +211,7 @@ def marker_pose(features, side, intrinsics):
     pixels = intrinsics.to_pixels(f).reshape(4, 1, 2)
     obj = square_object_points(side).reshape(4, 1, 3)
     k = camera_matrix_k(intrinsics)
-    for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE):
+    for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
         count, rvecs, tvecs, errors = cv2.solvePnPGeneric(obj, pixels, k, None, flags=flags)
         errors = np.ravel(errors) if errors is not None else np.zeros(count)
         finite = [j for j in range(count) if np.isfinite(errors[j]) and np.all(np.isfinite(rvecs[j]))
@@ -160,7 +219,7 @@ def marker_pose(features, side, intrinsics):
         if finite:
             break
     else:
-        return MarkerPose(False, 'solvePnP (IPPE_SQUARE, IPPE) found no pose', np.full(4, np.nan))
+        return MarkerPose(False, 'solvePnP (IPPE_SQUARE, IPPE, SQPNP) found no pose', np.full(4, np.nan))
     best = min(finite, key=lambda j: errors[j])
     rot, _ = cv2.Rodrigues(rvecs[best])
     h = np.eye(4)

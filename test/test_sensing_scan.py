@@ -71,9 +71,9 @@ def test_fit_of_a_noiseless_post(centre, radius):
     ranges = cast_scan(SCAN, [0, 0, 0], [[*centre, radius]])
     circles, dropped = fit_scan(ranges, SCAN, FitParams())
     assert len(circles) == 1 and not dropped
-    # table, noise 0: centre max 2.5 mm, radius max 2.4 mm (the radius prior pulls a little)
-    assert np.linalg.norm(circles[0].centre - centre) < 2.5e-3
-    assert abs(circles[0].radius - radius) < 2.4e-3
+    # table, noise 0: centre max 0.9 mm, radius max 0.7 mm (the radius prior pulls a little)
+    assert np.linalg.norm(circles[0].centre - centre) < 0.9e-3
+    assert abs(circles[0].radius - radius) < 0.7e-3
 
 
 def test_full_circle_and_short_arc():
@@ -105,13 +105,13 @@ def test_two_touching_posts_give_two_circles():
     assert len(circles) == 2 and not dropped
     found = sorted(circles, key=lambda c: c.centre[1])
     for c, truth in zip(found, posts):
-        assert np.linalg.norm(c.centre - truth[:2]) < 2.5e-3 and abs(c.radius - 0.3) < 2.4e-3
+        assert np.linalg.norm(c.centre - truth[:2]) < 0.9e-3 and abs(c.radius - 0.3) < 0.7e-3
 
 
 def test_noisy_posts_within_the_measured_table():
     rng = np.random.default_rng(8)
-    # table, 1-2 m: centre max 16.1 mm at 1 cm noise, 67.6 mm at 3 cm
-    for noise, bound in ((0.01, 0.0161), (0.03, 0.0676)):
+    # table, 1-2 m: centre max 11.6 mm at 1 cm noise, 50.1 mm at 3 cm
+    for noise, bound in ((0.01, 0.0116), (0.03, 0.0501)):
         for _ in range(10):
             d, b, r = rng.uniform(1.0, 2.0), rng.uniform(-1.5, 1.5), rng.uniform(0.2, 0.4)
             truth = d * np.array([np.cos(b), np.sin(b)])
@@ -129,7 +129,7 @@ def test_nan_inf_and_out_of_range_readings():
     with_nan[[mid - 3, mid, mid + 4]] = np.nan                         # erroneous readings: skipped
     circles, dropped = fit_scan(with_nan, SCAN, FitParams())
     assert len(circles) == 1 and not dropped and circles[0].count == len(hit) - 3
-    assert np.linalg.norm(circles[0].centre - [2.0, 0.0]) < 2.5e-3
+    assert np.linalg.norm(circles[0].centre - [2.0, 0.0]) < 0.9e-3
     for bad in (np.inf, -np.inf, 9.0, 0.01):                            # a break: two arcs
         split = ranges.copy()
         split[mid] = bad
@@ -166,7 +166,7 @@ def test_post_in_front_of_a_wall():
     post = cast_scan(SCAN, [0, 0, 0], [[2.0, 0.2, 0.25]])
     ranges = np.fmin(ranges, post)                                      # the post hides the wall
     circles, dropped = fit_scan(ranges, SCAN, FitParams())
-    assert len(circles) == 1 and np.linalg.norm(circles[0].centre - [2.0, 0.2]) < 2.5e-3
+    assert len(circles) == 1 and np.linalg.norm(circles[0].centre - [2.0, 0.2]) < 0.9e-3
     assert dropped and all(d.reason.startswith(('straight', 'too few')) for d in dropped)
 
 

@@ -8,9 +8,12 @@ readings of more than ``jump`` (m) or 5 sqrt(2) ``range_noise`` (a 5-sigma diffe
 The scan is not wrapped around (a post across angle_min / angle_max is two clusters).
 
 Fit of a cluster (points in the scan frame, m): an algebraic least-squares circle (Kasa),
-refined geometrically with scipy.optimize.least_squares on the centre in polar form (rho, phi)
-from the sensor and the radius r, minimising sum((|p_i - c| - r) / sigma)^2 + ((r - r0) / sigma_r)^2
-(sigma = ``range_noise``, r0 = ``radius_prior``, sigma_r = ``radius_prior_std``) within the bounds
+refined with scipy.optimize.least_squares on the centre in polar form (rho, phi) from the sensor
+and the radius r, minimising sum(((|p_i - c| - r) / (sigma max(cos_i, MIN_COS)))^2) + ((r - r0) / sigma_r)^2:
+the distance of a reading to the circle over the cosine of the ray's incidence on it is its range
+error (the noise is along the rays; unweighted, the fit shrinks the circle: 3 cm noise at 0.5-1 m
+gave a median centre error of 27.5 mm, 8.1 mm weighted); sigma = ``range_noise``,
+r0 = ``radius_prior``, sigma_r = ``radius_prior_std``; within the bounds
 r in ``radius_bounds`` and rho >= the cluster's nearest range: the scanner sees only the near side
 of a post, so its centre lies behind the visible arc.  Dropped, with a reason: fewer than
 ``min_points`` readings; a straight (wall-like) segment (a line within ``max_rms`` whose free
@@ -24,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+MIN_COS = 0.3             # incidence cosine floor of the range-error weighting (about 73 deg)
 STRAIGHT_RADIUS = 5.0     # x the radius bound: a free circle this large fits a straight segment
 # the circle's curvature must explain the points better than a line by an F statistic
 # n (line_rms^2 - circle_rms^2) / circle_rms^2 above this (F(1, n - 3) at 0.1 % is under 11 for n >= 50)
@@ -131,10 +135,15 @@ def fit_circle(points, params):
     x0 = np.array([max(np.linalg.norm(centre), near * (1 + 1e-9)), np.arctan2(centre[1], centre[0]),
                    float(np.clip(radius, lo, hi))])
     sigma = params.range_noise
+    rays = p / np.linalg.norm(p, axis=1)[:, None]
 
     def residuals(x):
         c = x[0] * np.array([np.cos(x[1]), np.sin(x[1])])
-        return np.append((np.linalg.norm(p - c, axis=1) - x[2]) / sigma,
+        offset = p - c
+        dist = np.linalg.norm(offset, axis=1)
+        # the normal distance to the circle as a range error: divided by the cosine of incidence
+        cos = np.abs(np.sum(rays * offset, axis=1)) / np.maximum(dist, 1e-12)
+        return np.append((dist - x[2]) / (sigma * np.maximum(cos, MIN_COS)),
                          (x[2] - params.radius_prior) / params.radius_prior_std)
 
     fit = least_squares(residuals, x0, bounds=([near, -np.inf, lo], [np.inf, np.inf, hi]), method='trf',

@@ -260,11 +260,14 @@ def test_recorder_listed_topic_with_reliable_then_best_effort_publishers(ros, tm
     assert ids == [*range(N_MESSAGES), *range(100, 100 + N_MESSAGES)]
 
 
-def write_run_bag(path, scenario, run, stamped=False, pan_topic='pan_velocity', with_status=True):
+def write_run_bag(path, scenario, run, stamped=False, pan_topic='pan_velocity', with_status=True,
+                  refusals=False):
     """The bag the nodes would record for a run, written directly with rosbags.
 
     Every message of step k is received at t_k (a recorder on simulated time);
-    step 3 is published twice (a lockstep repeat).
+    step 3 is published twice (a lockstep repeat).  ``refusals``: before each
+    odd step's answer, a status of a refused joint_states message stamped t_k,
+    which the controller publishes without a command.
     """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Twist, TwistStamped
@@ -332,6 +335,15 @@ def write_run_bag(path, scenario, run, stamped=False, pan_topic='pan_velocity', 
             write('/cmd_vel', twist, t)
             write(f'/{pan_topic}', Float64(data=wp) if pan_topic == 'pan_velocity'
                   else Float64MultiArray(data=[wp]), t)
+            if refusals and rec.k % 2:
+                refused = DiagnosticStatus(level=DiagnosticStatus.WARN, name='vpc_controller',
+                                           message='joint_states refused: NaN position',
+                                           values=[KeyValue(key='stamp', value=repr(t / 1e9)),
+                                                   KeyValue(key='mode', value='refused'),
+                                                   KeyValue(key='cost', value='1e9')])
+                array = DiagnosticArray(status=[refused])
+                array.header.stamp = header_stamp
+                write('/vpc/status', array, t)
             if with_status:
                 values = {'stamp': repr(t / 1e9), 'cost': repr(r.cost),
                           'terminal_error': repr(r.terminal_error),
@@ -370,15 +382,16 @@ def reference_tables(scenario, run):
     return (columns(trajectory_header(len(scenario.landmark)), rows), columns(PREDICTION_COLUMNS, preds))
 
 
-@pytest.mark.parametrize('stamped, pan_topic, with_status', [
-    (False, 'pan_velocity', True),
-    (True, 'pan_controller/commands', True),
-    (False, 'pan_velocity', False),          # no status: commands matched by bag order
+@pytest.mark.parametrize('stamped, pan_topic, with_status, refusals', [
+    (False, 'pan_velocity', True, False),
+    (True, 'pan_controller/commands', True, False),
+    (False, 'pan_velocity', False, False),          # no status: commands matched by bag order
+    (False, 'pan_velocity', True, True),            # statuses without a command are left out
 ])
-def test_bag_to_tables_reproduces_vpc_run(omega08_run, tmp_path, stamped, pan_topic, with_status):
+def test_bag_to_tables_reproduces_vpc_run(omega08_run, tmp_path, stamped, pan_topic, with_status, refusals):
     scenario, run = omega08_run
     bag = tmp_path / 'run'
-    write_run_bag(bag, scenario, run, stamped, pan_topic, with_status)
+    write_run_bag(bag, scenario, run, stamped, pan_topic, with_status, refusals)
     table, predictions = bag_to_tables(bag, scenario)
     ref, ref_predictions = reference_tables(scenario, run)
     assert len(table['k']) == len(run.steps) + 1 == 11

@@ -14,7 +14,9 @@
   (or the second entry of ``pan_controller/commands``; omega_t is 0 without one), and
   ``vpc/status`` once per solve on
   reliable topics, so when the three counts agree the i-th of each belong together and
-  the status key ``stamp`` gives t_k (the first answer to a stamp is the one applied).
+  the status key ``stamp`` gives t_k (the first answer to a stamp is the one applied); the
+  statuses of refused messages and incompatible QoS (modes NO_COMMAND_MODES) publish no
+  command and are left out.
   Otherwise the input of step k is the first command after the step-k odometry and
   before step k+1's, in bag order (receive time, then write order).
 - cost, terminal_error, terminal_feasible, iterations, solve_time_ms, obstacles_seen,
@@ -51,6 +53,7 @@ TOPICS = {'odom': 'odom', 'joints': 'joint_states', 'truth': 'features/ground_tr
           'tilt': 'tilt_velocity',
           'status': 'vpc/status', 'path': 'vpc/predicted_path'}
 STATUS_NAME = 'vpc_controller'
+NO_COMMAND_MODES = ('refused', 'qos')   # vpc/status modes that publish no command
 _FEASIBLE = {'true': 1, '1': 1, 'false': 0, '0': 0}
 
 
@@ -193,7 +196,9 @@ def bag_rows(bag_path, scenario, namespace='', stop_at_convergence=True):
         pans = [(pos, (p, t)) for (pos, p), t in zip(pans, tilts)]
     pans = pans or [(pos, tuple(float(v) for v in m.data) if scenario.tilt_is_input else float(m.data[0]))
                     for pos, m in by_topic[names['pan_array']] if len(m.data)]
+    # statuses answering a feature set: a refused message or an incompatible QoS comes without a command
     statuses = [(pos, *_status(m)) for pos, m in by_topic[names['status']]]
+    statuses = [s for s in statuses if s[2].get('mode') not in NO_COMMAND_MODES]
     status_at = {}
     for _, stamp, values, message in statuses:
         status_at.setdefault(stamp, (values, message))

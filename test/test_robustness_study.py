@@ -312,3 +312,22 @@ def test_bad_arguments_are_one_line_and_exit_2(capsys, args, needle):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and needle in err and err.startswith('robustness_study: error: ')
+
+
+def test_the_report_is_the_printed_result(tmp_path, capsys):
+    """--json and --report of one short run: the report holds the machine, date, command and
+    exactly the lines the run printed, made from the JSON's figures."""
+    import json
+
+    out, md = tmp_path / 'study.json', tmp_path / 'robustness.md'
+    args = ['--config', str(CONFIG), '--runs', '2', '--jobs', '1', '--conditions', 'exact',
+            '--max-steps', '4', '--json', str(out), '--report', str(md),
+            *[a for o in SMALL for a in ('-p', o)]]
+    assert rs.main(args) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    study = json.loads(out.read_text())
+    text = md.read_text()
+    assert f'- machine: {study["machine"]}' in text and f'- date: {study["date"]}' in text
+    assert '--runs 2' in text and all(line in text for line in printed)
+    row = next(line for line in printed if line.startswith('exact '))
+    assert row == rs.table_row('exact', study['summary']['exact'])

@@ -96,13 +96,6 @@ def test_vpc_table1_rejects_unknown_configuration(tmp_path):
     assert result.returncode == 2 and 'omega11' in result.stderr and 'Traceback' not in result.stderr
 
 
-def test_readme_documents_every_parameter():
-    from vpc_ros.core.scenario import SCHEMA
-    readme = (Path(__file__).resolve().parents[1] / 'README.md').read_text()
-    missing = [name for name in SCHEMA if f'| `{name}` |' not in readme]
-    assert not missing, f'README parameter table lacks {missing}'
-
-
 def test_vpc_demo_counts_a_node_cut_short_at_the_stop_as_stopped():
     """nodes.json's verdicts: 0, -SIGINT and -SIGALRM (the node's own teardown deadline) are
     stops; the controller killed on purpose is marked; anything else crashed."""

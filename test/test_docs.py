@@ -1,0 +1,42 @@
+"""The documentation: the parameter reference is the schema's, and every link resolves."""
+
+import re
+from pathlib import Path
+
+from vpc_ros.core.scenario import SCHEMA
+from vpc_ros.tools.parameter_table import DEFAULT_FILE, markdown
+
+ROOT = Path(__file__).resolve().parents[1]
+LINK = re.compile(r'\]\(([^)\s]+)\)')
+
+
+def test_the_parameter_reference_is_generated_from_the_schema():
+    """docs/parameters.md is what `python -m vpc_ros.tools.parameter_table` writes, and lists
+    every parameter once (regenerate it after changing the schema)."""
+    text = DEFAULT_FILE.read_text(encoding='utf-8')
+    assert text == markdown(), 'docs/parameters.md is stale: run python -m vpc_ros.tools.parameter_table'
+    for name in SCHEMA:
+        assert text.count(f'| `{name}` |') == 1, name
+
+
+def documents():
+    return [ROOT / 'README.md', *sorted((ROOT / 'docs').glob('*.md'))]
+
+
+def test_every_relative_link_in_the_readme_and_docs_resolves():
+    """Links to files (and to images) from README.md and docs/*.md point at files that exist."""
+    broken = []
+    for doc in documents():
+        for target in LINK.findall(doc.read_text(encoding='utf-8')):
+            if re.match(r'[a-z]+://|#|mailto:', target):
+                continue
+            path = (doc.parent / target.split('#')[0]).resolve()
+            if not path.exists():
+                broken.append(f'{doc.relative_to(ROOT)} -> {target}')
+    assert not broken, broken
+
+
+def test_the_link_check_sees_a_broken_link(tmp_path):
+    """The pattern finds markdown links and images (so the check above can fail)."""
+    text = 'see [the report](docs/missing.md) and ![a figure](pan_tilt/x.png) but not http://x'
+    assert LINK.findall(text) == ['docs/missing.md', 'pan_tilt/x.png']

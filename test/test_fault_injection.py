@@ -26,7 +26,7 @@ from vpc_ros.core.closed_loop import run_closed_loop
 from vpc_ros.core.faults import FaultInjector, FaultSettings
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.nodes.messages import features_from_message, to_seconds
-from vpc_ros.tools.bag_report import read_messages
+from vpc_ros.tools.bag_report import NO_COMMAND_MODES, read_messages
 from vpc_ros.tools.demo import STOPPED
 from vpc_ros.tools.run import resolve_config
 from vpc_ros.tools.trajectory_file import read_csv
@@ -208,7 +208,8 @@ def test_the_node_delivers_the_pure_class_faults_with_the_input_stamps(ros):
 
     args = ['fault_injector.delay_steps:=1', 'fault_injector.nan_steps:=[2]',
             'fault_injector.short_steps:=[3]', 'fault_injector.pixel_noise_std:=0.5',
-            'fault_injector.seed:=9']
+            'fault_injector.seed:=9',
+            'feature_extractor.image_qos:=reliable']     # the feature stream's QoS, as in lockstep
     ros('--params-file', CONFIG / 'omega07.yaml', *[a for o in args for a in ('-p', o)])
     node = FaultInjectorNode()
     probe = Probe(node)
@@ -338,6 +339,8 @@ class Recording:
                 st = m.status[0]
                 values = {kv.key: kv.value for kv in st.values}
                 entry = (_step(float(values['stamp']), dt), st.level, st.message, values)
+                if topic == '/vpc/status' and values.get('mode') in NO_COMMAND_MODES:
+                    continue                     # a refused message or a QoS problem: no answer
                 self.received.setdefault((topic, entry[0]), ts)
                 {'/vpc/status': self.answers, '/simulator/status': self.repeats,
                  '/fault_injector/status': self.injected}[topic].append(entry)
@@ -401,7 +404,8 @@ def check_requirements(rec, final=True, unrecorded=()):
     assert clearance.min() >= d_s - 1e-6, (clearance.min(), d_s)
     # one answer per step, every step answered
     stamps = [a[0] for a in rec.answers]
-    assert len(stamps) == len(set(stamps)), 'a step answered twice'
+    twice = [a for a in rec.answers if stamps.count(a[0]) > 1]
+    assert not twice, f'a step answered twice: {[(a[0], a[2], a[3].get("mode")) for a in twice]}'
     missing = set(range(rec.last)) - set(stamps)
     assert missing <= set(unrecorded), sorted(missing - set(unrecorded))
     stopped = set()

@@ -1,7 +1,8 @@
 """fault_injector: a faulty link between the feature extractor and the controller, for tests.
 
 Subscribes ``features/raw`` and republishes on ``features`` (geometry_msgs/PoseArray,
-the README mapping, stream QoS; remap either with ``-r``), through
+docs/interface.md's mapping, with the feature stream's QoS of
+``feature_extractor.image_qos``, which it is part of; remap either with ``-r``), through
 vpc_ros.core.faults.FaultInjector configured by the ``fault_injector.*``
 parameters: a delay of whole steps, drops, Gaussian pixel and depth noise, NaN
 features and short (one point less) messages at given steps.  Step k of a
@@ -24,7 +25,7 @@ from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import features_from_message, features_message, status_message, to_seconds
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
-from vpc_ros.nodes.qos import stream_qos
+from vpc_ros.nodes.qos import named_qos
 
 
 class FaultInjectorNode(LeanNode):
@@ -37,7 +38,7 @@ class FaultInjectorNode(LeanNode):
         self.scenario = sc = declare_scenario(self)
         self.settings = FaultSettings.from_params(sc.params)
         self.injector = FaultInjector(self.settings)
-        qos = stream_qos(sc.params)
+        qos = named_qos(sc.params['feature_extractor.image_qos'])   # in the extractor's stream
         # subscriptions before publishers: a publisher in the graph means this node listens
         self.create_subscription(PoseArray, 'features/raw', self.on_features, qos)
         self.pub_features = self.create_publisher(PoseArray, 'features', qos)

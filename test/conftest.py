@@ -7,7 +7,13 @@ points are projected with the pinhole model.  Derivatives are central finite
 differences.
 """
 
+import os
+import signal
+import subprocess
+import time
+
 import numpy as np
+import pytest
 from ros_probe import ros  # noqa: F401  (the rclpy fixture of the node tests)
 from hypothesis import settings
 from scipy.integrate import solve_ivp
@@ -119,3 +125,85 @@ def assert_jacobian_close(analytic, numeric, n_in, rtol, what=''):
     assert np.all(err <= bound), (
         f'{what}: column {worst} relative error {err[worst] / max(ref[worst], 1e-300):.3e} '
         f'(abs {err[worst]:.3e}, |fd| {ref[worst]:.3e}, rtol {rtol})')
+
+
+# -- nodes as processes on a DDS domain of their own (test_hardware_robot, test_fuzz) ------------
+
+class DDSRun:
+    """Processes on a ROS_DOMAIN_ID of their own (dds_setup.claim_domain), and a probe node there.
+
+    ``inbox[topic]``: (wall time s, message) of every message the probe received on ``topic``.
+    """
+
+    def __init__(self, logs):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile
+        from vpc_ros.tools.run import config_dirs
+
+        self.domain = claim_domain()
+        self.env = with_transport_profile(dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
+                                               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'), config_dirs())
+        self.logs, self.procs, self.inbox = logs, {}, {}
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=self.domain)
+        self.node = rclpy.create_node('dds_run_probe', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def start(self, name, *command):
+        """Start ``command`` (its stdout and stderr to the log ``name``)."""
+        with open(self.logs / f'{name}.log', 'w', encoding='utf-8') as log:
+            self.procs[name] = subprocess.Popen([str(c) for c in command], stdout=log,
+                                                stderr=subprocess.STDOUT, env=self.env)
+
+    def log(self, name):
+        return (self.logs / f'{name}.log').read_text(encoding='utf-8')
+
+    def alive(self, name):
+        return self.procs[name].poll() is None
+
+    def listen(self, msg_type, topic, qos=10):
+        self.inbox[topic] = box = []
+        self.node.create_subscription(msg_type, topic, lambda m: box.append((time.time(), m)), qos)
+
+    def spin_until(self, condition, timeout, what='the nodes'):
+        deadline = time.monotonic() + timeout
+        while not condition():
+            dead = [n for n in self.procs if not self.alive(n)]
+            assert not dead, f'{dead} ended: ' + ''.join(self.log(n)[-3000:] for n in dead)
+            assert time.monotonic() < deadline, f'timed out ({timeout} s) waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def stop(self, grace=20.0):
+        """SIGINT every process still running, wait; {name: exit code} (a kill after ``grace``)."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + grace
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        return {name: proc.returncode for name, proc in self.procs.items()}
+
+    def close(self):
+        self.stop()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+@pytest.fixture
+def dds_run(tmp_path):
+    """A DDSRun whose processes are stopped at the end of the test."""
+    run = DDSRun(tmp_path)
+    yield run
+    run.close()

@@ -12,6 +12,7 @@ the bounds).
 """
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -172,14 +173,17 @@ def test_malformed_messages_leave_every_node_running_and_answering(dds_run):
     publishers = {topic: run.node.create_publisher(kind, topic, qos_profile_sensor_data if topic in SENSOR
                                                    else 10) for topic, kind in TYPES.items()}
 
-    def answered(after):
-        """Every node has answered good input stamped after ``after`` (sim time s)."""
-        status = [m.status[0] for _, m in run.inbox['vpc/status'] if to_seconds(m.header.stamp) > after]
+    def answered(after, since=0.0):
+        """Every node has answered good input stamped after ``after`` (sim time s), received
+        after ``since`` (wall time s: the probe hears its own malformed messages too)."""
+        def new(topic):
+            return [m for w, m in run.inbox[topic] if w > since]
+        status = [m.status[0] for m in new('vpc/status') if to_seconds(m.header.stamp) > after]
         return (any(s.level == DiagnosticStatus.OK and {v.key: v.value for v in s.values}['mode'] == 'vpc'
                     for s in status)
-                and any(to_seconds(m.header.stamp) > after for _, m in run.inbox['features'])
-                and any(to_seconds(m.markers[0].header.stamp) > after for _, m in run.inbox['obstacles'])
-                and any(to_seconds(m.header.stamp) > after for _, m in run.inbox['odom']))
+                and any(to_seconds(m.header.stamp) > after for m in new('features'))
+                and any(to_seconds(m.markers[0].header.stamp) > after for m in new('obstacles') if m.markers)
+                and any(to_seconds(m.header.stamp) > after for m in new('odom')))
     run.spin_until(lambda: answered(0.0), 60.0, 'the closed loop')
     run.spin_until(lambda: all(p.get_subscription_count() for p in publishers.values()
                                if p.topic_name != '/camera/camera_info'), 10.0, 'the input topics')
@@ -188,8 +192,8 @@ def test_malformed_messages_leave_every_node_running_and_answering(dds_run):
             publishers[topic].publish(msg)
             run.spin_for(0.02)
         run.spin_for(0.1)
-    after = to_seconds(run.inbox['/clock'][-1][1].clock)
-    run.spin_until(lambda: answered(after), 20.0, 'good answers after the malformed messages')
+    after, since = to_seconds(run.inbox['/clock'][-1][1].clock), time.time() + 0.2
+    run.spin_until(lambda: answered(after, since), 20.0, 'good answers after the malformed messages')
     # and for WATCH s of simulated time more: no stop, every obstacle seen (none of the malformed
     # messages, the future-stamped ones included, still stands for an input)
     run.spin_until(lambda: to_seconds(run.inbox['/clock'][-1][1].clock) > after + WATCH, 20.0,

@@ -169,11 +169,13 @@ class DDSRun:
         self.node.create_subscription(msg_type, topic, lambda m: box.append((time.time(), m)), qos)
 
     def spin_until(self, condition, timeout, what='the nodes'):
+        """Spin the probe until ``condition()``; fails after ``timeout`` s or if a process ended."""
         deadline = time.monotonic() + timeout
         while not condition():
             dead = [n for n in self.procs if not self.alive(n)]
             assert not dead, f'{dead} ended: ' + ''.join(self.log(n)[-3000:] for n in dead)
-            assert time.monotonic() < deadline, f'timed out ({timeout} s) waiting for {what}'
+            assert time.monotonic() < deadline, \
+                f'timed out ({timeout} s) waiting for {what() if callable(what) else what}'
             self.executor.spin_once(timeout_sec=0.02)
 
     def spin_for(self, seconds):

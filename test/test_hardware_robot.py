@@ -23,7 +23,7 @@ from std_msgs.msg import Float64
 from visualization_msgs.msg import Marker, MarkerArray
 
 from conftest import integrate_for, pinhole, points_in_camera, to_robot_frame
-from vpc_ros.core.scenario import SCHEMA, load_scenario
+from vpc_ros.core.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
 CONFIG = HERE.parent / 'config' / 'omega07.yaml'
@@ -35,11 +35,9 @@ TIMEOUT = 0.5           # s, the robot's command watchdog
 ANSWER_TIME = 0.1
 
 
-def controller_overrides():
-    """-p arguments of a controller reading a robot's sensor QoS features, on the wall clock."""
-    qos = ('controller.feature_qos:=sensor' if 'controller.feature_qos' in SCHEMA
-           else 'simulator.mode:=realtime')     # the controller's features QoS before feature_qos
-    return ['-p', qos]
+# what a robot's controller needs beyond the scene: features with the camera's sensor QoS (the
+# default, said explicitly); the node clock is the wall clock (no use_sim_time)
+CONTROLLER = ['-p', 'controller.feature_qos:=sensor']
 
 
 def start_robot(run, trajectory, feature_rate):
@@ -180,7 +178,7 @@ def drive_to_goal(run, tmp_path, feature_rate, pause=None):
     path = tmp_path / 'trajectory.json'
     start_robot(run, path, feature_rate)
     run.start('vpc_controller', BIN / 'vpc_controller', '--ros-args', '--params-file', CONFIG,
-              *controller_overrides())
+              *CONTROLLER)
     run.listen(Twist, 'cmd_vel')
     run.listen(DiagnosticArray, 'vpc/status')
     status = run.inbox['vpc/status']
@@ -194,7 +192,8 @@ def drive_to_goal(run, tmp_path, feature_rate, pause=None):
     def reached():
         last = status[-1][1].status[0] if status else None
         return last is not None and last.level == DiagnosticStatus.OK and last.message == 'goal reached'
-    run.spin_until(reached, 90.0, "vpc_controller's 'goal reached'")
+    run.spin_until(reached, 90.0, lambda: "vpc_controller's 'goal reached', last status: "
+                   + str([s.status[0].message for _, s in status[-3:]]))
     run.spin_for(0.5)
     assert run.stop() == {'hardware_robot': 0, 'vpc_controller': 0}
     for name in ('hardware_robot', 'vpc_controller'):

@@ -77,6 +77,9 @@ def test_out_of_order_and_repeated_stamps_refused_and_counted():
     stored, why = h.add(ns(1.02), [PAN], [9.0], [])
     assert stored == [] and 'repeated stamp' in why[0]
     assert h.refused == 2
+    # the same message again (delivered or published twice): a duplicate, not a refusal
+    assert h.add(ns(1.02), [PAN], [0.3], [0.0]) == ([], [])
+    assert h.refused == 2 and h.duplicates == 1 and h.ignored == 0
     assert h.at(PAN, ns(1.01))[0] == pytest.approx(0.25, abs=1e-12)   # the history is unchanged
 
 
@@ -96,6 +99,14 @@ def test_each_malformed_message_refused_with_a_reason(names, positions, velociti
     stored, reasons = h.add(ns(stamp), names, positions, velocities, efforts)
     assert stored == [] and len(reasons) == 1 and words in reasons[0]
     assert h.refused == 1 and h.newest(PAN) is None
+
+
+def test_values_that_are_no_sequences_are_refused_not_raised():
+    h = JointHistory([PAN], 0.1)
+    stored, reasons = h.add(ns(1.0), [PAN], None)
+    assert stored == [] and reasons[0].startswith('malformed message') and h.refused == 1
+    stored, reasons = h.add(ns(1.0), [PAN], ['a'])
+    assert stored == [] and 'not a number' in reasons[0] and h.refused == 2
 
 
 def test_other_joints_kept_apart_and_a_message_without_tracked_joints_ignored():

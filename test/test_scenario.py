@@ -276,3 +276,28 @@ def test_closed_form_is_refused_with_a_tilt(overrides):
     msg = expect_error('vpc.prediction_model', overrides=['vpc.prediction_model:=closed_form', *overrides])
     assert 'robot.tilt_angle' in msg and 'robot.tilt_velocity_bounds' in msg
     load_scenario(None, ['vpc.prediction_model:=closed_form'])          # no tilt: accepted
+
+
+@pytest.mark.parametrize('overrides, name', [
+    (['controller.feature_qos:=best_effort'], 'controller.feature_qos'),
+    (['feature_extractor.image_qos:=RELIABLE'], 'feature_extractor.image_qos'),
+    (['controller.pan_joint:=" "'], 'controller.pan_joint'),
+    (['controller.tilt_joint:=pan_joint'], 'controller.tilt_joint'),
+    (['controller.joint_state_tolerance:=0.0'], 'controller.joint_state_tolerance'),
+    (['controller.joint_state_tolerance:=.nan'], 'controller.joint_state_tolerance'),
+    (['controller.obstacle_timeout:=-0.5'], 'controller.obstacle_timeout'),
+    (['controller.obstacle_timeout:=.inf'], 'controller.obstacle_timeout'),
+    (['controller.input_wait:=-0.01'], 'controller.input_wait'),
+    (['controller.input_wait:=.inf'], 'controller.input_wait'),
+])
+def test_bad_input_parameter_is_a_one_line_config_error(overrides, name):
+    expect_error(name, overrides=overrides)
+
+
+def test_input_parameters_default_to_a_real_robot():
+    p = load_scenario(None).params
+    assert (p['controller.feature_qos'], p['feature_extractor.image_qos']) == ('sensor', 'sensor')
+    assert (p['controller.pan_joint'], p['controller.tilt_joint']) == ('pan_joint', 'tilt_joint')
+    sc = load_scenario(None, ['controller.feature_qos:=reliable', 'controller.input_wait:=0.0',
+                              'controller.pan_joint:=head_pan'])
+    assert sc.params['controller.feature_qos'] == 'reliable' and sc.params['controller.input_wait'] == 0.0

@@ -25,9 +25,9 @@ nothing it publishes shares a stamp:
   reliable) at ``--obstacle-rate`` (10 Hz), stamped at sensing, range-limited as the scenario
   says (closed_loop.sense_obstacles).
 
-The camera joints are a list (ARM_JOINTS): joint i is state[3 + i], driven by input[2 + i].
-joint_states carries one per camera angle of the scenario's state (pan, and the tilt when the
-state has theta_t); the input bounds say how many are driven (a fixed tilt is not).
+The camera joints are a list (ARM_JOINTS): joint i is state[3 + i], driven by input[2 + i];
+the scenario's input bounds say how many there are (the tilt when it is driven; a fixed tilt
+is a mounting angle, in the state but not a joint).
 
 On SIGINT the node writes its true trajectory to the ``--trajectory`` JSON file:
 ``start_ns`` (wall clock, ns since the epoch), ``columns`` [t (s after start_ns), the state,
@@ -102,8 +102,7 @@ class HardwareRobot(LeanNode):
         self.lower = np.asarray(sc.settings.bounds.lower, dtype=float)
         self.upper = np.asarray(sc.settings.bounds.upper, dtype=float)
         self.state = np.array(sc.initial_state, dtype=float)
-        self.joints = ARM_JOINTS[:len(self.state) - 3]      # published in joint_states
-        self.arm = ARM_JOINTS[:len(self.lower) - 2]         # driven by a velocity command
+        self.arm = ARM_JOINTS[:len(self.lower) - 2]         # the driven camera joints
         self.wheels = np.zeros(2)                  # rad, wheel joint positions
         self.applied = np.zeros(len(self.lower))   # command applied since state_ns
         self.latest = np.zeros(len(self.lower))    # latest accepted command
@@ -204,10 +203,9 @@ class HardwareRobot(LeanNode):
             return
         state, wheels = self.state_at(now)
         v, omega = self.applied[:2]
-        names = [name for name, _ in self.joints] + list(WHEEL_JOINTS)
-        position = [*state[3:], *wheels]
-        driven = [self.applied[2 + i] if i < len(self.arm) else 0.0 for i in range(len(self.joints))]
-        velocity = [*driven, (v - omega * WHEEL_TRACK / 2.0) / WHEEL_RADIUS,
+        names = [name for name, _ in self.arm] + list(WHEEL_JOINTS)
+        position = [*state[3:3 + len(self.arm)], *wheels]
+        velocity = [*self.applied[2:], (v - omega * WHEEL_TRACK / 2.0) / WHEEL_RADIUS,
                     (v + omega * WHEEL_TRACK / 2.0) / WHEEL_RADIUS]
         order = self.rng.permutation(len(names))
         msg = JointState(name=[names[j] for j in order], position=[float(position[j]) for j in order],
@@ -245,7 +243,7 @@ class HardwareRobot(LeanNode):
 
     def trajectory(self):
         """The JSON record of the module docstring."""
-        columns = ['t', *BASE_COLUMNS, *ARM_STATE[:len(self.joints)], 'v', 'omega_r',
+        columns = ['t', *BASE_COLUMNS, *ARM_STATE[:len(self.state) - 3], 'v', 'omega_r',
                    *ARM_INPUTS[:len(self.arm)]]
         return {'start_ns': self.start_ns, 'columns': columns, 'rows': self.rows, 'pauses': self.pauses,
                 'features': self.published}

@@ -40,24 +40,27 @@ ANSWER_TIME = 0.1
 CONTROLLER = ['-p', 'controller.feature_qos:=sensor']
 
 
-def start_robot(run, trajectory, feature_rate):
+def start_robot(run, trajectory, feature_rate, *overrides):
     run.start('hardware_robot', sys.executable, HERE / 'hardware_robot.py', '--trajectory', trajectory,
               '--feature-rate', feature_rate, '--latency', LATENCY, '--command-timeout', TIMEOUT,
-              '--ros-args', '--params-file', CONFIG)
+              '--ros-args', '--params-file', CONFIG, *[a for o in overrides for a in ('-p', o)])
 
 
 def read_trajectory(path):
+    """({column: values, 'state': (N, n_x), 'command': (N, n_u)}, the whole record)."""
     record = json.loads(Path(path).read_text())
-    rows = np.array(record['rows'])
-    return {name: rows[:, i] for i, name in enumerate(record['columns'])}, record
+    rows, columns = np.array(record['rows']), record['columns']
+    table = {name: rows[:, i] for i, name in enumerate(columns)}
+    table['state'], table['command'] = rows[:, 1:columns.index('v')], rows[:, columns.index('v'):]
+    return table, record
 
 
 def state_of(table, i):
-    return np.array([table[n][i] for n in ('x_r', 'y_r', 'theta_r', 'theta_p')])
+    return table['state'][i]
 
 
 def command_of(table, i):
-    return np.array([table[n][i] for n in ('v', 'omega_r', 'omega_p')])
+    return table['command'][i]
 
 
 def true_state_at(table, t):
@@ -170,6 +173,44 @@ def test_the_robot_integrates_exactly_and_publishes_like_hardware(dds_run, tmp_p
         want = np.column_stack((to_robot_frame(scenario.obstacles[:, :2], truth), scenario.obstacles[:, 2]))
         np.testing.assert_allclose(got, want, atol=1e-9)
     assert record['pauses'] == []
+
+
+def test_a_driven_tilt_is_a_joint_of_the_robot(dds_run, tmp_path):
+    overrides = ['robot.tilt_velocity_bounds:=[-0.1, 0.1]', 'robot.tilt_angle:=0.05']
+    scenario = load_scenario(CONFIG, overrides)
+    assert scenario.tilt_is_input
+    run, path = dds_run, tmp_path / 'trajectory.json'
+    start_robot(run, path, 10.0, *overrides)
+    run.listen(JointState, 'joint_states')
+    run.listen(PoseArray, 'features', qos_profile_sensor_data)
+    tilt = run.node.create_publisher(Float64, 'tilt_velocity', 10)
+    run.spin_until(lambda: tilt.get_subscription_count() and run.inbox['features'], 20.0, 'the robot')
+    for omega_t in [0.05] * 20 + [0.5] * 20:               # the second saturates to 0.1 rad/s
+        tilt.publish(Float64(data=omega_t))
+        run.spin_for(0.05)
+    assert run.stop() == {'hardware_robot': 0}
+    table, record = read_trajectory(path)
+    assert record['columns'][4:6] == ['theta_p', 'theta_t'] and table['command'].shape[1] == 4
+    dt = np.diff(table['t'])
+    assert table['theta_t'][0] == 0.05
+    assert abs(table['theta_t'][-1] - 0.05 - np.sum(table['omega_t'][:-1] * dt)) < 1e-12
+    assert set(table['omega_t']) == {0.0, 0.05, 0.1}
+    for i in np.linspace(1, len(dt) - 2, 10).astype(int):
+        np.testing.assert_allclose(integrate_for(state_of(table, i), command_of(table, i), dt[i]),
+                                   state_of(table, i + 1), atol=1e-9)
+    joints = [m for _, m in run.inbox['joint_states']]
+    assert {tuple(sorted(m.name)) for m in joints} == {
+        ('left_wheel_joint', 'pan_joint', 'right_wheel_joint', 'tilt_joint')}
+    for m in joints[::25]:
+        truth = true_state_at(table, seconds(record, m.header.stamp))
+        assert abs(m.position[m.name.index('tilt_joint')] - truth[4]) < 1e-9
+    # the features are the tilted camera's view (conftest: the rotation about y_c)
+    for _, m in run.inbox['features'][::10]:
+        truth = true_state_at(table, seconds(record, m.header.stamp))
+        want, depth = pinhole(points_in_camera(truth, scenario.mounting, scenario.landmark),
+                              scenario.intrinsics.focal_length)
+        got = np.array([[p.position.x, p.position.y, p.position.z] for p in m.poses])
+        np.testing.assert_allclose(got, np.column_stack((want, depth)), atol=1e-6)
 
 
 # -- vpc_controller on the robot ---------------------------------------------------------------------

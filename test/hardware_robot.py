@@ -9,8 +9,9 @@ Unlike the lockstep simulator it keeps wall time only (never publishes /clock) a
 nothing it publishes shares a stamp:
 
 - the plant: the exact kinematics (vpc_ros.core.kinematics.step) integrated at 100 Hz
-  over the wall time elapsed, with the latest cmd_vel (Twist, or TwistStamped with
-  ``enable_stamped_cmd_vel``) and joint velocity commands (pan_velocity, std_msgs/Float64),
+  over the wall time elapsed and at the arrival of each command, with the latest cmd_vel
+  (Twist, or TwistStamped with ``enable_stamped_cmd_vel``) and joint velocity commands
+  (pan_velocity, std_msgs/Float64),
   saturated to the scenario's bounds, NaN/Inf refused, and a watchdog: a command older than
   ``--command-timeout`` (0.5 s) gives zero velocity for its part (base or joint);
 - joint_states (reliable) at ``--joint-rate`` (50 Hz), stamped at publish time: the camera
@@ -31,8 +32,9 @@ is a mounting angle, in the state but not a joint).
 
 On SIGINT the node writes its true trajectory to the ``--trajectory`` JSON file:
 ``start_ns`` (wall clock, ns since the epoch), ``columns`` [t (s after start_ns), the state,
-the command applied from t on], one row per 100 Hz tick, ``pauses`` [[start, end]] (s after
-start_ns) of the joint_states pauses and ``features`` [[capture, publish]] (s after start_ns).
+the command applied from t on], one row per 100 Hz tick and per command arrival, ``pauses``
+[[start, end]] (s after start_ns) of the joint_states pauses and ``features`` [[capture,
+publish]] (s after start_ns).
 """
 
 import argparse
@@ -164,16 +166,27 @@ class HardwareRobot(LeanNode):
         if v is not None and omega is not None:
             self.latest[:2] = v, omega
             self.received_ns[0] = self.now_ns()
+            self.update(self.received_ns[0])
 
     def on_joint_command(self, i, value):
         accepted = self.accept(2 + i, value, self.arm[i][1])
         if accepted is not None:
             self.latest[2 + i] = accepted
             self.received_ns[1 + i] = self.now_ns()
+            self.update(self.received_ns[1 + i])
 
     def on_control(self):
-        """100 Hz: integrate up to now, then apply the latest commands (zero where stale)."""
-        now = self.now_ns()
+        """The 100 Hz tick: integrate, and the watchdog."""
+        self.update(self.now_ns())
+
+    def update(self, now):
+        """Integrate up to ``now`` (ns), then apply the latest commands (zero where stale), a row.
+
+        Called at every tick and as a command arrives: a command takes effect on arrival (an
+        ideal actuator), so cmd_vel and pan_velocity, published together, start together;
+        applied at the next tick instead, one of them alone for up to 10 ms moved S by up to
+        0.3 px at the goal (the camera turning at 0.1 rad/s, f = 400 px).
+        """
         self.state, self.wheels = self.state_at(now)
         self.state_ns = now
         timeout = self.settings.command_timeout * 1e9

@@ -124,10 +124,11 @@ def test_the_robot_integrates_exactly_and_publishes_like_hardware(dds_run, tmp_p
     table, record = read_trajectory(path)
     sent = np.array(sent) - record['start_ns'] * 1e-9
 
-    # exact integration between the rows (an ODE, not the robot's closed form), 100 Hz ticks
-    # (the first row is the start, before the spin; the last one the stop)
+    # exact integration between the rows (an ODE, not the robot's closed form): 100 Hz ticks and
+    # the command arrivals (the first row is the start, before the spin; the last one the stop)
     t, dt = table['t'], np.diff(table['t'])
-    assert 0.009 < np.median(dt) < 0.011 and np.percentile(dt[1:-1], 99) < 0.02, np.median(dt)
+    ticks = len(t) - 2 - (2 * len(sent) - 6)                # the 6 NaN base commands: no row
+    assert 0.98 * 100.0 < ticks / (t[-2] - t[1]) < 101.0 and np.percentile(dt[1:-1], 99) < 0.02
     for i in np.linspace(1, len(dt) - 2, 25).astype(int):
         np.testing.assert_allclose(integrate_for(state_of(table, i), command_of(table, i), dt[i]),
                                    state_of(table, i + 1), atol=1e-9)

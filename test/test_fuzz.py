@@ -38,6 +38,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'omega07.yaml'
 BIN = Path(sys.executable).parent
 NODES = ('simulator', 'feature_extractor', 'obstacle_sensor', 'vpc_controller')
 NAN, INF = float('nan'), float('inf')
+IMAGE_PAIRS = 8     # malformed image pairs, stamped now + 0.02 + 0.001 k s
 WATCH = 3.0         # s of simulated time watched after the malformed messages
 
 
@@ -170,6 +171,7 @@ def test_malformed_messages_leave_every_node_running_and_answering(dds_run):
     run.listen(MarkerArray, 'obstacles')
     run.listen(Odometry, 'odom')
     run.listen(Twist, 'cmd_vel')
+    run.listen(DiagnosticArray, 'feature_extractor/status')
     publishers = {topic: run.node.create_publisher(kind, topic, qos_profile_sensor_data if topic in SENSOR
                                                    else 10) for topic, kind in TYPES.items()}
 
@@ -187,7 +189,8 @@ def test_malformed_messages_leave_every_node_running_and_answering(dds_run):
     run.spin_until(lambda: answered(0.0), 60.0, 'the closed loop')
     run.spin_until(lambda: all(p.get_subscription_count() for p in publishers.values()
                                if p.topic_name != '/camera/camera_info'), 10.0, 'the input topics')
-    for topic, msg in malformed(scenario, to_seconds(run.inbox['/clock'][-1][1].clock)):
+    start = to_seconds(run.inbox['/clock'][-1][1].clock)
+    for topic, msg in malformed(scenario, start):
         for _ in range(2):
             publishers[topic].publish(msg)
             run.spin_for(0.02)
@@ -210,6 +213,15 @@ def test_malformed_messages_leave_every_node_running_and_answering(dds_run):
     assert codes == dict.fromkeys(NODES, 0), codes
     for name in NODES:
         assert 'Traceback' not in logs[name], logs[name][-3000:]
+    # the malformed messages did arrive (a QoS mismatch would drop them silently): refused,
+    # counted (controller), reported (extractor: each malformed pair, WARN) or logged
+    counts = {v.key: v.value for v in run.inbox['vpc/status'][-1][1].status[0].values}
+    assert all(int(counts[f'refused_{t}']) > 0 for t in ('joint_states', 'features', 'obstacles')), counts
+    pairs = {round(to_seconds(m.header.stamp) - start, 6) for _, m in run.inbox['feature_extractor/status']
+             if m.status[0].level == DiagnosticStatus.WARN}
+    assert pairs >= {round(0.02 + 0.001 * k, 6) for k in range(IMAGE_PAIRS)}, sorted(pairs)
+    assert 'odom refused' in logs['obstacle_sensor'], logs['obstacle_sensor'][-2000:]
+    assert 'rejected (not finite)' in logs['simulator'], logs['simulator'][-2000:]
     # the simulator kept to the bounds: the robot never moved backwards nor turned too fast
     odom = [m.twist.twist for _, m in run.inbox['odom']]
     assert all(0.0 <= o.linear.x <= 0.4 and abs(o.angular.z) <= 0.1 for o in odom)

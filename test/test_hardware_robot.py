@@ -273,10 +273,12 @@ def test_the_controller_stops_without_joint_states_and_resumes(dds_run, tmp_path
     (paused, resumed), = record['pauses']
     start = record['start_ns'] * 1e-9           # every time below: s after the robot's start
     commands = [(w - start, m.linear.x, m.angular.z) for w, m in dds_run.inbox['cmd_vel']]
-    # zero velocity within one feature period: the first set captured after the pause is
-    # published LATENCY later and answered by a stop
+    # zero velocity within one feature period once the pan angle is unknown: the controller may
+    # extrapolate the last joint_states for controller.joint_state_tolerance; the first set
+    # captured after that is published LATENCY later and answered by a stop
+    tolerance = scenario.params['controller.joint_state_tolerance']
     stops = [w for w, v, omega in commands if w > paused and v == 0.0 and omega == 0.0]
-    assert stops and stops[0] - paused <= 1.0 / rate + LATENCY + ANSWER_TIME, stops[:1]
+    assert stops and stops[0] - paused <= tolerance + 1.0 / rate + LATENCY + ANSWER_TIME, stops[:1]
     statuses = [(w - start, s.status[0]) for w, s in dds_run.inbox['vpc/status']]
     errors = [(w, s) for w, s in statuses if paused < w < resumed]
     assert errors and all(s.level == DiagnosticStatus.ERROR and 'joint_states' in s.message

@@ -3,6 +3,7 @@
 No simulator: the robot integrates the exact kinematics at 100 Hz, publishes joint_states at
 50 Hz with two wheel joints in a shuffled order, features at 2 Hz or 10 Hz stamped at capture
 and published 30 ms later, obstacles at 10 Hz with their own stamps; nothing shares a stamp.
+The 2 Hz run sends cmd_vel as TwistStamped (enable_stamped_cmd_vel), the others as Twist.
 The truths are the robot's own trajectory file (its true state and applied command at 100 Hz)
 and this file's independent geometry (conftest: pinhole projection, robot frame, ODE
 integration), never the controller's view of itself.
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseArray, Twist
+from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -216,13 +217,18 @@ def test_a_driven_tilt_is_a_joint_of_the_robot(dds_run, tmp_path):
 
 # -- vpc_controller on the robot ---------------------------------------------------------------------
 
-def drive_to_goal(run, tmp_path, feature_rate, pause=None):
-    """Robot and controller until an OK 'goal reached' (``pause``: (after s, for s) of joint_states)."""
+def drive_to_goal(run, tmp_path, feature_rate, pause=None, stamped=False):
+    """Robot and controller until an OK 'goal reached'.
+
+    ``pause``: (after s, for s) of joint_states; ``stamped``: cmd_vel as TwistStamped
+    (enable_stamped_cmd_vel on both).  run.inbox['cmd_vel'] holds Twists either way.
+    """
     path = tmp_path / 'trajectory.json'
-    start_robot(run, path, feature_rate)
+    stamping = [f'enable_stamped_cmd_vel:={str(stamped).lower()}']
+    start_robot(run, path, feature_rate, *stamping)
     run.start('vpc_controller', BIN / 'vpc_controller', '--ros-args', '--params-file', CONFIG,
-              *CONTROLLER)
-    run.listen(Twist, 'cmd_vel')
+              *CONTROLLER, '-p', *stamping)
+    run.listen(TwistStamped if stamped else Twist, 'cmd_vel')
     run.listen(DiagnosticArray, 'vpc/status')
     status = run.inbox['vpc/status']
     run.spin_until(lambda: status, 40.0, 'the first status of vpc_controller')
@@ -241,6 +247,9 @@ def drive_to_goal(run, tmp_path, feature_rate, pause=None):
     assert run.stop() == {'hardware_robot': 0, 'vpc_controller': 0}
     for name in ('hardware_robot', 'vpc_controller'):
         assert 'Traceback' not in run.log(name), run.log(name)[-3000:]
+    if stamped:
+        assert run.inbox['cmd_vel'] and all(m.header.frame_id == 'base_link' for _, m in run.inbox['cmd_vel'])
+        run.inbox['cmd_vel'] = [(w, m.twist) for w, m in run.inbox['cmd_vel']]
     return read_trajectory(path)
 
 
@@ -258,10 +267,10 @@ def assert_reached_safely(run, scenario, table):
     assert np.all(commands >= lower) and np.all(commands <= upper)
 
 
-@pytest.mark.parametrize('feature_rate', [2.0, 10.0])
-def test_the_controller_drives_the_robot_to_the_goal(dds_run, tmp_path, feature_rate):
+@pytest.mark.parametrize('feature_rate, stamped', [(2.0, True), (10.0, False)])
+def test_the_controller_drives_the_robot_to_the_goal(dds_run, tmp_path, feature_rate, stamped):
     scenario = load_scenario(CONFIG)
-    table, _ = drive_to_goal(dds_run, tmp_path, feature_rate)
+    table, _ = drive_to_goal(dds_run, tmp_path, feature_rate, stamped=stamped)
     assert_reached_safely(dds_run, scenario, table)
 
 

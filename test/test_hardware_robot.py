@@ -4,9 +4,9 @@ No simulator: the robot integrates the exact kinematics at 100 Hz, publishes joi
 50 Hz with two wheel joints in a shuffled order, features at 2 Hz or 10 Hz stamped at capture
 and published 30 ms later, obstacles at 10 Hz with their own stamps; nothing shares a stamp.
 The 2 Hz run sends cmd_vel as TwistStamped (enable_stamped_cmd_vel), the others as Twist.
-The truths are the robot's own trajectory file (its true state and applied command at 100 Hz)
-and this file's independent geometry (conftest: pinhole projection, robot frame, ODE
-integration), never the controller's view of itself.
+The truths are the robot's own trajectory file (its true state and applied command at 100 Hz
+and at each command's arrival) and this file's independent geometry (conftest: pinhole
+projection, robot frame, ODE integration), never the controller's view of itself.
 """
 
 import json
@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import Marker, MarkerArray
 
-from conftest import integrate_for, pinhole, points_in_camera, to_robot_frame
+from conftest import camera_axes, integrate_for, pinhole, points_in_camera, to_robot_frame
 from vpc_ros.core.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -65,16 +65,19 @@ def command_of(table, i):
 
 
 def true_state_at(table, t):
-    """The robot's true state at wall time t: its row before t, integrated (ODE) to t."""
+    """The robot's true state at t (s after its start): its row before t, integrated (ODE) to t."""
     i = int(np.searchsorted(table['t'], t, side='right')) - 1
     return integrate_for(state_of(table, i), command_of(table, i), t - table['t'][i])
 
 
 def feature_error(scenario, state):
-    """||S - S*|| (px) by the test's own pinhole projection."""
+    """||S - S*|| (px) by the test's own pinhole projection, S* seen from goal.camera_pose."""
     f = scenario.intrinsics.focal_length
     s = pinhole(points_in_camera(state, scenario.mounting, scenario.landmark), f)[0]
-    return float(np.linalg.norm(s - scenario.desired_features()))
+    x_c, y_c, theta_c = scenario.goal_pose
+    goal = np.array([x_c, y_c, scenario.mounting.height])
+    s_star = pinhole((scenario.landmark - goal) @ camera_axes(theta_c), f)[0]
+    return float(np.linalg.norm(s - s_star))
 
 
 def clearances(scenario, table):

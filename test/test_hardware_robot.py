@@ -256,9 +256,23 @@ def drive_to_goal(run, tmp_path, feature_rate, pause=None, stamped=False):
     return read_trajectory(path)
 
 
+def final_stop(scenario, table):
+    """How the robot stopped: ||S - S*|| (px) when the first of base and pan stopped, and the
+    time (s) between the two stops (they come on two topics)."""
+    moving = np.any(table['command'] != 0.0, axis=1)
+    base = np.nonzero(np.any(table['command'][:, :2] != 0.0, axis=1))[0][-1] + 1
+    pan = np.nonzero(table['command'][:, 2] != 0.0)[0][-1] + 1
+    first = len(moving) - 1 if moving[-1] else min(base, pan)
+    return feature_error(scenario, state_of(table, first)), abs(table['t'][pan] - table['t'][base])
+
+
 def assert_reached_safely(run, scenario, table):
     final = state_of(table, -1)
-    assert feature_error(scenario, final) < scenario.params['run.convergence_threshold'], final
+    error = feature_error(scenario, final)
+    at_stop, gap = final_stop(scenario, table)
+    assert error < scenario.params['run.convergence_threshold'], (
+        f'final ||S - S*|| {error:.3f} px; {at_stop:.3f} px as the first of base and pan stopped, '
+        f'the other {gap * 1e3:.1f} ms later; final state {final}')
     assert np.linalg.norm(final[:2] - scenario.initial_state[:2]) > 3.0
     clearance = clearances(scenario, table)
     assert clearance.min() > 0.0, f'collision: clearance {clearance.min():.4f} m'

@@ -8,12 +8,13 @@ Not a product executable: a fixture of the end-to-end tests, run as its own proc
 Unlike the lockstep simulator it keeps wall time only (never publishes /clock) and
 nothing it publishes shares a stamp:
 
-- the plant: the exact kinematics (vpc_ros.core.kinematics.step) integrated at 100 Hz
-  over the wall time elapsed and at the arrival of each command, with the latest cmd_vel
-  (Twist, or TwistStamped with ``enable_stamped_cmd_vel``) and joint velocity commands
-  (pan_velocity, std_msgs/Float64),
-  saturated to the scenario's bounds, NaN/Inf refused, and a watchdog: a command older than
-  ``--command-timeout`` (0.5 s) gives zero velocity for its part (base or joint);
+- the plant: the exact kinematics (vpc_ros.core.kinematics.step) integrated at 100 Hz over
+  the wall time elapsed, with the latest cmd_vel (Twist, or TwistStamped with
+  ``enable_stamped_cmd_vel``) and joint velocity commands (pan_velocity, std_msgs/Float64),
+  saturated to the scenario's bounds, NaN/Inf refused; each takes effect
+  ``--actuation-latency`` (20 ms) after its publication, and a watchdog gives zero velocity
+  to a part (base or joint) whose last command is ``--command-timeout`` (0.5 s) old, both
+  at their exact instants;
 - joint_states (reliable) at ``--joint-rate`` (50 Hz), stamped at publish time: the camera
   joints (position rad, velocity rad/s) and two wheel joints (left_wheel_joint,
   right_wheel_joint, accumulating positions of wheels of WHEEL_RADIUS on a WHEEL_TRACK),
@@ -32,12 +33,14 @@ is a mounting angle, in the state but not a joint).
 
 On SIGINT the node writes its true trajectory to the ``--trajectory`` JSON file:
 ``start_ns`` (wall clock, ns since the epoch), ``columns`` [t (s after start_ns), the state,
-the command applied from t on], one row per 100 Hz tick and per command arrival, ``pauses``
-[[start, end]] (s after start_ns) of the joint_states pauses and ``features`` [[capture,
-publish]] (s after start_ns).
+the command applied from t on], one row per 100 Hz tick, per command taking effect and per
+watchdog stop, ``pauses`` [[start, end]] (s after start_ns) of the joint_states pauses,
+``features`` [[capture, publish]] (s after start_ns) and ``late_commands`` (how many came
+after their effective time).
 """
 
 import argparse
+import heapq
 import json
 import sys
 
@@ -81,11 +84,15 @@ def parse_settings(argv):
     parser.add_argument('--joint-rate', type=float, default=50.0, help='Hz, joint_states')
     parser.add_argument('--obstacle-rate', type=float, default=10.0, help='Hz, obstacle markers')
     parser.add_argument('--command-timeout', type=float, default=0.5, help='s, command watchdog')
+    parser.add_argument('--actuation-latency', type=float, default=0.02,
+                        help='s from a command\'s publication to its effect')
     parser.add_argument('--seed', type=int, default=0, help='of the joint order in joint_states')
     settings = parser.parse_args(argv)
     for name in ('feature_rate', 'joint_rate', 'obstacle_rate', 'command_timeout'):
         if not getattr(settings, name) > 0:
             parser.error(f'--{name.replace("_", "-")} must be > 0')
+    if not 0 <= settings.actuation_latency < settings.command_timeout:
+        parser.error('--actuation-latency must be in [0, --command-timeout)')
     if not 0 <= settings.latency < 1.0 / settings.feature_rate:
         parser.error('--latency must be in [0, 1 / --feature-rate)')
     return settings
@@ -107,8 +114,10 @@ class HardwareRobot(LeanNode):
         self.arm = ARM_JOINTS[:len(self.lower) - 2]         # the driven camera joints
         self.wheels = np.zeros(2)                  # rad, wheel joint positions
         self.applied = np.zeros(len(self.lower))   # command applied since state_ns
-        self.latest = np.zeros(len(self.lower))    # latest accepted command
-        self.received_ns = [None] * (1 + len(self.arm))   # base, then each arm joint
+        self.actuation_ns = round(s.actuation_latency * 1e9)
+        self.pending, self.sequence = [], 0        # heap of (effective ns, n, part, values)
+        self.effective_ns = [None] * (1 + len(self.arm))   # last command of: base, each arm joint
+        self.late = 0                              # commands that came after their effective time
         self.state_ns = self.start_ns = self.now_ns()
         self.pause_until_ns = self.state_ns
         self.rows, self.pauses, self.published = [], [], []
@@ -116,7 +125,7 @@ class HardwareRobot(LeanNode):
         twist = TwistStamped if sc.params['enable_stamped_cmd_vel'] else Twist
         self.create_subscription(twist, 'cmd_vel', self.on_cmd_vel, RELIABLE)
         for i, (_, topic) in enumerate(self.arm):
-            self.create_subscription(Float64, topic, lambda m, i=i: self.on_joint_command(i, m.data),
+            self.create_subscription(Float64, topic, lambda m, info, i=i: self.on_joint_command(i, m, info),
                                      RELIABLE)
         self.create_subscription(Float64, 'hardware_robot/pause_joint_states', self.on_pause, RELIABLE)
         self.pub_joints = self.create_publisher(JointState, 'joint_states', RELIABLE)
@@ -159,44 +168,70 @@ class HardwareRobot(LeanNode):
             return None
         return float(np.clip(value, self.lower[index], self.upper[index]))
 
-    def on_cmd_vel(self, msg):
+    def on_cmd_vel(self, msg, info):
         twist = msg.twist if isinstance(msg, TwistStamped) else msg
         v = self.accept(0, twist.linear.x, 'cmd_vel linear.x')
         omega = self.accept(1, twist.angular.z, 'cmd_vel angular.z')
         if v is not None and omega is not None:
-            self.latest[:2] = v, omega
-            self.received_ns[0] = self.now_ns()
-            self.update(self.received_ns[0])
+            self.queue(0, (v, omega), info)
 
-    def on_joint_command(self, i, value):
-        accepted = self.accept(2 + i, value, self.arm[i][1])
+    def on_joint_command(self, i, msg, info):
+        accepted = self.accept(2 + i, msg.data, self.arm[i][1])
         if accepted is not None:
-            self.latest[2 + i] = accepted
-            self.received_ns[1 + i] = self.now_ns()
-            self.update(self.received_ns[1 + i])
+            self.queue(1 + i, (accepted,), info)
+
+    def queue(self, part, values, info):
+        """Apply ``values`` to ``part`` (0: base, 1 + i: arm joint i) ``--actuation-latency``
+        after the command's publication (its DDS source timestamp, the same wall clock).
+
+        A fixed delay from publication, not from arrival: cmd_vel and pan_velocity, published
+        together, take effect together however the machine's load spaces their arrivals (at
+        the goal the base turns at +0.1 rad/s against the pan: 9 ms between the two arrivals
+        turned the camera 0.9 mrad and moved S by 0.4 px).  One arriving later than that is
+        applied at once and counted (``late``).
+        """
+        now = self.now_ns()
+        sent = min(info.get('source_timestamp') or now, now)
+        effective = sent + self.actuation_ns
+        if effective < self.state_ns:
+            self.late += 1
+            effective = self.state_ns
+        heapq.heappush(self.pending, (effective, self.sequence, part, values))
+        self.sequence += 1
+        self.advance(now)
+
+    def part(self, part):
+        return slice(0, 2) if part == 0 else slice(1 + part, 2 + part)
+
+    def advance(self, until):
+        """Integrate up to ``until`` (ns), applying each queued command and each watchdog stop
+        (a part's last command ``--command-timeout`` old) at its instant, a row for each."""
+        timeout = round(self.settings.command_timeout * 1e9)
+        while True:
+            expiries = [(e + timeout, p) for p, e in enumerate(self.effective_ns) if e is not None]
+            expiry, stale = min(expiries) if expiries else (np.inf, None)
+            command = self.pending[0][0] if self.pending else np.inf
+            if min(expiry, command) > until:
+                break
+            if command <= expiry:
+                effective, _, part, values = heapq.heappop(self.pending)
+                self.integrate_to(effective)
+                self.applied[self.part(part)] = values
+                self.effective_ns[part] = effective
+            else:
+                self.integrate_to(expiry)
+                self.applied[self.part(stale)] = 0.0
+                self.effective_ns[stale] = None
+            self.record()
+        self.integrate_to(until)
+
+    def integrate_to(self, ns):
+        self.state, self.wheels = self.state_at(ns)
+        self.state_ns = max(self.state_ns, ns)
 
     def on_control(self):
-        """The 100 Hz tick: integrate, and the watchdog."""
-        self.update(self.now_ns())
-
-    def update(self, now):
-        """Integrate up to ``now`` (ns), then apply the latest commands (zero where stale), a row.
-
-        Called at every tick and as a command arrives: a command takes effect on arrival (an
-        ideal actuator), so cmd_vel and pan_velocity, published together, start together;
-        applied at the next tick instead, one of them alone for up to 10 ms moved S by up to
-        0.3 px at the goal (the camera turning at 0.1 rad/s, f = 400 px).
-        """
-        self.state, self.wheels = self.state_at(now)
-        self.state_ns = now
-        timeout = self.settings.command_timeout * 1e9
-        fresh = [r is not None and now - r <= timeout for r in self.received_ns]
-        self.applied = self.latest.copy()
-        if not fresh[0]:
-            self.applied[:2] = 0.0
-        for i in range(len(self.arm)):
-            if not fresh[1 + i]:
-                self.applied[2 + i] = 0.0
+        """The 100 Hz tick: integrate (commands and watchdog at their instants), a row."""
+        self.advance(self.now_ns())
         self.record()
 
     # -- sensors -----------------------------------------------------------------------
@@ -214,7 +249,8 @@ class HardwareRobot(LeanNode):
         now = self.now_ns()
         if now < self.pause_until_ns:
             return
-        state, wheels = self.state_at(now)
+        self.advance(now)
+        state, wheels = self.state, self.wheels
         v, omega = self.applied[:2]
         names = [name for name, _ in self.arm] + list(WHEEL_JOINTS)
         position = [*state[3:3 + len(self.arm)], *wheels]
@@ -229,7 +265,8 @@ class HardwareRobot(LeanNode):
     def on_capture(self):
         """Capture the features now; publish them ``latency`` later (a one-shot timer)."""
         now = self.now_ns()
-        features, depth = measure_features(self.scenario, self.state_at(now)[0])
+        self.advance(now)
+        features, depth = measure_features(self.scenario, self.state)
         msg = features_message(features, depth, stamp(now))
         if self.settings.latency <= 0:
             self.publish_features(msg, now)
@@ -247,9 +284,9 @@ class HardwareRobot(LeanNode):
 
     def on_obstacles(self):
         now = self.now_ns()
+        self.advance(now)
         sc = self.scenario
-        circles, ids = sense_obstacles(sc.obstacles, sc.sensor_range, self.state_at(now)[0],
-                                       with_indices=True)
+        circles, ids = sense_obstacles(sc.obstacles, sc.sensor_range, self.state, with_indices=True)
         self.pub_obstacles.publish(obstacles_message(circles, ids, stamp(now)))
 
     # -- the record --------------------------------------------------------------------
@@ -259,12 +296,10 @@ class HardwareRobot(LeanNode):
         columns = ['t', *BASE_COLUMNS, *ARM_STATE[:len(self.state) - 3], 'v', 'omega_r',
                    *ARM_INPUTS[:len(self.arm)]]
         return {'start_ns': self.start_ns, 'columns': columns, 'rows': self.rows, 'pauses': self.pauses,
-                'features': self.published}
+                'features': self.published, 'late_commands': self.late}
 
     def destroy_node(self):
-        now = self.now_ns()
-        self.state, self.wheels = self.state_at(now)
-        self.state_ns = now
+        self.advance(self.now_ns())
         self.record()
         with open(self.settings.trajectory, 'w', encoding='utf-8') as out:
             json.dump(self.trajectory(), out)

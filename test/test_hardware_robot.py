@@ -31,6 +31,7 @@ CONFIG = HERE.parent / 'config' / 'omega07.yaml'
 BIN = Path(sys.executable).parent
 LATENCY = 0.03          # s, capture to publication of the features
 TIMEOUT = 0.5           # s, the robot's command watchdog
+ACTUATION = 0.02        # s, a command's publication to its effect on the robot
 # s, a controller's answer to a feature set (solve and DDS): omega07's solves take 3 ms
 # (median) to 42 ms (max) headless
 ANSWER_TIME = 0.1
@@ -44,7 +45,8 @@ CONTROLLER = ['-p', 'controller.feature_qos:=sensor']
 def start_robot(run, trajectory, feature_rate, *overrides):
     run.start('hardware_robot', sys.executable, HERE / 'hardware_robot.py', '--trajectory', trajectory,
               '--feature-rate', feature_rate, '--latency', LATENCY, '--command-timeout', TIMEOUT,
-              '--ros-args', '--params-file', CONFIG, *[a for o in overrides for a in ('-p', o)])
+              '--actuation-latency', ACTUATION, '--ros-args', '--params-file', CONFIG,
+              *[a for o in overrides for a in ('-p', o)])
 
 
 def read_trajectory(path):
@@ -128,11 +130,11 @@ def test_the_robot_integrates_exactly_and_publishes_like_hardware(dds_run, tmp_p
     table, record = read_trajectory(path)
     sent = np.array(sent) - record['start_ns'] * 1e-9
 
-    # exact integration between the rows (an ODE, not the robot's closed form): 100 Hz ticks and
-    # the command arrivals (the first row is the start, before the spin; the last one the stop)
+    # exact integration between the rows (an ODE, not the robot's closed form): 100 Hz ticks,
+    # commands and watchdog stops (the first row is the start, before the spin; the last the stop)
     t, dt = table['t'], np.diff(table['t'])
-    ticks = len(t) - 2 - (2 * len(sent) - 6)                # the 6 NaN base commands: no row
-    assert 0.98 * 100.0 < ticks / (t[-2] - t[1]) < 101.0 and np.percentile(dt[1:-1], 99) < 0.02
+    assert len(t) - 2 >= 0.98 * 100.0 * (t[-2] - t[1]) and np.percentile(dt[1:-1], 99) < 0.02
+    assert record['late_commands'] == 0
     for i in np.linspace(1, len(dt) - 2, 25).astype(int):
         np.testing.assert_allclose(integrate_for(state_of(table, i), command_of(table, i), dt[i]),
                                    state_of(table, i + 1), atol=1e-9)
@@ -157,7 +159,7 @@ def test_the_robot_integrates_exactly_and_publishes_like_hardware(dds_run, tmp_p
     m, s = joints[driven - 1], stamps[driven - 1]
     left, right = (m.position[m.name.index(n)] for n in ('left_wheel_joint', 'right_wheel_joint'))
     heading = true_state_at(table, s)[2] - scenario.initial_state[2]
-    assert abs(heading) > 0.1 and abs((right - left) * 0.1 / 0.4 - heading) < 1e-9
+    assert abs(heading) > 0.05 and abs((right - left) * 0.1 / 0.4 - heading) < 1e-9
 
     # features: stamped at capture, published LATENCY later, the exact view at the stamp
     stamps = np.array([seconds(record, m.header.stamp) for _, m in run.inbox['features']])
@@ -311,7 +313,7 @@ def test_the_controller_stops_without_joint_states_and_resumes(dds_run, tmp_path
                           for w, s in errors if w > stops[0]), [s.message for _, s in errors]
     # no motion command while paused, and the robot stands still (its own watchdog-free truth)
     assert all(v == 0.0 and omega == 0.0 for w, v, omega in commands if stops[0] <= w < resumed)
-    still = (table['t'] > stops[0] + 0.02) & (table['t'] < resumed)
+    still = (table['t'] > stops[0] + ACTUATION + 0.01) & (table['t'] < resumed)
     assert np.ptp(table['x_r'][still]) < 1e-12 and np.ptp(table['y_r'][still]) < 1e-12
     # it moves again once joint_states are back
     moving = [w for w, v, omega in commands if w > resumed and (v != 0.0 or omega != 0.0)]

@@ -35,8 +35,9 @@ On SIGINT the node writes its true trajectory to the ``--trajectory`` JSON file:
 ``start_ns`` (wall clock, ns since the epoch), ``columns`` [t (s after start_ns), the state,
 the command applied from t on], one row per 100 Hz tick, per command taking effect and per
 watchdog stop, ``pauses`` [[start, end]] (s after start_ns) of the joint_states pauses,
-``features`` [[capture, publish]] (s after start_ns) and ``late_commands`` (how many came
-after their effective time).
+``features`` [[capture, publish]] (s after start_ns), ``commands`` [[part, publication,
+arrival]] (part 0: base, 1 + i: arm joint i; s after start_ns) and ``late_commands`` (how
+many came after their effective time).
 """
 
 import argparse
@@ -120,7 +121,7 @@ class HardwareRobot(LeanNode):
         self.late = 0                              # commands that came after their effective time
         self.state_ns = self.start_ns = self.now_ns()
         self.pause_until_ns = self.state_ns
-        self.rows, self.pauses, self.published = [], [], []
+        self.rows, self.pauses, self.published, self.commands = [], [], [], []
         self.rng = np.random.default_rng(s.seed)
         twist = TwistStamped if sc.params['enable_stamped_cmd_vel'] else Twist
         self.create_subscription(twist, 'cmd_vel', self.on_cmd_vel, RELIABLE)
@@ -192,6 +193,7 @@ class HardwareRobot(LeanNode):
         """
         now = self.now_ns()
         sent = min(info.get('source_timestamp') or now, now)
+        self.commands.append([part, self.since_start(sent), self.since_start(now)])
         effective = sent + self.actuation_ns
         if effective < self.state_ns:
             self.late += 1
@@ -296,7 +298,7 @@ class HardwareRobot(LeanNode):
         columns = ['t', *BASE_COLUMNS, *ARM_STATE[:len(self.state) - 3], 'v', 'omega_r',
                    *ARM_INPUTS[:len(self.arm)]]
         return {'start_ns': self.start_ns, 'columns': columns, 'rows': self.rows, 'pauses': self.pauses,
-                'features': self.published, 'late_commands': self.late}
+                'features': self.published, 'commands': self.commands, 'late_commands': self.late}
 
     def destroy_node(self):
         self.advance(self.now_ns())

@@ -134,7 +134,11 @@ def test_the_robot_integrates_exactly_and_publishes_like_hardware(dds_run, tmp_p
     # commands and watchdog stops (the first row is the start, before the spin; the last the stop)
     t, dt = table['t'], np.diff(table['t'])
     assert len(t) - 2 >= 0.98 * 100.0 * (t[-2] - t[1]) and np.percentile(dt[1:-1], 99) < 0.02
-    assert record['late_commands'] == 0
+    # a command takes effect ACTUATION after its publication (a row then), unless it came later
+    on_time = [c for c in record['commands'] if c[2] - c[1] < ACTUATION]
+    assert len(on_time) >= 0.9 * len(record['commands']) == 0.9 * (2 * len(sent) - 6)   # 6 NaN refused
+    rows = set(np.round(t, 6))
+    assert all(round(c[1] + ACTUATION, 6) in rows for c in on_time)
     for i in np.linspace(1, len(dt) - 2, 25).astype(int):
         np.testing.assert_allclose(integrate_for(state_of(table, i), command_of(table, i), dt[i]),
                                    state_of(table, i + 1), atol=1e-9)

@@ -293,14 +293,17 @@ class RunAnimation:
 def write_animation(scenario, trajectory, predictions, path, title='', fps=FPS):
     """Write the GIF of a run to ``path`` (one frame per trajectory row, ``fps`` per second).
 
-    Returns the path; AnimationPathError for a path that is a folder, not a .gif or in a
-    missing folder (see :func:`check_path`).
+    Returns the path; AnimationPathError for a path that is a folder, not a .gif, in a
+    missing folder (see :func:`check_path`) or that cannot be written.
     """
     path = check_path(path)
     anim = RunAnimation(scenario, trajectory, predictions, title)
     writer = PillowWriter(fps=fps)
-    with writer.saving(anim.fig, str(path), DPI):
-        for i in range(anim.frames):
-            anim.update(i)
-            writer.grab_frame()
+    try:
+        with writer.saving(anim.fig, str(path), DPI):
+            for i in range(anim.frames):
+                anim.update(i)
+                writer.grab_frame()
+    except OSError as exc:
+        raise AnimationPathError(f'--animate {path}: cannot write it ({exc.strerror or exc})') from None
     return path

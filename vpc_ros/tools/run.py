@@ -1,11 +1,12 @@
 """vpc_run: one headless closed-loop run of a scenario, with its record and figures.
 
-    vpc_run CONFIG [--out DIR] [--max-steps N] [-p name:=value ...]
+    vpc_run CONFIG [--out DIR] [--max-steps N] [-p name:=value ...] [--animate FILE.gif]
 
 CONFIG is a params YAML file, or the name of one shipped in the package's
 config/ folder (``omega07``).  Writes DIR/summary.json, DIR/trajectory.csv,
-DIR/predictions.csv and the figures.  Exit 0 after a run (converged or not,
-see summary.json), 2 on a bad configuration.
+DIR/predictions.csv and the figures, and with --animate an animated GIF of the
+run (see :mod:`vpc_ros.tools.animation`).  Exit 0 after a run (converged or not,
+see summary.json), 2 on a bad configuration or --animate path.
 """
 
 import argparse
@@ -75,8 +76,11 @@ def run_summary(run):
     return summarise(run.scenario, columns(trajectory_header(len(run.scenario.landmark)), rows))
 
 
-def write_run(run, out_dir, title=''):
-    """Write trajectory.csv, predictions.csv, summary.json and figures; returns the summary."""
+def write_run(run, out_dir, title='', animate=None):
+    """Write trajectory.csv, predictions.csv, summary.json and figures; returns the summary.
+
+    ``animate``: also write the run's GIF to this path (see :mod:`vpc_ros.tools.animation`).
+    """
     from vpc_ros.tools.figures import write_figures
 
     out = Path(out_dir)
@@ -89,6 +93,9 @@ def write_run(run, out_dir, title=''):
     summary = summarise(run.scenario, table)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
     write_figures(run.scenario, table, predictions, out, title)
+    if animate is not None:
+        from vpc_ros.tools.animation import write_animation
+        write_animation(run.scenario, table, predictions, animate, title)
     return summary
 
 
@@ -117,6 +124,7 @@ def parse_args(argv):
     parser.add_argument('-p', dest='overrides', action='append', default=[], metavar='NAME:=VALUE',
                         help='override a parameter, ROS syntax; repeatable')
     parser.add_argument('--quiet', action='store_true', help='no progress output')
+    parser.add_argument('--animate', metavar='FILE.gif', help='also write an animated GIF of the run')
     return parser.parse_args(argv)
 
 
@@ -136,18 +144,33 @@ def main(argv=None):
     if Path(out).exists() and not Path(out).is_dir():
         print(f'vpc_run: error: --out {out} exists and is not a folder', file=sys.stderr)
         return 2
+    if args.animate is not None:
+        from vpc_ros.tools.animation import AnimationPathError, check_path
+        try:
+            check_path(args.animate)
+        except AnimationPathError as exc:
+            print(f'vpc_run: error: {exc}', file=sys.stderr)
+            return 2
     max_steps = scenario.params['run.max_steps']
     progress = None if args.quiet else _printer(scenario, max_steps, sys.stderr)
     run = run_closed_loop(scenario, progress=progress)
     if progress and sys.stderr.isatty():
         sys.stderr.write('\n')
-    summary = write_run(run, out, title=path.stem)
+    if args.animate is None:
+        summary = write_run(run, out, title=path.stem)
+    else:
+        try:
+            summary = write_run(run, out, title=path.stem, animate=args.animate)
+        except AnimationPathError as exc:   # FILE.gif could not be written after all
+            print(f'vpc_run: error: {exc}', file=sys.stderr)
+            return 2
     verdict = 'converged' if summary['converged'] else f'did not converge ({summary["last_status"]})'
     if summary['first_step_out_of_image'] is not None:
         verdict += f', the landmark left the image at step {summary["first_step_out_of_image"]}'
     print(f'{path.stem}: {verdict} in {summary["steps"]} steps, final error '
           f'{summary["final_feature_error_px"]:.2f} px, median solve '
-          f'{summary["solve_time_ms"]["median"]:.1f} ms -> {out}')
+          f'{summary["solve_time_ms"]["median"]:.1f} ms -> {out}'
+          + (f', {args.animate}' if args.animate else ''))
     return 0
 
 

@@ -12,9 +12,9 @@ tracks so far, the current features S(k) and the desired ones S*.  Colours follo
 :mod:`vpc_ros.tools.figures`.
 
 Input data are the column dicts of trajectory.csv and predictions.csv (see
-:mod:`vpc_ros.tools.trajectory_file`).  The figure is built once and its artists
-are updated per frame; it is rendered with Agg and written by matplotlib's Pillow
-writer (no display needed).
+:mod:`vpc_ros.tools.trajectory_file`).  The figure is built and laid out once; per
+frame only the changing artists are updated and drawn, with Agg (no display), over
+the background rendered once, and matplotlib's Pillow writer makes the GIF.
 """
 
 from pathlib import Path
@@ -25,6 +25,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.legend_handler import HandlerPatch
 from matplotlib.patches import Circle, Polygon, Rectangle
+from PIL import Image
 
 from vpc_ros.core.closed_loop import sense_obstacles
 from vpc_ros.tools.figures import OBSTACLE, PATH, ROBOT, _features, _legend_circle, _states
@@ -94,6 +95,15 @@ def _equal_aspect(ax):
     ax.set_aspect('equal', adjustable='box')
 
 
+class _CanvasWriter(PillowWriter):
+    """matplotlib's Pillow writer taking each frame from the Agg canvas as drawn, without a redraw."""
+
+    def grab_frame(self, **savefig_kwargs):
+        canvas = self.fig.canvas
+        frame = Image.frombuffer('RGBA', canvas.get_width_height(), canvas.buffer_rgba(), 'raw', 'RGBA', 0, 1)
+        self._frames.append(frame.convert('RGB'))     # opaque: RGB quantizes better to the GIF palette
+
+
 class RunAnimation:
     """The figure of a run and its per-frame update; ``frames`` = rows of the trajectory.
 
@@ -127,8 +137,14 @@ class RunAnimation:
         self._init_image()
         self.caption = self.fig.suptitle('', fontsize='medium')
         self.title = title
-        self._freeze_layout()
-        self.update(0)
+        self.legends = self._freeze_layout()
+        # the changing artists (and the legends, kept on top) are drawn per frame over a
+        # background rendered once: axes, ticks, grid, landmark, goal, image border, S*
+        self.changing = [*self.update(0), *self.legends]
+        for artist in self.changing:
+            artist.set_animated(True)
+        self.fig.canvas.draw()
+        self._background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
 
     @staticmethod
     def _aspect(limits):
@@ -250,6 +266,7 @@ class RunAnimation:
             legend.set_loc((box.x0, box.y0))
         for line in ghosts:
             line.remove()
+        return legends
 
     def sensed(self, i):
         """Indices of the world obstacles sensed at row i."""
@@ -258,8 +275,16 @@ class RunAnimation:
         return sense_obstacles(self.obstacle_array, self.scenario.sensor_range, self.states[i],
                                with_indices=True)[1]
 
+    def draw_frame(self, i):
+        """Render row i on the Agg canvas: the background, then the changing artists."""
+        self.update(i)
+        canvas = self.fig.canvas
+        canvas.restore_region(self._background)
+        for artist in self.changing:
+            self.fig.draw_artist(artist)
+
     def update(self, i):
-        """Show row i (step k = trajectory['k'][i]); returns the changed artists."""
+        """Set the artists to row i (step k = trajectory['k'][i]); returns the changing artists."""
         x, y, th_r = self.states[i, :3]
         r_r = self.scenario.settings.robot_radius
         self.base_path.set_data(self.states[:i + 1, 0], self.states[:i + 1, 1])
@@ -298,11 +323,11 @@ def write_animation(scenario, trajectory, predictions, path, title='', fps=FPS):
     """
     path = check_path(path)
     anim = RunAnimation(scenario, trajectory, predictions, title)
-    writer = PillowWriter(fps=fps)
+    writer = _CanvasWriter(fps=fps)
     try:
         with writer.saving(anim.fig, str(path), DPI):
             for i in range(anim.frames):
-                anim.update(i)
+                anim.draw_frame(i)
                 writer.grab_frame()
     except OSError as exc:
         raise AnimationPathError(f'--animate {path}: cannot write it ({exc.strerror or exc})') from None

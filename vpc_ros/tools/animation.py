@@ -249,7 +249,11 @@ class RunAnimation:
         A layout or a 'best' legend recomputed per frame would make the picture jump.
         """
         handler = {Circle: HandlerPatch(patch_func=_legend_circle)}
-        legends = [self.top.legend(loc='best', fontsize='x-small', handler_map=handler),
+        handles, _ = self.top.get_legend_handles_labels()
+        if self.scenario.sensor_range > 0 and len(self.obstacle_array):
+            handles.append(Circle((0, 0), 1, fill=False, color=UNSENSED, lw=1.5,
+                                  label='obstacle out of range'))
+        legends = [self.top.legend(handles=handles, loc='best', fontsize='x-small', handler_map=handler),
                    self.image.legend(loc='best', fontsize='x-small')]
         self.base_path.set_data(self.states[:, 0], self.states[:, 1])
         for j, track in enumerate(self.tracks):

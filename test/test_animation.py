@@ -11,7 +11,7 @@ from PIL import Image
 
 from vpc_ros.core.closed_loop import run_closed_loop
 from vpc_ros.core.scenario import load_scenario
-from vpc_ros.tools.animation import DPI, WIDTH, RunAnimation, write_animation
+from vpc_ros.tools.animation import DPI, FPS, WIDTH, RunAnimation, write_animation
 from vpc_ros.tools.figures import OBSTACLE
 from vpc_ros.tools.run import resolve_config, run_rows
 from vpc_ros.tools.trajectory_file import PREDICTION_COLUMNS, columns, read_csv, trajectory_header
@@ -85,20 +85,22 @@ def test_each_frame_shows_its_row(recorded):
 
 
 def _frames(path):
-    """(frame count, size, [RGB array per frame]) of a GIF."""
+    """(frame count, size, [RGB array per frame], [duration ms per frame]) of a GIF."""
     with Image.open(path) as gif:
-        frames = []
+        frames, durations = [], []
         for i in range(gif.n_frames):
             gif.seek(i)
             frames.append(np.asarray(gif.convert('RGB')).astype(int))
-        return gif.n_frames, gif.size, frames
+            durations.append(gif.info['duration'])
+        return gif.n_frames, gif.size, frames, durations
 
 
 def test_gif_has_a_frame_per_row_in_order(recorded, tmp_path):
     scenario, run, trajectory, predictions = recorded
     path = write_animation(scenario, trajectory, predictions, tmp_path / 'run.gif', title='omega07')
-    n_frames, size, frames = _frames(path)
+    n_frames, size, frames, durations = _frames(path)
     assert n_frames == len(trajectory['k']) == STEPS + 1          # final row included
+    assert durations == [1000 / FPS] * n_frames
     anim = RunAnimation(scenario, trajectory, predictions)
     height = anim.fig.get_size_inches()[1]
     assert size == (round(WIDTH * DPI), round(height * DPI))

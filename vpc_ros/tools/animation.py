@@ -32,7 +32,7 @@ from vpc_ros.tools.figures import OBSTACLE, PATH, ROBOT, _features, _legend_circ
 
 WIDTH = 9.6            # in, figure width; the height follows the scene's proportions
 DPI = 90               # 864 px wide
-FPS = 8                # frames per second of the GIF
+FPS = 10               # frames per second of the GIF (a GIF counts time in 1/100 s)
 UNSENSED = '0.8'       # obstacles not sensed at the step
 TRACK = '0.45'
 
@@ -96,7 +96,11 @@ def _equal_aspect(ax):
 
 
 class _CanvasWriter(PillowWriter):
-    """matplotlib's Pillow writer taking each frame from the Agg canvas as drawn, without a redraw."""
+    """matplotlib's Pillow writer taking each frame from the Agg canvas as drawn, without a redraw.
+
+    PillowWriter's own grab_frame redraws the whole figure (savefig); this one appends the
+    canvas to the same frame list (``_frames``), which PillowWriter.finish saves.
+    """
 
     def grab_frame(self, **savefig_kwargs):
         canvas = self.fig.canvas
@@ -210,7 +214,7 @@ class RunAnimation:
         (self.camera,) = ax.plot([], [], 's', color=ROBOT, ms=3)
         self.sensor = None
         if sc.sensor_range > 0:
-            self.sensor = Circle((0.0, 0.0), sc.sensor_range + 0.0, fill=False, color=ROBOT, lw=0.8,
+            self.sensor = Circle((0.0, 0.0), sc.sensor_range, fill=False, color=ROBOT, lw=0.8,
                                  ls='-.', alpha=0.5, label=f'sensor range {sc.sensor_range:g} m')
             ax.add_patch(self.sensor)
 
@@ -313,6 +317,7 @@ class RunAnimation:
         error = self.trajectory['feature_error'][i]
         final = ' (final)' if i == self.frames - 1 and np.isnan(self.trajectory['v'][i]) else ''
         head = f'{self.title}: ' if self.title else ''
+        # the caption changes with k: no frame equals the one before (the GIF writer would merge them)
         self.caption.set_text(f'{head}k = {k:g}{final}, t = {t:.1f} s, ||S - S*|| = {error:.1f} px')
         return [self.base_path, self.robot, self.heading, self.camera_heading, self.camera, self.predicted,
                 *(a for pair in self.obstacles for a in pair), *self.tracks, self.current, self.caption,

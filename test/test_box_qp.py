@@ -10,17 +10,26 @@ from vpc_ros.core.scenario import load_scenario
 from vpc_ros.tools.run import resolve_config
 
 
-def gauss_newton(n_p, n_c, seed):
-    """(J'J, its gram_blocks, g, 2/Np) of the global model at random inputs of the Omega_3 scene."""
+TILTS = {'pan': [], 'tilt_fixed': ['robot.tilt_angle:=0.15'],                  # n_u = 3
+         'tilt_input': ['robot.tilt_velocity_bounds:=[-0.1, 0.1]']}              # n_u = 4
+
+
+def gauss_newton(n_p, n_c, seed, tilt='pan'):
+    """(J'J, its gram_blocks, g, 2/Np) of the global model at random inputs of the Omega_3 scene.
+
+    ``tilt``: the pan-only camera, a fixed tilt (n_u = 3) or omega_t as a 4th input (TILTS).
+    """
     sc = load_scenario(resolve_config('omega03'), [f'vpc.prediction_horizon:={n_p}',
-                                                   f'vpc.control_horizon:={n_c}'])
+                                                   f'vpc.control_horizon:={n_c}', *TILTS[tilt]])
     solver = make_solver(sc)
     rng = np.random.default_rng(seed)
     state = np.array(sc.initial_state, dtype=float)
     feats, depth = measure_features(sc, state)
-    ev = solver.problem.evaluate(rng.uniform(solver._lb, solver._ub), feats, depth, state[3],
+    joints = state[3] if tilt == 'pan' else (state[3], state[4])
+    ev = solver.problem.evaluate(rng.uniform(solver._lb, solver._ub), feats, depth, joints,
                                  np.zeros((0, 3)))
     scale = 2.0 / n_p
+    assert ev.prediction.gram_blocks[2].shape[1] == solver.problem.n_u
     return (ev.prediction.feature_gram(), ev.prediction.gram_blocks,
             scale * (ev.d_residual.T @ ev.residual), scale)
 
@@ -39,12 +48,14 @@ def random_box(rng, n, held_fraction):
 @pytest.mark.parametrize('n_p, n_c', ((12, 12), (20, 7), (40, 40), (6, 1)))
 @pytest.mark.parametrize('held_fraction', (0.0, 0.3))
 @pytest.mark.parametrize('seed', range(3))
-def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed):
-    """Over real Gauss-Newton Hessians (Nc = Np, move-blocked, one input) with a damping from
-    tiny to large, box_qp returns DAQP's solution of the dense QP (and its curvature term
-    d'(s G)d), meets the bounds exactly and the KKT conditions (free components: zero
-    gradient; held: multiplier of the right sign); fixed components stay 0."""
-    gram, blocks, grad, scale = gauss_newton(n_p, n_c, seed)
+@pytest.mark.parametrize('tilt', TILTS)
+def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed, tilt):
+    """Over real Gauss-Newton Hessians (Nc = Np, move-blocked, one input; pan-only, fixed
+    tilt and omega_t: 3 or 4 inputs per free input) with a damping from tiny to large, box_qp
+    returns DAQP's solution of the dense QP (and its curvature term d'(s G)d), meets the
+    bounds exactly and the KKT conditions (free components: zero gradient; held: multiplier
+    of the right sign); fixed components stay 0."""
+    gram, blocks, grad, scale = gauss_newton(n_p, n_c, seed, tilt)
     n = grad.size
     rng = np.random.default_rng(seed)
     for relative_damping in (1e-6, 1e-2, 1.0):
@@ -68,10 +79,11 @@ def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed
         assert np.all(slope[(d == lo) & ~fixed] >= -10 * tol)
 
 
-def test_box_qp_reports_when_it_needs_more_changes_than_allowed():
+@pytest.mark.parametrize('tilt', TILTS)
+def test_box_qp_reports_when_it_needs_more_changes_than_allowed(tilt):
     """A problem whose solution holds several bounds the start does not: solved only once
     enough changes of the held set are allowed, and then exactly DAQP's."""
-    gram, blocks, grad, scale = gauss_newton(12, 12, 0)
+    gram, blocks, grad, scale = gauss_newton(12, 12, 0, tilt)
     n = grad.size
     damping = 1e-3 * (1.0 + scale * np.trace(gram) / n)
     lo, hi, free = -np.full(n, 1e-3), np.full(n, 1e-3), np.ones(n, dtype=bool)   # a tight box
@@ -86,12 +98,13 @@ def test_box_qp_reports_when_it_needs_more_changes_than_allowed():
     np.testing.assert_allclose(d, x, rtol=0, atol=1e-9)
 
 
-def test_box_qp_rejects_a_hessian_that_is_not_positive_definite():
+@pytest.mark.parametrize('tilt', TILTS)
+def test_box_qp_rejects_a_hessian_that_is_not_positive_definite(tilt):
     """A Hessian that is not positive definite (zero diagonal blocks, no damping) is an error,
     not a wrong step."""
-    gram, blocks, grad, scale = gauss_newton(12, 12, 1)
+    gram, blocks, grad, scale = gauss_newton(12, 12, 1, tilt)
     n = grad.size
-    beta, w_gen, diag = blocks
+    b_gen, w_gen, diag = blocks
     with pytest.raises(np.linalg.LinAlgError):
-        box_qp(beta, w_gen, np.zeros_like(diag), scale, 0.0, grad, -np.ones(n), np.ones(n),
+        box_qp(b_gen, w_gen, np.zeros_like(diag), scale, 0.0, grad, -np.ones(n), np.ones(n),
                np.ones(n, dtype=bool), 1e-9, 10)

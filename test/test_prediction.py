@@ -275,6 +275,20 @@ def test_global_model_rejects_a_bad_free_index():
             model.predict([[10.0, 5.0]], [3.0], 0.0, q, True, free)
 
 
+def assert_gram_blocks(gram_blocks, truth, n_u, n_g, tol):
+    """gram_blocks' shapes, and its blocks (i, c), i < c, B_i' W_c and diagonal blocks D_c equal
+    those of the Gram matrix ``truth``."""
+    b_gen, w_gen, diag = gram_blocks
+    m = truth.shape[0] // n_u
+    assert b_gen.shape == w_gen.shape == (m, n_g, n_u) and diag.shape == (m, n_u, n_u)
+    for i in range(m):
+        rows = slice(n_u * i, n_u * i + n_u)
+        np.testing.assert_allclose(diag[i], truth[rows, rows], rtol=0, atol=tol)
+        for c in range(i + 1, m):
+            np.testing.assert_allclose(b_gen[i].T @ w_gen[c], truth[rows, n_u * c:n_u * c + n_u],
+                                       rtol=0, atol=tol)
+
+
 @pytest.mark.parametrize('blocks', ('one_per_step', 'hold_last', 'blocked', 'one_input'))
 @pytest.mark.parametrize('special', (None, 0.0))
 def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
@@ -296,14 +310,7 @@ def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
         tol = 1e-12 * np.abs(truth).max()
         assert pred.feature_gram().shape == truth.shape
         np.testing.assert_allclose(pred.feature_gram(), truth, rtol=0, atol=tol)
-        beta, w_gen, diag = pred.gram_blocks
-        for i in range(len(beta)):
-            np.testing.assert_allclose(diag[i], truth[3 * i:3 * i + 3, 3 * i:3 * i + 3], rtol=0, atol=tol)
-            b_i = np.zeros((6, 3))      # its columns: [s_dv] (v), [s_dw + dt perp(s_xy), count], [count]
-            b_i[:2, 0], b_i[2:5, 1], b_i[5, 2] = beta[i, :2], beta[i, 2:5], beta[i, 4]
-            for c in range(i + 1, len(beta)):
-                np.testing.assert_allclose(b_i.T @ w_gen[c], truth[3 * i:3 * i + 3, 3 * c:3 * c + 3],
-                                           rtol=0, atol=tol)
+        assert_gram_blocks(pred.gram_blocks, truth, 3, 6, tol)
         assert model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, False,
                              free).gram_blocks is None
     for name in set(MODEL_NAMES) - {'global'}:
@@ -385,7 +392,7 @@ def test_tilted_model_derivatives_equal_finite_differences(name, n_u, special):
     u = q[:n_c]
     pred = model.predict(exact['features0'], exact['depth0'], exact['joints'], u[free], True, free)
     assert pred.d_features.shape == (n_p, len(exact['depth0']), 2, n_c, n_u)
-    assert pred.gram_blocks is None                 # the solver's dense path
+    assert (pred.gram_blocks is None) == (name == 'local')     # the solver's dense path: local
 
     def field(key):
         return lambda uu: getattr(model.predict(exact['features0'], exact['depth0'], exact['joints'],
@@ -398,6 +405,34 @@ def test_tilted_model_derivatives_equal_finite_differences(name, n_u, special):
     # d / d omega_t is non-zero exactly when omega_t is an input
     if n_u == 4:
         assert np.abs(pred.d_features[..., 3]).max() > 1.0
+
+
+@pytest.mark.parametrize('blocks', ('one_per_step', 'hold_last', 'blocked', 'one_input'))
+@pytest.mark.parametrize('n_u', (3, 4))
+@pytest.mark.parametrize('special', (None, 0.0))
+def test_tilted_global_model_feature_gram_equals_the_jacobian_product(blocks, n_u, special):
+    """With a tilt (fixed, n_u = 3, or driven by omega_t, n_u = 4) the compiled pass's J'J in
+    semi-separable form (n_u + 1 generators), assembled, equals the product of its d_features
+    (themselves checked against finite differences above), and so do its blocks; none
+    without the derivatives."""
+    rng = np.random.default_rng(seed_of('tilt gram', blocks, n_u, special))
+    n_p = 12
+    free = {'one_per_step': np.arange(n_p), 'hold_last': hold_last(n_p, 5), 'one_input': np.zeros(n_p, int),
+            'blocked': np.array([0, 0, 1, 1, 1, 2, 3, 3, 4, 4, 4, 4])}[blocks]
+    for mounting in MOUNTINGS:
+        model = make_model('global', mounting, INTRINSICS, SAMPLING_TIME)
+        for _ in range(2):
+            _, q, exact = random_tilt_scene(rng, mounting, n_p, n_u, special)
+            q = q[free]
+            pred = model.predict(exact['features0'], exact['depth0'], exact['joints'], q, True, free)
+            jac = pred.d_features.reshape(-1, n_u * (int(free[-1]) + 1))
+            truth = jac.T @ jac
+            tol = 1e-12 * np.abs(truth).max()
+            assert pred.feature_gram().shape == truth.shape
+            np.testing.assert_allclose(pred.feature_gram(), truth, rtol=0, atol=tol)
+            assert_gram_blocks(pred.gram_blocks, truth, n_u, n_u + 1, tol)
+            assert model.predict(exact['features0'], exact['depth0'], exact['joints'], q, False,
+                                 free).gram_blocks is None
 
 
 @pytest.mark.parametrize('name', ('global', 'local'))

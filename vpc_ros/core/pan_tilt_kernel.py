@@ -15,9 +15,28 @@ input combines the motion of O_c (dc, horizontal), of theta_c and of theta_t:
     dp = -R' [dc, 0] + dtheta_c [-sin t y, sin t x - cos t z, cos t y] + dtheta_t [-z, 0, x],
 
 filled only where the input drives the step (i <= free[p]).  Q has n_u = 3 (a
-fixed tilt) or 4 (omega_t) columns.  No Gram matrix: the solver takes its dense
-path.  prediction.GlobalModel calls it when theta_t != 0 or omega_t is an input;
-test_prediction checks it against an exact simulation and finite differences.
+fixed tilt) or 4 (omega_t) columns.  prediction.GlobalModel calls it when
+theta_t != 0 or omega_t is an input; test_prediction checks it against an exact
+simulation and finite differences.
+
+The same pass gives the Gram matrix J'J of the feature Jacobian in the
+semi-separable form of prediction_kernel (box_qp solves the solver's QP over the
+bounds on it): once a free input i no longer drives the steps, it acts on step r
+only through a rigid displacement of everything after its steps -- the base
+moved by (dx, dy), turned by dtheta_r about its end point, the pan and the tilt
+turned by dtheta_p and dtheta_t -- so J_r,i = C_r B_i with C_r (2 Nv, n_g) the
+features' derivatives along n_g = n_u + 1 generators of that displacement at
+step r (base x, base y, turn of the base about the origin of the robot frame
+at k, pan, tilt: per unit of the input's step count, with dt) and B_i (n_g, n_u)
+the input's final running sums:
+
+    B_i = [[s_dv,  s_dw + dt perp(s_xy),  0,      0    ],     (base x, y)
+           [0,     count,                 0,      0    ],     (turn)
+           [0,     0,                     count,  0    ],     (pan)
+           [0,     0,                     0,      count]]     (tilt, n_u = 4)
+
+(columns v, omega_r, omega_p, omega_t), and the sums of C_r'C_r over the later
+steps give the blocks as in prediction_kernel._gram_step.
 
 Compiled once per machine and then loaded from Numba's cache (as prediction_kernel),
 at import, which GlobalModel does when it is built.
@@ -31,6 +50,66 @@ import numpy as np
 from vpc_ros.core.prediction_kernel import _JIT, FREE_ERROR, _sinc, _sinc_derivative
 
 
+@numba.njit(**_JIT)
+def _gram_step(c, c_r, own, t_sum, p_sum, q_sum):
+    """Add a step driven by free input c to the Gram matrix's running sums.
+
+    c_r (2 Nv, n_g) the features' derivatives along the generators (J_r,i = C_r B_i for the
+    inputs i < c), own (Nv, 2, n_u) those with respect to input c itself: T[c] += C_r'C_r,
+    P[c] += C_r'J_r,c, Q[c] += J_r,c'J_r,c.
+    """
+    rows, n_g = c_r.shape
+    nv, n_u = own.shape[0], own.shape[2]
+    for a in range(n_g):
+        for b in range(a + 1):                        # C_r'C_r is symmetric
+            acc = 0.0
+            for row in range(rows):
+                acc += c_r[row, a] * c_r[row, b]
+            t_sum[c, a, b] += acc
+            if b != a:
+                t_sum[c, b, a] += acc
+        for k in range(n_u):
+            acc = 0.0
+            for j in range(nv):
+                acc += c_r[2 * j, a] * own[j, 0, k] + c_r[2 * j + 1, a] * own[j, 1, k]
+            p_sum[c, a, k] += acc
+    for k in range(n_u):
+        for k2 in range(k + 1):                       # J_r,c'J_r,c is symmetric
+            acc = 0.0
+            for j in range(nv):
+                acc += own[j, 0, k] * own[j, 0, k2] + own[j, 1, k] * own[j, 1, k2]
+            q_sum[c, k, k2] += acc
+            if k2 != k:
+                q_sum[c, k2, k] += acc
+
+
+@numba.njit(**_JIT)
+def _gram_blocks(b_gen, t_sum, p_sum, q_sum, w_gen, diag):
+    """The semi-separable form from _gram_step's sums and the final B_i (b_gen (m, n_g, n_u)).
+
+    W_c = G_c B_c + P[c] (into w_gen[c]) and D_c = B_c' G_c B_c + Q[c] (into diag[c]), G_c the
+    sum of T over the inputs after c, as prediction_kernel._gram_blocks.
+    """
+    m, n_g, n_u = b_gen.shape
+    g = np.zeros((n_g, n_g))
+    w = np.empty((n_g, n_u))
+    for c in range(m - 1, -1, -1):
+        for a in range(n_g):                          # w = G_c B_c
+            for k in range(n_u):
+                acc = 0.0
+                for q in range(n_g):
+                    acc += g[a, q] * b_gen[c, q, k]
+                w[a, k] = acc
+        for j in range(n_u):
+            for k in range(n_u):
+                acc = q_sum[c, j, k]
+                for a in range(n_g):
+                    acc += b_gen[c, a, j] * w[a, k]
+                diag[c, j, k] = acc
+        w_gen[c] = w + p_sum[c]
+        g += t_sum[c]
+
+
 @numba.njit('(f8[:, ::1], f8[::1], f8, f8, f8[:, ::1], i8[::1], f8, f8, f8, f8, f8, f8, b1)', **_JIT)
 def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, focal, delta_rp, c_x, c_y,
                         height, derivatives):
@@ -40,8 +119,11 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
     or 4), free (Np,) int64 the non-decreasing free-input index (from 0), delta_t s, focal px,
     mounting (m).  Returns feats (Np, Nv, 2), z (Np, Nv), xy (Np, 2), cam (Np, 3) [x_c, y_c,
     theta_c], tilt (Np,) rad, with ``derivatives`` d_feats (Np, Nv, 2, m, n_u), d_z
-    (Np, Nv, m, n_u), d_xy (Np, 2, m, n_u) (else empty arrays), and whether the features,
-    depths and their derivatives are all finite.  ValueError when ``free`` is not such an index.
+    (Np, Nv, m, n_u), d_xy (Np, 2, m, n_u) and the Gram matrix of d_feats as a
+    (Np Nv 2, n_u m) matrix in semi-separable form, b_gen (m, n_g, n_u), w_gen (m, n_g, n_u)
+    and diag (m, n_u, n_u), n_g = n_u + 1 (module docstring; else empty arrays), and whether
+    the features, depths and their derivatives are all finite.  ValueError when ``free`` is
+    not such an index.
     """
     n, nv, n_u = q.shape[0], features.shape[0], q.shape[1]
     if free.shape[0] != n or n == 0 or free[0] != 0:
@@ -59,6 +141,14 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
     d_feats = np.zeros((n, nv, 2, m, n_u))
     d_z = np.zeros((n, nv, m, n_u))
     d_xy = np.zeros((n, 2, m, n_u))
+    n_g = n_u + 1
+    b_gen = np.zeros((m, n_g, n_u))
+    w_gen = np.empty((m, n_g, n_u))
+    diag = np.empty((m, n_u, n_u))
+    c_r = np.empty((2 * nv, n_g))
+    t_sum = np.zeros((m, n_g, n_g))
+    p_sum = np.zeros((m, n_g, n_u))
+    q_sum = np.zeros((m, n_u, n_u))
     # P of each point in the robot frame at k, from camera k: P = c0 + x x_c + y y_c + z z_c
     c_p, s_p = math.cos(theta_p), math.sin(theta_p)
     c_t, s_t = math.cos(theta_t), math.sin(theta_t)
@@ -145,6 +235,23 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
             big_x, big_y = feats[r, j, 0], feats[r, j, 1]
             xj, yj = big_x * zj / focal, big_y * zj / focal
             pan_x, pan_y, pan_z = -st * yj, st * xj - ct * zj, ct * yj      # d p / d theta_c
+            # the generators (module docstring): d p along base x, base y, turn, pan, tilt
+            turn_x, turn_y = delta_t * (dthr_x - y), delta_t * (dthr_y + x)
+            pan_cx, pan_cy = delta_t * dthp_x, delta_t * dthp_y
+            for a in range(n_g):
+                if a == 0:
+                    dx, dy, dz = -ax0, -ay0, -az0
+                elif a == 1:
+                    dx, dy, dz = -ax1, -ay1, -az1
+                elif a == 2 or a == 3:
+                    ex, ey = (turn_x, turn_y) if a == 2 else (pan_cx, pan_cy)
+                    dx = pan_x * delta_t - (ax0 * ex + ax1 * ey)
+                    dy = pan_y * delta_t - (ay0 * ex + ay1 * ey)
+                    dz = pan_z * delta_t - (az0 * ex + az1 * ey)
+                else:
+                    dx, dy, dz = -zj * delta_t, 0.0, xj * delta_t
+                c_r[2 * j, a] = (focal * dx - big_x * dz) / zj
+                c_r[2 * j + 1, a] = (focal * dy - big_y * dz) / zj
             total = 0.0       # a sum of the derivatives: not finite when one of them is not
             for i in range(i_r + 1):
                 for k in range(n_u):
@@ -168,4 +275,13 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
                     d_feats[r, j, 1, i, k] = d_y
                     total += dz + d_x + d_y
             finite &= math.isfinite(total)
-    return feats, z_out, xy, cam, tilt, d_feats, d_z, d_xy, finite
+        _gram_step(i_r, c_r, d_feats[r, :, :, i_r, :], t_sum, p_sum, q_sum)
+    if derivatives:
+        for i in range(m):
+            b_gen[i, 0, 0], b_gen[i, 1, 0] = s_dv[i, 0], s_dv[i, 1]
+            b_gen[i, 0, 1] = s_dw[i, 0] + delta_t * s_xy[i, 1]
+            b_gen[i, 1, 1] = s_dw[i, 1] - delta_t * s_xy[i, 0]
+            for k in range(1, n_u):
+                b_gen[i, k + 1, k] = count[i]
+        _gram_blocks(b_gen, t_sum, p_sum, q_sum, w_gen, diag)
+    return feats, z_out, xy, cam, tilt, d_feats, d_z, d_xy, b_gen, w_gen, diag, finite

@@ -19,7 +19,7 @@ x forward, y left, origin O_r), so the controller needs no localisation.
 With no tilt and 3 inputs every model runs the pan-only code (the compiled
 kernel for the global model).  With a tilt (theta_t != 0) or omega_t, the
 camera has all six degrees of freedom: the global model moves the full camera
-pose (compiled: pan_tilt_kernel, no gram_blocks) and the local model integrates the full point
+pose (compiled: pan_tilt_kernel, with gram_blocks) and the local model integrates the full point
 interaction matrix (camera.point_interaction_matrix) with the camera screw of
 Mounting.screw_jacobian.
 
@@ -47,11 +47,12 @@ class Prediction:
     camera_pose (Np, 3) [x_c, y_c, theta_c] in the robot frame at k;
     d_features (Np, Nv, 2, m, n_u), d_depth (Np, Nv, m, n_u) and d_base_xy
     (Np, 2, m, n_u): derivatives with respect to the m free inputs U(i) (None
-    when not requested); gram_blocks: (beta (m, 5), w_gen (m, 6, 3), diag
-    (m, 3, 3)), the Gram matrix d_features' d_features, with d_features as a
-    (Np Nv 2, 3m) matrix (px^2 per input unit squared), in semi-separable form
-    (prediction_kernel._gram_blocks), when the model computes it with the
-    derivatives (the global model), else None.
+    when not requested); gram_blocks: (b_gen (m, n_g, n_u), w_gen (m, n_g, n_u),
+    diag (m, n_u, n_u)), the Gram matrix d_features' d_features, with d_features
+    as a (Np Nv 2, n_u m) matrix (px^2 per input unit squared), in semi-separable
+    form, block (i, c), i < c, b_gen[i]' w_gen[c] (prediction_kernel._gram_blocks,
+    n_g = 6, and pan_tilt_kernel, n_g = n_u + 1), when the model computes it with
+    the derivatives (the global model), else None.
     """
 
     features: np.ndarray
@@ -65,7 +66,7 @@ class Prediction:
     _feature_gram: np.ndarray = field(default=None, repr=False, compare=False)
 
     def feature_gram(self):
-        """The Gram matrix (3m, 3m) of gram_blocks, assembled once (None without them)."""
+        """The Gram matrix (n_u m, n_u m) of gram_blocks, assembled once (None without them)."""
         if self.gram_blocks is None:
             return None
         if self._feature_gram is None:
@@ -183,8 +184,9 @@ class GlobalModel(PredictionModel):
         super().__init__(mounting, intrinsics, delta_t)
         # Numba, a heavy import (memory, start-up time), is loaded only by the processes that predict
         from vpc_ros.core.pan_tilt_kernel import pan_tilt_prediction
-        from vpc_ros.core.prediction_kernel import global_prediction
+        from vpc_ros.core.prediction_kernel import b_matrices, global_prediction
         self._kernel = global_prediction
+        self._b_matrices = b_matrices
         self._tilt_kernel = pan_tilt_prediction
 
     def _predict(self, features, depth, theta_p, q, derivatives, free):
@@ -197,19 +199,19 @@ class GlobalModel(PredictionModel):
             float(m.c_x), float(m.c_y), bool(derivatives))
         if not derivatives:
             return feats, z, xy, cam, None, None, None, None, finite
-        return feats, z, xy, cam, d_feats, d_z, d_xy, (beta, w_gen, diag), finite
+        return feats, z, xy, cam, d_feats, d_z, d_xy, (self._b_matrices(beta), w_gen, diag), finite
 
     def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free):
         # eq. (13) with the full camera pose (back-project at k, move O_c, turn F_c by theta_c and
-        # theta_t, re-project): one compiled pass (pan_tilt_kernel), without gram_blocks
+        # theta_t, re-project): one compiled pass (pan_tilt_kernel), with the gram_blocks
         m = self.mounting
-        feats, z, xy, cam, _, d_feats, d_z, d_xy, finite = self._tilt_kernel(
+        feats, z, xy, cam, _, d_feats, d_z, d_xy, b_gen, w_gen, diag, finite = self._tilt_kernel(
             np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, theta_t,
             np.ascontiguousarray(q), np.ascontiguousarray(free, dtype=np.int64), self.delta_t, self.f,
             float(m.delta_rp), float(m.c_x), float(m.c_y), float(m.height), bool(derivatives))
         if not derivatives:
             return feats, z, xy, cam, None, None, None, None, finite
-        return feats, z, xy, cam, d_feats, d_z, d_xy, None, finite
+        return feats, z, xy, cam, d_feats, d_z, d_xy, (b_gen, w_gen, diag), finite
 
 
 class ClosedFormModel(PredictionModel):

@@ -146,19 +146,23 @@ def _gram_blocks(beta, t_sum, p_sum, q_sum, w_gen, diag):
         g += t_sum[c]
 
 
-@numba.njit('f8[:, ::1](f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1])', **_JIT)
-def dense_gram(beta, w_gen, diag):
-    """The Gram matrix (3m, 3m) from its semi-separable form (the global model's gram_blocks)."""
-    m = beta.shape[0]
-    gram = np.empty((3 * m, 3 * m))
+@numba.njit('f8[:, ::1](f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1])', **_JIT)
+def dense_gram(b_gen, w_gen, diag):
+    """The Gram matrix (n_u m, n_u m) from its semi-separable form (the global model's gram_blocks).
+
+    b_gen and w_gen (m, n_g, n_u), diag (m, n_u, n_u): block (i, c), i < c, is B_i' W_c.
+    """
+    m, n_g, n_u = b_gen.shape
+    gram = np.empty((n_u * m, n_u * m))
     for c in range(m):
-        gram[3 * c:3 * c + 3, 3 * c:3 * c + 3] = diag[c]
+        gram[n_u * c:n_u * c + n_u, n_u * c:n_u * c + n_u] = diag[c]
         for i in range(c):
-            for k in range(3):
-                e0, e1, e2 = _b_transpose_times(beta, i, w_gen[c], k)
-                gram[3 * i, 3 * c + k] = gram[3 * c + k, 3 * i] = e0
-                gram[3 * i + 1, 3 * c + k] = gram[3 * c + k, 3 * i + 1] = e1
-                gram[3 * i + 2, 3 * c + k] = gram[3 * c + k, 3 * i + 2] = e2
+            for k in range(n_u):
+                for j in range(n_u):
+                    acc = 0.0
+                    for a in range(n_g):
+                        acc += b_gen[i, a, j] * w_gen[c, a, k]
+                    gram[n_u * i + j, n_u * c + k] = gram[n_u * c + k, n_u * i + j] = acc
     return gram
 
 

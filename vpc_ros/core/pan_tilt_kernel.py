@@ -51,6 +51,20 @@ from vpc_ros.core.prediction_kernel import _JIT, FREE_ERROR, _sinc, _sinc_deriva
 
 
 @numba.njit(**_JIT)
+def _feature_derivative(d_feats, d_z, r, j, i, k, dx, dy, dz, f_z, x_z, y_z):
+    """Store the derivatives of point j's depth and features at step r for d p = (dx, dy, dz).
+
+    f_z = focal / z, x_z = X / z, y_z = Y / z; returns their sum (for the finiteness check).
+    """
+    d_x = f_z * dx - x_z * dz
+    d_y = f_z * dy - y_z * dz
+    d_z[r, j, i, k] = dz
+    d_feats[r, j, 0, i, k] = d_x
+    d_feats[r, j, 1, i, k] = d_y
+    return dz + d_x + d_y
+
+
+@numba.njit(**_JIT)
 def _gram_step(c, c_r, own, t_sum, p_sum, q_sum):
     """Add a step driven by free input c to the Gram matrix's running sums.
 
@@ -171,6 +185,7 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
     s_dv = np.zeros((m, 2))
     dc = np.zeros((m, n_u, 2))          # d O_c / d U(i) at this step
     dth = np.zeros(m)
+    rot = np.empty((m, 3, 3))           # its motion in the camera frame at this step (k < 3)
     x, y, th_r, th_p, th_t = 0.0, 0.0, 0.0, theta_p, theta_t
     for r in range(n):
         v, w, wp = q[r, 0], q[r, 1], q[r, 2]
@@ -230,6 +245,11 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
             dc[i, 0, 0], dc[i, 0, 1] = dxv, dyv
             dc[i, 1, 0], dc[i, 1, 1] = dxw + dthr_x * dth[i], dyw + dthr_y * dth[i]
             dc[i, 2, 0], dc[i, 2, 1] = dthp_x * dth[i], dthp_y * dth[i]
+            for k in range(3):                  # -R' [dc, 0]: the same for every point
+                ex, ey = dc[i, k, 0], dc[i, k, 1]
+                rot[i, k, 0] = -(ax0 * ex + ax1 * ey)
+                rot[i, k, 1] = -(ay0 * ex + ay1 * ey)
+                rot[i, k, 2] = -(az0 * ex + az1 * ey)
         for j in range(nv):
             zj = z_out[r, j]
             big_x, big_y = feats[r, j, 0], feats[r, j, 1]
@@ -253,27 +273,18 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
                 c_r[2 * j, a] = (focal * dx - big_x * dz) / zj
                 c_r[2 * j + 1, a] = (focal * dy - big_y * dz) / zj
             total = 0.0       # a sum of the derivatives: not finite when one of them is not
+            f_z, x_z, y_z = focal / zj, big_x / zj, big_y / zj
             for i in range(i_r + 1):
-                for k in range(n_u):
-                    dx, dy, dz = 0.0, 0.0, 0.0
-                    if k < 3:
-                        ex, ey = dc[i, k, 0], dc[i, k, 1]
-                        dx = -(ax0 * ex + ax1 * ey)
-                        dy = -(ay0 * ex + ay1 * ey)
-                        dz = -(az0 * ex + az1 * ey)
-                    if k == 1 or k == 2:
-                        dx += pan_x * dth[i]
-                        dy += pan_y * dth[i]
-                        dz += pan_z * dth[i]
-                    elif k == 3:                                            # d p / d theta_t
-                        dx -= zj * dth[i]
-                        dz += xj * dth[i]
-                    d_z[r, j, i, k] = dz
-                    d_x = (focal * dx - big_x * dz) / zj
-                    d_y = (focal * dy - big_y * dz) / zj
-                    d_feats[r, j, 0, i, k] = d_x
-                    d_feats[r, j, 1, i, k] = d_y
-                    total += dz + d_x + d_y
+                t = dth[i]
+                total += _feature_derivative(d_feats, d_z, r, j, i, 0, rot[i, 0, 0], rot[i, 0, 1],
+                                             rot[i, 0, 2], f_z, x_z, y_z)
+                for k in (1, 2):                                            # + d p / d theta_c
+                    total += _feature_derivative(d_feats, d_z, r, j, i, k, rot[i, k, 0] + pan_x * t,
+                                                 rot[i, k, 1] + pan_y * t, rot[i, k, 2] + pan_z * t,
+                                                 f_z, x_z, y_z)
+                if n_u == 4:                                                # d p / d theta_t
+                    total += _feature_derivative(d_feats, d_z, r, j, i, 3, -zj * t, 0.0, xj * t,
+                                                 f_z, x_z, y_z)
             finite &= math.isfinite(total)
         _gram_step(i_r, c_r, d_feats[r, :, :, i_r, :], t_sum, p_sum, q_sum)
     if derivatives:

@@ -439,10 +439,13 @@ def test_rebound_qp_equals_the_qp_set_up_with_those_bounds(seed, form):
 
 @pytest.mark.parametrize('radius', (1.0, 0.05))
 @pytest.mark.parametrize('seed', range(3))
-@pytest.mark.parametrize('model, remembered, n_c, box', (
-    ('global', False, 12, False), ('closed_form', False, 12, False), ('global', True, 12, False),
-    ('global', False, 8, False), ('global', False, 12, True), ('global', True, 12, True)))
-def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remembered, n_c, box, seed,
+@pytest.mark.parametrize('model, remembered, n_c, box, tilt', (
+    ('global', False, 12, False, None), ('closed_form', False, 12, False, None),
+    ('global', True, 12, False, None), ('global', False, 8, False, None), ('global', False, 12, True, None),
+    ('global', True, 12, True, None), ('global', False, 12, True, 'robot.tilt_angle:=0.15'),
+    ('global', True, 12, True, 'robot.tilt_velocity_bounds:=[-0.1, 0.1]'),
+    ('global', False, 8, False, 'robot.tilt_velocity_bounds:=[-0.1, 0.1]')))
+def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remembered, n_c, box, tilt, seed,
                                                                  radius, monkeypatch):
     """The sub-problem solved over the inputs not at a bound (those at a bound fixed, freed when
     their multiplier has the wrong sign) equals the whole box-constrained QP solved by DAQP,
@@ -452,10 +455,12 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     With the global model the QP is solved by box_qp (``box``, as many changes of its held set
     allowed as these far-from-optimal inputs need: no dense factorisation at all) or, when that
     is not used (a row binds, too many changes), by that dense path (a small QP of the global
-    model given to DAQP as it is, _DirectQP)."""
+    model given to DAQP as it is, _DirectQP).  The same with a tilt (``tilt``: fixed, 3 inputs, or
+    omega_t, 4), whose global model gives gram_blocks too."""
     import daqp
     import vpc_ros.core.solver as solver_module
-    sc = load_scenario(resolve_config('omega03'), horizons(12, n_c) + [f'vpc.prediction_model:={model}'])
+    sc = load_scenario(resolve_config('omega03'), horizons(12, n_c) + [f'vpc.prediction_model:={model}']
+                       + ([] if tilt is None else [tilt]))
     solver = make_solver(sc)
     rng = np.random.default_rng(seed)
     state = np.array(sc.initial_state, dtype=float)
@@ -464,8 +469,10 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     u = rng.uniform(lb, ub)
     at = rng.random(u.size) < 0.5                      # half the inputs at one of their bounds
     u[at] = np.where(rng.random(u.size) < 0.5, lb, ub)[at]
-    ev = solver.problem.evaluate(u, feats, depth, state[3], np.zeros((0, 3)))
+    joints = state[3] if tilt is None else (state[3], state[4])
+    ev = solver.problem.evaluate(u, feats, depth, joints, np.zeros((0, 3)))
     assert (ev.prediction.gram_blocks is not None) == (model == 'global')
+    assert u.size == n_c * (3 if tilt is None or 'angle' in tilt else 4)
     start_free = at & (rng.random(u.size) < 0.5) if remembered else np.zeros(u.size, dtype=bool)
     solver._freed = start_free.copy()
     builds, direct = [], []                            # the size of each QP set up; its form

@@ -19,10 +19,10 @@ them into the box, and then the QP is solved again with them.  When no row
 and no cut binds, DAQP is not called: with the global model the QP over the
 bounds alone is solved exactly in O(Nc) on the semi-separable form of its
 Gauss-Newton Hessian (box_qp), unless a row was active or violated at the
-start or the terminal curvature is in the Hessian (then DAQP); with the other
-models, and with the global model of a tilted camera (no gram_blocks: the dense
-J'J over n_u = 3 or 4 inputs per free input), the unconstrained minimiser over
-the inputs not at a bound is taken when it lies in the box (_interior_step).
+start or the terminal curvature is in the Hessian (then DAQP), with or without
+a tilt (n_u = 3 or 4 inputs per free input); with the other models (no
+gram_blocks: the solver forms J'J), the unconstrained minimiser over the
+inputs not at a bound is taken when it lies in the box (_interior_step).
 Either is the solution when it meets every row and the terminal cut.  C is the
 Gauss-Newton curvature of the terminal constraint ||e_N||, weighted by its
 multiplier mu_t in the previous QP (the Lagrangian's Hessian), so that steps

@@ -110,7 +110,10 @@ def _b_transpose_times(beta, i, w, k):
 
 @numba.njit(**_JIT)
 def b_matrices(beta):
-    """B_i (m, 6, 3) from beta (m, 5), the layout _b_transpose_times multiplies by."""
+    """B_i (m, 6, 3) from beta (m, 5), the layout _b_transpose_times multiplies by.
+
+    The global model's gram_blocks hold these (b_gen), as the tilted pass returns its own.
+    """
     b = np.zeros((beta.shape[0], 6, 3))
     for i in range(beta.shape[0]):
         b[i, 0, 0], b[i, 1, 0] = beta[i, 0], beta[i, 1]

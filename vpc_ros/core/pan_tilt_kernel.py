@@ -30,13 +30,15 @@ step r (base x, base y, turn of the base about the origin of the robot frame
 at k, pan, tilt: per unit of the input's step count, with dt) and B_i (n_g, n_u)
 the input's final running sums:
 
-    B_i = [[s_dv,  s_dw + dt perp(s_xy),  0,      0    ],     (base x, y)
-           [0,     count,                 0,      0    ],     (turn)
-           [0,     0,                     count,  0    ],     (pan)
-           [0,     0,                     0,      count]]     (tilt, n_u = 4)
+    B_i = [[s_dv,  s_dw + dt (s_y, -s_x),  0,      0    ],     (base x, y)
+           [0,     count,                  0,      0    ],     (turn)
+           [0,     0,                      count,  0    ],     (pan)
+           [0,     0,                      0,      count]]     (tilt, n_u = 4)
 
-(columns v, omega_r, omega_p, omega_t), and the sums of C_r'C_r over the later
-steps give the blocks as in prediction_kernel._gram_step.
+(columns v, omega_r, omega_p, omega_t; s_dv, s_dw and s_xy = (s_x, s_y) the sums over
+the input's steps of d xy / d v, d xy / d omega_r and xy, count their number), and
+the sums of C_r'C_r over the later steps give the blocks as in
+prediction_kernel._gram_step.
 
 Compiled once per machine and then loaded from Numba's cache (as prediction_kernel),
 at import, which GlobalModel does when it is built.

@@ -1,4 +1,4 @@
-"""box_qp, the bound-constrained sub-problem in O(Nc), against DAQP on the dense Hessian."""
+"""box_qp, the bound-constrained sub-problem in O(Nc), against DAQP on the dense Hessian (3 or 4 inputs)."""
 
 import daqp
 import numpy as np
@@ -34,6 +34,21 @@ def gauss_newton(n_p, n_c, seed, tilt='pan'):
             scale * (ev.d_residual.T @ ev.residual), scale)
 
 
+def daqp_solution(hess, grad, lo, hi):
+    """The minimiser of g'd + 1/2 d'Hd over lo <= d <= hi: DAQP's active set, the free components
+    then solved exactly (LAPACK) -- DAQP's own iterate can be 1e-8 off on the Hessians of long
+    horizons (condition numbers of 1e8), where box_qp's KKT residual is far smaller."""
+    n = grad.size
+    x, _, flag, info = daqp.solve(hess, grad, np.zeros((0, n)), hi, lo, np.zeros(n, dtype=np.int32))
+    assert flag == 1
+    active = np.asarray(info['lam']) != 0.0
+    y = np.where(active, np.where(x - lo < hi - x, lo, hi), 0.0)
+    free = ~active
+    y[free] = np.linalg.solve(hess[np.ix_(free, free)], -(grad[free] + hess[np.ix_(free, active)] @ y[active]))
+    np.testing.assert_allclose(y, x, rtol=0, atol=1e-6 * (1.0 + np.abs(x).max()))   # the same point
+    return y
+
+
 def random_box(rng, n, held_fraction):
     """lo <= 0 <= hi, some components on a bound (held at the start), some fixed (lo = hi = 0)."""
     lo, hi = -rng.uniform(0.0, 0.3, n), rng.uniform(0.0, 0.3, n)
@@ -65,8 +80,7 @@ def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed
         d, solved, quadratic = box_qp(*blocks, scale, damping, grad, lo, hi, free, tol, 10 * n)
         assert solved
         hess = scale * gram + damping * np.eye(n)
-        x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), hi, lo, np.zeros(n, dtype=np.int32))
-        assert flag == 1
+        x = daqp_solution(hess, grad, lo, hi)
         np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
         assert np.isclose(quadratic, scale * d @ gram @ d, rtol=1e-9, atol=1e-12)
         assert np.all(d >= lo) and np.all(d <= hi)

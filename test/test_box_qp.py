@@ -44,7 +44,8 @@ def daqp_solution(hess, grad, lo, hi):
     active = np.asarray(info['lam']) != 0.0
     y = np.where(active, np.where(x - lo < hi - x, lo, hi), 0.0)
     free = ~active
-    y[free] = np.linalg.solve(hess[np.ix_(free, free)], -(grad[free] + hess[np.ix_(free, active)] @ y[active]))
+    rhs = -(grad[free] + hess[np.ix_(free, active)] @ y[active])
+    y[free] = np.linalg.solve(hess[np.ix_(free, free)], rhs)
     np.testing.assert_allclose(y, x, rtol=0, atol=1e-6 * (1.0 + np.abs(x).max()))   # the same point
     return y
 

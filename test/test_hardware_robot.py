@@ -38,14 +38,15 @@ ANSWER_TIME = 0.1
 
 
 # what a robot's controller needs beyond the scene: features with the camera's sensor QoS (the
-# default, said explicitly); the node clock is the wall clock (no use_sim_time)
-CONTROLLER = ['-p', 'controller.feature_qos:=sensor']
+# default, said explicitly) and room in the plan for executing it in 0.1 s pieces, late
+# (vpc.obstacle_planning_margin); the node clock is the wall clock (no use_sim_time)
+CONTROLLER = ['-p', 'controller.feature_qos:=sensor', '-p', 'vpc.obstacle_planning_margin:=0.02']
 
 
-def start_robot(run, trajectory, feature_rate, *overrides):
+def start_robot(run, trajectory, feature_rate, *overrides, config=CONFIG):
     run.start('hardware_robot', sys.executable, HERE / 'hardware_robot.py', '--trajectory', trajectory,
               '--feature-rate', feature_rate, '--latency', LATENCY, '--command-timeout', TIMEOUT,
-              '--actuation-latency', ACTUATION, '--ros-args', '--params-file', CONFIG,
+              '--actuation-latency', ACTUATION, '--ros-args', '--params-file', config,
               *[a for o in overrides for a in ('-p', o)])
 
 
@@ -78,7 +79,7 @@ def feature_error(scenario, state):
     s = pinhole(points_in_camera(state, scenario.mounting, scenario.landmark), f)[0]
     x_c, y_c, theta_c = scenario.goal_pose
     goal = np.array([x_c, y_c, scenario.mounting.height])
-    s_star = pinhole((scenario.landmark - goal) @ camera_axes(theta_c), f)[0]
+    s_star = pinhole((scenario.landmark - goal) @ camera_axes(theta_c, scenario.goal_tilt), f)[0]
     return float(np.linalg.norm(s - s_star))
 
 
@@ -226,16 +227,16 @@ def test_a_driven_tilt_is_a_joint_of_the_robot(dds_run, tmp_path):
 
 # -- vpc_controller on the robot ---------------------------------------------------------------------
 
-def drive_to_goal(run, tmp_path, feature_rate, pause=None, stamped=False):
-    """Robot and controller until an OK 'goal reached'.
+def drive_to_goal(run, tmp_path, feature_rate, pause=None, stamped=False, config=CONFIG):
+    """Robot and controller on ``config`` until an OK 'goal reached'.
 
     ``pause``: (after s, for s) of joint_states; ``stamped``: cmd_vel as TwistStamped
     (enable_stamped_cmd_vel on both).  run.inbox['cmd_vel'] holds Twists either way.
     """
     path = tmp_path / 'trajectory.json'
     stamping = [f'enable_stamped_cmd_vel:={str(stamped).lower()}']
-    start_robot(run, path, feature_rate, *stamping)
-    run.start('vpc_controller', BIN / 'vpc_controller', '--ros-args', '--params-file', CONFIG,
+    start_robot(run, path, feature_rate, *stamping, config=config)
+    run.start('vpc_controller', BIN / 'vpc_controller', '--ros-args', '--params-file', config,
               *CONTROLLER, '-p', *stamping)
     run.listen(TwistStamped if stamped else Twist, 'cmd_vel')
     run.listen(DiagnosticArray, 'vpc/status')
@@ -295,6 +296,17 @@ def test_the_controller_drives_the_robot_to_the_goal(dds_run, tmp_path, feature_
     scenario = load_scenario(CONFIG)
     table, _ = drive_to_goal(dds_run, tmp_path, feature_rate, stamped=stamped)
     assert_reached_safely(dds_run, scenario, table)
+
+
+def test_the_controller_drives_the_pan_tilt_robot_to_the_goal(dds_run, tmp_path):
+    """The pan-tilt scene (a landmark high on a wall): the controller drives the tilt joint too
+    (tilt_velocity), read back from the robot's tilt_joint, and turns the camera up to S*."""
+    config = HERE.parent / 'config' / 'pan_tilt.yaml'
+    scenario = load_scenario(config)
+    table, _ = drive_to_goal(dds_run, tmp_path, 10.0, config=config)
+    assert_reached_safely(dds_run, scenario, table)
+    assert table['command'].shape[1] == 4 and np.any(table['command'][:, 3] != 0.0)
+    assert abs(state_of(table, -1)[4] - scenario.goal_tilt) < 0.05      # the camera turned up
 
 
 def test_the_controller_stops_without_joint_states_and_resumes(dds_run, tmp_path):

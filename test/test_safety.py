@@ -592,3 +592,20 @@ def test_recovery_and_stop_give_zero_tilt_velocity():
     np.testing.assert_array_equal(stop.command, np.zeros(4))
     assert controller.solve(feats, depth, (s0[3], float('nan')), ()).mode == 'stop'
     assert not controller.in_bounds(np.zeros(3)) and controller.in_bounds(np.zeros(4))
+
+
+def test_the_obstacle_planning_margin_keeps_the_plans_further_out():
+    """vpc.obstacle_planning_margin: the solver plans d_s + margin from each circle while the guard
+    still checks d_s; on Omega_7 (whose path rides the safety boundary) the least clearance at the
+    sampling instants moves out by the margin, and the run still converges."""
+    def least_clearance(overrides):
+        sc = load_scenario(resolve_config('omega07'), overrides)
+        run = run_closed_loop(sc)
+        xy = np.array([rec.state[:2] for rec in run.steps] + [run.final_state[:2]])
+        centre = np.linalg.norm(xy[:, None] - sc.obstacles[None, :, :2], axis=-1)
+        return run.converged, float((centre - sc.obstacles[None, :, 2] - sc.settings.robot_radius).min())
+
+    converged, plain = least_clearance([])
+    assert converged and 0.1 - 1e-6 <= plain < 0.1 + 1e-3
+    converged, wide = least_clearance(['vpc.obstacle_planning_margin:=0.02'])
+    assert converged and 0.12 - 1e-6 <= wide < 0.12 + 1e-3

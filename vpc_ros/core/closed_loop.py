@@ -59,8 +59,8 @@ def make_controller(scenario):
 
     The solver plans with the constraints tightened (:func:`~vpc_ros.core.safety.planning_settings`).
     """
-    solver = make_solver(scenario, planning_settings(scenario.settings))
     p = scenario.params
+    solver = make_solver(scenario, planning_settings(scenario.settings, p['vpc.obstacle_planning_margin']))
     return SafeController(solver, scenario.delta_t, scenario.settings,
                           stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
                                       scenario.desired_features()),

@@ -156,15 +156,18 @@ class GuardedResult(VPCResult):
     solver_status: object = None
 
 
-def planning_settings(settings):
+def planning_settings(settings, obstacle_margin=0.0):
     """The settings the solver plans with: obstacle, depth and occultation constraints tightened.
 
     d_s and vpc.min_depth grow by PLANNING_MARGIN (m), S_min/S_max shrink by PLANNING_MARGIN_PX.
     The SQP meets its constraints to about 1e-6 and sometimes stops a few 1e-6
     short; planning against tightened constraints lets the guard check the
     true ones to CONSTRAINT_TOLERANCE without rejecting such plans.
+    ``obstacle_margin`` (m, vpc.obstacle_planning_margin) is added to d_s too: room for
+    the base's arcs between the sampling instants, where (10) is not checked, and for
+    a robot executing the plan late or in shorter pieces than T_s.
     """
-    return replace(settings, safety_distance=settings.safety_distance + PLANNING_MARGIN,
+    return replace(settings, safety_distance=settings.safety_distance + PLANNING_MARGIN + obstacle_margin,
                    min_depth=settings.min_depth + PLANNING_MARGIN,
                    s_min=tuple(np.asarray(settings.s_min, dtype=float) + PLANNING_MARGIN_PX),
                    s_max=tuple(np.asarray(settings.s_max, dtype=float) - PLANNING_MARGIN_PX))

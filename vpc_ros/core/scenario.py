@@ -77,6 +77,10 @@ SCHEMA = {
                                            'S_min/S_max are the image bounds shrunk by this margin'),
     'vpc.obstacle_constraint.enabled': P('bool', False, '', 'obstacle constraint (10)'),
     'vpc.safety_distance': P('double', 0.1, 'm', 'd_s; delta_s = d_s + r_o + r_r'),
+    'vpc.obstacle_planning_margin': P('double', 0.0, 'm',
+                                      'the solver plans d_s + this from each obstacle, the guard checks d_s: '
+                                      'room for the arcs between sampling instants and a robot executing '
+                                      'the plan late or faster than T_s (0.02 on a robot)'),
     'vpc.min_depth': P('double', 0.1, 'm',
                        'predicted landmark points stay this far in front of the camera'),
     'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step (per level of a cold start)'),
@@ -350,7 +354,8 @@ def build_scenario(params):
     _check_faults(p)
     if not np.isfinite(p['obstacles.sensor_range']):
         raise ConfigError('parameter obstacles.sensor_range must be a finite number (<= 0: unlimited)')
-    for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance', 'simulator.image_noise',
+    for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance', 'vpc.obstacle_planning_margin',
+                 'simulator.image_noise',
                  'vpc.time_budget',
                  'vpc.occultation_constraint.margin', 'run.forward_stop_speed'):
         _positive(p, name, allow_zero=True)

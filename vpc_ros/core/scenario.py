@@ -20,6 +20,10 @@ from vpc_ros.core.problem import InputBounds, VPCSettings
 SIMULATOR_MODES = ('lockstep', 'realtime')
 QOS_CHOICES = ('sensor', 'reliable')
 DEPTH_ENCODINGS = ('32FC1', '16UC1')
+LANDMARK_STYLES = ('discs', 'marker')
+DETECTORS = ('blobs', 'aruco')
+DEPTH_SOURCES = ('depth_image', 'marker_pose')
+OBSTACLE_SOURCES = ('ground_truth', 'scan')
 
 
 class ConfigError(ValueError):
@@ -58,6 +62,12 @@ SCHEMA = {
     'camera.image_size': P('int[]', [640, 480], 'px', '[width, height] of the image'),
     'landmark.points': P('double[]', [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7],
                          'm', '[x, y, z, ...] world coordinates of the N_v landmark points'),
+    'landmark.marker.dictionary': P('string', 'DICT_APRILTAG_36h11', '',
+                                    "OpenCV marker dictionary of the landmark marker (DICT_4X4_50, ...)"),
+    'landmark.marker.id': P('int', 0, '', 'id of the landmark marker in landmark.marker.dictionary'),
+    'landmark.marker.size': P('double', 0.0, 'm',
+                              'side of the black square; 0.0: that of the square of landmark.points '
+                              '(its four corners in detector order)'),
     'goal.camera_pose': P('double[]', [4.0, 0.0, 0.0], 'm, m, rad',
                           '[x_c, y_c, theta_c] or [x_c, y_c, theta_c, theta_t]: camera pose whose view '
                           'defines S*; without theta_t the goal tilt is robot.tilt_angle'),
@@ -95,6 +105,19 @@ SCHEMA = {
     'simulator.marker_radius': P('double', 4.0, 'px', 'radius of the discs drawn for landmark points'),
     'simulator.depth_encoding': P('string', '32FC1', '',
                                   'camera/depth/image_raw as 32FC1 (m, NaN: none) or 16UC1 (mm, 0: none)'),
+    'simulator.landmark_style': P('string', 'discs', '',
+                                  'discs (one per landmark point) or marker (the landmark marker in '
+                                  'perspective)'),
+    'simulator.publish_depth': P('bool', True, '', 'publish camera/depth/image_raw'),
+    'simulator.scan.range_max': P('double', 8.0, 'm',
+                                  'range_max of the scan when obstacles.sensor_range is unlimited (<= 0)'),
+    'simulator.scan.range_min': P('double', 0.05, 'm', 'range_min of the scan'),
+    'simulator.scan.angle_increment': P('double', 0.008726646259971648, 'rad',
+                                        'angular resolution of the scan (0.5 deg)'),
+    'simulator.scan.field_of_view': P('double', 6.283185307179586, 'rad',
+                                      'field of view of the scan, centred on the base heading (2 pi: all '
+                                      'round)'),
+    'simulator.scan.range_noise': P('double', 0.0, 'm', 'std of the Gaussian noise of every scan return'),
     'feature_extractor.threshold': P('int', 128, 'grey levels', 'binarisation threshold of the blobs'),
     'feature_extractor.min_area': P('int', 3, 'px', 'smaller blobs are ignored'),
     'feature_extractor.threads': P('int', 1, '',
@@ -102,6 +125,24 @@ SCHEMA = {
     'feature_extractor.image_qos': P('string', 'sensor', '',
                                      'reliability of the image subscriptions and of features: sensor '
                                      '(best effort, matches any publisher) or reliable'),
+    'feature_extractor.detector': P('string', 'blobs', '',
+                                    'blobs (one disc per landmark point) or aruco (the four corners of '
+                                    'the landmark marker)'),
+    'feature_extractor.depth_source': P('string', 'depth_image', '',
+                                        'depth_image (camera/depth/image_raw) or marker_pose (z of the '
+                                        "corners from the marker's pose, no depth image; needs aruco)"),
+    'obstacle_sensor.source': P('string', 'ground_truth', '',
+                                'ground_truth (obstacles.circles within range, from odom) or scan '
+                                '(circles fitted to the laser scan, tracked in odom)'),
+    'obstacle_sensor.range_noise': P('double', 0.01, 'm',
+                                     "std of the scanner's range noise, told to the circle fit "
+                                     '(source scan; at least 0.01 is used)'),
+    'obstacle_sensor.radius_prior': P('double', 0.3, 'm',
+                                      'expected post radius of the circle fit (source scan; std 0.1 m, '
+                                      'bounds 0.05-1.0 m)'),
+    'obstacle_sensor.track_gate': P('double', 0.3, 'm',
+                                    'a fitted post keeps the id of the track within this distance '
+                                    '(odom frame; source scan)'),
     'controller.feature_timeout': P('double', 1.0, 's', 'stop when the last features are older'),
     'controller.stall_timeout': P('double', 30.0, 's',
                                   'stop when ||S - S*|| has not improved by controller.stall_progress '
@@ -257,6 +298,27 @@ class Scenario:
         """n_u: 3 (Q = [v, omega_r, omega_p]) or 4 (with omega_t)."""
         return 4 if self.tilt_is_input else 3
 
+    def uses_marker(self):
+        """True when a node needs the landmark as a marker (simulator style, detector or depth source)."""
+        p = self.params
+        return (p['simulator.landmark_style'] == 'marker' or p['feature_extractor.detector'] == 'aruco'
+                or p['feature_extractor.depth_source'] == 'marker_pose')
+
+    def scan_fields(self):
+        """The LaserScan fields of the simulated scanner (frame base_scan), as a dict.
+
+        angle_min, angle_increment (rad), count, range_min, range_max (m).
+
+        range_max is obstacles.sensor_range when limited (> 0), else simulator.scan.range_max;
+        the rays cover simulator.scan.field_of_view centred on the base heading.
+        """
+        p = self.params
+        inc = p['simulator.scan.angle_increment']
+        count = max(int(round(p['simulator.scan.field_of_view'] / inc)), 1)
+        range_max = self.sensor_range if self.sensor_range > 0 else p['simulator.scan.range_max']
+        return {'angle_min': -0.5 * count * inc, 'angle_increment': inc, 'count': count,
+                'range_min': p['simulator.scan.range_min'], 'range_max': float(range_max)}
+
     def goal_matrix(self):
         """World <- camera (4, 4) of the goal camera pose, with its tilt."""
         return pose_matrix(self.goal_pose, self.mounting.height, self.goal_tilt)
@@ -404,6 +466,7 @@ def build_scenario(params):
     if explicit and (len(explicit) != 2 * len(landmark) or not np.all(np.isfinite(explicit))):
         raise ConfigError(f'parameter goal.desired_features must hold 2 x {len(landmark)} finite values '
                           f'(X, Y per landmark point) or be empty; got {len(explicit)}')
+    _check_sensors(p, scenario)
     _check_visible(scenario, 'robot.initial_pose' + (' with robot.tilt_angle' if tilt else ''),
                    mounting.camera_matrix(initial))
     _check_visible(scenario, 'goal.camera_pose', scenario.goal_matrix())
@@ -458,6 +521,48 @@ def _check_faults(p):
     for name in ('fault_injector.nan_steps', 'fault_injector.short_steps'):
         if any(k < 0 for k in p[name]):
             raise ConfigError(f'parameter {name} must list steps >= 0; got {p[name]}')
+
+
+def _choice(p, name, allowed):
+    if p[name] not in allowed:
+        raise ConfigError(f"parameter {name} must be one of {', '.join(allowed)}; got {p[name]!r}")
+
+
+def _check_sensors(p, scenario):
+    """The marker, scan and obstacle-sensor parameters (vpc_ros.sensing front-ends)."""
+    _choice(p, 'simulator.landmark_style', LANDMARK_STYLES)
+    _choice(p, 'feature_extractor.detector', DETECTORS)
+    _choice(p, 'feature_extractor.depth_source', DEPTH_SOURCES)
+    _choice(p, 'obstacle_sensor.source', OBSTACLE_SOURCES)
+    if p['feature_extractor.depth_source'] == 'marker_pose' and p['feature_extractor.detector'] != 'aruco':
+        raise ConfigError("parameter feature_extractor.depth_source marker_pose needs "
+                          f"feature_extractor.detector aruco; got {p['feature_extractor.detector']!r}")
+    _positive(p, 'landmark.marker.size', allow_zero=True)
+    for name in ('simulator.scan.range_min', 'simulator.scan.range_noise'):
+        _positive(p, name, allow_zero=True)
+    for name in ('simulator.scan.angle_increment', 'simulator.scan.range_max', 'obstacle_sensor.range_noise',
+                 'obstacle_sensor.track_gate'):
+        _positive(p, name)
+    fov = p['simulator.scan.field_of_view']
+    if not 0 < fov <= 2 * np.pi + 1e-9:
+        raise ConfigError(f'parameter simulator.scan.field_of_view must be in (0, 2 pi] rad; got {fov}')
+    if not p['simulator.scan.angle_increment'] <= fov:
+        raise ConfigError(f"parameter simulator.scan.angle_increment must be <= simulator.scan.field_of_view "
+                          f"({fov}); got {p['simulator.scan.angle_increment']}")
+    fields = scenario.scan_fields()
+    if not fields['range_max'] > fields['range_min']:
+        which = 'obstacles.sensor_range' if scenario.sensor_range > 0 else 'simulator.scan.range_max'
+        raise ConfigError(f"parameter simulator.scan.range_min must be < the scan's range_max ({which} = "
+                          f"{fields['range_max']}); got {fields['range_min']}")
+    if not 0.05 <= p['obstacle_sensor.radius_prior'] <= 1.0:
+        raise ConfigError(f"parameter obstacle_sensor.radius_prior must be in [0.05, 1.0] m; "
+                          f"got {p['obstacle_sensor.radius_prior']}")
+    if scenario.uses_marker():
+        from vpc_ros.sensing.marker import MarkerGeometry, check_marker   # OpenCV only when needed
+        geometry = MarkerGeometry.from_points(scenario.landmark.ravel(), 'landmark.points')
+        size = p['landmark.marker.size'] or geometry.side
+        check_marker(geometry, p['landmark.marker.dictionary'], p['landmark.marker.id'], size,
+                     prefix='landmark.marker')
 
 
 def _check_visible(scenario, name, camera_matrix):

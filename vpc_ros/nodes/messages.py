@@ -17,6 +17,11 @@ BASE_FRAME = 'base_link'
 ODOM_FRAME = 'odom'
 PAN_JOINT = 'pan_joint'
 TILT_JOINT = 'tilt_joint'
+SCAN_FRAME = 'base_scan'
+# base_scan in base_link: [x, y, yaw] (m, m, rad), 0.2 m above the ground; at O_r, so the scan's
+# range_max = obstacles.sensor_range is the range measured from O_r of the ground-truth sensor
+SCAN_POSE = (0.0, 0.0, 0.0)
+SCAN_HEIGHT = 0.2
 
 
 def to_time(seconds):

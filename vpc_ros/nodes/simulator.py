@@ -1,8 +1,13 @@
 """simulator: the kinematic robot + pan-tilt camera, integrated exactly at sampling_time.
 
 Publishes, for each step k at simulated time t_k = k T_s, in this order: /clock,
-the synthetic camera (mono8 image, depth image, camera_info), odom, joint_states
-(pan_joint and tilt_joint) and the exact features (features/ground_truth).  Applies
+the synthetic camera (mono8 image, depth image unless `simulator.publish_depth` is
+false, camera_info), odom, the laser scan (`scan`, frame base_scan, the true circles
+ray-cast exactly, sensing.scan.cast_scan), joint_states (pan_joint and tilt_joint) and
+the exact features (features/ground_truth).  The image shows the landmark points as
+discs, or (`simulator.landmark_style: marker`) the landmark marker in perspective
+(sensing.marker_render.render_marker: its four corners on the landmark points, in
+detector order).  Applies
 the latest cmd_vel, pan command and, when the tilt is an input
 (`robot.tilt_velocity_bounds` not zero), tilt command (tilt_velocity, or the second
 entry of pan_controller/commands) over [t_k, t_k+1) (saturated to the robot's
@@ -31,17 +36,20 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import CameraInfo, Image, JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState, LaserScan
 from std_msgs.msg import Float64, Float64MultiArray
 
 from vpc_ros.core.closed_loop import measure_features
 from vpc_ros.core.kinematics import step
 from vpc_ros.nodes.lean_node import LeanNode
-from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JOINT, TILT_JOINT,
-                                    features_message, status_message, to_time, yaw_quaternion)
+from vpc_ros.nodes.messages import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, PAN_JOINT, SCAN_FRAME, SCAN_POSE,
+                                    TILT_JOINT, features_message, status_message, to_time, yaw_quaternion)
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import CLOCK, stream_qos
+from vpc_ros.sensing.marker import MarkerGeometry, get_dictionary
+from vpc_ros.sensing.marker_render import render_marker
+from vpc_ros.sensing.scan import ScanGeometry, cast_scan
 from vpc_ros.vision.renderer import depth_to_millimetres, render
 
 # Lockstep starts no earlier than this after the simulator came up (s): Fast DDS announces a
@@ -70,6 +78,13 @@ class SimulatorNode(LeanNode):
         self.fresh = [False] * len(self.commands)   # each command received since step k published
         self.last_command_wall = [-np.inf] * len(self.commands)
         self.rng = np.random.default_rng(0)
+        self.scan_rng = np.random.default_rng(1)        # scan noise: its own stream, images unchanged
+        self.scan_geometry = ScanGeometry(**sc.scan_fields())
+        self.marker = None
+        if p['simulator.landmark_style'] == 'marker':
+            self.marker = (MarkerGeometry.from_points(sc.landmark.ravel()),
+                           get_dictionary(p['landmark.marker.dictionary'], 'landmark.marker.dictionary'),
+                           p['landmark.marker.id'])
         self.published_wall = None
         self.ahead = None                    # (k, state, camera messages) rendered ahead (realtime)
         self.connected_since = None
@@ -81,9 +96,11 @@ class SimulatorNode(LeanNode):
         self.pub_odom = self.create_publisher(Odometry, 'odom', reliable)
         self.pub_joint = self.create_publisher(JointState, 'joint_states', reliable)
         self.pub_image = self.create_publisher(Image, 'camera/image_raw', stream)
-        self.pub_depth = self.create_publisher(Image, 'camera/depth/image_raw', stream)
+        self.pub_depth = (self.create_publisher(Image, 'camera/depth/image_raw', stream)
+                          if p['simulator.publish_depth'] else None)
         self.pub_info = self.create_publisher(CameraInfo, 'camera/camera_info', stream)
         self.pub_truth = self.create_publisher(PoseArray, 'features/ground_truth', stream)
+        self.pub_scan = self.create_publisher(LaserScan, 'scan', stream)
         self.pub_status = self.create_publisher(DiagnosticArray, 'simulator/status', reliable)
         twist = TwistStamped if p['enable_stamped_cmd_vel'] else Twist
         self.create_subscription(twist, 'cmd_vel', self.on_cmd_vel, reliable)
@@ -251,7 +268,8 @@ class SimulatorNode(LeanNode):
         # the camera first: the images are what the rest of the chain waits for longest
         features, depth, *messages = camera
         for pub, msg in zip((self.pub_image, self.pub_depth, self.pub_info), messages):
-            pub.publish(msg)
+            if pub is not None:
+                pub.publish(msg)
         x, y, theta, pan, tilt = self.state
         odom = Odometry()
         odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, ODOM_FRAME, BASE_FRAME
@@ -260,6 +278,7 @@ class SimulatorNode(LeanNode):
         q.x, q.y, q.z, q.w = yaw_quaternion(float(theta))
         odom.twist.twist.linear.x, odom.twist.twist.angular.z = float(self.applied[0]), float(self.applied[1])
         self.pub_odom.publish(odom)
+        self.pub_scan.publish(self.scan(self.state, stamp))
         tilt_rate = float(self.applied[3]) if self.tilt_input else 0.0
         joint = JointState(name=[PAN_JOINT, TILT_JOINT], position=[float(pan), float(tilt)],
                            velocity=[float(self.applied[2]), tilt_rate])
@@ -271,13 +290,38 @@ class SimulatorNode(LeanNode):
         """(features, depths, image, depth image, camera_info) of the synthetic camera at ``state``."""
         sc, p = self.scenario, self.scenario.params
         features, depth = measure_features(sc, state)
-        mono, depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'],
-                                   p['simulator.image_noise'], p['simulator.image_blur'], self.rng)
-        encoding = p['simulator.depth_encoding']
-        if encoding == '16UC1':
-            depth_image = depth_to_millimetres(depth_image)
-        return (features, depth, image_message(mono, 'mono8', stamp),
-                image_message(depth_image, encoding, stamp), camera_info(sc.intrinsics, stamp))
+        noise, blur = p['simulator.image_noise'], p['simulator.image_blur']
+        if self.marker is None:
+            mono, depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'],
+                                       noise, blur, self.rng)
+        else:
+            geometry, dictionary, marker_id = self.marker
+            mono = render_marker(geometry, dictionary, marker_id, sc.mounting.camera_matrix(state),
+                                 sc.intrinsics, noise_std=noise, blur=blur, rng=self.rng)
+            depth_image = None
+        depth_msg = None
+        if self.pub_depth is not None:
+            if depth_image is None:     # marker: the corners' depths on discs, as for the disc landmark
+                depth_image = render(features, depth, sc.intrinsics, p['simulator.marker_radius'])[1]
+            encoding = p['simulator.depth_encoding']
+            if encoding == '16UC1':
+                depth_image = depth_to_millimetres(depth_image)
+            depth_msg = image_message(depth_image, encoding, stamp)
+        return (features, depth, image_message(mono, 'mono8', stamp), depth_msg,
+                camera_info(sc.intrinsics, stamp))
+
+    def scan(self, state, stamp):
+        """sensor_msgs/LaserScan from base_scan (messages.SCAN_POSE on the base) at ``state``."""
+        g = self.scan_geometry
+        ranges = cast_scan(g, SCAN_POSE, self.scenario.obstacles, robot_pose=state[:3],
+                           noise_std=self.scenario.params['simulator.scan.range_noise'], rng=self.scan_rng)
+        msg = LaserScan(angle_min=float(g.angle_min), angle_increment=float(g.angle_increment),
+                        angle_max=float(g.angle_min + (g.count - 1) * g.angle_increment),
+                        time_increment=0.0, scan_time=0.0, range_min=float(g.range_min),
+                        range_max=float(g.range_max))
+        msg.header.stamp, msg.header.frame_id = stamp, SCAN_FRAME
+        msg.ranges = py_array('f', ranges.astype(np.float32).tobytes())
+        return msg
 
 
 def image_message(array, encoding, stamp, frame=CAMERA_FRAME):

@@ -66,7 +66,7 @@ class Probe:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.qos import qos_profile_sensor_data
-        from sensor_msgs.msg import Image
+        from sensor_msgs.msg import CameraInfo, Image
 
         from vpc_ros.nodes.feature_extractor import FeatureExtractorNode
 
@@ -77,16 +77,31 @@ class Probe:
         self.probe = Node('probe', context=self.context)
         self.features, self.status = [], []
         self.pub_image = self.probe.create_publisher(Image, 'camera/image_raw', RELIABLE)
-        self.pub_depth = self.probe.create_publisher(Image, 'camera/depth/image_raw',
-                                                     RELIABLE)
+        self.pub_depth = (self.probe.create_publisher(Image, 'camera/depth/image_raw', RELIABLE)
+                          if self.node.with_depth_image else None)
+        self.pub_info = self.probe.create_publisher(CameraInfo, 'camera/camera_info', RELIABLE)
         self.probe.create_subscription(PoseArray, 'features', self.features.append, qos_profile_sensor_data)
         self.probe.create_subscription(DiagnosticArray, 'feature_extractor/status', self.status.append, 10)
         for node in (self.node, self.probe):
             self.executor.add_node(node)
         self.spin_until(lambda: (self.pub_image.get_subscription_count() and
-                                 self.pub_depth.get_subscription_count() and
+                                 (self.pub_depth is None or self.pub_depth.get_subscription_count()) and
+                                 self.pub_info.get_subscription_count() and
                                  self.node.pub_features.get_subscription_count() and
                                  self.node.pub_status.get_subscription_count()), 'discovery')
+
+    def send_camera_info(self, intrinsics):
+        """Publish camera_info (of the simulator) until the node has taken its intrinsics."""
+        from vpc_ros.nodes.simulator import camera_info
+        from vpc_ros.nodes.messages import to_time
+
+        deadline = time.monotonic() + TIMEOUT
+        while self.node.intrinsics is None:
+            assert time.monotonic() < deadline, 'camera_info not taken'
+            self.pub_info.publish(camera_info(intrinsics, to_time(0.0)))
+            sent = time.monotonic()
+            while self.node.intrinsics is None and time.monotonic() - sent < 0.5:
+                self.executor.spin_once(timeout_sec=0.05)
 
     def spin_until(self, condition, what, timeout=TIMEOUT):
         deadline = time.monotonic() + timeout
@@ -108,7 +123,8 @@ class Probe:
         while self.status_of(stamp) is None:
             assert time.monotonic() < deadline, f'no status for stamp {stamp}'
             self.pub_image.publish(image)
-            self.pub_depth.publish(depth)
+            if self.pub_depth is not None:
+                self.pub_depth.publish(depth)
             sent = time.monotonic()
             while self.status_of(stamp) is None and time.monotonic() - sent < 1.0:
                 self.executor.spin_once(timeout_sec=0.05)
@@ -124,9 +140,10 @@ class Probe:
 
 
 @pytest.fixture
-def probe(ros_env):
+def probe(ros_env, scenario):
     p = Probe(['--ros-args', '--params-file', str(CONFIG)])
     try:
+        p.send_camera_info(scenario.intrinsics)
         yield p
     finally:
         p.close()
@@ -282,7 +299,10 @@ def test_executable_serves_features_and_stops_on_sigint(ros_env, scenario):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import Image
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from vpc_ros.nodes.messages import to_time
+    from vpc_ros.nodes.simulator import camera_info
 
     proc = run_module(ros_env, '--ros-args', '--params-file', str(CONFIG))
     context = rclpy.Context()
@@ -294,12 +314,14 @@ def test_executable_serves_features_and_stops_on_sigint(ros_env, scenario):
     try:
         pub_image = node.create_publisher(Image, 'camera/image_raw', RELIABLE)
         pub_depth = node.create_publisher(Image, 'camera/depth/image_raw', RELIABLE)
+        pub_info = node.create_publisher(CameraInfo, 'camera/camera_info', RELIABLE)
         node.create_subscription(PoseArray, 'features', received.append, qos_profile_sensor_data)
         image, depth, features, _ = rendered_pair(scenario, 7_000_000_000)
         deadline = time.monotonic() + 30.0
         while not received:
             assert proc.poll() is None, proc.communicate()[1]
             assert time.monotonic() < deadline, 'no features from the executable'
+            pub_info.publish(camera_info(scenario.intrinsics, to_time(0.0)))
             pub_image.publish(image)
             pub_depth.publish(depth)
             sent = time.monotonic()

@@ -1,18 +1,24 @@
-"""feature_extractor node: the landmark features S and depths from a camera and its depth image.
+"""feature_extractor node: the landmark features S and depths from a camera (and its depth image).
 
-Subscribes ``camera/image_raw`` (mono8) and ``camera/depth/image_raw`` (32FC1 m,
-or 16UC1 mm) with the QoS `feature_extractor.image_qos` (sensor: best effort,
-or reliable; qos.named_qos), and pairs them by exact header stamp (the last
-UNPAIRED of each wait for their partner).  Each pair goes through
-vpc_ros.vision.FeatureExtractor (the scenario's intrinsics, landmark and S*
-give the expected number and pattern of the points).  Publishes ``features``
-(geometry_msgs/PoseArray, the README mapping, stamp of the images, the same
-QoS) only when the extraction is ok, and ``feature_extractor/status``
-(diagnostic_msgs/DiagnosticArray, reliable) for every pair: level OK or WARN,
-message 'ok' or why not, values blob_count, extraction_ms, unpaired_dropped,
-refused.  An image it cannot use (wrong encoding or size, a negative stamp, an
-error of the extraction) gives a WARN status and a throttled log line naming
-the topic, and is counted in ``refused``; it never ends the node.
+Intrinsics come from ``camera/camera_info`` (K and the image size of the first message; K must
+have fx = fy and the principal point at the image centre, as the core's pinhole model): until it
+has come, images are held (the last UNPAIRED) and the status says 'waiting for camera_info'.
+Detector (`feature_extractor.detector`): ``blobs``, one disc per landmark point
+(vpc_ros.vision.FeatureExtractor, S* orders them), or ``aruco``, the four corners of the landmark
+marker (`landmark.marker.*`, vpc_ros.sensing.marker_detect.MarkerDetector) in landmark order;
+another marker in view or the marker partly out of the image is a WARN status and no features.
+Depths (`feature_extractor.depth_source`): ``depth_image``, from ``camera/depth/image_raw``
+(32FC1 m or 16UC1 mm) paired with the image by exact header stamp (the last UNPAIRED of each
+wait for their partner): the median over a blob, or over a 7 x 7 px window at a marker corner;
+or ``marker_pose``, the corners' z_c from the marker's pose (marker_detect.marker_pose, PnP),
+no depth image subscribed.  Subscriptions use the QoS `feature_extractor.image_qos` (sensor:
+best effort, or reliable; qos.named_qos).  Publishes ``features`` (geometry_msgs/PoseArray, the
+README mapping, stamp of the image, the same QoS) only when the extraction is ok, and
+``feature_extractor/status`` (diagnostic_msgs/DiagnosticArray, reliable) for every image (pair):
+level OK or WARN, message 'ok' or why not, values blob_count (aruco: markers decoded),
+extraction_ms, unpaired_dropped, refused.  An image or camera_info it cannot use (wrong
+encoding or size, a negative stamp, an error of the extraction) gives a WARN status and a
+throttled log line naming the topic, and is counted in ``refused``; it never ends the node.
 """
 
 import sys
@@ -21,18 +27,23 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 
+from vpc_ros.core.camera import Intrinsics
 from vpc_ros.core.scenario import DEPTH_ENCODINGS
 from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import features_message, stamp_key, status_message
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import named_qos
+from vpc_ros.sensing.marker import MarkerGeometry
+from vpc_ros.sensing.marker_detect import MarkerDetector, marker_pose
 from vpc_ros.vision.extractor import FeatureExtractor, use_opencv_threads
 
 UNPAIRED = 5        # images kept per topic while waiting for the other image of the same stamp
 _DTYPES = {'mono8': 'u1', '8UC1': 'u1', '32FC1': 'f4', '16UC1': 'u2'}
+CORNER_WINDOW = 3   # px: a marker corner's depth is the median over (2 CORNER_WINDOW + 1)^2 pixels
+TOPICS = ('camera/image_raw', 'camera/depth/image_raw', 'camera/camera_info')
 
 
 def image_to_array(msg, encodings):
@@ -63,6 +74,38 @@ def image_to_depth(msg):
     return image_to_array(msg, DEPTH_ENCODINGS)
 
 
+def intrinsics_from_camera_info(msg):
+    """Intrinsics (f, width, height) of a sensor_msgs/CameraInfo; ValueError (one line) if unusable.
+
+    The core's pinhole model has square pixels and the principal point at the image centre:
+    K must be [f, 0, W/2; 0, f, H/2; 0, 0, 1] (to 1e-3 px).
+    """
+    k = np.asarray(msg.k, dtype=float)
+    w, h = int(msg.width), int(msg.height)
+    if w < 2 or h < 2 or k.shape != (9,) or not np.all(np.isfinite(k)) or not k[0] > 0:
+        raise ValueError(f'K {k.tolist()} and size {w}x{h} are not a pinhole camera')
+    expected = np.array([k[0], 0.0, w / 2.0, 0.0, k[0], h / 2.0, 0.0, 0.0, 1.0])
+    if np.max(np.abs(k - expected)) > 1e-3:
+        raise ValueError(f'K {k.tolist()} is not [f, 0, W/2; 0, f, H/2; 0, 0, 1] for {w}x{h} '
+                         '(fx = fy, principal point at the image centre)')
+    return Intrinsics(float(k[0]), w, h)
+
+
+def corner_depths(depth, pixels, window=CORNER_WINDOW):
+    """Depths (4,) m at marker corners [u, v] (4, 2): median of the finite, positive values near each.
+
+    depth: (H, W) float32 m or uint16 mm (0: none); NaN where none is found.
+    """
+    metres = depth.astype(np.float64) / 1000.0 if depth.dtype == np.uint16 else depth.astype(np.float64)
+    out = np.full(len(pixels), np.nan)
+    for j, (u, v) in enumerate(np.rint(pixels).astype(int)):
+        patch = metres[max(v - window, 0):v + window + 1, max(u - window, 0):u + window + 1]
+        good = patch[np.isfinite(patch) & (patch > 0)]
+        if good.size:
+            out[j] = float(np.median(good))
+    return out
+
+
 class FeatureExtractorNode(LeanNode):
     """Pairs image and depth by stamp, extracts, publishes; see the module docstring."""
 
@@ -73,30 +116,83 @@ class FeatureExtractorNode(LeanNode):
         self.scenario = sc = declare_scenario(self)
         p = sc.params
         use_opencv_threads(p['feature_extractor.threads'])
+        self.aruco = p['feature_extractor.detector'] == 'aruco'
+        self.with_depth_image = p['feature_extractor.depth_source'] == 'depth_image'
+        self.side = MarkerGeometry.from_points(sc.landmark.ravel()).side if self.aruco else None
+        self.intrinsics = None             # from the first usable camera_info
+        self.detector = None
+        # checks threshold and min_area at start (ConfigError); rebuilt with camera_info's intrinsics
         self.extractor = FeatureExtractor(sc.intrinsics, sc.desired_features(),
                                           p['feature_extractor.threshold'], p['feature_extractor.min_area'])
+        self.held = []                     # images (and depth images) come before the first camera_info
         self.pending = ({}, {})            # unpaired image / depth messages by stamp (ns), oldest first
         self.unpaired_dropped = 0
         self.refused = 0
         qos = named_qos(p['feature_extractor.image_qos'])
         # subscriptions before publishers: a publisher in the graph means this node listens
-        self.create_subscription(Image, 'camera/image_raw', lambda m: self.guarded(0, m), qos)
-        self.create_subscription(Image, 'camera/depth/image_raw', lambda m: self.guarded(1, m), qos)
+        self.create_subscription(Image, TOPICS[0], lambda m: self.guarded(0, m), qos)
+        if self.with_depth_image:
+            self.create_subscription(Image, TOPICS[1], lambda m: self.guarded(1, m), qos)
+        self.create_subscription(CameraInfo, TOPICS[2], lambda m: self.guarded(2, m), qos)
         self.pub_features = self.create_publisher(PoseArray, 'features', qos)
         self.pub_status = self.create_publisher(DiagnosticArray, 'feature_extractor/status', 10)
-        self.get_logger().info(f'{len(sc.landmark)} landmark points, threshold '
-                               f'{self.extractor.threshold}, min area {self.extractor.min_area} px')
+        what = (f"marker {p['landmark.marker.dictionary']} id {p['landmark.marker.id']} "
+                f'({self.side:g} m)' if self.aruco else 'blobs')
+        depth = 'depth image' if self.with_depth_image else 'marker pose'
+        self.get_logger().info(f'{len(sc.landmark)} landmark points from {what}, depths from the {depth}; '
+                               f'waiting for {TOPICS[2]}')
+
+    def on_camera_info(self, msg):
+        """The first usable camera_info sets the intrinsics; held images are then processed."""
+        if self.intrinsics is not None:
+            return
+        intrinsics = intrinsics_from_camera_info(msg)
+        p = self.scenario.params
+        self.intrinsics = intrinsics
+        if self.aruco:
+            self.detector = MarkerDetector(p['landmark.marker.dictionary'], p['landmark.marker.id'],
+                                           intrinsics)
+        else:
+            self.extractor = FeatureExtractor(intrinsics, self.scenario.desired_features(),
+                                              p['feature_extractor.threshold'],
+                                              p['feature_extractor.min_area'])
+        self.get_logger().info(f'intrinsics from {TOPICS[2]}: f = {intrinsics.focal_length:g} px, '
+                               f'{intrinsics.width}x{intrinsics.height}')
+        held, self.held = self.held, []
+        for which, image in held:
+            self.guarded(which, image)
 
     def guarded(self, which, msg):
         """on_image, with any failure refused (status WARN, log, count) instead of ending the node."""
-        topic = ('camera/image_raw', 'camera/depth/image_raw')[which]
+        topic = TOPICS[which]
         try:
             if stamp_key(msg.header.stamp) < 0:
                 raise ValueError('negative stamp')
-            self.on_image(which, msg)
+            if which == 2:
+                self.on_camera_info(msg)
+            elif self.intrinsics is None:
+                self.hold(which, msg)
+            elif which == 0 and not self.with_depth_image:
+                self.process(self.locate(msg), None)
+            else:
+                self.on_image(which, msg)
         except Exception as exc:    # noqa: BLE001  (an image must never end the node)
             self.refused += 1
             why = f'{topic} refused: {type(exc).__name__}: {exc}'
+            self.get_logger().warning(why, throttle_duration_sec=2.0)
+            self.pub_status.publish(status_message(
+                self.NAME, DiagnosticStatus.WARN, why, msg.header.stamp,
+                {'blob_count': 0, 'extraction_ms': '', 'unpaired_dropped': self.unpaired_dropped,
+                 'refused': self.refused}, hardware_id='camera'))
+
+    def hold(self, which, msg):
+        """Keep an image until the first camera_info (the last UNPAIRED per topic); WARN status."""
+        self.held.append((which, msg))
+        if sum(w == which for w, _ in self.held) > UNPAIRED:
+            self.held.remove(next(h for h in self.held if h[0] == which))
+            self.unpaired_dropped += 1
+        if which == 0:
+            why = f"waiting for camera_info on '{TOPICS[2]}' (image held)"
             self.get_logger().warning(why, throttle_duration_sec=2.0)
             self.pub_status.publish(status_message(
                 self.NAME, DiagnosticStatus.WARN, why, msg.header.stamp,
@@ -124,7 +220,8 @@ class FeatureExtractorNode(LeanNode):
         """(image message, its Located or the conversion error, seconds spent) of a camera image."""
         start = time.perf_counter()
         try:
-            located = self.extractor.locate(image_to_mono8(image))
+            mono8 = image_to_mono8(image)
+            located = self.detector.detect(mono8) if self.aruco else self.extractor.locate(mono8)
         except ValueError as exc:
             located = f'camera/image_raw: {exc}'
         return image, located, time.perf_counter() - start
@@ -134,27 +231,51 @@ class FeatureExtractorNode(LeanNode):
         image, located, elapsed = located
         start = time.perf_counter()
         result = None
+        features = depths = None
+        count = 0
         if isinstance(located, str):
             message = located
+        elif self.aruco:
+            message, features, depths = self.marker_features(located, depth)
+            count = len(located.ids)
         else:
             try:
                 result = self.extractor.finish(located, image_to_depth(depth))
                 message = result.status
             except ValueError as exc:
                 message = f'camera/depth/image_raw: {exc}'
+            if result is not None:
+                count = result.blob_count
+                features, depths = (result.features, result.depths) if result.ok else (None, None)
         elapsed_ms = (elapsed + time.perf_counter() - start) * 1e3
-        ok = result is not None and result.ok
+        ok = message == 'ok'
         stamp = image.header.stamp
         if ok:
-            self.pub_features.publish(features_message(result.features, result.depths, stamp))
+            self.pub_features.publish(features_message(features, depths, stamp))
         else:
             self.get_logger().warning(f'no features at t = {stamp.sec}.{stamp.nanosec:09d}: {message}',
                                       throttle_duration_sec=2.0)
         level = DiagnosticStatus.OK if ok else DiagnosticStatus.WARN
         self.pub_status.publish(status_message(
             self.NAME, level, message, stamp,
-            {'blob_count': result.blob_count if result else 0, 'extraction_ms': f'{elapsed_ms:.3f}',
+            {'blob_count': count, 'extraction_ms': f'{elapsed_ms:.3f}',
              'unpaired_dropped': self.unpaired_dropped, 'refused': self.refused}, hardware_id='camera'))
+
+    def marker_features(self, detection, depth):
+        """(message, features (4, 2) px, depths (4,) m) of a MarkerDetection; message 'ok' or why not."""
+        if not detection.ok:
+            return detection.status, None, None
+        if depth is None:
+            pose = marker_pose(detection.features, self.side, self.intrinsics)
+            return ('ok' if pose.ok else f'marker pose: {pose.status}'), detection.features, pose.depths
+        try:
+            z = corner_depths(image_to_depth(depth), self.intrinsics.to_pixels(detection.features))
+        except ValueError as exc:
+            return f'camera/depth/image_raw: {exc}', None, None
+        missing = np.flatnonzero(~np.isfinite(z))
+        if missing.size:
+            return f'no depth at marker corner {missing[0]}', None, None
+        return 'ok', detection.features, z
 
 
 def main(args=None):

@@ -134,6 +134,9 @@ SCHEMA = {
     'obstacle_sensor.source': P('string', 'ground_truth', '',
                                 'ground_truth (obstacles.circles within range, from odom) or scan '
                                 '(circles fitted to the laser scan, tracked in odom)'),
+    'obstacle_sensor.scan_qos': P('string', 'sensor', '',
+                                  'reliability of the scan subscription: sensor (best effort, matches any '
+                                  'publisher) or reliable'),
     'obstacle_sensor.range_noise': P('double', 0.01, 'm',
                                      "std of the scanner's range noise, told to the circle fit "
                                      '(source scan; at least 0.01 is used)'),
@@ -357,7 +360,7 @@ def _positive(params, name, allow_zero=False):
 
 def _check_inputs(p):
     """The controller's and feature extractor's input parameters (QoS, joint names, time bounds)."""
-    for name in ('controller.feature_qos', 'feature_extractor.image_qos'):
+    for name in ('controller.feature_qos', 'feature_extractor.image_qos', 'obstacle_sensor.scan_qos'):
         if p[name] not in QOS_CHOICES:
             raise ConfigError(f"parameter {name} must be one of {', '.join(QOS_CHOICES)}; got {p[name]!r}")
     for name in ('controller.pan_joint', 'controller.tilt_joint'):

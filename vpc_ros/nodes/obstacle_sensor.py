@@ -1,9 +1,22 @@
-"""obstacle_sensor: the world circles within sensor range, in the robot frame.
+"""obstacle_sensor: the obstacle circles in the robot frame, from the world or from a laser scan.
 
-Knows `obstacles.circles` (world) and reads the robot pose from odom; for each
-odometry message publishes the circles within `obstacles.sensor_range` of O_r
-(distance to the circle's edge; <= 0: all) as CYLINDER markers in base_link,
-stamped with the odometry stamp, so an obstacle entering the range appears at once.
+`obstacle_sensor.source: ground_truth`: knows `obstacles.circles` (world) and reads the robot
+pose from odom; for each odometry message publishes the circles within
+`obstacles.sensor_range` of O_r (distance to the circle's edge; <= 0: all) as CYLINDER
+markers in base_link, stamped with the odometry stamp, so an obstacle entering the range
+appears at once; id = index in obstacles.circles.
+
+`obstacle_sensor.source: scan`: for each ``scan`` (sensor_msgs/LaserScan, frame base_scan at
+messages.SCAN_POSE on the base), fits circles to its readings (sensing.circle_fit.fit_scan,
+told `obstacle_sensor.range_noise` and `obstacle_sensor.radius_prior`), moves their centres
+to the odom frame with the odometry at the scan's stamp (the two odom messages around it,
+interpolated; a scan waits for them, the last UNPAIRED), gives each a stable id
+(sensing.circle_tracker.CircleTracker, gate `obstacle_sensor.track_gate`) and publishes them in
+base_link with the scan's stamp.  Every scan gets an ``obstacle_sensor/status``
+(DiagnosticArray): OK with the circles' count, WARN when clusters were dropped (count and
+first reason), or when a scan cannot be used (its geometry, no odometry near it); a scan
+that cannot be used publishes nothing.
+
 An odometry message it cannot use (non-finite position, a quaternion that is
 not finite or of norm 0, a negative stamp) is refused: nothing is published for
 it (no empty set that would say "no obstacles"), the log says why (throttled)
@@ -13,16 +26,26 @@ and ``refused`` counts it.
 import sys
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
+from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import Marker, MarkerArray
 
 from vpc_ros.core.closed_loop import sense_obstacles
 from vpc_ros.nodes.lean_node import LeanNode
-from vpc_ros.nodes.messages import BASE_FRAME, quaternion_yaw, stamp_key
+from vpc_ros.nodes.messages import (BASE_FRAME, SCAN_FRAME, SCAN_POSE, quaternion_yaw, stamp_key,
+                                    status_message)
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
+from vpc_ros.nodes.qos import named_qos
+from vpc_ros.sensing.circle_fit import FitParams, fit_scan
+from vpc_ros.sensing.circle_tracker import CircleTracker
+from vpc_ros.sensing.scan import ScanGeometry, compose
 
 HEIGHT = 0.5  # m, drawn height of the cylinders (visual only)
+UNPAIRED = 5  # scans kept waiting for the odometry at their stamp
+ODOM_HISTORY = 50   # odometry messages kept to look up the pose at a scan's stamp
+ODOM_GAP = 1.0      # s: two odometry messages further apart than this do not bracket a scan
 
 
 def obstacles_message(circles, ids, stamp, frame=BASE_FRAME):
@@ -85,19 +108,66 @@ def odom_problem(msg):
     return None
 
 
+def scan_geometry(msg):
+    """ScanGeometry of a sensor_msgs/LaserScan; ValueError (one line) when its fields are unusable."""
+    count = len(msg.ranges)
+    if count == 0:
+        raise ValueError('no ranges')
+    if not (np.isfinite(msg.angle_min) and np.isfinite(msg.angle_increment) and msg.angle_increment > 0):
+        raise ValueError(f'angle_min {msg.angle_min}, angle_increment {msg.angle_increment}: '
+                         'expected finite values, increment > 0 (rad)')
+    if not (np.isfinite(msg.range_min) and np.isfinite(msg.range_max) and 0 <= msg.range_min < msg.range_max):
+        raise ValueError(f'range_min {msg.range_min}, range_max {msg.range_max}: expected '
+                         '0 <= range_min < range_max (m)')
+    return ScanGeometry(float(msg.angle_min), float(msg.angle_increment), count, float(msg.range_min),
+                        float(msg.range_max))
+
+
+def pose_at(history, key):
+    """Odometry pose [x, y, yaw] at stamp ``key`` (ns) from ``history`` [(ns, pose)] (stamp order).
+
+    Exact at a held stamp, linear between the two around it (yaw the short way) when at most
+    ODOM_GAP apart; None when the newest is older than ``key`` (wait), 'gap' when it cannot be had.
+    """
+    if not history or history[-1][0] < key:
+        return None
+    for (k0, p0), (k1, p1) in zip(history, history[1:]):
+        if k0 <= key <= k1:
+            if key == k0 or key == k1:
+                return p0 if key == k0 else p1
+            if (k1 - k0) * 1e-9 > ODOM_GAP:
+                return 'gap'
+            a = (key - k0) / (k1 - k0)
+            yaw = p0[2] + a * np.arctan2(np.sin(p1[2] - p0[2]), np.cos(p1[2] - p0[2]))
+            return np.array([*(p0[:2] + a * (p1[:2] - p0[:2])), yaw])
+    return history[-1][1] if history[-1][0] == key else 'gap'
+
+
 class ObstacleSensorNode(LeanNode):
-    """Range-limited obstacle sensor; see the module docstring."""
+    """Range-limited obstacle sensor, from the world or a laser scan; see the module docstring."""
 
     NAME = 'obstacle_sensor'
 
     def __init__(self):
         super().__init__('obstacle_sensor')
-        self.scenario = declare_scenario(self)
-        # subscriptions before publishers: a publisher in the graph means this node listens
-        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
-        self.pub = self.create_publisher(MarkerArray, 'obstacles', 10)
+        self.scenario = sc = declare_scenario(self)
+        p = sc.params
+        self.from_scan = p['obstacle_sensor.source'] == 'scan'
         self.seen = set()
         self.refused = 0
+        self.odom = []                  # (stamp ns, [x, y, yaw]) of the recent odometry (scan source)
+        self.scans = []                 # scans waiting for the odometry at their stamp
+        # subscriptions before publishers: a publisher in the graph means this node listens
+        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+        if self.from_scan:
+            noise = max(p['obstacle_sensor.range_noise'], 0.01)
+            self.fit = FitParams(radius_prior=p['obstacle_sensor.radius_prior'], range_noise=noise,
+                                 max_rms=3.0 * noise)
+            self.tracker = CircleTracker(gate=p['obstacle_sensor.track_gate'])
+            self.create_subscription(LaserScan, 'scan', self.on_scan,
+                                     named_qos(p['obstacle_sensor.scan_qos']))
+            self.pub_status = self.create_publisher(DiagnosticArray, 'obstacle_sensor/status', 10)
+        self.pub = self.create_publisher(MarkerArray, 'obstacles', 10)
 
     def on_odom(self, msg):
         why = odom_problem(msg)
@@ -107,6 +177,16 @@ class ObstacleSensorNode(LeanNode):
                                       throttle_duration_sec=2.0)
             return
         p = msg.pose.pose
+        if self.from_scan:
+            key = stamp_key(msg.header.stamp)
+            if self.odom and key <= self.odom[-1][0]:
+                return                                          # a step published again, or out of order
+            self.odom.append((key, np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation)])))
+            del self.odom[:-ODOM_HISTORY]
+            waiting, self.scans = self.scans, []
+            for scan in waiting:
+                self.on_scan(scan)
+            return
         state = np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation), 0.0])
         circles, ids = sense_obstacles(self.scenario.obstacles, self.scenario.sensor_range, state,
                                        with_indices=True)
@@ -115,6 +195,56 @@ class ObstacleSensorNode(LeanNode):
             self.get_logger().info(f'obstacle(s) {sorted(new)} in range')
             self.seen |= new
         self.pub.publish(obstacles_message(circles, ids, msg.header.stamp))
+
+    def on_scan(self, msg):
+        """Fit, track and publish the posts of one scan (or keep it until its odometry has come)."""
+        key = stamp_key(msg.header.stamp)
+        try:
+            if key < 0:
+                raise ValueError('negative stamp')
+            if msg.header.frame_id != SCAN_FRAME:
+                raise ValueError(f"frame {msg.header.frame_id!r}, expected '{SCAN_FRAME}'")
+            geometry = scan_geometry(msg)
+        except ValueError as exc:
+            self.refused += 1
+            self.report(DiagnosticStatus.WARN, f'scan refused: {exc}', msg.header.stamp)
+            return
+        pose = pose_at(self.odom, key)
+        if pose is None:
+            self.scans.append(msg)
+            if len(self.scans) > UNPAIRED:
+                old = self.scans.pop(0)
+                self.report(DiagnosticStatus.WARN, 'scan dropped: no odometry at or after its stamp',
+                            old.header.stamp)
+            return
+        if isinstance(pose, str):
+            self.report(DiagnosticStatus.WARN, 'scan dropped: no odometry around its stamp (within '
+                        f'{ODOM_GAP:g} s)', msg.header.stamp)
+            return
+        circles, dropped = fit_scan(np.asarray(msg.ranges, dtype=float), geometry, self.fit)
+        base = np.array([[*compose(SCAN_POSE, c.centre), c.radius] for c in circles]).reshape(-1, 3)
+        ids = self.tracker.update(compose(pose, base[:, :2]))
+        new = set(ids) - self.seen
+        if new:
+            self.get_logger().info(f'post(s) {sorted(new)} fitted in the scan')
+            self.seen |= new
+        self.pub.publish(obstacles_message(base, ids, msg.header.stamp))
+        if dropped:
+            message = (f'{len(circles)} circle(s); {len(dropped)} cluster(s) dropped: '
+                       f'{dropped[0].reason}')
+            self.get_logger().warning(message, throttle_duration_sec=2.0)
+        else:
+            message = f'{len(circles)} circle(s)'
+        self.report(DiagnosticStatus.WARN if dropped else DiagnosticStatus.OK, message, msg.header.stamp,
+                    circles=len(circles), dropped=len(dropped), ids=' '.join(map(str, ids)))
+
+    def report(self, level, message, stamp, **values):
+        """obstacle_sensor/status for one scan (a WARN is logged, throttled)."""
+        if level != DiagnosticStatus.OK and 'dropped:' not in message:
+            self.get_logger().warning(message, throttle_duration_sec=2.0)
+        values = {'circles': 0, 'dropped': 0, 'ids': '', **values, 'refused': self.refused}
+        self.pub_status.publish(status_message(self.NAME, level, message, stamp, values,
+                                               hardware_id='scan'))
 
 
 def main(args=None):

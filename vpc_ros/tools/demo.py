@@ -67,6 +67,7 @@ def bringup_overrides(params):
     if params['simulator.mode'] != 'lockstep':
         return []
     return ['controller.feature_qos:=reliable', 'feature_extractor.image_qos:=reliable',
+            'obstacle_sensor.scan_qos:=reliable',
             f"controller.input_wait:={float(params['simulator.lockstep_timeout'])}"]
 
 

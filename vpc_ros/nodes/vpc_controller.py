@@ -33,7 +33,10 @@ steady clock.  A malformed joint_states or obstacles message is refused: a
 WARN status names the topic and why, the `refused_<topic>` count of the status
 values grows, the log says so (throttled); the previous good inputs stay in use.
 An incompatible QoS offered on a subscribed topic is reported in the log
-(error) and in vpc/status.
+(error) and in vpc/status.  The first camera/camera_info is checked once
+against the scenario's camera.* (f = K[0] = K[4], principal point at the image
+centre, width, height): a mismatch is a warning in the log; the controller's
+model keeps using camera.* (the feature extractor uses camera_info).
 
 Live parameters (LIVE): a change is validated as a whole with the core's
 build_scenario (a bad one is refused with its one-line reason) and applied
@@ -54,7 +57,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import qos_policy_name_from_kind
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import CameraInfo, JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
@@ -123,6 +126,8 @@ class VPCControllerNode(LeanNode):
         self._subscribe(PoseArray, topic, self.on_features, named_qos(p['controller.feature_qos']))
         self._subscribe(JointState, 'joint_states', self.on_joint_state, 10)
         self._subscribe(MarkerArray, 'obstacles', self.on_obstacles, 10)
+        self.camera_info_checked = None          # None until the first camera_info; then the warning or ''
+        self.create_subscription(CameraInfo, 'camera/camera_info', self.on_camera_info, named_qos('sensor'))
         self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
         self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
         self.pub_tilt = self.create_publisher(Float64, 'tilt_velocity', 10) if sc.tilt_is_input else None
@@ -148,6 +153,26 @@ class VPCControllerNode(LeanNode):
         self.add_post_set_parameters_callback(self.on_parameters_set)
         self.get_logger().info(f'{self._describe()}, features from {topic}, pan from joint_states '
                                f"'{self.pan_joint}'")
+
+    def on_camera_info(self, msg):
+        """Check the first camera_info against camera.* once; warn on a mismatch (the model uses camera.*)."""
+        if self.camera_info_checked is not None:
+            return
+        i = self.scenario.intrinsics
+        expected = [i.focal_length, 0.0, i.width / 2.0, 0.0, i.focal_length, i.height / 2.0, 0.0, 0.0, 1.0]
+        k = [float(v) for v in msg.k]
+        problems = []
+        if (msg.width, msg.height) != (i.width, i.height):
+            problems.append(f'size {msg.width}x{msg.height} != camera.image_size {[i.width, i.height]}')
+        if len(k) != 9 or not np.allclose(k, expected, rtol=0.0, atol=1e-3):
+            problems.append(f'K {k} != {expected} (camera.focal_length {i.focal_length}, principal point '
+                            'at the image centre)')
+        self.camera_info_checked = '; '.join(problems)
+        if problems:
+            self.get_logger().warning(f'camera/camera_info disagrees with the scenario: '
+                                      f'{self.camera_info_checked}; the model uses camera.*')
+        else:
+            self.get_logger().info('camera/camera_info agrees with camera.*')
 
     def _subscribe(self, msg_type, topic, callback, qos):
         """A subscription whose incompatible-QoS event is an error in the log and in vpc/status."""

@@ -17,7 +17,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # variable; an inherited value would skip that step for our venv.
 unexport _ROS_WHEELS_BOOTSTRAP_COMPLETE
 
-.PHONY: venv test demo reproduce clean
+.PHONY: venv test demo real-sensors reproduce clean
 
 venv: $(STAMP)
 
@@ -37,6 +37,9 @@ test: venv
 
 demo: venv
 	$(VENV)/bin/vpc_demo omega07 --out out/demo
+
+real-sensors: venv
+	$(VENV)/bin/vpc_demo config/real_sensors.yaml --out out/real_sensors
 
 reproduce: venv
 	$(VENV)/bin/vpc_table1 --out docs

@@ -320,9 +320,11 @@ class VPCControllerNode(LeanNode):
     def _covered(self, key):
         """Whether every input of the held feature set stamped ``key`` has come at or after it."""
         names = (self.pan_joint, self.tilt_joint) if self.need_tilt else (self.pan_joint,)
-        if any((self.joints.newest(n) or -1) < key for n in names):
+        # (a stamp of 0, step 0's, is a stamp: compare with None, not by truth value)
+        if any(self.joints.newest(n) is None or self.joints.newest(n) < key for n in names):
             return False
-        return not self.need_obstacles or (self.obstacle_track.stamp or -1) >= key
+        return not self.need_obstacles or (self.obstacle_track.stamp is not None
+                                           and self.obstacle_track.stamp >= key)
 
     def try_solve(self, expired=False):
         """Solve the held feature set once its inputs cover its stamp (or its wait is over)."""

@@ -156,6 +156,11 @@ def interface_topics(scenario, injector=False):
         'vpc/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
         'simulator/status': ('diagnostic_msgs/msg/DiagnosticArray', reliable),
     }
+    topics['scan'] = ('sensor_msgs/msg/LaserScan', stream)
+    if not scenario.params['simulator.publish_depth']:
+        del topics['camera/depth/image_raw']
+    if scenario.params['obstacle_sensor.source'] == 'scan':
+        topics['obstacle_sensor/status'] = ('diagnostic_msgs/msg/DiagnosticArray', reliable)
     if scenario.tilt_is_input:
         topics['tilt_velocity'] = ('std_msgs/msg/Float64', reliable)
     if injector:
@@ -222,6 +227,8 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, r
         outputs.append('tilt_velocity')
     if not ground_truth:
         outputs += ['features', 'feature_extractor/status']
+    if p['obstacle_sensor.source'] == 'scan':
+        outputs.append('obstacle_sensor/status')
     if injector:
         outputs += ['features/raw', 'fault_injector/status']
     deadline = time.monotonic() + 60.0

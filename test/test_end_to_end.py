@@ -75,3 +75,29 @@ def test_demo_with_the_feature_extractor_reaches_the_goal_without_drift(tmp_path
     assert summary['min_obstacle_clearance_m'] >= scenario.settings.safety_distance - 1e-6
     # sub-pixel extraction error only: states within 1 mm / 1 mrad, inputs within 1e-3
     assert_same_run(table, reference, tol_state=1e-3, tol_input=1e-3)
+
+
+REAL_SENSORS = ('simulator.landmark_style:=marker', 'feature_extractor.detector:=aruco',
+                'feature_extractor.depth_source:=marker_pose', 'simulator.publish_depth:=false',
+                'obstacle_sensor.source:=scan')
+
+
+def test_demo_on_the_real_sensors_reaches_the_goal_without_collision(tmp_path, headless):
+    """The marker, PnP depths and the scan's fitted circles over DDS: no depth image in the bag,
+    the LaserScan in it; the goal reached (the loop converges in 55 steps, about a minute) with
+    the clearance at the sampling instants at d_s less the fit error (docs/real_sensors.md)."""
+    scenario, reference = headless
+    out, summary, table = demo(tmp_path, *[a for o in REAL_SENSORS for a in ('-p', o)])
+    assert summary['converged'] and not summary['collision'], summary
+    # the fitted circles are the true ones to well under a millimetre (noise-free scan)
+    assert summary['min_obstacle_clearance_m'] >= scenario.settings.safety_distance - 1e-3
+    meta = yaml.safe_load((out / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    assert counts.get('/scan', 0) >= summary['steps'] and counts.get('/obstacle_sensor/status', 0) >= 1
+    assert counts.get('/features', 0) >= summary['steps']
+    assert '/camera/depth/image_raw' not in counts
+    # the marker's closed loop stays near the disc one (the same S*, sub-pixel corners)
+    assert abs(summary['steps'] - len(reference['k'])) <= 10
+    for node in ('simulator', 'obstacle_sensor', 'feature_extractor', 'vpc_controller'):
+        log = (out / 'logs' / f'{node}.log').read_text()
+        assert 'Traceback' not in log, log

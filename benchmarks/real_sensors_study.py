@@ -1,0 +1,214 @@
+"""The closed loop on the real-sensor front-ends, headless: marker, PnP depths, laser-scan circles.
+
+    .venv/bin/python benchmarks/real_sensors_study.py            # every row, writes docs/real_sensors.md
+    .venv/bin/python benchmarks/real_sensors_study.py --quick    # omega07 rows only, prints only
+
+The loop of vpc_run (exact plant, the guarded controller) with the measurements of the nodes,
+in Python and without DDS: features either exact (the disc landmark as vpc_run measures it) or
+from the marker image (sensing.marker_render.render_marker at the true camera pose, then
+sensing.marker_detect.MarkerDetector, one per run); depths exact (what the simulator's depth
+image holds) or from the marker's pose (marker_pose); obstacles either the true circles within
+obstacles.sensor_range (the ground-truth sensor) or the circles fitted to the scan
+(sensing.scan.cast_scan from base_scan at messages.SCAN_POSE, sensing.circle_fit.fit_scan with
+the obstacle_sensor.* parameters), in the robot frame.  A step whose marker is not detected is
+answered with zero velocity, as the controller does on stale features.  Convergence and the
+error are those of the true features (as vpc_demo's monitor); clearance: the least distance
+from O_r to a true circle's edge less r_r at the sampling instants (constraint: >= d_s); fit
+error: the largest distance between a fitted centre and its true circle's centre.
+"""
+
+import argparse
+import datetime
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from vpc_ros.core.closed_loop import joints_of, make_controller, measure_features, sense_obstacles  # noqa: E402
+from vpc_ros.core.kinematics import step  # noqa: E402
+from vpc_ros.core.scenario import load_scenario  # noqa: E402
+from vpc_ros.tools.run import resolve_config  # noqa: E402
+
+ROWS = (   # (config, features, depths, obstacles)
+    ('omega07', 'discs', 'exact', 'ground_truth'),
+    ('omega07', 'marker', 'exact', 'ground_truth'),
+    ('omega07', 'marker', 'marker_pose', 'ground_truth'),
+    ('omega07', 'marker', 'marker_pose', 'scan'),
+    ('omega09', 'discs', 'exact', 'ground_truth'),
+    ('omega09', 'discs', 'exact', 'scan'),
+    ('omega09', 'marker', 'marker_pose', 'scan'),
+    ('omega10', 'discs', 'exact', 'ground_truth'),
+    ('omega10', 'discs', 'exact', 'scan'),
+    ('omega10', 'marker', 'marker_pose', 'scan'),
+)
+SCAN_POSE = (0.0, 0.0, 0.0)      # base_scan in base_link (vpc_ros.nodes.messages.SCAN_POSE)
+
+
+def machine_line():
+    from machine import machine                                 # noqa: PLC0415
+    return machine()
+
+
+class Sensors:
+    """The front-ends of one run: measure(state) -> (features, depths or None, obstacles, fit error)."""
+
+    def __init__(self, scenario, features, depths, obstacles):
+        from vpc_ros.sensing.circle_fit import FitParams
+        from vpc_ros.sensing.marker import MarkerGeometry, get_dictionary
+        from vpc_ros.sensing.marker_detect import MarkerDetector
+        from vpc_ros.sensing.scan import ScanGeometry
+
+        p = scenario.params
+        self.scenario, self.kind = scenario, (features, depths, obstacles)
+        self.rng = np.random.default_rng(0)
+        if features == 'marker':
+            self.geometry = MarkerGeometry.from_points(scenario.landmark.ravel())
+            self.dictionary = get_dictionary(p['landmark.marker.dictionary'])
+            self.detector = MarkerDetector(p['landmark.marker.dictionary'], p['landmark.marker.id'],
+                                           scenario.intrinsics)
+        self.scan = ScanGeometry(**scenario.scan_fields())
+        noise = max(p['obstacle_sensor.range_noise'], 0.01)
+        self.fit = FitParams(radius_prior=p['obstacle_sensor.radius_prior'], range_noise=noise,
+                             max_rms=3.0 * noise)
+        self.misses = self.dropped = 0
+        self.fit_error = 0.0
+
+    def measure(self, state):
+        """(features (4, 2) px or None when not detected, depths (Nv,) m, circles (K, 3) robot frame)."""
+        from vpc_ros.sensing.circle_fit import fit_scan
+        from vpc_ros.sensing.marker_detect import marker_pose
+        from vpc_ros.sensing.marker_render import render_marker
+        from vpc_ros.sensing.scan import cast_scan, compose
+
+        sc, p = self.scenario, self.scenario.params
+        features, depth = measure_features(sc, state)
+        kind_f, kind_z, kind_o = self.kind
+        if kind_f == 'marker':
+            image = render_marker(self.geometry, self.dictionary, p['landmark.marker.id'],
+                                  sc.mounting.camera_matrix(state), sc.intrinsics,
+                                  noise_std=p['simulator.image_noise'], blur=p['simulator.image_blur'],
+                                  rng=self.rng)
+            detection = self.detector.detect(image)
+            if not detection.ok:
+                self.misses += 1
+                features = None
+            else:
+                features = detection.features
+                if kind_z == 'marker_pose':
+                    pose = marker_pose(features, self.geometry.side, sc.intrinsics)
+                    if not pose.ok:
+                        self.misses += 1
+                        features = None
+                    depth = pose.depths
+        if kind_o == 'ground_truth':
+            return features, depth, sense_obstacles(sc.obstacles, sc.sensor_range, state)
+        ranges = cast_scan(self.scan, SCAN_POSE, sc.obstacles, robot_pose=state[:3],
+                           noise_std=p['simulator.scan.range_noise'], rng=self.rng)
+        circles, dropped = fit_scan(ranges, self.scan, self.fit)
+        self.dropped += len(dropped)
+        seen = np.array([[*compose(SCAN_POSE, c.centre), c.radius] for c in circles]).reshape(-1, 3)
+        if len(seen):
+            truth = sense_obstacles(sc.obstacles, 0.0, state)
+            gaps = np.linalg.norm(seen[:, None, :2] - truth[None, :, :2], axis=-1).min(axis=1)
+            self.fit_error = max(self.fit_error, float(gaps.max()))
+        return features, depth, seen
+
+
+def run(config, features, depths, obstacles, max_steps=None, overrides=()):
+    """One closed loop; returns its row of figures (dict)."""
+    scenario = load_scenario(resolve_config(config), list(overrides))
+    sensors = Sensors(scenario, features, depths, obstacles)
+    controller = make_controller(scenario)
+    desired = scenario.desired_features()
+    limit = max_steps or scenario.params['run.max_steps']
+    threshold = scenario.params['run.convergence_threshold']
+    state = np.array(scenario.initial_state, dtype=float)
+    r_r = scenario.settings.robot_radius
+    clearance, converged, k = np.inf, False, 0
+    start = time.perf_counter()
+    for k in range(limit + 1):
+        truth, _ = measure_features(scenario, state)
+        error = float(np.linalg.norm(truth - desired))
+        if len(scenario.obstacles):
+            edge = np.linalg.norm(scenario.obstacles[:, :2] - state[:2], axis=1) - scenario.obstacles[:, 2]
+            clearance = min(clearance, float(edge.min() - r_r))
+        if error < threshold:
+            converged = True
+            break
+        if k == limit:
+            break
+        measured, depth, seen = sensors.measure(state)
+        if measured is None:
+            command = np.zeros(scenario.n_inputs)          # stale features: the controller stops
+        else:
+            command = controller.solve(measured, depth, joints_of(scenario, *state[3:5]), seen).command
+        state = step(state, command, scenario.delta_t)
+    return {'config': config, 'features': features, 'depths': depths, 'obstacles': obstacles,
+            'converged': converged, 'steps': k, 'final_error_px': error,
+            'clearance_m': clearance if np.isfinite(clearance) else None,
+            'collision': bool(np.isfinite(clearance) and clearance < 0),
+            'd_s': scenario.settings.safety_distance, 'misses': sensors.misses, 'dropped': sensors.dropped,
+            'fit_error_mm': sensors.fit_error * 1e3 if obstacles == 'scan' else None,
+            'wall_s': time.perf_counter() - start}
+
+
+def table(rows):
+    lines = ['| config | features | depths | obstacles | converged | steps | final error px | '
+             'least clearance m (d_s) | collision | detection misses | clusters dropped | '
+             'fit error mm (max) | s |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        clear = '-' if r['clearance_m'] is None else f"{r['clearance_m']:.4f} ({r['d_s']:g})"
+        fit = '-' if r['fit_error_mm'] is None else f"{r['fit_error_mm']:.2f}"
+        lines.append(f"| {r['config']} | {r['features']} | {r['depths']} | {r['obstacles']} | "
+                     f"{'yes' if r['converged'] else 'no'} | {r['steps']} | {r['final_error_px']:.2f} | "
+                     f"{clear} | {'yes' if r['collision'] else 'no'} | {r['misses']} | {r['dropped']} | "
+                     f"{fit} | {r['wall_s']:.0f} |")
+    return '\n'.join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--quick', action='store_true', help='omega07 rows only, print, write nothing')
+    parser.add_argument('--out', default=os.path.join(os.path.dirname(__file__), '..', 'docs',
+                                                      'real_sensors.md'))
+    args = parser.parse_args(argv)
+    rows = []
+    for row in ROWS:
+        if args.quick and row[0] != 'omega07':
+            continue
+        rows.append(run(*row))
+        print(table(rows[-1:]).splitlines()[-1], flush=True)
+    text = table(rows)
+    if args.quick:
+        print(text)
+        return 0
+    command = '.venv/bin/python benchmarks/real_sensors_study.py'
+    doc = f"""# The closed loop on the real-sensor front-ends (generated)
+
+Generated by `{command}` on {datetime.date.today().isoformat()}; machine: {machine_line()}.
+
+{__doc__.split(chr(10) + chr(10), 2)[2].strip()}
+
+Noise-free images and scans (the shipped configs set none); the fit is told
+obstacle_sensor.range_noise = 0.01 m.  Rows of one config share the scene, S* and the
+controller; "discs / exact / ground_truth" is vpc_run's loop.
+
+{text}
+
+The same chain over DDS (`vpc_demo omega07 -p simulator.landmark_style:=marker
+-p feature_extractor.detector:=aruco -p feature_extractor.depth_source:=marker_pose
+-p simulator.publish_depth:=false -p obstacle_sensor.source:=scan`, or `make real-sensors` with
+config/real_sensors.yaml) is checked by test/test_end_to_end.py.
+"""
+    with open(args.out, 'w', encoding='utf-8') as stream:
+        stream.write(doc)
+    print(f'wrote {os.path.normpath(args.out)}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/pipeline_bench.py [--config omega06] [--steps 60] [--repeats 3]
         [--domain-id N] [--logs DIR] [--no-extractor] [--json FILE] [-p NAME:=VALUE ...]
+        [--without-depth-image]
 
 Each run starts obstacle_sensor, feature_extractor (OpenCV extraction of the
 rendered images) and vpc_controller, then the simulator, each its own process
@@ -62,6 +63,11 @@ between: how much work a step gives a machine with few cores (not when in the
 step it is done; /proc counts in clock ticks, 10 ms, so a run of a few steps
 rounds a light node's share).  Prints a table; --json writes the figures;
 pipeline_figures() returns them to other benchmarks.
+
+--without-depth-image: then the same runs without a depth camera (WITHOUT_DEPTH: the
+landmark as a marker, its corners by the aruco detector, their depths from the marker's pose,
+no depth image published), printed beside the depth-image run and in the JSON under
+``without_depth_image`` (the same fields).
 """
 
 import argparse
@@ -525,6 +531,10 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
     return out
 
 
+WITHOUT_DEPTH = ('simulator.landmark_style:=marker', 'feature_extractor.detector:=aruco',
+                 'feature_extractor.depth_source:=marker_pose', 'simulator.publish_depth:=false')
+
+
 def _fmt(value, width=7):
     return f'{"-":>{width}s}' if value is None else f'{value:{width}.1f}'
 
@@ -586,6 +596,8 @@ def parse_args(argv):
     parser.add_argument('--json', help='write the figures to this file')
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                         help='a parameter for every node, after CONFIG (repeatable)')
+    parser.add_argument('--without-depth-image', action='store_true',
+                        help='then the same runs with the marker and its pose for depths, no depth image')
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f'--steps must be >= 1; got {args.steps}')
@@ -613,6 +625,11 @@ def main(argv=None):
     try:
         fig = pipeline_figures(args.config, args.steps, args.repeats, args.domain_id, args.logs,
                                not args.no_extractor, progress, args.param)
+        if args.without_depth_image:
+            logs = str(Path(args.logs) / 'without_depth_image') if args.logs else None
+            fig['without_depth_image'] = pipeline_figures(
+                args.config, args.steps, args.repeats, args.domain_id, logs, False, progress,
+                [*args.param, *WITHOUT_DEPTH])
     except ConfigError as exc:
         print(f'pipeline_bench: error: {exc}', file=sys.stderr)
         return 2
@@ -623,6 +640,13 @@ def main(argv=None):
     fig['steal_percent'] = steal_percent(started_steal)
     print(f'machine: {fig["machine"]}; hypervisor steal during the runs: {steal_text(fig["steal_percent"])}')
     print_table(fig)
+    other = fig.get('without_depth_image')
+    if other:
+        print('without a depth image (marker, aruco corners, depths from its pose):')
+        print_table(other)
+        print(f'image stamp -> cmd_vel received, median: depth image {_fmt(fig["latency_ms_median"], 0)} ms, '
+              f'marker pose {_fmt(other["latency_ms_median"], 0)} ms; features published '
+              f'{_fmt(fig["to_features_ms_median"], 0)} / {_fmt(other["to_features_ms_median"], 0)} ms')
     if args.json:
         Path(args.json).write_text(json.dumps(fig, indent=1) + '\n', encoding='utf-8')
     return 0

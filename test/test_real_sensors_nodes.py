@@ -383,3 +383,52 @@ def test_a_marker_needs_four_points_of_a_square():
     detection = MarkerDetector('DICT_APRILTAG_36h11', 0, scenario.intrinsics).detect(image)
     exact = project(world_to_camera(camera, scenario.landmark), scenario.intrinsics.focal_length)[0]
     assert detection.ok and np.max(np.linalg.norm(detection.features - exact, axis=1)) <= CORNER_PX
+
+
+# -- controller -----------------------------------------------------------------------------
+
+def test_controller_checks_camera_info_once_and_answers_step_0_at_once(ros):
+    """camera_info against camera.*: a mismatch is said (the model keeps camera.*), later ones
+    are not read; a feature set stamped 0 whose pan angle (stamp 0) has come is answered without
+    waiting controller.input_wait (a stamp of 0 is a stamp)."""
+    from sensor_msgs.msg import JointState
+    import time
+
+    from vpc_ros.core.camera import Intrinsics
+    from vpc_ros.nodes.messages import features_message
+    from vpc_ros.nodes.simulator import camera_info
+    from vpc_ros.nodes.vpc_controller import VPCControllerNode
+
+    config = CONFIG / 'omega03.yaml'
+    overrides = ['controller.input_wait:=5.0', 'vpc.prediction_horizon:=10', 'vpc.control_horizon:=10']
+    ros('--params-file', config, *[a for o in overrides for a in ('-p', o)])
+    scenario = load_scenario(config, overrides)
+    node = VPCControllerNode()
+    probe = Probe(node)
+    probe.listen(DiagnosticArray, 'vpc/status')
+    pub_info = probe.node.create_publisher(CameraInfo, 'camera/camera_info', RELIABLE)
+    pub_j = probe.node.create_publisher(JointState, 'joint_states', 10)
+    pub_f = probe.node.create_publisher(PoseArray, 'features', RELIABLE)
+    for pub in (pub_info, pub_j, pub_f):
+        probe.wait_matched(pub)
+    pub_info.publish(camera_info(Intrinsics(500.0, 640, 480), to_time(0.0)))
+    probe.spin_until(lambda: node.camera_info_checked is not None)
+    assert 'K [500.0' in node.camera_info_checked and 'camera.focal_length 400.0' in node.camera_info_checked
+    assert 'size' not in node.camera_info_checked
+    pub_info.publish(camera_info(Intrinsics(400.0, 320, 240), to_time(0.5)))
+    probe.spin_for(0.3)
+    assert 'size' not in node.camera_info_checked                    # checked once
+    node.camera_info_checked = None
+    node.on_camera_info(camera_info(scenario.intrinsics, to_time(1.0)))
+    assert node.camera_info_checked == ''                             # agrees: nothing to say
+    # step 0: the pan angle at stamp 0, then the features at stamp 0
+    joint = JointState(name=['pan_joint'], position=[float(scenario.initial_state[3])], velocity=[0.0])
+    joint.header.stamp = to_time(0.0)
+    pub_j.publish(joint)
+    probe.spin_for(0.2)
+    features, depth = measure_features(scenario, scenario.initial_state)
+    sent = time.monotonic()
+    pub_f.publish(features_message(features, depth, to_time(0.0)))
+    probe.spin_until(lambda: any(stamp_key(s.header.stamp) == 0 for s in probe.inbox['vpc/status']))
+    assert time.monotonic() - sent < 2.5                               # not the 5 s wait
+    node.destroy_node()

@@ -209,9 +209,9 @@ vpc_run's loop.
 Reading: without noise the marker's corners (sub-pixel) and PnP depths change the loop by
 a step at most and the fitted circles are the true ones (a noise-free near side determines the
 circle), so the clearance is that of the exact loop.  With range noise the worst fitted centre
-is off by several centimetres: a post seen on a short arc (few readings, at the edge of the
-scan's range or half hidden by the other post) fits worse than the full near side of
-docs/scan_fit_accuracy.md; the least clearance at the sampling instants stays at or above
+is off by several centimetres, more than the single-post views of docs/scan_fit_accuracy.md
+(not analysed further; a post seen on a short arc, half hidden by the other one, is the likely
+case); the least clearance at the sampling instants stays at or above
 d_s in every row.  Clusters dropped: arcs of too few readings (a post entering the range, or
 its visible sliver beside the nearer post), said so on obstacle_sensor/status in the nodes.
 

@@ -38,8 +38,6 @@ from vpc_ros.nodes.messages import (BASE_FRAME, SCAN_FRAME, SCAN_POSE, quaternio
 from vpc_ros.nodes.node_main import run_node
 from vpc_ros.nodes.parameters import declare_scenario
 from vpc_ros.nodes.qos import named_qos
-from vpc_ros.sensing.circle_fit import FitParams, fit_scan
-from vpc_ros.sensing.circle_tracker import CircleTracker
 from vpc_ros.sensing.scan import ScanGeometry, compose
 
 HEIGHT = 0.5  # m, drawn height of the cylinders (visual only)
@@ -160,6 +158,11 @@ class ObstacleSensorNode(LeanNode):
         # subscriptions before publishers: a publisher in the graph means this node listens
         self.create_subscription(Odometry, 'odom', self.on_odom, 10)
         if self.from_scan:
+            # scipy.optimize only for this source (its import is a second of a node's start)
+            from vpc_ros.sensing.circle_fit import FitParams, fit_scan
+            from vpc_ros.sensing.circle_tracker import CircleTracker
+
+            self.fit_scan = fit_scan
             noise = max(p['obstacle_sensor.range_noise'], 0.01)
             self.fit = FitParams(radius_prior=p['obstacle_sensor.radius_prior'], range_noise=noise,
                                  max_rms=3.0 * noise)
@@ -221,7 +224,7 @@ class ObstacleSensorNode(LeanNode):
             self.report(DiagnosticStatus.WARN, 'scan dropped: no odometry around its stamp (within '
                         f'{ODOM_GAP:g} s)', msg.header.stamp)
             return
-        circles, dropped = fit_scan(np.asarray(msg.ranges, dtype=float), geometry, self.fit)
+        circles, dropped = self.fit_scan(np.asarray(msg.ranges, dtype=float), geometry, self.fit)
         base = np.array([[*compose(SCAN_POSE, c.centre), c.radius] for c in circles]).reshape(-1, 3)
         ids = self.tracker.update(compose(pose, base[:, :2]))
         new = set(ids) - self.seen

@@ -80,6 +80,7 @@ class SimulatorNode(LeanNode):
         self.rng = np.random.default_rng(0)
         self.scan_rng = np.random.default_rng(1)        # scan noise: its own stream, images unchanged
         self.scan_geometry = ScanGeometry(**sc.scan_fields())
+        self.scan(self.state, to_time(0.0))     # loads LaserScan's type support now, not at step 0
         self.marker = None
         if p['simulator.landmark_style'] == 'marker':
             self.marker = (MarkerGeometry.from_points(sc.landmark.ravel()),

@@ -432,3 +432,65 @@ def test_controller_checks_camera_info_once_and_answers_step_0_at_once(ros):
     probe.spin_until(lambda: any(stamp_key(s.header.stamp) == 0 for s in probe.inbox['vpc/status']))
     assert time.monotonic() - sent < 2.5                               # not the 5 s wait
     node.destroy_node()
+
+
+def test_a_camera_info_or_scan_it_cannot_use_is_refused_in_one_line(ros):
+    """camera_info whose K is not the core's pinhole (principal point off centre), and a scan in
+    another frame: a WARN status naming the topic, counted; the node goes on."""
+    ros(*args('obstacle_sensor.source:=scan', 'feature_extractor.image_qos:=reliable',
+              'obstacle_sensor.scan_qos:=reliable'))
+    scenario = load_scenario(OMEGA07)
+    from vpc_ros.core.camera import Intrinsics
+    from vpc_ros.nodes.feature_extractor import FeatureExtractorNode
+    from vpc_ros.nodes.obstacle_sensor import ObstacleSensorNode
+    from vpc_ros.nodes.simulator import camera_info
+
+    extractor = FeatureExtractorNode()
+    probe = ExtractorProbe(extractor)
+    bad = camera_info(Intrinsics(400.0, 640, 480), to_time(0.0))
+    bad.k = [400.0, 0.0, 300.0, 0.0, 400.0, 240.0, 0.0, 0.0, 1.0]
+    probe.pub_info.publish(bad)
+    probe.spin_until(lambda: probe.status_of(0) is not None)
+    status = probe.status_of(0)
+    assert status.level == DiagnosticStatus.WARN and '\n' not in status.message
+    assert status.message.startswith('camera/camera_info refused: ValueError: K ['), status.message
+    assert 'principal point at the image centre' in status.message and extractor.intrinsics is None
+    probe.pub_info.publish(camera_info(scenario.intrinsics, to_time(0.5)))
+    probe.spin_until(lambda: extractor.intrinsics == scenario.intrinsics)
+    extractor.destroy_node()
+
+    sensor = ObstacleSensorNode()
+    scans = ScanProbe(sensor)
+    geometry = ScanGeometry(**scenario.scan_fields())
+    scans.odom(scenario.initial_state, 0)
+    scans.scan(geometry, scenario.initial_state, scenario.obstacles, 0)
+    scans.spin_until(lambda: scans.obstacles_of(0) is not None)
+    msg = LaserScan(angle_min=-1.0, angle_increment=0.01, range_min=0.05, range_max=8.0, ranges=[1.0] * 10)
+    msg.header.stamp, msg.header.frame_id = to_time(0.5), 'laser'
+    scans.pub_scan.publish(msg)
+    scans.spin_until(lambda: any(s.status[0].message.startswith('scan refused')
+                                 for s in scans.inbox['obstacle_sensor/status']))
+    status = [s.status[0] for s in scans.inbox['obstacle_sensor/status']
+              if s.status[0].message.startswith('scan refused')][0]
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == "scan refused: frame 'laser', expected 'base_scan'"
+    assert scans.obstacles_of(500_000_000) is None
+    sensor.destroy_node()
+
+
+def test_the_shipped_real_sensors_config_is_omega07_on_the_switches():
+    """config/real_sensors.yaml is what the -p switches make of omega07; vpc_demo then records the
+    scan and the obstacle sensor's status, and no depth image."""
+    from vpc_ros.tools.demo import interface_topics
+
+    switches = ['simulator.landmark_style:=marker', 'feature_extractor.detector:=aruco',
+                'feature_extractor.depth_source:=marker_pose', 'simulator.publish_depth:=false',
+                'obstacle_sensor.source:=scan']
+    shipped = load_scenario(CONFIG / 'real_sensors.yaml').params
+    switched = load_scenario(OMEGA07, switches).params
+    differ = {n for n in shipped if shipped[n] != switched[n]}
+    assert differ == {'landmark.marker.size'} and shipped['landmark.marker.size'] == 0.4
+    topics = interface_topics(load_scenario(CONFIG / 'real_sensors.yaml'))
+    assert topics['scan'][0] == 'sensor_msgs/msg/LaserScan' and 'obstacle_sensor/status' in topics
+    assert 'camera/depth/image_raw' not in topics
+    assert 'camera/depth/image_raw' in interface_topics(load_scenario(OMEGA07))

@@ -214,6 +214,20 @@ def test_extractor_aruco_corners_and_depths_are_the_exact_projection(ros, depth_
     status = probe.status_of(1_000_000_000)
     assert status.level == DiagnosticStatus.WARN
     assert status.message == 'marker id 0 not found; other marker ids in view: [1]', status.message
+    # ours beside another one (id 5, 0.7 m to its left): not published either
+    from vpc_ros.nodes.simulator import image_message
+
+    other = MarkerGeometry.from_points((scenario.landmark + [0.0, 0.7, 0.0]).ravel())
+    beside = render_marker(other, get_dictionary('DICT_APRILTAG_36h11'), 5,
+                           scenario.mounting.camera_matrix(state), scenario.intrinsics)
+    ours = np.frombuffer(marker_pair(scenario, state, 0)[0].data, np.uint8).reshape(beside.shape)
+    image = image_message(np.where(beside != 128, beside, ours).astype(np.uint8), 'mono8',
+                          to_time(1.1))
+    probe.pub_image.publish(image)
+    probe.pub_depth.publish(marker_pair(scenario, state, 1_100_000_000)[1])
+    probe.spin_until(lambda: probe.status_of(1_100_000_000) is not None)
+    status = probe.status_of(1_100_000_000)
+    assert status.level == DiagnosticStatus.WARN and status.message == 'other marker ids in view: [5]'
     # the marker leaving the image (camera turned away): near the border still seen, then cut by
     # it: reported, nothing published
     near = state + np.array([0.0, 0.0, 0.0, 0.60, 0.0])
@@ -233,6 +247,7 @@ def test_extractor_aruco_corners_and_depths_are_the_exact_projection(ros, depth_
     assert 'partly out of the image' in status.message or 'touches the image border' in status.message
     probe.spin_for(0.3)
     assert not probe.features_of(1_000_000_000) and not probe.features_of(1_500_000_000)
+    assert not probe.features_of(1_100_000_000)
     node.destroy_node()
 
 

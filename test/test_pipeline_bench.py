@@ -112,3 +112,21 @@ def test_bad_arguments_are_one_line_and_exit_2(args, words):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and lines[0].startswith('pipeline_bench: error:'), lines
+
+
+def test_without_depth_image_adds_a_row_beside_the_depth_image_run(tmp_path):
+    """--without-depth-image: the same runs on the marker and its pose, under without_depth_image
+    with the same fields; the depth-image figures keep their names."""
+    out = tmp_path / 'pipeline.json'
+    result = bench('--config', 'omega07', '--steps', 6, '--repeats', 1, '--no-extractor',
+                   '--without-depth-image', '--json', out, timeout=400)
+    assert result.returncode == 0, result.stdout + result.stderr
+    fig = json.loads(out.read_text())
+    other = fig['without_depth_image']
+    assert set(other) <= set(fig) and 'latency_ms_median' in fig
+    for figures in (fig, other):
+        assert positive(figures['latency_ms_median']) and figures['samples'] > 0
+    assert other['overrides'] == ['simulator.landmark_style:=marker', 'feature_extractor.detector:=aruco',
+                                  'feature_extractor.depth_source:=marker_pose',
+                                  'simulator.publish_depth:=false']
+    assert 'without a depth image' in result.stdout

@@ -2,7 +2,7 @@
 # camera) and S* is its view 2 m from the wall with the camera turned up by 0.5 rad.  A camera
 # whose optical axis stays horizontal cannot see it so (docs/pan_tilt.md: with the tilt fixed
 # the run does not converge); with the tilt joint the VPC turns the camera up on the way.
-# Otherwise the Omega_7 scene (two obstacles, Np = Nc = 60, terminal constraint).
+# Otherwise the Omega_7 scene with its first obstacle (Np = Nc = 60, terminal constraint).
 #   vpc_run config/pan_tilt.yaml
 /**:
   ros__parameters:
@@ -27,7 +27,7 @@
     goal:
       camera_pose: [3.0, 0.0, 0.0, -0.5]   # [x_c, y_c, theta_c, theta_t]: S* seen from here
     obstacles:
-      circles: [1.7, -0.8, 0.3, 2.4, -0.8, 0.3]   # [x, y, r, ...] world (m)
+      circles: [1.7, -0.8, 0.3]   # [x, y, r, ...] world (m)
       sensor_range: 0.0         # m, <= 0: every obstacle known
     vpc:
       prediction_horizon: 60

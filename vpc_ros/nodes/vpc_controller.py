@@ -407,27 +407,25 @@ class VPCControllerNode(LeanNode):
         if self.latest_stamp is None:
             if (self.clock_start is not None
                     and (now.nanoseconds - self.clock_start) * 1e-9 > self.feature_timeout):
-                self.stop(now.to_msg(), f"waiting for features on '{self.feature_topic}'", answers=False)
+                self.stop(now.to_msg(), f"waiting for features on '{self.feature_topic}'")
             return
         age = now.nanoseconds * 1e-9 - to_seconds(self.latest_stamp)
         if age > self.feature_timeout:
             if not self.stale:
                 self.get_logger().warning(f'features {age:.2f} s old (> controller.feature_timeout)')
             self.stale = True
-            self.stop(now.to_msg(), f'features older than {self.feature_timeout} s ({age:.2f} s)',
-                      answers=False)
+            self.stop(now.to_msg(), f'features older than {self.feature_timeout} s ({age:.2f} s)')
 
-    def stop(self, stamp, why, answers=True):
+    def stop(self, stamp, why):
         """Publish zero velocity and an ERROR status saying why.
 
-        ``answers``: the stop is the answer to the feature set stamped ``stamp`` (a later
-        delivery of it is a duplicate).  A staleness stop is not: under simulated time its
-        stamp is the current step's, whose features may still arrive and must be solved.
+        A stop is not remembered as the answer to the feature set stamped ``stamp``: a later
+        delivery of that stamp is evaluated again (lockstep publishes a step again when its
+        answer was lost, e.g. one sent by a controller just restarted, before the simulator's
+        subscriptions matched it); zero velocity applied twice is harmless.  Only a solved
+        step is answered once.
         """
         self.get_logger().warning(f'stopping: {why}', throttle_duration_sec=THROTTLE)
-        if answers:
-            self.answered[stamp_key(stamp)] = np.zeros(self.scenario.n_inputs)
-            self._trim()
         self.publish_command(np.zeros(self.scenario.n_inputs), stamp)
         self.publish_status(DiagnosticStatus.ERROR, f'stopped: {why}', stamp,
                             {'mode': 'stop', 'reason': why})

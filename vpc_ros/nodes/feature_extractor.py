@@ -178,12 +178,15 @@ class FeatureExtractorNode(LeanNode):
                 self.on_image(which, msg)
         except Exception as exc:    # noqa: BLE001  (an image must never end the node)
             self.refused += 1
-            why = f'{topic} refused: {type(exc).__name__}: {exc}'
-            self.get_logger().warning(why, throttle_duration_sec=2.0)
-            self.pub_status.publish(status_message(
-                self.NAME, DiagnosticStatus.WARN, why, msg.header.stamp,
-                {'blob_count': 0, 'extraction_ms': '', 'unpaired_dropped': self.unpaired_dropped,
-                 'refused': self.refused}, hardware_id='camera'))
+            self.warn(f'{topic} refused: {type(exc).__name__}: {exc}', msg.header.stamp)
+
+    def warn(self, why, stamp):
+        """Log ``why`` (throttled) and publish it as a WARN status without features."""
+        self.get_logger().warning(why, throttle_duration_sec=2.0)
+        self.pub_status.publish(status_message(
+            self.NAME, DiagnosticStatus.WARN, why, stamp,
+            {'blob_count': 0, 'extraction_ms': '', 'unpaired_dropped': self.unpaired_dropped,
+             'refused': self.refused}, hardware_id='camera'))
 
     def hold(self, which, msg):
         """Keep an image until the first camera_info (the last UNPAIRED per topic); WARN status."""
@@ -192,12 +195,7 @@ class FeatureExtractorNode(LeanNode):
             self.held.remove(next(h for h in self.held if h[0] == which))
             self.unpaired_dropped += 1
         if which == 0:
-            why = f"waiting for camera_info on '{TOPICS[2]}' (image held)"
-            self.get_logger().warning(why, throttle_duration_sec=2.0)
-            self.pub_status.publish(status_message(
-                self.NAME, DiagnosticStatus.WARN, why, msg.header.stamp,
-                {'blob_count': 0, 'extraction_ms': '', 'unpaired_dropped': self.unpaired_dropped,
-                 'refused': self.refused}, hardware_id='camera'))
+            self.warn(f"waiting for camera_info on '{TOPICS[2]}' (image held)", msg.header.stamp)
 
     def on_image(self, which, msg):
         """Image (which 0) or depth (1) message: process it with its partner, or keep it waiting.

@@ -15,7 +15,7 @@ bounds, NaN/Inf rejected).  Modes
 (`simulator.mode`): lockstep advances when the commands answering step k have
 arrived, and publishes step k again (same state and stamp) when they have not
 come within `simulator.lockstep_timeout` (a lost message, a restarted
-controller; the controller answers a stamp once, so a late answer is never
+controller; the controller answers a solved stamp once, so a late answer is never
 taken for the next step); realtime advances on a wall-clock timer, and its
 watchdog applies zero base, pan and/or tilt velocity over a step whose last command
 is older than `simulator.command_timeout`; there, once every command of a step

@@ -58,8 +58,8 @@ def test_every_node_ran_in_its_own_process_and_exited_cleanly(figures):
 
 def test_each_step_is_consistent_in_time(figures):
     """Stamp <= features, pan angle and obstacles published <= cmd_vel published <= received (the
-    controller answers a stamp once all three have come; omega06 senses obstacles); the solve
-    fits inside."""
+    controller answers a stamp once all three have come, omega06 senses obstacles, or it stops
+    saying which it waited for: then that one may come later); the solve fits inside."""
     fig, _ = figures
     (run,) = fig['runs']
     assert len(run['rows']) == fig['samples']
@@ -68,8 +68,10 @@ def test_each_step_is_consistent_in_time(figures):
     for row in run['rows']:
         assert math.isfinite(row['latency']) and row['publish'] > 0, row
         assert row['publish'] <= row['latency'], row
-        for before in ('to_features', 'to_pan', 'to_obstacles'):
-            if row[before] is not None:
+        waited = row.get('reason') or '' if row.get('mode') == 'stop' else ''
+        for before, topic in (('to_features', 'features'), ('to_pan', 'joint_states'),
+                              ('to_obstacles', 'obstacles')):
+            if row[before] is not None and f'waiting for {topic}' not in waited:
                 assert 0 < row[before] < row['publish'], (before, row)
         if row['solve'] is not None:
             assert 0 < row['solve'] < row['publish'], row

@@ -4,6 +4,7 @@ Every benchmark prints machine() first and reports steal next to its timed figur
 this leaf module is what they share (it imports nothing of the project).
 """
 
+import argparse
 import datetime
 import os
 import platform
@@ -74,3 +75,30 @@ def write_generated(path, title, command, body):
     with open(path, 'w', encoding='utf-8') as stream:
         stream.write(text)
     print(f'wrote {os.path.normpath(path)}')
+
+
+def accuracy_main(argv, doc, script, title, measure, table, count, default, quick):
+    """The command line of an accuracy study: ``--quick`` prints only, else the report is written.
+
+    doc: the study's module docstring (line 1: the description; from line 5: the report's
+    preamble); script: its path from the repository root; measure(n) -> results; table(results)
+    -> markdown; count: the option naming n per cell, default/quick its full and quick values.
+    """
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help=f'{quick} {count} per cell, print only')
+    parser.add_argument(f'--{count}', type=int, default=default, help=f'{count} per cell (default {default})')
+    name = os.path.splitext(os.path.basename(script))[0]
+    here = os.path.dirname(os.path.abspath(__file__))
+    parser.add_argument('--output', default=os.path.join(here, '..', 'docs', f'{name}.md'))
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    n = getattr(args, count)
+    text = table(measure(quick if args.quick else n))
+    print(f'machine: {machine()}')
+    print(text)
+    print(f'({time.perf_counter() - start:.1f} s)')
+    if not args.quick:
+        command = script + (f' --{count} {n}' if n != default else '')
+        write_generated(args.output, title, command,
+                        '\n'.join(doc.strip().splitlines()[4:]).strip() + '\n\n' + text)
+    return 0

@@ -13,16 +13,14 @@ image.  Corner error: |detected - exact| (px, Euclidean, each corner); depth err
 noise of 5 grey levels.
 """
 
-import argparse
 import os
 import sys
-import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from machine import machine, write_generated  # noqa: E402
+from machine import accuracy_main  # noqa: E402
 
 from vpc_ros.core.camera import Intrinsics, pose_matrix, project, world_to_camera  # noqa: E402
 from vpc_ros.sensing.marker import MarkerGeometry, get_dictionary  # noqa: E402
@@ -104,23 +102,8 @@ def table(results):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--quick', action='store_true', help='3 views per bin, print only')
-    parser.add_argument('--views', type=int, default=100, help='views per bin (default 100)')
-    here = os.path.dirname(os.path.abspath(__file__))
-    parser.add_argument('--output', default=os.path.join(here, '..', 'docs', 'marker_accuracy.md'))
-    args = parser.parse_args(argv)
-    start = time.perf_counter()
-    results = measure(3 if args.quick else args.views)
-    text = table(results)
-    print(f'machine: {machine()}')
-    print(text)
-    print(f'({time.perf_counter() - start:.1f} s)')
-    if not args.quick:
-        command = 'benchmarks/marker_accuracy.py' + (f' --views {args.views}' if args.views != 100 else '')
-        write_generated(args.output, 'Marker front-end accuracy', command,
-                        '\n'.join(__doc__.strip().splitlines()[4:]).strip() + '\n\n' + text)
-    return 0
+    return accuracy_main(argv, __doc__, 'benchmarks/marker_accuracy.py', 'Marker front-end accuracy',
+                         measure, table, 'views', 100, 3)
 
 
 if __name__ == '__main__':

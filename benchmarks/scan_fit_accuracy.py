@@ -12,7 +12,6 @@ between the fitted and the true centre; radius error: |fitted - true| (m); misse
 fitted circle within 0.5 m of the true centre.
 """
 
-import argparse
 import os
 import sys
 import time
@@ -21,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from machine import machine, write_generated  # noqa: E402
+from machine import accuracy_main  # noqa: E402
 
 from vpc_ros.sensing.circle_fit import FitParams, fit_scan  # noqa: E402
 from vpc_ros.sensing.scan import ScanGeometry, cast_scan  # noqa: E402
@@ -84,23 +83,8 @@ def table(results):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--quick', action='store_true', help='5 scans per cell, print only')
-    parser.add_argument('--scans', type=int, default=200, help='scans per cell (default 200)')
-    here = os.path.dirname(os.path.abspath(__file__))
-    parser.add_argument('--output', default=os.path.join(here, '..', 'docs', 'scan_fit_accuracy.md'))
-    args = parser.parse_args(argv)
-    start = time.perf_counter()
-    results = measure(5 if args.quick else args.scans)
-    text = table(results)
-    print(f'machine: {machine()}')
-    print(text)
-    print(f'({time.perf_counter() - start:.1f} s)')
-    if not args.quick:
-        command = 'benchmarks/scan_fit_accuracy.py' + (f' --scans {args.scans}' if args.scans != 200 else '')
-        write_generated(args.output, 'Laser-scan post fit accuracy', command,
-                        '\n'.join(__doc__.strip().splitlines()[4:]).strip() + '\n\n' + text)
-    return 0
+    return accuracy_main(argv, __doc__, 'benchmarks/scan_fit_accuracy.py', 'Laser-scan post fit accuracy',
+                         measure, table, 'scans', 200, 5)
 
 
 if __name__ == '__main__':

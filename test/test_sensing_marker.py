@@ -11,7 +11,8 @@ import pytest
 from vpc_ros.core.camera import Intrinsics, pose_matrix, project, world_to_camera
 from vpc_ros.core.scenario import ConfigError, load_scenario
 from vpc_ros.sensing.marker import MarkerGeometry, check_marker, get_dictionary, marker_image
-from vpc_ros.sensing.marker_detect import MarkerDetector, marker_pose, world_from_camera
+from vpc_ros.sensing.marker_detect import (MarkerDetector, marker_pose, refine_corners_by_edges,
+                                          world_from_camera)
 from vpc_ros.sensing.marker_render import render_marker
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..', 'benchmarks'))
@@ -118,6 +119,67 @@ def test_pose_gives_depths_and_the_camera_pose():
     assert pose.ok and np.all(pose.depths > 0)
     back, _ = project(pose.corners_camera(GEOMETRY.side), K.focal_length)
     np.testing.assert_allclose(back, s, atol=0.05)
+
+
+def _edge_fit_with_arrays(image, pixels, bits, samples=24, iterations=2, min_bit=2.5):
+    """The edge fit of refine_corners_by_edges written with numpy arrays and cv2.remap (the reference)."""
+    img = image.astype(np.float32)
+    p = pixels.copy()
+    for _ in range(iterations):
+        lines = []
+        for j in range(4):
+            a, b = p[j], p[(j + 1) % 4]
+            length = np.linalg.norm(b - a)
+            t = (b - a) / length
+            n = np.array([t[1], -t[0]])
+            n = n if np.dot(n, (a + b) / 2.0 - p.mean(axis=0)) >= 0 else -n
+            line = (a, t)
+            if length >= min_bit * bits:
+                half = 0.45 * length / bits
+                offsets = np.linspace(-half, half, max(int(np.ceil(2 * half / 0.25)), 5))
+                base = a + np.linspace(0.15, 0.85, samples)[:, None] * (b - a)
+                coords = (base[:, None, :] + offsets[None, :, None] * n).astype(np.float32)
+                profile = cv2.remap(img, coords[..., 0], coords[..., 1], cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_REPLICATE)
+                rise = np.clip(np.diff(profile, axis=1), 0.0, None)
+                weight = rise.sum(axis=1)
+                good = weight > 1e-3
+                if good.sum() >= 3:
+                    points = base[good] + ((rise[good] @ ((offsets[1:] + offsets[:-1]) / 2.0))
+                                           / weight[good])[:, None] * n
+                    c = points.mean(axis=0)
+                    line = (c, np.linalg.svd(points - c)[2][0])
+            lines.append(line)
+        new = np.empty((4, 2))
+        for j in range(4):
+            (c1, d1), (c2, d2) = lines[j - 1], lines[j]
+            s1, _ = np.linalg.solve(np.array([d1, -d2]).T, c2 - c1)
+            new[j] = c1 + s1 * d1
+        p = new
+    return p
+
+
+def test_compiled_edge_fit_equals_the_array_formulation():
+    """The same fit sampled by cv2.remap (its coordinates in 1/32 px) and in numpy: within 1e-3 px,
+    on clean and noisy views from 0.5 to 6 m; and the fit moves the detector's corners (by more)."""
+    rng = np.random.default_rng(5)
+    plain = MarkerDetector(NAME, 0, K, edge_refine=False)
+    moved, checked = [], 0
+    for distances in marker_accuracy.DISTANCES:
+        for camera in marker_accuracy.sample_views(rng, distances, (0.0, 40.0), 3, K, GEOMETRY):
+            for noise, blur in ((0.0, 0), (5.0, 3)):
+                image = render_marker(GEOMETRY, DICTIONARY, 0, camera, K, noise_std=noise, blur=blur, rng=rng)
+                corners, ids, _ = plain.detector.detectMarkers(image)
+                if ids is None or len(corners) == 0:
+                    continue
+                pixels = corners[0].reshape(4, 2).astype(float)
+                fitted = refine_corners_by_edges(image, pixels, DICTIONARY.markerSize + 2)
+                reference = _edge_fit_with_arrays(image, pixels, DICTIONARY.markerSize + 2)
+                np.testing.assert_allclose(fitted, reference, atol=1e-3, rtol=0.0)
+                moved.append(np.abs(fitted - pixels).max())
+                checked += 1
+    assert checked >= 20
+    assert np.median(moved) > 1e-2
 
 
 # Bounds from docs/marker_accuracy.md (100 views per bin), per condition, over the bins of 0.5-2 m and

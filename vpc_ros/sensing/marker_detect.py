@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from vpc_ros.sensing.edge_fit import refine_edges
 from vpc_ros.sensing.marker import get_dictionary, square_object_points
 
 # F_c (x_c down, y_c left, z_c forward) <- OpenCV camera frame (x right, y down, z forward)
@@ -66,48 +67,13 @@ def refine_corners_by_edges(image, pixels, bits, samples=24, iterations=2, min_b
     rising (dark inside to bright outside) intensity gradient within under half a bit of the
     current edge; a total least-squares line through them is the side, and adjacent sides
     intersect in the corners; ``iterations`` passes.  A side shorter than ``min_bit`` px per bit
-    keeps the line through its two corners.  Edges stay straight in a pinhole image, so the line
+    keeps the line through its two corners; pixels are sampled bilinearly, the border
+    replicated (compiled: sensing.edge_fit).  Edges stay straight in a pinhole image, so the line
     fit is unbiased where the L-corner window of cornerSubPix is not (its inner bits pull it).
     """
-    img = np.asarray(image, dtype=np.float32)
-    p = np.asarray(pixels, dtype=float).reshape(4, 2).copy()
-    for _ in range(iterations):
-        centre = p.mean(axis=0)
-        lines = []
-        for j in range(4):
-            a, b = p[j], p[(j + 1) % 4]
-            length = float(np.linalg.norm(b - a))
-            t = (b - a) / length
-            n = np.array([t[1], -t[0]])
-            if np.dot(n, (a + b) / 2.0 - centre) < 0:
-                n = -n                                   # outward normal
-            line = (a, t)
-            if length >= min_bit * bits:
-                half = 0.45 * length / bits              # px: under half a bit either side of the edge
-                offsets = np.linspace(-half, half, max(int(np.ceil(2 * half / 0.25)), 5))
-                base = a + np.linspace(0.15, 0.85, samples)[:, None] * (b - a)
-                coords = (base[:, None, :] + offsets[None, :, None] * n).astype(np.float32)
-                profile = cv2.remap(img, coords[..., 0], coords[..., 1], cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_REPLICATE)
-                rise = np.clip(np.diff(profile, axis=1), 0.0, None)
-                weight = rise.sum(axis=1)
-                good = weight > 1e-3
-                if good.sum() >= 3:
-                    mid = (offsets[1:] + offsets[:-1]) / 2.0
-                    points = base[good] + ((rise[good] @ mid) / weight[good])[:, None] * n
-                    c = points.mean(axis=0)
-                    line = (c, np.linalg.svd(points - c)[2][0])
-            lines.append(line)
-        new = np.empty((4, 2))
-        for j in range(4):
-            (c1, d1), (c2, d2) = lines[j - 1], lines[j]
-            m = np.array([d1, -d2]).T
-            if abs(np.linalg.det(m)) < 1e-9:
-                return np.asarray(pixels, dtype=float).reshape(4, 2)
-            s1, _ = np.linalg.solve(m, c2 - c1)
-            new[j] = c1 + s1 * d1
-        p = new
-    return p
+    image = np.ascontiguousarray(image, dtype=np.uint8)
+    pixels = np.asarray(pixels, dtype=float).reshape(4, 2)
+    return refine_edges(image, pixels, int(bits), int(samples), int(iterations), float(min_bit))
 
 
 def camera_matrix_k(intrinsics):

@@ -175,6 +175,7 @@ class VPCSolver:
         self._settled = None              # (plan, evaluation, _measurement_key) when _previous is polished
         self._box_steps = True            # box_qp is tried (until it needs too many changes in a solve)
         self._last_qp = None              # (evaluation, model, held inputs, QP, its rows) for a correction
+        self._restarting = False          # in a solve again from the hold plan (_restart_from_hold)
 
     def load_compiled_code(self):
         """Load box_qp's compiled code now (global model), not in the first solve that uses it.
@@ -526,6 +527,43 @@ class VPCSolver:
         u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
         return u, (ev if ev.d_residual is not None else self.problem.evaluate(u, *args)), rho
 
+    def _hard_met(self, ev):
+        """True when an evaluation meets the occultation, obstacle and depth constraints (to _MET_TOL)."""
+        return max(self._violations(ev)[1:]) <= self._MET_TOL
+
+    def hold_plan(self):
+        """The plan that holds the robot still: zero inputs (moved into the bounds), (Nc, n_u).
+
+        With zero inputs the predicted features, depths and base position stay those
+        measured, so the plan meets the occultation, depth and obstacle constraints over
+        the whole horizon whenever the measurement does.
+        """
+        return self._clip(np.zeros(self._lb.size)).reshape(-1, self.problem.n_u)
+
+    def _restart_from_hold(self, args, deadline):
+        """The solve again from the hold plan, when it meets the hard constraints; else None.
+
+        For a solve that ended with a failed QP or a plan violating a hard constraint
+        without meeting any feasible iterate (an infeasible warm start, or a cold start
+        whose linearisations lead nowhere): from the hold plan every QP is feasible
+        (d = 0 meets its rows) and the solve returns its best feasible iterate.  The
+        warm start, the working set and the damping are forgotten.
+        """
+        hold = self.hold_plan()
+        ev = self._evaluate(hold.reshape(-1), args, derivatives=False)
+        if ev is None or not self._hard_met(ev):
+            return None
+        longest = self.longest_iteration
+        self.reset()
+        self._previous = hold
+        self._restarting = True
+        try:
+            result = self.solve(*args, deadline=deadline, shift=0)
+        finally:
+            self._restarting = False
+        self.longest_iteration = max(longest, self.longest_iteration)
+        return result
+
     def solve(self, features, depth, joints, obstacles=(), deadline=None, shift=1):
         """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, joint angles (rad).
 
@@ -565,6 +603,7 @@ class VPCSolver:
             self._cold_pending = False           # the coarse plan meets every constraint here
         status = 'cold_start' if self._cold_pending else 'max_iterations'
         iterations, polished = 0, None
+        best = (u, ev) if self._hard_met(ev) else None   # the best iterate meeting the hard constraints
         # Levenberg-Marquardt damping (an unfinished solve goes on with its own) and the l-inf
         # trust region, a fraction of the input box: whole at every solve, since a region
         # carried over from an interrupted solve kept the next plans from moving (stalls)
@@ -638,12 +677,24 @@ class VPCSolver:
                     radius = min(1.0, 2.0 * radius)
             if ratio > 1e-4:
                 u, ev = trial_u, trial
+                if self._hard_met(ev) and (best is None or self._merit(ev, rho) < self._merit(best[1], rho)):
+                    best = (u, ev)
             if damping > self._MAX_DAMPING:
                 status = 'solved'                # no step of any length decreases the merit
                 break
         if began is not None and status != 'time_budget':
             self.longest_iteration = max(self.longest_iteration, time.perf_counter() - began)
         self._resume_damping = damping if status in ('cold_start', 'time_budget') else None
+        if (status == 'qp_failed' or not self._hard_met(ev)) and (
+                self._restarting or status not in ('cold_start', 'time_budget')):
+            if best is not None:                 # no infeasible plan when this solve met a feasible one
+                u, ev, polished, status = best[0], best[1], None, 'feasible_iterate'
+            elif not self._restarting:
+                restart = self._restart_from_hold(args, deadline)
+                if restart is not None:
+                    return dataclasses.replace(
+                        restart, iterations=coarse_iterations + iterations + restart.iterations,
+                        solve_time_ms=1e3 * (time.perf_counter() - start))
         term, occ, obs, depth = self._violations(ev)
         if status == 'solved':
             if max(occ, obs, depth) > self._MET_TOL:

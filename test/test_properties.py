@@ -39,7 +39,7 @@ INTRINSICS = Intrinsics(F, 640, 480)
 T = SAMPLING_TIME
 EXACT_MODELS = ('global', 'closed_form')
 STATUSES = {'solved', 'max_iterations', 'time_budget', 'cold_start', 'terminal_infeasible',
-            'constraints_violated', 'qp_failed'}
+            'feasible_iterate', 'constraints_violated', 'qp_failed'}
 # ODE tolerance (rtol 1e-12) on positions of up to ~60 m, with margin: 1e-9 m.
 METRIC_ATOL = 1e-9
 

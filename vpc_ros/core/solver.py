@@ -46,6 +46,11 @@ over several rejections (cold starts, far from the optimum); a trust region
 kept small all the time would make every bound active and DAQP slow.  A rejected step whose
 constraint violation grew gets a second-order correction first: its QP is the step's with
 other row bounds, so that QP is solved again from its active set (rebound) when it can be.
+A solve never returns a plan violating the occultation, obstacle or depth constraint (or a
+failed QP) while it met a plan within them: it returns its best such iterate
+('feasible_iterate'); when it met none (an infeasible warm start), it solves again from the
+hold plan, zero inputs, which meets them whenever the measurement does, so that every QP of
+that solve is feasible (a time-budget stop aside: the next solve goes on from its iterate).
 The iteration stops when the predicted decrease falls below ``tolerance`` (relative) with the
 hard constraints met or with no step left (a violation the sub-problem cannot
 repair, reported), or before an iteration that would overrun
@@ -90,6 +95,8 @@ class VPCResult:
     depth_violation (m): the largest violation of each enabled constraint at
     the predicted samples (0 when met); status: 'solved', 'max_iterations', 'time_budget'
     (settings.time_budget ran out: the current iterate, constraints not guaranteed),
+    'feasible_iterate' (the SQP ended on a failed QP or a plan violating the occultation,
+    obstacle or depth constraint: the plan is its best iterate that met them),
     'cold_start' (it ran out in the coarse levels of a cold start: the plan is
     the coarse one, which ignores the terminal constraint and does not meet
     every other one), 'terminal_infeasible', 'constraints_violated' or 'qp_failed'.

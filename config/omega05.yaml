@@ -7,7 +7,7 @@
   ros__parameters:
     sampling_time: 0.5          # s
     robot:
-      initial_pose: [0.0, -1.5, 0.0, 0.3]   # [x_r, y_r, theta_r, theta_p] world (m, rad)
+      initial_pose: [1.6, -2.3, -0.27, 0.8]   # [x_r, y_r, theta_r, theta_p] world (m, rad)
       delta_rp: 0.1                # m, pan axis ahead of O_r
       camera_offset: [0.05, 0.0]   # m, [c_x, c_y] in the pan frame
       camera_height: 0.5           # m
@@ -22,9 +22,9 @@
       # four corners of a 0.4 m square, 5 m ahead of the world origin (x, y, z in m)
       points: [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7]
     goal:
-      camera_pose: [4.0, 0.0, 0.0]   # [x_c, y_c, theta_c]: S* is the landmark seen from here
+      camera_pose: [4.46, 0.0, 0.0]   # [x_c, y_c, theta_c]: S* is the landmark seen from here (0.54 m)
     obstacles:
-      circles: [2.0, -0.8, 0.25]   # [x, y, r, ...] world (m)
+      circles: [3.5, -0.95, 0.2]   # [x, y, r, ...] world (m)
       sensor_range: 0.0         # m, <= 0: every obstacle known
     vpc:
       prediction_horizon: 40
@@ -35,7 +35,7 @@
         threshold: 10.0            # px, delta_tc
       occultation_constraint:
         enabled: false
-        margin: 90.0              # px, S_min/S_max = image bounds shrunk by this
+        margin: 79.0              # px, S_min/S_max = image bounds shrunk by this (S* 13 px inside)
       obstacle_constraint:
         enabled: true
       safety_distance: 0.1         # m, d_s

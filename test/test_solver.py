@@ -812,7 +812,10 @@ def test_a_cold_start_cut_by_the_time_budget_goes_on_to_the_uninterrupted_plan()
     assert statuses[-1] == 'solved', statuses
     first_plan = statuses.index('time_budget')
     assert first_plan > 3 and set(statuses[:first_plan]) == {'cold_start'}
-    assert set(statuses[first_plan:-1]) == {'time_budget'}
+    # one iteration may stop short of the terminal constraint (its step met the tangent plane
+    # with a slack); the next solve steers on from there
+    assert 'time_budget' in statuses[first_plan:-1]
+    assert set(statuses[first_plan:-1]) <= {'time_budget', 'terminal_infeasible'}
     assert result.terminal_feasible and result.obstacle_violation <= 1e-6   # as status solved says
     assert result.cost == pytest.approx(reference.cost, rel=1e-4)
 
@@ -832,7 +835,10 @@ def test_time_budget_setting_sets_the_deadline():
 @pytest.mark.parametrize('config', ('omega06', 'omega07', 'omega10'))
 def test_one_iteration_per_step_still_converges_safely(config):
     """The real-time iteration extreme (time budget ~0): the robot stands while the cold
-    start runs, then drives on plans refined by one SQP iteration per step."""
+    start runs, then drives on plans refined by one SQP iteration per step.  Where a
+    constraint binds (the occultation in Omega_6, the obstacles in Omega_10) an iterate may
+    violate it: the guard refuses it (fallback or stop), so the measured features never
+    leave the boundary and the clearance is kept."""
     scenario = load_scenario(resolve_config(config), ['vpc.time_budget:=1.0e-9'])
     run = run_closed_loop(scenario)
     assert run.converged
@@ -840,8 +846,15 @@ def test_one_iteration_per_step_still_converges_safely(config):
     first = modes.index('vpc')
     assert first > 0 and set(modes[:first]) == {'stop'}
     assert all('cold_start' in r.result.status for r in run.steps[:first])
-    assert all(r.result.solver_status in ('time_budget', 'solved') for r in run.steps[first:]), \
-        {r.result.status for r in run.steps[first:]}
+    assert all(r.result.solver_status in ('time_budget', 'solved', 'terminal_infeasible')
+               for r in run.steps[first:]), {r.result.status for r in run.steps[first:]}
+    refused = [r.result for r in run.steps[first:] if r.result.mode != 'vpc']
+    assert all(r.mode in ('fallback', 'stop') and r.reason.startswith('solver time_budget: predicts ')
+               for r in refused), {r.status for r in refused}
+    if scenario.settings.occultation_enabled:
+        feats = np.array([measure_features(scenario, r.state)[0] for r in run.steps])
+        assert np.all(feats >= np.asarray(scenario.settings.s_min) - 1e-6)
+        assert np.all(feats <= np.asarray(scenario.settings.s_max) + 1e-6)
     xy = np.array([r.state[:2] for r in run.steps] + [run.final_state[:2]])
     circles = scenario.obstacles
     clearance = np.linalg.norm(xy[:, None] - circles[None, :, :2], axis=-1) - circles[None, :, 2] \

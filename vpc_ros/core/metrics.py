@@ -33,7 +33,15 @@ def _stats(values):
 
 
 def summarise(scenario, table):
-    """Summary dict (see the README, "summary.json") for a trajectory table of a scenario."""
+    """Summary dict (see docs/tools.md, "summary.json") for a trajectory table of a scenario.
+
+    Two visibility figures: inside the image itself (``features_in_image_always``) and
+    inside the tightened boundary S_min/S_max, the image shrunk by
+    vpc.occultation_constraint.margin (``features_in_tightened_boundary_always``, with the
+    largest excursion beyond it in px), measured whether or not the occultation constraint
+    is enabled (``occultation_constraint_enabled`` says whether it was imposed);
+    ``features_in_bounds_always`` is the older name of the latter, kept for readers of it.
+    """
     p = scenario.params
     n_points = len(scenario.landmark)
     stepped = ~np.isnan(np.asarray(table['v'], dtype=float))          # rows with an input
@@ -41,7 +49,9 @@ def summarise(scenario, table):
     feats = np.column_stack([table[f'{a}{j + 1}'] for j in range(n_points) for a in 'XY'])
     feats = feats.reshape(len(errors), n_points, 2)
     s_min, s_max = np.asarray(scenario.settings.s_min), np.asarray(scenario.settings.s_max)
-    in_bounds = bool(np.all((feats >= s_min - 1e-6) & (feats <= s_max + 1e-6)))   # 1e-6 px: round-off
+    # beyond the tightened boundary S_min/S_max (px, 0 inside), constraint enabled or not
+    excess = float(np.max(np.maximum(s_min - feats, feats - s_max), initial=0.0))
+    in_bounds = excess <= 1e-6                                                     # 1e-6 px: round-off
     i_min, i_max = scenario.intrinsics.image_bounds()
     in_image = np.all((feats >= i_min) & (feats <= i_max), axis=(1, 2))            # per row
     clearance = None
@@ -70,7 +80,10 @@ def summarise(scenario, table):
                                        else bool(feasible[0] == 1) if feasible.size else None),
         'terminal_reachable_at_start': bool(reachable[0]) if reachable.size else None,
         'first_step_terminal_reachable': first_reachable,
-        'features_in_bounds_always': in_bounds,
+        'occultation_constraint_enabled': bool(scenario.settings.occultation_enabled),
+        'features_in_tightened_boundary_always': in_bounds,
+        'max_tightened_boundary_excess_px': excess,
+        'features_in_bounds_always': in_bounds,          # the older name of the field above
         'features_in_image_always': bool(in_image.all()),
         'first_step_out_of_image': int(np.argmin(in_image)) if not in_image.all() else None,
         'inputs_within_bounds': within,

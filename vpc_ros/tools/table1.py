@@ -41,10 +41,10 @@ CLAIMS = {
                 lambda s, all_s, sc: s['converged'] and s['terminal_feasible_at_start']
                 and s['inputs_within_bounds']),
     'omega05': ('without the occultation constraint the features cross the boundary',
-                lambda s, all_s, sc: s['converged'] and not s['features_in_bounds_always']
+                lambda s, all_s, sc: s['converged'] and not s['features_in_tightened_boundary_always']
                 and _clear(s, sc)),
     'omega06': ('with the occultation constraint the features stay inside the boundary',
-                lambda s, all_s, sc: s['converged'] and s['features_in_bounds_always']
+                lambda s, all_s, sc: s['converged'] and s['features_in_tightened_boundary_always']
                 and _clear(s, sc)),
     'omega07': ('terminal constraint met from the start, both obstacles avoided, converges',
                 lambda s, all_s, sc: s['converged'] and s['terminal_feasible_at_start'] and _clear(s, sc)),
@@ -78,6 +78,13 @@ def _fmt(value, spec):
     return '-' if value is None else format(value, spec)
 
 
+def _boundary(s):
+    """'yes', or 'no (N px)': the features inside S_min/S_max at every step, or how far beyond."""
+    if s['features_in_tightened_boundary_always']:
+        return 'yes'
+    return f'no ({s["max_tightened_boundary_excess_px"]:.1f} px)'
+
+
 def write_report(out, summaries, scenarios, seconds):
     """docs/table1.md from the summaries of the runs."""
     lines = [
@@ -93,8 +100,9 @@ def write_report(out, summaries, scenarios, seconds):
         '',
         '| Config | Np | Nc | Terminal | Occultation | Obstacle | Obstacles | Sensor range (m) '
         '| Converged | Steps | Final error (px) | Terminal feasible at start | First step goal reachable '
-        '| Features in bounds | Min clearance (m) | Forward stops | Solve median / max (ms) |',
-        '|' + '---|' * 17,
+        '| Features in image | Features inside the boundary (px beyond) | Min clearance (m) '
+        '| Forward stops | Solve median / max (ms) |',
+        '|' + '---|' * 18,
     ]
     for name in CONFIGS:
         if name not in summaries:
@@ -108,7 +116,8 @@ def write_report(out, summaries, scenarios, seconds):
             f'| {_yes(st.terminal_enabled)} | {_yes(st.occultation_enabled)} | {_yes(st.obstacle_enabled)} '
             f'| {len(sc.obstacles)} | {rng} | {_yes(s["converged"])} | {s["steps"]} '
             f'| {s["final_feature_error_px"]:.2f} | {_yes(s["terminal_feasible_at_start"])} '
-            f'| {_fmt(s["first_step_terminal_reachable"], "d")} | {_yes(s["features_in_bounds_always"])} '
+            f'| {_fmt(s["first_step_terminal_reachable"], "d")} | {_yes(s["features_in_image_always"])} '
+            f'| {_boundary(s)} '
             f'| {_fmt(s["min_obstacle_clearance_m"], ".3f")} | {s["forward_stops"]} '
             f'| {_fmt(t["median"], ".1f")} / {_fmt(t["max"], ".0f")} |')
     lines += ['', '## Paper versus reproduction', '',
@@ -127,7 +136,10 @@ def write_report(out, summaries, scenarios, seconds):
               'Columns: "Terminal feasible at start" is the solver\'s verdict on constraint (8) at '
               'k = 0 (- when disabled); "First step goal reachable" is the first step whose '
               'predicted terminal error is within delta_tc, whether or not the constraint is '
-              'enabled; "Min clearance" is centre distance minus r_o + r_r over the run (the '
+              'enabled; "Features inside the boundary" compares the measured features with '
+              'S_min/S_max, the image shrunk by vpc.occultation_constraint.margin, whether or not '
+              'the constraint is enabled (the paper\'s dotted red line in Fig. 4); "Min clearance" '
+              'is centre distance minus r_o + r_r over the run (the '
               'safety distance d_s = 0.1 m must be kept); forward stops count the times v fell '
               'below run.forward_stop_speed and rose again.',
               '', f'Wall time of the {len(summaries)} runs: {seconds:.0f} s.', '', '## Figures', '']

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from vpc_ros.core.closed_loop import run_closed_loop
-from vpc_ros.core.scenario import load_scenario
+from vpc_ros.core.scenario import ConfigError, load_scenario
 from vpc_ros.tools.run import run_summary
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'omega05.yaml'
@@ -70,13 +70,13 @@ def outcome(summary):
 
 
 def evaluate(args):
-    """(index, overrides, {'omega05': outcome, 'omega06': outcome}) of one candidate (None: invalid)."""
+    """(index, overrides, {'omega05': outcome, 'omega06': outcome}), or {'error': why} when refused."""
     index, overrides, max_steps = args
     result = {}
     for name, enabled in (('omega05', 'false'), ('omega06', 'true')):
         try:
             scenario = load_scenario(CONFIG, overrides + [f'vpc.occultation_constraint.enabled:={enabled}'])
-        except Exception as exc:           # a drawn scene the schema refuses (e.g. landmark not in view)
+        except ConfigError as exc:         # a drawn scene the schema refuses (e.g. landmark not in view)
             return index, overrides, {'error': str(exc).splitlines()[0]}
         result[name] = outcome(run_summary(run_closed_loop(scenario, max_steps=max_steps)))
     return index, overrides, result

@@ -41,7 +41,7 @@ def fmt(values):
 
 
 def draw(rng):
-    """One candidate scene: a dict of parameter overrides and what was drawn."""
+    """One candidate scene as parameter overrides (name:=value) of config/omega05.yaml."""
     distance = rng.uniform(0.5, 0.75)                  # m, goal camera to the landmark's plane
     room = rng.uniform(8.0, 20.0)                      # px between S* and the tightened boundary
     margin = round(HALF_HEIGHT - FOCAL * HALF_SIDE / distance - room, 1)

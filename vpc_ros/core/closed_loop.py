@@ -3,8 +3,9 @@
 At each step k the plant state gives the measured features S(k) and depths
 (the paper assumes a depth sensor), the sensor gives the obstacles within
 range in the robot frame, the solver returns Q(k), and the plant advances
-exactly over one sampling period.  The controller is the guarded one of
-:mod:`vpc_ros.core.safety` (fallback, recovery, stop) unless another is given.
+exactly over one sampling period.  The controller (``controller.law``: the VPC or IBVS) is
+the guarded one of :mod:`vpc_ros.core.safety` (fallback, recovery, stop) unless another is
+given.
 The loop stops when ||S - S*|| falls below ``run.convergence_threshold`` or
 after ``run.max_steps`` steps.
 """
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vpc_ros.core.camera import project, world_to_camera
+from vpc_ros.core.ibvs import IBVSController
 from vpc_ros.core.kinematics import step
 from vpc_ros.core.prediction import make_model
 from vpc_ros.core.safety import SafeController, Stall, planning_settings
@@ -54,12 +56,28 @@ def make_solver(scenario, settings=None):
     return VPCSolver(model, settings or scenario.settings, scenario.desired_features())
 
 
-def make_controller(scenario):
-    """The guarded controller: SafeController on the scenario's constraints, around a VPCSolver.
+def make_ibvs(scenario):
+    """The IBVS law of the scenario (controller.ibvs_gain), aiming at its S* (vpc_ros.core.ibvs)."""
+    model = make_model(scenario.model_name, scenario.mounting, scenario.intrinsics,
+                       scenario.delta_t, scenario.local_substeps)
+    return IBVSController(model, scenario.settings, scenario.desired_features(),
+                          scenario.params['controller.ibvs_gain'])
 
-    The solver plans with the constraints tightened (:func:`~vpc_ros.core.safety.planning_settings`).
+
+def make_controller(scenario):
+    """The guarded controller of ``controller.law``: SafeController around a VPCSolver or IBVS.
+
+    The VPC solver plans with the constraints tightened
+    (:func:`~vpc_ros.core.safety.planning_settings`); IBVS has no constraint to check
+    (:func:`~vpc_ros.core.ibvs.ibvs_settings`): the guard gives it the goal latch and the stops.
     """
     p = scenario.params
+    if p['controller.law'] == 'ibvs':
+        law = make_ibvs(scenario)
+        return SafeController(law, scenario.delta_t, law.settings,
+                              stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
+                                          scenario.desired_features()),
+                              goal_threshold=p['run.convergence_threshold'])
     solver = make_solver(scenario, planning_settings(scenario.settings, p['vpc.obstacle_planning_margin']))
     return SafeController(solver, scenario.delta_t, scenario.settings,
                           stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],

@@ -24,6 +24,7 @@ LANDMARK_STYLES = ('discs', 'marker')
 DETECTORS = ('blobs', 'aruco')
 DEPTH_SOURCES = ('depth_image', 'marker_pose')
 OBSTACLE_SOURCES = ('ground_truth', 'scan')
+LAWS = ('vpc', 'ibvs')              # controller.law
 
 
 class ConfigError(ValueError):
@@ -150,6 +151,11 @@ SCHEMA = {
     'obstacle_sensor.track_gate': P('double', 0.3, 'm',
                                     'a fitted post keeps the id of the track within this distance '
                                     '(odom frame; source scan)'),
+    'controller.law': P('string', 'vpc', '',
+                        'control law: vpc (the paper\'s predictive control) or ibvs (Q = -lambda '
+                        '(L_s J_r)^+ (S - S*), no constraints; the baseline)'),
+    'controller.ibvs_gain': P('double', 1.0, '1/s', 'lambda of the ibvs law: S - S* decays as '
+                              'exp(-lambda t) while no input bound is reached'),
     'controller.feature_timeout': P('double', 1.0, 's', 'stop when the last features are older'),
     'controller.stall_timeout': P('double', 30.0, 's',
                                   'stop when ||S - S*|| has not improved by controller.stall_progress '
@@ -415,6 +421,7 @@ def build_scenario(params):
         raise ConfigError(f"parameter controller.feature_timeout must be >= 2 x sampling_time "
                           f"({2.0 * delta_t} s); got {p['controller.feature_timeout']}")
     _positive(p, 'controller.stall_progress')
+    _check_law(p)
     _check_inputs(p)
     _check_faults(p)
     if not np.isfinite(p['obstacles.sensor_range']):
@@ -479,6 +486,24 @@ def build_scenario(params):
                    mounting.camera_matrix(initial))
     _check_visible(scenario, 'goal.camera_pose', scenario.goal_matrix())
     return scenario
+
+
+def _check_law(p):
+    """controller.law and controller.ibvs_gain; IBVS needs input bounds that contain 0."""
+    _choice(p, 'controller.law', LAWS)
+    gain = p['controller.ibvs_gain']
+    if not (np.isfinite(gain) and gain > 0):
+        raise ConfigError(f'parameter controller.ibvs_gain must be a finite number > 0 (1/s); got {gain}')
+    if p['controller.law'] != 'ibvs':
+        return
+    names = ['robot.linear_velocity_bounds', 'robot.angular_velocity_bounds', 'robot.pan_velocity_bounds']
+    if p['robot.tilt_velocity_bounds'] != [0.0, 0.0]:
+        names.append('robot.tilt_velocity_bounds')
+    for name in names:
+        lo, hi = _bounds(p, name)
+        if not lo <= 0.0 <= hi:
+            raise ConfigError(f'parameter {name} must contain 0.0 with controller.law ibvs '
+                              f'(its command is scaled toward 0); got [{lo}, {hi}]')
 
 
 def _goal_pose(p, tilt, tilt_is_input):

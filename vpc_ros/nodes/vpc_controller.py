@@ -16,7 +16,9 @@ image stamp comes from `controller.tilt_joint` the same way; a fixed tilt is
 fallback, recovery, stop or goal) with the time elapsed since the previous
 solved image stamp and publishes Q(k): cmd_vel (v, omega_r), pan_velocity
 (omega_p), with a tilt joint tilt_velocity (omega_t), the predicted camera path
-and a status with the mode.  The control law needs no
+and a status with the mode.  `controller.law: ibvs` runs the IBVS baseline
+(vpc_ros.core.ibvs) behind the same guard, topics and statuses; it needs no
+obstacles (it ignores them).  The control law needs no
 localisation: obstacles come in the robot frame.  S* is the landmark seen
 from `goal.camera_pose` (teach by showing) unless `goal.desired_features`
 gives it explicitly.
@@ -84,7 +86,8 @@ LIVE = frozenset(name for name in SCHEMA if name.startswith(('vpc.', 'goal.', 'c
     'robot.delta_rp', 'robot.camera_offset', 'robot.camera_height', 'robot.radius',
     'robot.linear_velocity_bounds', 'robot.angular_velocity_bounds', 'robot.pan_velocity_bounds',
     'controller.feature_timeout', 'controller.stall_timeout', 'controller.stall_progress',
-    'controller.joint_state_tolerance', 'controller.obstacle_timeout'}
+    'controller.joint_state_tolerance', 'controller.obstacle_timeout', 'controller.law',
+    'controller.ibvs_gain'}
 _RESTART = 'read-only: changing it needs a restart of the nodes'
 _UNUSED = 'read-only on vpc_controller: not used by this node'
 NOTES = {name: _UNUSED for name in SCHEMA if name not in LIVE} | {
@@ -202,7 +205,7 @@ class VPCControllerNode(LeanNode):
         self.scenario = scenario
         self.controller = make_controller(scenario)
         self.s_star = scenario.desired_features()
-        self.need_obstacles = scenario.settings.obstacle_enabled
+        self.need_obstacles = self.controller.settings.obstacle_enabled   # IBVS: none
         self.need_tilt = scenario.tilt_is_input
         self.feature_timeout = p['controller.feature_timeout']   # >= 2 T_s (checked)
         self.joints.tolerance = p['controller.joint_state_tolerance']
@@ -211,6 +214,8 @@ class VPCControllerNode(LeanNode):
 
     def _describe(self):
         st, model = self.scenario.settings, self.scenario.model_name
+        if self.scenario.params['controller.law'] == 'ibvs':
+            return f"IBVS gain {self.scenario.params['controller.ibvs_gain']} 1/s, model {model}"
         return f'VPC Np = {st.prediction_horizon}, Nc = {st.control_horizon}, model {model}'
 
     def on_set_parameters(self, parameters):

@@ -111,6 +111,11 @@ def test_bounded_command_keeps_the_direction_and_the_sign_bounds():
     assert q_free[0] > 0.4                                      # saturated: scaled as a whole
     np.testing.assert_allclose(np.cross(q, q_free), 0.0, atol=1e-12)
     assert np.isclose(np.max(np.maximum(q / upper, q / np.where(lower < 0, lower, -np.inf))), 1.0)
+    # exactly within the bounds whatever the round-off of the scaling
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        q = bounded_command(rng.normal(size=(8, 3)), rng.normal(size=8) * 100.0, 1.0, lower, upper)
+        assert np.all(q >= lower) and np.all(q <= upper)
     # a pan bound [0, 0]: the pan is not an input, the law is least squares over the others
     q = bounded_command(jac, np.array([-0.1, 0.1, -0.2, 0.05]), 1.0, lower, np.array([0.4, 0.1, 0.0]))
     held = -np.linalg.pinv(jac[:, :2]) @ np.array([-0.1, 0.1, -0.2, 0.05])

@@ -87,7 +87,8 @@ def bounded_command(jacobian, error, gain, lower, upper):
         free &= ~forbidden
     with np.errstate(divide='ignore', invalid='ignore'):
         ratio = np.where(q > upper, upper / q, np.where(q < lower, lower / q, 1.0))
-    return q * float(min(1.0, ratio.min(initial=1.0)))
+    q = q * float(min(1.0, ratio.min(initial=1.0)))
+    return np.clip(q, lower, upper)             # the scaled bound input: round-off only
 
 
 class IBVSController:

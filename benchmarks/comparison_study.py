@@ -26,8 +26,8 @@ for every gain of --gains, and the VPC's slow tail is analysed at k = 0: the
 optimum of the paper's cost (6) from a cold start, from --gains-many random
 plans and with a tight tolerance, the step its plan reaches 1 px, and the least
 cost (6) of a plan that reaches 1 px as early as the best IBVS (found by bounded
-least squares with the steps from there on weighted 1e3 times, then evaluated
-with the paper's unweighted cost).
+least squares with the steps from there on weighted TAIL_WEIGHTS times, the
+cheapest under the paper's unweighted cost of those that arrive in time).
 
 Figures of the named scene where the two laws differ most (success first, then
 the difference in steps to 1 px) are written to --figures (default: beside the
@@ -59,6 +59,7 @@ TABLE1 = [f'omega{i:02d}' for i in range(1, 11)]
 LAWS = ('vpc', 'ibvs')
 ONE_PX = 1.0
 TAIL_SCENES = ('omega03', 'omega04')
+TAIL_WEIGHTS = (10.0, 30.0, 100.0, 300.0, 1000.0)   # on the steps from the best IBVS's on
 ROBUSTNESS_CONFIG = 'omega07'
 
 
@@ -158,21 +159,27 @@ def tail_analysis(name, ibvs_steps, random_starts, seed):
     if ibvs_steps is None or not 1 <= ibvs_steps <= n_p:
         return out
     problem = make_solver(scenario).problem
-    weight = np.ones(n_p)
-    weight[ibvs_steps - 1:] = np.sqrt(1e3)
-    rows = np.repeat(weight, 2 * len(s_star))
+    best = None
+    for tail_weight in TAIL_WEIGHTS:
+        weight = np.ones(n_p)
+        weight[ibvs_steps - 1:] = np.sqrt(tail_weight)
+        rows = np.repeat(weight, 2 * len(s_star))
 
-    def residual(u):
-        return rows * problem.evaluate(u.reshape(n_c, n_u), *args, derivatives=False).residual
+        def residual(u, rows=rows):
+            return rows * problem.evaluate(u.reshape(n_c, n_u), *args, derivatives=False).residual
 
-    def jacobian(u):
-        return rows[:, None] * problem.evaluate(u.reshape(n_c, n_u), *args).d_residual
+        def jacobian(u, rows=rows):
+            return rows[:, None] * problem.evaluate(u.reshape(n_c, n_u), *args).d_residual
 
-    fit = least_squares(residual, np.clip(cold.sequence, lower, upper).reshape(-1), jac=jacobian,
-                        bounds=(lower.reshape(-1), upper.reshape(-1)), xtol=1e-12, ftol=1e-12, max_nfev=2000)
-    early = problem.evaluate(fit.x.reshape(n_c, n_u), *args, derivatives=False)
-    out.update(early_cost=early.cost, early_arrival=arrival(early.prediction.features),
-               early_terminal_px=early.terminal_error)
+        fit = least_squares(residual, np.clip(cold.sequence, lower, upper).reshape(-1), jac=jacobian,
+                            bounds=(lower.reshape(-1), upper.reshape(-1)), xtol=1e-12, ftol=1e-12,
+                            max_nfev=2000)
+        early = problem.evaluate(fit.x.reshape(n_c, n_u), *args, derivatives=False)
+        reach = arrival(early.prediction.features)
+        if reach is not None and reach <= ibvs_steps and (best is None or early.cost < best[0]):
+            best = (early.cost, reach, tail_weight)
+    if best is not None:
+        out.update(early_cost=best[0], early_arrival=best[1], early_weight=best[2])
     return out
 
 
@@ -188,7 +195,7 @@ def run_study(args, progress=None):
     for kind, name, law, gain, record in results:
         if kind == 'scene':
             scenes.setdefault(name, {})[law] = record
-            if law == 'ibvs':
+            if law == 'ibvs' and name in TAIL_SCENES:
                 gains.setdefault(name, {})[gain] = record
         elif kind == 'gain':
             gains.setdefault(name, {})[gain] = record
@@ -225,6 +232,11 @@ def write_figures(name, gain, folder, max_steps=None):
         (out / 'predictions.csv').unlink(missing_ok=True)
 
 
+def _short(status):
+    """A status up to its second colon ('stopped: stalled'), '-' for none."""
+    return '-' if status is None else ':'.join(str(status).split(':')[:2]).strip()
+
+
 def _cell(value, fmt='{}'):
     return '-' if value is None else fmt.format(value)
 
@@ -248,7 +260,7 @@ def scene_rows(scenes):
                          f"{_cell(r['steps_to_1px'])} | {r['final_feature_error_px']:.2f} | "
                          f"{_clearance(r)} | "
                          f"{'yes' if r['safety_zone_entered'] else 'no'} | "
-                         f"{'yes' if r['view_lost'] else 'no'} | {r['last_status']} |")
+                         f"{'yes' if r['view_lost'] else 'no'} | {_short(r['last_status'])} |")
     return lines
 
 
@@ -299,10 +311,41 @@ def tail_rows(tails):
                         f"{t['multi_start_costs'][1]:.1f}]" if t['multi_start_costs'] else '') + '.')
         if 'early_cost' in t:
             more = 100 * (t['early_cost'] / t['cold_tight_cost'] - 1)
-            lines.append(f"  The best plan found that reaches 1 px by step {t['ibvs_steps']} (the best IBVS) "
-                         f"has J = {t['early_cost']:.1f} px^2, {more:.0f} % more (it reaches 1 px at step "
-                         f"{_cell(t['early_arrival'])}).")
+            lines.append(f"  The cheapest plan found that reaches 1 px by step {t['ibvs_steps']} (the best "
+                         f"IBVS) has J = {t['early_cost']:.1f} px^2, {more:.0f} % more (it reaches 1 px at "
+                         f"step {_cell(t['early_arrival'])}; later steps weighted {t['early_weight']:g} in "
+                         f"its fit).")
     return lines
+
+
+def tail_verdict(tails, scenes):
+    """What the tail analysis shows, from its figures (one paragraph)."""
+    optimal = all(abs(t['default_cost'] - t['cold_tight_cost']) <= 1e-4 * t['cold_tight_cost']
+                  and (t['multi_start_costs'] is None
+                       or t['multi_start_costs'][0] >= t['cold_tight_cost'] * (1 - 1e-4))
+                  for t in tails)
+
+    def follows_plan(t):
+        closed = scenes.get(t['scene'], {}).get('vpc', {}).get('steps_to_1px')
+        planned = t['default_arrival']
+        return closed is not None and planned is not None and abs(closed - planned) <= 1
+
+    follows = all(follows_plan(t) for t in tails)
+    dearer = all('early_cost' in t and t['early_cost'] > t['cold_tight_cost'] for t in tails)
+    if not optimal:
+        return ('The default solve stops short of the optimum of cost (6) on at least one scene '
+                '(above): the solver, not the cost, slows the tail there.')
+    text = ('The VPC solves the paper\'s cost to its optimum: the default solve, a cold start at a '
+            'tolerance of 1e-10 and the random starts agree' + (
+                ', and the closed loop reaches 1 px when that plan predicts it. ' if follows else '. ')
+            + 'The optimum drives fast at first (most of cost (6) is the large early error) and leaves a '
+            'few pixels that only the slow lateral motion of the camera removes (Delta_rp omega_r: the '
+            'base turning at its bound while the pan compensates).')
+    if dearer:
+        text += (' A plan that reaches 1 px as early as the best IBVS exists, but cost (6) ranks it '
+                 'lower: a faster tail needs another cost (a weight on the later predictions), not '
+                 'another solver or stopping rule.')
+    return text
 
 
 def report(out):
@@ -329,13 +372,7 @@ def report(out):
         f'## Random starts ({ROBUSTNESS_CONFIG}, the robustness study\'s start region: {region}; '
         f"seed {out['seed']})", '', *start_rows(starts), '',
         '## IBVS gain and the VPC\'s tail (obstacle-free scenes)', '', *gain_rows(out['gains']), '',
-        *tail_rows(out['tails']), '',
-        'The VPC solves the paper\'s cost to its optimum: the default solve, a cold start at a tolerance '
-        'of 1e-10 and random starts agree. That optimum drives fast at first (most of cost (6) is the '
-        'large early error) and leaves a few pixels that only the slow lateral motion of the camera can '
-        'remove (Delta_rp omega_r, the base turning at its bound while the pan compensates). A plan that '
-        'reaches 1 px as early as IBVS exists, but costs more under cost (6): a faster tail needs another '
-        'cost (a weight on the later predictions), not another solver.', '',
+        *tail_rows(out['tails']), '', tail_verdict(out['tails'], out['scenes']), '',
         f'## Where the laws differ most: {differ}', '',
         *[f'![{differ} {law} {fig}]({rel}/{differ}/{law}/{fig}.png)' for law in LAWS
           for fig in ('top_view', 'image_plane', 'inputs')], '']

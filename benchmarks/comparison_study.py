@@ -150,11 +150,12 @@ def tail_analysis(name, ibvs_steps, random_starts, seed):
     for _ in range(random_starts):
         solver = make_solver(scenario, tight)
         solver._previous = lower + rng.random(lower.shape) * (upper - lower)
-        multi.append(solver.solve(*args, shift=0).cost)
+        result = solver.solve(*args, shift=0)
+        multi.append((result.cost, result.status))
     out = {'scene': name, 'default_cost': default.cost, 'default_status': default.status,
            'default_arrival': arrival(default.prediction.features), 'cold_tight_cost': cold.cost,
            'cold_tight_arrival': arrival(cold.prediction.features),
-           'multi_start_costs': [min(multi), max(multi)] if multi else None,
+           'multi_start_costs': [c for c, _ in multi], 'multi_start_statuses': [s for _, s in multi],
            'random_starts': random_starts, 'ibvs_steps': ibvs_steps}
     if ibvs_steps is None or not 1 <= ibvs_steps <= n_p:
         return out
@@ -299,6 +300,20 @@ def gain_rows(gains):
     return lines
 
 
+def _multi_start_text(t):
+    costs = np.asarray(t['multi_start_costs'], dtype=float)
+    if not costs.size:
+        return ''
+    same = np.abs(costs - t['cold_tight_cost']) <= 1e-4 * t['cold_tight_cost']
+    text = (f"; from {costs.size} random plans: least J = {costs.min():.1f}, {int(same.sum())} of "
+            f"{costs.size} end at the cold start's optimum")
+    others = sorted({s for s, ok in zip(t['multi_start_statuses'], same) if not ok})
+    if not others:
+        return text
+    higher = bool(np.all(costs[~same] > t['cold_tight_cost']))
+    return text + f" (the others: {', '.join(others)}{', higher J' if higher else ''})"
+
+
 def tail_rows(tails):
     lines = []
     for t in tails:
@@ -307,8 +322,7 @@ def tail_rows(tails):
                      f"{_cell(t['default_arrival'])}; "
                      f"from a cold start with tolerance 1e-10: J = {t['cold_tight_cost']:.1f}, 1 px at step "
                      f"{_cell(t['cold_tight_arrival'])}"
-                     + (f"; from {t['random_starts']} random plans: J in [{t['multi_start_costs'][0]:.1f}, "
-                        f"{t['multi_start_costs'][1]:.1f}]" if t['multi_start_costs'] else '') + '.')
+                     + _multi_start_text(t) + '.')
         if 'early_cost' in t:
             more = 100 * (t['early_cost'] / t['cold_tight_cost'] - 1)
             lines.append(f"  The cheapest plan found that reaches 1 px by step {t['ibvs_steps']} (the best "
@@ -321,8 +335,7 @@ def tail_rows(tails):
 def tail_verdict(tails, scenes):
     """What the tail analysis shows, from its figures (one paragraph)."""
     optimal = all(abs(t['default_cost'] - t['cold_tight_cost']) <= 1e-4 * t['cold_tight_cost']
-                  and (t['multi_start_costs'] is None
-                       or t['multi_start_costs'][0] >= t['cold_tight_cost'] * (1 - 1e-4))
+                  and min(t['multi_start_costs'], default=np.inf) >= t['cold_tight_cost'] * (1 - 1e-4)
                   for t in tails)
 
     def follows_plan(t):
@@ -336,7 +349,7 @@ def tail_verdict(tails, scenes):
         return ('The default solve stops short of the optimum of cost (6) on at least one scene '
                 '(above): the solver, not the cost, slows the tail there.')
     text = ('The VPC solves the paper\'s cost to its optimum: the default solve, a cold start at a '
-            'tolerance of 1e-10 and the random starts agree' + (
+            'tolerance of 1e-10 agree, and no random initial plan ends lower' + (
                 ', and the closed loop reaches 1 px when that plan predicts it. ' if follows else '. ')
             + 'The optimum drives fast at first (most of cost (6) is the large early error) and leaves a '
             'few pixels that only the slow lateral motion of the camera removes (Delta_rp omega_r: the '

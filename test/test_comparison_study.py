@@ -62,3 +62,18 @@ def test_bad_arguments_are_one_line(capsys):
             assert exc.code == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith('comparison_study: error:') and len(err.splitlines()) == 1, err
+
+
+def test_the_tail_verdict_follows_the_figures():
+    tail = {'scene': 'omega03', 'default_cost': 100.0, 'cold_tight_cost': 100.0, 'default_arrival': 35,
+            'multi_start_costs': [100.0, 250.0], 'multi_start_statuses': ['solved', 'max_iterations'],
+            'early_cost': 117.0, 'ibvs_steps': 16, 'early_arrival': 16, 'early_weight': 100.0}
+    scenes = {'omega03': {'vpc': {'steps_to_1px': 35}}}
+    verdict = cs.tail_verdict([tail], scenes)
+    assert verdict.startswith("The VPC solves the paper's cost to its optimum") and 'another cost' in verdict
+    assert 'reaches 1 px when that plan predicts it' in verdict
+    assert '1 of 2 end at the' in cs._multi_start_text(tail) and 'higher J' in cs._multi_start_text(tail)
+    assert 'when that plan' not in cs.tail_verdict([tail], {'omega03': {'vpc': {'steps_to_1px': 30}}})
+    assert 'the solver, not the cost' in cs.tail_verdict([{**tail, 'default_cost': 120.0}], scenes)
+    assert 'the solver, not the cost' in cs.tail_verdict([{**tail, 'multi_start_costs': [90.0]}], scenes)
+    assert 'another cost' not in cs.tail_verdict([{**tail, 'early_cost': 99.0}], scenes)

@@ -29,7 +29,8 @@ terminal): that is the point of the comparison.
 ``problem.evaluate``, ``reset``, ``_previous``), so the goal latch, the stops
 (non-finite or missing features, stall) and every tool work for both laws.
 Its horizon is one step (Np = Nc = 1): the plan is the command, and the
-prediction its exact effect over one T_s (the scenario's prediction model).
+prediction its effect over one T_s by the scenario's prediction model (exact
+with global and closed_form).
 """
 
 import time

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vpc_ros.core.kinematics import hold_last
+from vpc_ros.core.obstacle_rows import ClearanceRows
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,8 @@ class Evaluation:
     occultation: (Np, Nv, 2) lower and upper margins S - S_min and S_max - S
     (px, >= 0 when satisfied).  clearance: (No, Np) distance to each centre
     minus delta_s (m, >= 0 when satisfied).  depth_margin: (Np, Nv) predicted
-    depth minus min_depth (m).
+    depth minus min_depth (m).  clearance_rows: d clearance / dU as lazily formed
+    rows (obstacle_rows.ClearanceRows); d_clearance forms them all (No, Np, n_u Nc).
     """
 
     prediction: object
@@ -87,7 +89,7 @@ class Evaluation:
     depth_margin: np.ndarray
     d_residual: np.ndarray = None
     d_features: np.ndarray = None
-    d_clearance: np.ndarray = None
+    clearance_rows: ClearanceRows = None
     d_depth: np.ndarray = None
     # kept with the evaluation by the solver: its (H, g), the violations and their weighted sum in
     # its merit function, the linearised constraint groups
@@ -95,6 +97,11 @@ class Evaluation:
     violations: tuple = None
     penalty: float = None
     groups: list = None
+
+    @property
+    def d_clearance(self):
+        """d clearance / dU (No, Np, n_u Nc) m per input unit, every row formed (None without derivatives)."""
+        return None if self.clearance_rows is None else self.clearance_rows.dense()
 
 
 class VPCProblem:
@@ -130,9 +137,10 @@ class VPCProblem:
         lower, upper = pred.features - self._s_min, self._s_max - pred.features
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
         clearance = np.zeros((0, n_p))
-        if len(obstacles):
-            delta = pred.base_xy[None, :, :] - obstacles[:, None, :2]      # (No, Np, 2)
-            dist = np.hypot(delta[..., 0], delta[..., 1])
+        if len(obstacles):                                                 # (No, Np) each
+            dx = pred.base_xy[:, 0] - obstacles[:, 0, None]
+            dy = pred.base_xy[:, 1] - obstacles[:, 1, None]
+            dist = np.sqrt(dx * dx + dy * dy)
             clearance = dist - (st.safety_distance + st.robot_radius + obstacles[:, 2])[:, None]
         ev = Evaluation(pred, residual, float(residual @ residual), math.sqrt(float(term @ term)),
                         lower, upper, clearance, pred.depth - st.min_depth)
@@ -141,10 +149,10 @@ class VPCProblem:
             ev.d_features = pred.d_features.reshape(pred.features.shape + (n,))   # (Np, Nv, 2, n_u Nc)
             ev.d_residual = ev.d_features.reshape(residual.size, n)
             d_xy = pred.d_base_xy.reshape(n_p, 2, n)
-            if len(obstacles):                                             # (No, Np, n_u Nc)
-                unit = delta / np.maximum(dist, 1e-12)[..., None]
-                ev.d_clearance = unit[..., 0, None] * d_xy[:, 0] + unit[..., 1, None] * d_xy[:, 1]
-            else:
-                ev.d_clearance = np.zeros((0, n_p, n))
+            ux = uy = np.zeros((0, n_p))                                  # unit vectors (No, Np)
+            if len(obstacles):
+                inverse = 1.0 / np.maximum(dist, 1e-12)
+                ux, uy = dx * inverse, dy * inverse
+            ev.clearance_rows = ClearanceRows(ux, uy, d_xy)                # rows (No Np, n_u Nc)
             ev.d_depth = pred.d_depth.reshape(pred.depth.shape + (n,))     # (Np, Nv, n_u Nc)
         return ev

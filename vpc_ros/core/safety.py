@@ -258,8 +258,8 @@ class SafeController:
                'obstacle': np.zeros((0, len(xy))), 'occultation': np.zeros((0, 1, 2))}
         if st.obstacle_enabled and len(obstacles):
             delta_s = st.safety_distance + obstacles[:, 2] + st.robot_radius
-            out['obstacle'] = (np.linalg.norm(xy[None] - obstacles[:, None, :2], axis=-1)
-                               - delta_s[:, None])
+            dx, dy = xy[:, 0] - obstacles[:, 0, None], xy[:, 1] - obstacles[:, 1, None]   # (No, Np)
+            out['obstacle'] = np.sqrt(dx * dx + dy * dy) - delta_s[:, None]
         if st.occultation_enabled:
             out['occultation'] = np.minimum(feats - np.asarray(st.s_min), np.asarray(st.s_max) - feats)
         self._margins = (prediction, obstacles, out)

@@ -68,6 +68,7 @@ import daqp
 import numpy as np
 import scipy.linalg
 
+from vpc_ros.core.obstacle_rows import within_reach
 from vpc_ros.core.prediction import Prediction
 from vpc_ros.core.problem import VPCProblem
 
@@ -268,7 +269,7 @@ class VPCSolver:
                 groups.append(('occultation', ev.d_features.reshape(-1, n),
                                -ev.lower_margin.reshape(-1), ev.upper_margin.reshape(-1)))
             if st.obstacle_enabled and ev.clearance.size:       # clearance + d_clearance d >= 0
-                groups.append(('obstacle', ev.d_clearance.reshape(-1, n), -ev.clearance.reshape(-1), None))
+                groups.append(('obstacle', ev.clearance_rows, -ev.clearance.reshape(-1), None))
             groups.append(('depth', ev.d_depth.reshape(-1, n), -ev.depth_margin.reshape(-1), None))
             ev.groups = groups
         return ev.groups
@@ -526,6 +527,20 @@ class VPCSolver:
         u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
         return u, (ev if ev.d_residual is not None else self.problem.evaluate(u, *args)), rho
 
+    def _relevant(self, obstacles):
+        """The circles (No, 3) the plan can come near (obstacle_rows.within_reach); none when (10) is off.
+
+        The others cannot change the cost nor the feasible set: the solver plans without them
+        (the guard checks every circle).
+        """
+        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        delta_t = getattr(self.problem.model, 'delta_t', None)
+        if not self.settings.obstacle_enabled:
+            return obstacles[:0]
+        if delta_t is None or not len(obstacles):
+            return obstacles
+        return obstacles[within_reach(obstacles, self.settings, delta_t)]
+
     def solve(self, features, depth, joints, obstacles=(), deadline=None, shift=1):
         """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, joint angles (rad).
 
@@ -545,7 +560,7 @@ class VPCSolver:
         st = self.settings
         if deadline is None:
             deadline = start + st.time_budget if st.time_budget > 0 else np.inf
-        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        obstacles = self._relevant(obstacles)
         args = (features, depth, joints, obstacles)
         self._seed = None
         self._box_steps = True

@@ -1,0 +1,96 @@
+"""The obstacle constraint (10) at many circles: reach pruning and Jacobian rows formed on demand.
+
+A scene may hold hundreds of circles (a scan-based sensor reports every cluster), most of
+them nowhere near the robot's predicted path.  Two things keep their cost down:
+
+- :func:`within_reach`: over the horizon, step k's arc of O_r is a chord of length at most
+  max|v| T_s whose direction lies within the headings the omega_r bounds allow,
+  [(k + 1/2) T_s omega_min, (k + 1/2) T_s omega_max] (robot frame at k, heading 0).  Summed
+  over the steps, this bounds how far O_r can get towards each circle's centre (the support
+  function of the reachable set in that direction); a circle that stays beyond
+  delta_s = d_s + r_o + r_r plus REACH_MARGIN for every plan inside the input bounds is
+  planned without (the feasible set and the cost are unchanged).  The guard
+  (core/safety.py) still checks every circle.
+- :class:`ClearanceRows`: the derivatives of the clearances of the circles kept, as the
+  rows (No Np, n) of the linearised constraint, without forming them: a row is
+  unit(i, p)' d(xy_p)/dU, so ``rows @ d`` costs O(No Np) and only the rows that enter a
+  QP are formed (``rows[mask]``).
+
+Frames: circles [x, y, r] (m) and base positions in the robot frame at k.
+"""
+
+import numpy as np
+
+REACH_MARGIN = 0.1   # m: a circle pruned by within_reach keeps at least this clearance
+
+
+def within_reach(obstacles, settings, delta_t):
+    """Mask (No,) of the circles (No, 3) some plan within the input bounds can bring near.
+
+    False when the support bound h_i of O_r's reach towards centre c_i over the Np steps
+    leaves |c_i| - h_i - (d_s + r_o + r_r) > REACH_MARGIN (m): then every predicted base
+    position keeps at least REACH_MARGIN of clearance to circle i.  d_s, r_r, Np and the v
+    and omega_r bounds from ``settings`` (VPCSettings); T_s = ``delta_t`` (s).
+    """
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    (v_lo, w_lo), (v_hi, w_hi) = settings.bounds.lower[:2], settings.bounds.upper[:2]
+    step = float(delta_t)
+    forward, backward = max(float(v_hi), 0.0) * step, max(-float(v_lo), 0.0) * step   # m per step
+    n_p = settings.prediction_horizon
+    distance = np.hypot(obstacles[:, 0], obstacles[:, 1])
+    spare = distance - (settings.safety_distance + settings.robot_radius + obstacles[:, 2]) - REACH_MARGIN
+    near = spare <= n_p * max(forward, backward)           # the disc bound first: O(No)
+    candidates = np.flatnonzero(near)
+    if not candidates.size:
+        return near
+    # chord directions of step k: [a_k, b_k], centre mid_k, half-width half_k (rad)
+    k = np.arange(n_p) + 0.5
+    mid, half = 0.5 * k * step * (float(w_lo) + float(w_hi)), 0.5 * k * step * (float(w_hi) - float(w_lo))
+    angle = np.arctan2(obstacles[candidates, 1], obstacles[candidates, 0])[:, None]
+
+    def best_cos(direction):
+        """max over the chord directions of cos(phi - direction) (candidates, Np)."""
+        off = np.abs((direction - mid + np.pi) % (2.0 * np.pi) - np.pi)
+        return np.where(off <= half, 1.0, np.cos(np.maximum(off - half, 0.0)))
+
+    toward = forward * np.maximum(best_cos(angle), 0.0)
+    if backward > 0.0:                                      # v < 0 moves against the chord direction
+        toward = np.maximum(toward, backward * np.maximum(best_cos(angle + np.pi), 0.0))
+    near[candidates] = spare[candidates] <= toward.sum(axis=1)
+    return near
+
+
+class ClearanceRows:
+    """d clearance / dU of eq. (10) as rows (No Np, n) over the n = n_u Nc free inputs, formed lazily.
+
+    ux, uy (No, Np): the unit vector from each centre to the predicted O_r (robot frame at
+    k); d_xy (Np, 2, n): d(x_r, y_r)_p / dU (m per input unit).  Row i Np + p is
+    [ux, uy][i, p] d_xy[p]: the change of circle i's clearance at step p (m).
+    """
+
+    def __init__(self, ux, uy, d_xy):
+        self.ux, self.uy, self.d_xy = ux, uy, d_xy
+        self.shape = (ux.size, d_xy.shape[2])
+
+    def __len__(self):
+        return self.shape[0]
+
+    def __matmul__(self, d):
+        """rows @ d (No Np,) m for a step d (n,) of the free inputs."""
+        moved = self.d_xy @ d                                     # (Np, 2)
+        return (self.ux * moved[:, 0] + self.uy * moved[:, 1]).reshape(-1)
+
+    def __getitem__(self, mask):
+        """The rows selected by a boolean mask (No Np,) or by indices, formed: (m, n)."""
+        index = np.flatnonzero(mask) if np.asarray(mask).dtype == bool else np.asarray(mask)
+        obstacle, step = np.divmod(index, self.ux.shape[1])
+        d_xy = self.d_xy[step]
+        return self.ux[obstacle, step, None] * d_xy[:, 0] + self.uy[obstacle, step, None] * d_xy[:, 1]
+
+    def __array__(self, dtype=None, copy=None):
+        """Every row, formed (No Np, n): numpy sees the rows as the dense matrix."""
+        return self.dense().reshape(self.shape).astype(dtype or float, copy=False)
+
+    def dense(self):
+        """Every row, formed: (No, Np, n)."""
+        return self.ux[..., None] * self.d_xy[:, 0] + self.uy[..., None] * self.d_xy[:, 1]

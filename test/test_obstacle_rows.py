@@ -6,6 +6,7 @@ import pytest
 
 import vpc_ros.core.solver as solver_module
 from vpc_ros.core.closed_loop import make_controller, make_solver, measure_features, sense_obstacles
+from vpc_ros.core.kinematics import step
 from vpc_ros.core.obstacle_rows import REACH_MARGIN, ClearanceRows, within_reach
 from vpc_ros.core.problem import InputBounds, VPCSettings
 from vpc_ros.core.scenario import load_scenario
@@ -131,7 +132,6 @@ def test_the_pruned_and_unpruned_solvers_plan_the_same(seed, monkeypatch):
     scenario = cluttered(seed, 40)
     pruned, full = make_solver(scenario), make_solver(scenario)
     state = np.array(scenario.initial_state, dtype=float)
-    from vpc_ros.core.kinematics import step
     counts = []
     for _ in range(6):
         features, depth = measure_features(scenario, state)
@@ -144,8 +144,9 @@ def test_the_pruned_and_unpruned_solvers_plan_the_same(seed, monkeypatch):
         assert a.status == b.status and a.iterations == b.iterations
         keep = within_reach(seen, scenario.settings, scenario.delta_t)
         counts.append(int(keep.sum()))
-        ev_all = full.problem.evaluate(a.sequence, features, depth, state[3], seen, derivatives=False)
-        ev_kept = pruned.problem.evaluate(a.sequence, features, depth, state[3], seen[keep], derivatives=False)
+        args = (features, depth, state[3])
+        ev_all = full.problem.evaluate(a.sequence, *args, seen, derivatives=False)
+        ev_kept = pruned.problem.evaluate(a.sequence, *args, seen[keep], derivatives=False)
         np.testing.assert_array_equal(ev_kept.clearance, ev_all.clearance[keep])
         assert ev_all.clearance[~keep].min() >= REACH_MARGIN
         state = step(state, a.command, scenario.delta_t)

@@ -68,6 +68,7 @@ from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import (BASE_FRAME, features_from_message, joint_state_fields,
                                     path_message, stamp_key, status_message, to_seconds, to_time)
 from vpc_ros.nodes.node_main import run_node
+from vpc_ros.nodes.marker_cdr import obstacles_from_serialized
 from vpc_ros.nodes.obstacle_sensor import obstacles_from_message
 from vpc_ros.nodes.parameters import declare_scenario, merged_params
 from vpc_ros.nodes.qos import named_qos
@@ -125,7 +126,8 @@ class VPCControllerNode(LeanNode):
         self.feature_topic = topic
         self._subscribe(PoseArray, topic, self.on_features, named_qos(p['controller.feature_qos']))
         self._subscribe(JointState, 'joint_states', self.on_joint_state, 10)
-        self._subscribe(MarkerArray, 'obstacles', self.on_obstacles, 10)
+        # serialized: thousands of markers are read in ms (marker_cdr), not formed as messages
+        self._subscribe(MarkerArray, 'obstacles', self.on_obstacles, 10, raw=True)
         self.camera_info_checked = None          # None until the first camera_info; then the warning or ''
         self.create_subscription(CameraInfo, 'camera/camera_info', self.on_camera_info, named_qos('sensor'))
         self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
@@ -174,8 +176,11 @@ class VPCControllerNode(LeanNode):
         else:
             self.get_logger().info('camera/camera_info agrees with camera.*')
 
-    def _subscribe(self, msg_type, topic, callback, qos):
-        """A subscription whose incompatible-QoS event is an error in the log and in vpc/status."""
+    def _subscribe(self, msg_type, topic, callback, qos, raw=False):
+        """A subscription whose incompatible-QoS event is an error in the log and in vpc/status.
+
+        ``raw``: the callback is given the serialized message (bytes).
+        """
         def incompatible_qos(event):
             policy = qos_policy_name_from_kind(event.last_policy_kind)
             self.qos_problems[topic] = policy
@@ -192,7 +197,7 @@ class VPCControllerNode(LeanNode):
                 self._refuse(topic if topic in TOPICS else 'features', f'{type(exc).__name__}: {exc}',
                              self.get_clock().now().to_msg())
         events = SubscriptionEventCallbacks(incompatible_qos=incompatible_qos, use_default_callbacks=False)
-        return self.create_subscription(msg_type, topic, guarded, qos, event_callbacks=events)
+        return self.create_subscription(msg_type, topic, guarded, qos, event_callbacks=events, raw=raw)
 
     # -- parameters ----------------------------------------------------------------------
 
@@ -293,8 +298,12 @@ class VPCControllerNode(LeanNode):
             self.try_solve()
 
     def on_obstacles(self, msg):
+        """An obstacles MarkerArray, serialized (bytes, the subscription's) or as a message."""
         try:
-            stamp_ns, circles = obstacles_from_message(msg)
+            if isinstance(msg, (bytes, bytearray, memoryview)):
+                stamp_ns, circles = obstacles_from_serialized(msg, BASE_FRAME)
+            else:
+                stamp_ns, circles = obstacles_from_message(msg)
         except ValueError as exc:
             self._refuse('obstacles', str(exc), self.get_clock().now().to_msg())
             return

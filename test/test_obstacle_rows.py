@@ -84,14 +84,15 @@ def test_a_pruned_circle_keeps_its_margin_for_every_plan(bounds):
 def test_the_reach_bound_by_hand():
     """Omega_7's bounds (v <= 0.4 m/s, |omega_r| <= 0.1 rad/s), T_s = 0.5 s, Np = 60: straight ahead
     O_r reaches 12 m; straight behind, only the steps whose heading can exceed 90 deg count
-    ((k + 1/2) 0.05 rad > pi/2 from k = 31): 0.2 m x sum -cos((k + 1/2) 0.05) = 3.44 m."""
+    ((k + 1/2) 0.05 rad > pi/2 from k = 31): 0.2 m x sum -cos((k + 1/2) 0.05) = 3.44 m (the table
+    of Reach bounds each 0.25 deg cell: at most 0.02 m more)."""
     settings = VPCSettings(prediction_horizon=60, control_horizon=60)
     delta_s = settings.safety_distance + settings.robot_radius + 0.1
     behind = 0.2 * -np.cos((np.arange(31, 60) + 0.5) * 0.05).sum()
     assert behind == pytest.approx(3.44, abs=0.01)
-    for reach, where in ((12.0, np.array([1.0, 0.0])), (behind, np.array([-1.0, 0.0]))):
-        edge = reach + delta_s + REACH_MARGIN
-        near, far = np.append((edge - 1e-6) * where, 0.1), np.append((edge + 1e-6) * where, 0.1)
+    for reach, where, cell in ((12.0, np.array([1.0, 0.0]), 1e-6), (behind, np.array([-1.0, 0.0]), 0.02)):
+        edge = reach + delta_s + REACH_MARGIN      # behind: the table's 0.25 deg cells widen it
+        near, far = np.append((edge - 1e-6) * where, 0.1), np.append((edge + cell) * where, 0.1)
         assert within_reach(np.array([near, far]), settings, 0.5).tolist() == [True, False]
     assert not within_reach(np.zeros((0, 3)), settings, 0.5).size
 

@@ -7,7 +7,7 @@ them nowhere near the robot's predicted path.  Two things keep their cost down:
   max|v| T_s whose direction lies within the headings the omega_r bounds allow,
   [(k + 1/2) T_s omega_min, (k + 1/2) T_s omega_max] (robot frame at k, heading 0).  Summed
   over the steps, this bounds how far O_r can get towards each circle's centre (the support
-  function of the reachable set in that direction); a circle that stays beyond
+  function of the reachable set in that direction, tabulated per 0.25 deg); a circle that stays beyond
   delta_s = d_s + r_o + r_r plus REACH_MARGIN for every plan inside the input bounds is
   planned without (the feasible set and the cost are unchanged).  The guard
   (core/safety.py) still checks every circle.
@@ -24,40 +24,63 @@ import numpy as np
 REACH_MARGIN = 0.1   # m: a circle pruned by within_reach keeps at least this clearance
 
 
-def within_reach(obstacles, settings, delta_t):
-    """Mask (No,) of the circles (No, 3) some plan within the input bounds can bring near.
+class Reach:
+    """How near O_r can get to circles over the horizon, for one VPCSettings and T_s (s).
 
-    False when the support bound h_i of O_r's reach towards centre c_i over the Np steps
-    leaves |c_i| - h_i - (d_s + r_o + r_r) > REACH_MARGIN (m): then every predicted base
-    position keeps at least REACH_MARGIN of clearance to circle i.  d_s, r_r, Np and the v
-    and omega_r bounds from ``settings`` (VPCSettings); T_s = ``delta_t`` (s).
+    The support bound h(alpha) of the reachable set in direction alpha (rad, robot frame at k)
+    is tabulated once over CELLS equal cells of alpha, each cell's value an upper bound over
+    the cell (the chord directions widened by half a cell); a circle is then judged in O(1).
     """
-    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-    (v_lo, w_lo), (v_hi, w_hi) = settings.bounds.lower[:2], settings.bounds.upper[:2]
-    step = float(delta_t)
-    forward, backward = max(float(v_hi), 0.0) * step, max(-float(v_lo), 0.0) * step   # m per step
-    n_p = settings.prediction_horizon
-    distance = np.hypot(obstacles[:, 0], obstacles[:, 1])
-    spare = distance - (settings.safety_distance + settings.robot_radius + obstacles[:, 2]) - REACH_MARGIN
-    near = spare <= n_p * max(forward, backward)           # the disc bound first: O(No)
-    candidates = np.flatnonzero(near)
-    if not candidates.size:
+
+    CELLS = 1440            # 0.25 deg
+
+    def __init__(self, settings, delta_t):
+        (v_lo, w_lo), (v_hi, w_hi) = settings.bounds.lower[:2], settings.bounds.upper[:2]
+        step = float(delta_t)
+        forward, backward = max(float(v_hi), 0.0) * step, max(-float(v_lo), 0.0) * step   # m per step
+        n_p = settings.prediction_horizon
+        self.settings, self.disc = settings, n_p * max(forward, backward)
+        width = 2.0 * np.pi / self.CELLS
+        # chord directions of step k: centre mid_k, half-width half_k (rad), widened by half a cell
+        k = np.arange(n_p) + 0.5
+        mid = 0.5 * k * step * (float(w_lo) + float(w_hi))
+        half = 0.5 * k * step * (float(w_hi) - float(w_lo)) + 0.5 * width
+        centres = (-np.pi + width * (np.arange(self.CELLS) + 0.5))[:, None]
+
+        def best_cos(direction):
+            """Upper bound over the cell of max over the chord directions of cos(phi - direction)."""
+            off = np.abs((direction - mid + np.pi) % (2.0 * np.pi) - np.pi)
+            return np.where(off <= half, 1.0, np.cos(np.maximum(off - half, 0.0)))
+
+        toward = forward * np.maximum(best_cos(centres), 0.0)
+        if backward > 0.0:                                  # v < 0 moves against the chord direction
+            toward = np.maximum(toward, backward * np.maximum(best_cos(centres + np.pi), 0.0))
+        self.support = toward.sum(axis=1)                   # (CELLS,) m
+
+    def mask(self, obstacles):
+        """Mask (No,) of the circles (No, 3) some plan within the input bounds can bring near.
+
+        False when |c_i| - h(angle of c_i) - (d_s + r_o + r_r) > REACH_MARGIN (m).
+        """
+        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        st = self.settings
+        distance = np.hypot(obstacles[:, 0], obstacles[:, 1])
+        spare = distance - (st.safety_distance + st.robot_radius + obstacles[:, 2]) - REACH_MARGIN
+        near = spare <= self.disc                           # the disc bound first
+        candidates = np.flatnonzero(near)
+        if candidates.size:
+            angle = np.arctan2(obstacles[candidates, 1], obstacles[candidates, 0])
+            cell = np.clip(((angle + np.pi) * (self.CELLS / (2.0 * np.pi))).astype(int), 0, self.CELLS - 1)
+            near[candidates] = spare[candidates] <= self.support[cell]
         return near
-    # chord directions of step k: [a_k, b_k], centre mid_k, half-width half_k (rad)
-    k = np.arange(n_p) + 0.5
-    mid, half = 0.5 * k * step * (float(w_lo) + float(w_hi)), 0.5 * k * step * (float(w_hi) - float(w_lo))
-    angle = np.arctan2(obstacles[candidates, 1], obstacles[candidates, 0])[:, None]
 
-    def best_cos(direction):
-        """max over the chord directions of cos(phi - direction) (candidates, Np)."""
-        off = np.abs((direction - mid + np.pi) % (2.0 * np.pi) - np.pi)
-        return np.where(off <= half, 1.0, np.cos(np.maximum(off - half, 0.0)))
 
-    toward = forward * np.maximum(best_cos(angle), 0.0)
-    if backward > 0.0:                                      # v < 0 moves against the chord direction
-        toward = np.maximum(toward, backward * np.maximum(best_cos(angle + np.pi), 0.0))
-    near[candidates] = spare[candidates] <= toward.sum(axis=1)
-    return near
+def within_reach(obstacles, settings, delta_t, reach=None):
+    """Reach(settings, delta_t).mask(obstacles): the circles a plan within the bounds can bring near.
+
+    ``reach``: that Reach when already made (it is tabulated once per settings).
+    """
+    return (reach or Reach(settings, delta_t)).mask(obstacles)
 
 
 class ClearanceRows:

@@ -68,7 +68,7 @@ import daqp
 import numpy as np
 import scipy.linalg
 
-from vpc_ros.core.obstacle_rows import within_reach
+from vpc_ros.core.obstacle_rows import Reach, within_reach
 from vpc_ros.core.prediction import Prediction
 from vpc_ros.core.problem import VPCProblem
 
@@ -154,6 +154,7 @@ class VPCSolver:
         self._range = self._ub - self._lb   # each input's range: the trust region's and step sizes' unit
         self.reset()
         self.longest_iteration = 0.0  # s, of the last solve (0: none ran)
+        self._reach, self._pruned = None, False   # obstacle_rows.Reach; whether given pruned circles
         self._coarse = None
         if m > self.COARSE_FACTOR or settings.terminal_enabled:
             # the cold start's initial guess: the plan that minimises the cost alone (no
@@ -162,6 +163,7 @@ class VPCSolver:
             self._expand = np.arange(m) * blocks // m          # our input i -> its coarse input
             self._coarse = VPCSolver(model, dataclasses.replace(settings, terminal_enabled=False),
                                      desired_features, self._expand[self.problem.free])
+            self._coarse._pruned = True      # it is given the circles pruned here
 
     def reset(self):
         """Forget the warm start (next solve starts from zero inputs)."""
@@ -537,9 +539,11 @@ class VPCSolver:
         delta_t = getattr(self.problem.model, 'delta_t', None)
         if not self.settings.obstacle_enabled:
             return obstacles[:0]
-        if delta_t is None or not len(obstacles):
+        if delta_t is None or not len(obstacles) or self._pruned:
             return obstacles
-        return obstacles[within_reach(obstacles, self.settings, delta_t)]
+        if self._reach is None:
+            self._reach = Reach(self.settings, delta_t)
+        return obstacles[within_reach(obstacles, self.settings, delta_t, self._reach)]
 
     def solve(self, features, depth, joints, obstacles=(), deadline=None, shift=1):
         """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, joint angles (rad).

@@ -69,8 +69,65 @@ from vpc_ros.core.closed_loop import make_controller, make_solver, run_closed_lo
 from vpc_ros.core.scenario import ConfigError, load_scenario  # noqa: E402
 from vpc_ros.tools.run import resolve_config, run_summary  # noqa: E402
 
+OMEGA07_CIRCLES = (1.7, -0.8, 0.3, 2.4, -0.8, 0.3)      # config/omega07.yaml's obstacles.circles
+OMEGA07_START, OMEGA07_GOAL = (0.0, -1.5), (4.0, 0.0)   # O_r at the start, the goal camera (world, m)
+
+
+def _segment_distance(points, a, b):
+    """Distance (n,) m of points (n, 2) to the segment from a to b."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    t = np.clip((points - a) @ (b - a) / float((b - a) @ (b - a)), 0.0, 1.0)
+    return np.linalg.norm(points - a - t[:, None] * (b - a), axis=1)
+
+
+def clutter_circles(count, seed=20):
+    """Omega_7's two circles and count - 2 more (radii 0.08 to 0.22 m) between start and goal.
+
+    Seeded; each new circle keeps its edge 0.45 m (r_r + d_s + 0.1) from the other circles' (a
+    passage for the inflated robot between any two), 0.8 m from the start's O_r and the goal
+    camera, and lies in the box x in [-0.5, 5], y in [-3.5, 2] (world, m).
+    """
+    rng = np.random.default_rng(seed)
+    circles = [np.array(OMEGA07_CIRCLES[i:i + 3]) for i in (0, 3)]
+    while len(circles) < count:
+        c = np.array([rng.uniform(-0.5, 5.0), rng.uniform(-3.5, 2.0), rng.uniform(0.08, 0.22)])
+        if (all(np.hypot(*(c[:2] - o[:2])) - c[2] - o[2] >= 0.45 for o in circles)
+                and min(np.hypot(*(c[:2] - np.asarray(p))) for p in (OMEGA07_START, OMEGA07_GOAL))
+                >= 0.8 + c[2]):
+            circles.append(c)
+    return np.round(np.array(circles), 3)
+
+
+def far_circles(count, region, seed, corridor):
+    """``count`` circles (radii 0.05 to 0.1 m) in region (x0, x1, y0, y1) (world, m), none near the path.
+
+    Every edge at least ``corridor`` m from the straight line between the start's O_r and the
+    goal camera and from Omega_7's two circles; seeded.
+    """
+    rng = np.random.default_rng(seed)
+    x0, x1, y0, y1 = region
+    out = np.zeros((0, 3))
+    while len(out) < count:
+        c = np.column_stack((rng.uniform(x0, x1, count), rng.uniform(y0, y1, count),
+                             rng.uniform(0.05, 0.1, count)))
+        keep = _segment_distance(c[:, :2], OMEGA07_START, OMEGA07_GOAL) - c[:, 2] >= corridor
+        for i in (0, 3):
+            gap = np.hypot(*(c[:, :2] - OMEGA07_CIRCLES[i:i + 2]).T) - c[:, 2] - OMEGA07_CIRCLES[i + 2]
+            keep &= gap >= corridor
+        out = np.vstack((out, c[keep]))[:count]
+    return np.round(out, 3)
+
+
+def circles_override(circles):
+    """The obstacles.circles override of Omega_7's two circles and ``circles`` (n, 3)."""
+    values = list(OMEGA07_CIRCLES) + [float(v) for v in np.asarray(circles).reshape(-1)]
+    return f'obstacles.circles:={values}'
+
+
 # rows beyond Table 1: a shipped scene with overrides
-VARIANTS = {'omega07_tilt': ('omega07', ('robot.tilt_velocity_bounds:=[-0.1, 0.1]',))}
+VARIANTS = {'omega07_tilt': ('omega07', ('robot.tilt_velocity_bounds:=[-0.1, 0.1]',)),
+            'clutter20': ('omega07', (circles_override(clutter_circles(20)[2:]),
+                                      'vpc.prediction_horizon:=40', 'vpc.control_horizon:=40'))}
 ALL_CONFIGS = [f'omega{i:02d}' for i in range(1, 11)] + list(VARIANTS)
 SCALING_NP = (10, 20, 40, 60, 100)
 
@@ -188,6 +245,116 @@ def slopes(rows):
     return out
 
 
+class CpuTimed:
+    """``solver`` whose solves' CPU time (s, this process) is kept in ``cpu``."""
+
+    def __init__(self, solver):
+        self._solver, self.cpu = solver, []
+
+    def __getattr__(self, name):
+        return getattr(self._solver, name)
+
+    def solve(self, *args, **kwargs):
+        began = time.process_time()
+        result = self._solver.solve(*args, **kwargs)
+        self.cpu.append(time.process_time() - began)
+        return result
+
+
+class ThroughMessage:
+    """The controller's per-message path, ``answers`` (s) per step.
+
+    The sensed circles as the obstacles MarkerArray the obstacle_sensor publishes, serialized
+    (untimed: the publisher's work), then, timed, read as vpc_controller reads it
+    (nodes/marker_cdr) and the guarded step.
+    """
+
+    def __init__(self, controller):
+        from builtin_interfaces.msg import Time
+        from rclpy.serialization import serialize_message
+
+        from vpc_ros.nodes.obstacle_sensor import obstacles_message
+        self._controller, self.answers, self.reads = controller, [], []
+        self._message = lambda circles, k: serialize_message(
+            obstacles_message(circles, range(len(circles)), Time(sec=k)))
+
+    def __getattr__(self, name):
+        return getattr(self._controller, name)
+
+    def solve(self, features, depth, joints, obstacles, **kwargs):
+        from vpc_ros.nodes.marker_cdr import obstacles_from_serialized
+        from vpc_ros.nodes.messages import BASE_FRAME
+        raw = self._message(obstacles, len(self.answers))
+        began = time.perf_counter()
+        _, circles = obstacles_from_serialized(raw, BASE_FRAME)
+        read = time.perf_counter()
+        result = self._controller.solve(features, depth, joints, circles, **kwargs)
+        self.answers.append(time.perf_counter() - began)
+        self.reads.append(read - began)
+        return result
+
+
+MANY_STEPS = 16     # the 300-circle comparison: steps 0..15, the median over 1..15 (the cold one left out)
+
+
+def many_obstacles(repeats, time_budget):
+    """Obstacles that do not matter: 300 behind the start, 3000 around the path.
+
+    Omega_7 as vpc_run runs it (guarded, its own settings) with its two circles and with 300
+    more behind the start, interleaved, ``repeats`` times: the median wall-clock (and CPU) time
+    of steps 1..MANY_STEPS-1, and their ratio; then 3000 circles in the room around (none within
+    1 m of the straight path, nor of the two circles) through the controller's per-message path
+    (ThroughMessage) with vpc.time_budget = ``time_budget``, the whole closed loop once: each
+    step's answer time against the budget, and the outcome.
+    """
+    path = resolve_config('omega07')
+    scenes = {'two': load_scenario(path),
+              'behind300': load_scenario(path, [circles_override(
+                  far_circles(300, (-8.0, -1.0, -5.0, 2.0), 300, 0.5))])}
+    runs = {name: [] for name in scenes}
+    for _ in range(repeats):
+        for name, scenario in scenes.items():
+            controller = CpuTimed(make_controller(scenario))
+            run = run_closed_loop(scenario, max_steps=MANY_STEPS, solver=controller)
+            runs[name].append((float(np.median([rec.result.solve_time_ms for rec in run.steps[1:]])),
+                               1e3 * float(np.median(controller.cpu[1:]))))
+    out = {name: {'circles': len(scenes[name].obstacles),
+                  'median_ms': float(np.median([r[0] for r in values])),
+                  'cpu_median_ms': float(np.median([r[1] for r in values]))}
+           for name, values in runs.items()}
+    out['ratio_300'] = out['behind300']['median_ms'] / out['two']['median_ms']
+    out['cpu_ratio_300'] = out['behind300']['cpu_median_ms'] / out['two']['cpu_median_ms']
+    room = load_scenario(path, [circles_override(far_circles(2998, (-10.0, 14.0, -10.0, 9.0), 3000, 1.0)),
+                                f'vpc.time_budget:={time_budget!r}'])
+    controller = ThroughMessage(make_controller(room))
+    run = run_closed_loop(room, solver=controller)
+    answers, reads = 1e3 * np.array(controller.answers), 1e3 * np.array(controller.reads)
+    out['room3000'] = {'circles': len(room.obstacles), 'steps': len(run.steps), 'converged': run.converged,
+                       'time_budget_ms': 1e3 * time_budget, 'sampling_time_ms': 1e3 * room.delta_t,
+                       'median_ms': float(np.median(answers)), 'max_ms': float(answers.max()),
+                       'read_median_ms': float(np.median(reads)),
+                       'over_budget_steps': int(np.sum(answers > 1e3 * time_budget)),
+                       'modes': sorted({rec.result.mode for rec in run.steps})}
+    return out
+
+
+def many_lines(result):
+    """The many-obstacles table (see many_obstacles)."""
+    fig = result['many_obstacles']
+    room = fig['room3000']
+    return [f'many obstacles (Omega_7 as vpc_run runs it, median over steps 1..{MANY_STEPS - 1}):',
+            *(f'  {name:10s} {fig[name]["circles"]:5d} circles  median {fig[name]["median_ms"]:7.2f} '
+              f'ms/step  CPU {fig[name]["cpu_median_ms"]:7.2f} ms/step' for name in ('two', 'behind300')),
+            f'  300 behind the start / the two alone: {fig["ratio_300"]:.2f}x '
+            f'(CPU {fig["cpu_ratio_300"]:.2f}x)',
+            f'  {room["circles"]} circles through the per-message path (vpc.time_budget '
+            f'{room["time_budget_ms"]:g} ms, T_s {room["sampling_time_ms"]:g} ms): {room["steps"]} steps, '
+            f'answer median {room["median_ms"]:.2f} ms (reading the message {room["read_median_ms"]:.2f}), '
+            f'max {room["max_ms"]:.2f} ms, {room["over_budget_steps"]} steps over the budget, '
+            f'converged {room["converged"]}, modes {", ".join(room["modes"])}',
+            f'  hypervisor steal: {steal_text(fig.get("steal_percent"))}']
+
+
 HEADER = (f'{"config":12s} {"solver":10s} {"steps":>5s} {"iters":>5s} {"median ms":>10s} {"p95 ms":>9s} '
           f'{"max ms":>9s} {"first ms":>9s} {"converged":>9s} {"clearance m":>11s} {"in image":>8s}')
 
@@ -251,6 +418,12 @@ TARGETS = [
         e['median_ratio'] for e in r['configs'].values() if 'median_ratio' in e), 50.0, False),
     ('Omega_7 with a tilt joint: solver median ms', _solver('omega07_tilt', 'median_ms'), 3.0, True),
     ('Omega_7 with a tilt joint: worst step ms', _solver('omega07_tilt', 'max_ms'), 20.0, True),
+    ('20-obstacle scene (Np = Nc = 40): solver median ms', _solver('clutter20', 'median_ms'), 3.0, True),
+    ('20-obstacle scene (Np = Nc = 40): worst step ms', _solver('clutter20', 'max_ms'), 30.0, True),
+    ('300 circles behind the start: median / the two alone', lambda r: r['many_obstacles']['ratio_300'], 2.0,
+     True),
+    ('3000 circles: steps answered later than the time budget',
+     lambda r: r['many_obstacles']['room3000']['over_budget_steps'], 0, True),
     ('pipeline image stamp to cmd_vel median ms', lambda r: r['pipeline']['latency_ms_median'], 10.0, True),
     ('feature extraction images/s', lambda r: r['pipeline']['extractor_images_per_s'], 500.0, False),
 ]
@@ -279,6 +452,8 @@ def report(result):
         lines += config_lines(name, entry)
     if result['configs']:
         lines.append(steal_line(result))
+    if 'many_obstacles' in result:
+        lines += many_lines(result)
     if 'scaling' in result:
         lines += scaling_lines(result)
     if 'pipeline' in result:
@@ -305,6 +480,8 @@ def parse_args(argv):
     parser.add_argument('--scaling-steps', type=int, default=20)
     parser.add_argument('--no-scaling', action='store_true')
     parser.add_argument('--no-pipeline', action='store_true')
+    parser.add_argument('--no-many', action='store_true',
+                        help='without the many-obstacles rows (300 circles behind the start, 3000 around)')
     parser.add_argument('--pause', type=float, default=0.0,
                         help='s of sleep before each step, not timed (as a node between messages)')
     parser.add_argument('--json', help='write the figures to this file')
@@ -380,6 +557,11 @@ def main(argv=None):
         print('\n'.join(config_lines(name, entry)), flush=True)
     if names:
         print(steal_line(result))
+    if not args.no_many:
+        started_steal = steal_mark()
+        result['many_obstacles'] = many_obstacles(args.repeats, args.time_budget)
+        result['many_obstacles']['steal_percent'] = steal_percent(started_steal)
+        print('\n'.join(many_lines(result)), flush=True)
     if not args.no_scaling:
         print(f'scaling (Omega_7 scene, median over warm steps 1..{args.scaling_steps}):')
         started_steal = steal_mark()

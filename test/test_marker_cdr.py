@@ -89,3 +89,40 @@ def test_truncated_or_foreign_bytes_are_refused_in_one_line():
         with pytest.raises(ValueError) as err:
             obstacles_from_serialized(bad, BASE_FRAME)
         assert '\n' not in str(err.value) and str(err.value)
+
+
+@pytest.mark.parametrize('late', (None, 'ns', 'frame', 'points', 'values'))
+def test_a_run_of_alike_markers_reads_as_marker_by_marker(late, monkeypatch):
+    """The rows read at once (markers alike from one on) equal the walk of every marker
+    (FAST_TRIES = 0), also when a late marker differs in a length field or a frame (the run is
+    then not taken, or that marker is refused as the walk refuses it)."""
+    import vpc_ros.nodes.marker_cdr as marker_cdr
+    rng = np.random.default_rng(9)
+    circles = np.column_stack((rng.normal(size=200), rng.normal(size=200), rng.uniform(0.05, 0.5, 200)))
+    msg = obstacles_message(circles, range(200), Time(sec=7, nanosec=123))
+    m = msg.markers[150]
+    if late == 'ns':
+        m.ns = 'other obstacles'
+    elif late == 'frame':
+        m.header.frame_id = 'base_lonk'          # same length, other bytes
+    elif late == 'points':
+        m.points = [Point(x=1.0)]
+    elif late == 'values':
+        m.type, m.scale.y = Marker.CUBE, 0.01
+    raw = serialize_message(msg)
+
+    def read():
+        try:
+            return obstacles_from_serialized(raw, BASE_FRAME)
+        except ValueError as exc:
+            return str(exc)
+
+    fast = read()
+    monkeypatch.setattr(marker_cdr, 'FAST_TRIES', 0)
+    walked = read()
+    if isinstance(walked, str):
+        assert fast == walked and late in ('frame', 'values')
+    else:
+        assert fast[0] == walked[0] == 7 * 10**9 + 123
+        np.testing.assert_array_equal(fast[1], walked[1])
+        np.testing.assert_array_equal(walked[1], obstacles_from_message(msg)[1])

@@ -19,6 +19,8 @@ them nowhere near the robot's predicted path.  Two things keep their cost down:
 Frames: circles [x, y, r] (m) and base positions in the robot frame at k.
 """
 
+import functools
+
 import numpy as np
 
 REACH_MARGIN = 0.1   # m: a circle pruned by within_reach keeps at least this clearance
@@ -28,34 +30,18 @@ class Reach:
     """How near O_r can get to circles over the horizon, for one VPCSettings and T_s (s).
 
     The support bound h(alpha) of the reachable set in direction alpha (rad, robot frame at k)
-    is tabulated once over CELLS equal cells of alpha, each cell's value an upper bound over
-    the cell (the chord directions widened by half a cell); a circle is then judged in O(1).
+    is tabulated once (per Np, T_s and bounds) over CELLS equal cells of alpha, each cell's
+    value an upper bound over the cell (the chord directions widened by half a cell); a
+    circle is then judged in O(1).
     """
 
     CELLS = 1440            # 0.25 deg
 
     def __init__(self, settings, delta_t):
         (v_lo, w_lo), (v_hi, w_hi) = settings.bounds.lower[:2], settings.bounds.upper[:2]
-        step = float(delta_t)
-        forward, backward = max(float(v_hi), 0.0) * step, max(-float(v_lo), 0.0) * step   # m per step
-        n_p = settings.prediction_horizon
-        self.settings, self.disc = settings, n_p * max(forward, backward)
-        width = 2.0 * np.pi / self.CELLS
-        # chord directions of step k: centre mid_k, half-width half_k (rad), widened by half a cell
-        k = np.arange(n_p) + 0.5
-        mid = 0.5 * k * step * (float(w_lo) + float(w_hi))
-        half = 0.5 * k * step * (float(w_hi) - float(w_lo)) + 0.5 * width
-        centres = (-np.pi + width * (np.arange(self.CELLS) + 0.5))[:, None]
-
-        def best_cos(direction):
-            """Upper bound over the cell of max over the chord directions of cos(phi - direction)."""
-            off = np.abs((direction - mid + np.pi) % (2.0 * np.pi) - np.pi)
-            return np.where(off <= half, 1.0, np.cos(np.maximum(off - half, 0.0)))
-
-        toward = forward * np.maximum(best_cos(centres), 0.0)
-        if backward > 0.0:                                  # v < 0 moves against the chord direction
-            toward = np.maximum(toward, backward * np.maximum(best_cos(centres + np.pi), 0.0))
-        self.support = toward.sum(axis=1)                   # (CELLS,) m
+        self.settings = settings
+        self.disc, self.support = _support(settings.prediction_horizon, float(delta_t), float(v_lo),
+                                           float(v_hi), float(w_lo), float(w_hi), self.CELLS)
 
     def mask(self, obstacles):
         """Mask (No,) of the circles (No, 3) some plan within the input bounds can bring near.
@@ -73,6 +59,30 @@ class Reach:
             cell = np.clip(((angle + np.pi) * (self.CELLS / (2.0 * np.pi))).astype(int), 0, self.CELLS - 1)
             near[candidates] = spare[candidates] <= self.support[cell]
         return near
+
+
+@functools.lru_cache(maxsize=16)
+def _support(n_p, step, v_lo, v_hi, w_lo, w_hi, cells):
+    """(disc bound m, support bound (cells,) m) of Reach for Np, T_s (s) and the v, omega_r bounds."""
+    forward, backward = max(v_hi, 0.0) * step, max(-v_lo, 0.0) * step   # m per step
+    width = 2.0 * np.pi / cells
+    # chord directions of step k: centre mid_k, half-width half_k (rad), widened by half a cell
+    k = np.arange(n_p) + 0.5
+    mid = 0.5 * k * step * (w_lo + w_hi)
+    half = 0.5 * k * step * (w_hi - w_lo) + 0.5 * width
+    centres = (-np.pi + width * (np.arange(cells) + 0.5))[:, None]
+
+    def best_cos(direction):
+        """Upper bound over the cell of max over the chord directions of cos(phi - direction)."""
+        off = np.abs((direction - mid + np.pi) % (2.0 * np.pi) - np.pi)
+        return np.where(off <= half, 1.0, np.cos(np.maximum(off - half, 0.0)))
+
+    toward = forward * np.maximum(best_cos(centres), 0.0)
+    if backward > 0.0:                                      # v < 0 moves against the chord direction
+        toward = np.maximum(toward, backward * np.maximum(best_cos(centres + np.pi), 0.0))
+    support = toward.sum(axis=1)
+    support.flags.writeable = False
+    return n_p * max(forward, backward), support
 
 
 def within_reach(obstacles, settings, delta_t, reach=None):

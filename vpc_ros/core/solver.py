@@ -154,7 +154,9 @@ class VPCSolver:
         self._range = self._ub - self._lb   # each input's range: the trust region's and step sizes' unit
         self.reset()
         self.longest_iteration = 0.0  # s, of the last solve (0: none ran)
-        self._reach, self._pruned = None, False   # obstacle_rows.Reach; whether given pruned circles
+        self._pruned = False                      # given circles already pruned (a coarse level)
+        delta_t = getattr(model, 'delta_t', None)  # obstacle_rows.Reach, made here, not in a solve
+        self._reach = Reach(settings, delta_t) if settings.obstacle_enabled and delta_t else None
         self._coarse = None
         if m > self.COARSE_FACTOR or settings.terminal_enabled:
             # the cold start's initial guess: the plan that minimises the cost alone (no
@@ -539,10 +541,8 @@ class VPCSolver:
         delta_t = getattr(self.problem.model, 'delta_t', None)
         if not self.settings.obstacle_enabled:
             return obstacles[:0]
-        if delta_t is None or not len(obstacles) or self._pruned:
+        if self._reach is None or not len(obstacles) or self._pruned:
             return obstacles
-        if self._reach is None:
-            self._reach = Reach(self.settings, delta_t)
         return obstacles[within_reach(obstacles, self.settings, delta_t, self._reach)]
 
     def solve(self, features, depth, joints, obstacles=(), deadline=None, shift=1):

@@ -2,12 +2,15 @@
 
     .venv/bin/python benchmarks/solver_bench.py [--configs omega01,...] [--reference omega03,...]
         [--time-budget 0.015] [--repeats 3] [--reference-repeats 1] [--scaling-steps 20]
-        [--no-scaling] [--no-pipeline] [--pause S] [--json FILE] [--report FILE.md]
+        [--no-scaling] [--no-pipeline] [--no-many] [--many-room-steps N] [--pause S] [--json FILE]
+        [--report FILE.md]
     .venv/bin/python benchmarks/solver_bench.py --from-json FILE --report FILE.md
 
-configs: each configuration of Table 1, and omega07_tilt (the Omega_7 scene with
+configs: each configuration of Table 1, omega07_tilt (the Omega_7 scene with
 a tilt joint: robot.tilt_velocity_bounds [-0.1, 0.1], so Q has four inputs, Np =
-Nc = 60), runs its whole closed loop (exact plant,
+Nc = 60) and clutter20 (the Omega_7 scene with 20 circles, clutter_circles, and
+Np = Nc = 40: whatever the solver does, e.g. when stalled, is in its closed loop),
+runs its whole closed loop (exact plant,
 every step counted, the cold first step included), `--repeats` times; per run
 the median, p95 and max of the wall-clock solve time and the SQP iterations of
 all its steps (iters; SLSQP's for the reference) are taken, then the median
@@ -34,6 +37,14 @@ and per Nc the log-log slope of time against Np (1 = linear).
 and the reference, sleeps S s before each step, outside the timed solve, as a
 node's process idles between its messages (a step every T_s = 0.5 s); the
 machine may run the solve slower after such a pause.
+
+many obstacles (many_obstacles): obstacles that do not matter.  Omega_7 as vpc_run runs
+it with 300 more small circles behind the start (far_circles) against its two alone,
+interleaved, the median of steps 1..15 and their ratio (wall clock; CPU time too, since
+the machine is shared); and 3000 circles in the room around the path, none within 1 m of
+it, through the controller's per-message path (the obstacles MarkerArray serialized, read
+as vpc_controller reads it, then the guarded step with vpc.time_budget = --time-budget):
+each step's answer time against that budget.
 
 pipeline: image stamp to cmd_vel over DDS with the Omega_6 settings and the
 feature extractor's throughput (benchmarks/pipeline_bench.py).
@@ -297,15 +308,15 @@ class ThroughMessage:
 MANY_STEPS = 16     # the 300-circle comparison: steps 0..15, the median over 1..15 (the cold one left out)
 
 
-def many_obstacles(repeats, time_budget):
+def many_obstacles(repeats, time_budget, room_steps=None):
     """Obstacles that do not matter: 300 behind the start, 3000 around the path.
 
     Omega_7 as vpc_run runs it (guarded, its own settings) with its two circles and with 300
     more behind the start, interleaved, ``repeats`` times: the median wall-clock (and CPU) time
     of steps 1..MANY_STEPS-1, and their ratio; then 3000 circles in the room around (none within
     1 m of the straight path, nor of the two circles) through the controller's per-message path
-    (ThroughMessage) with vpc.time_budget = ``time_budget``, the whole closed loop once: each
-    step's answer time against the budget, and the outcome.
+    (ThroughMessage) with vpc.time_budget = ``time_budget``, the whole closed loop once (or its
+    first ``room_steps`` steps): each step's answer time against the budget, and the outcome.
     """
     path = resolve_config('omega07')
     scenes = {'two': load_scenario(path),
@@ -327,7 +338,7 @@ def many_obstacles(repeats, time_budget):
     room = load_scenario(path, [circles_override(far_circles(2998, (-10.0, 14.0, -10.0, 9.0), 3000, 1.0)),
                                 f'vpc.time_budget:={time_budget!r}'])
     controller = ThroughMessage(make_controller(room))
-    run = run_closed_loop(room, solver=controller)
+    run = run_closed_loop(room, max_steps=room_steps, solver=controller)
     answers, reads = 1e3 * np.array(controller.answers), 1e3 * np.array(controller.reads)
     out['room3000'] = {'circles': len(room.obstacles), 'steps': len(run.steps), 'converged': run.converged,
                        'time_budget_ms': 1e3 * time_budget, 'sampling_time_ms': 1e3 * room.delta_t,
@@ -482,6 +493,8 @@ def parse_args(argv):
     parser.add_argument('--no-pipeline', action='store_true')
     parser.add_argument('--no-many', action='store_true',
                         help='without the many-obstacles rows (300 circles behind the start, 3000 around)')
+    parser.add_argument('--many-room-steps', type=int, default=None,
+                        help='the 3000-circle run stops after this many steps (default: the whole run)')
     parser.add_argument('--pause', type=float, default=0.0,
                         help='s of sleep before each step, not timed (as a node between messages)')
     parser.add_argument('--json', help='write the figures to this file')
@@ -489,6 +502,8 @@ def parse_args(argv):
     parser.add_argument('--from-json', metavar='FILE',
                         help='run nothing: write --report from the figures of an earlier --json')
     args = parser.parse_args(argv)
+    if args.many_room_steps is not None and args.many_room_steps < 1:
+        parser.error('--many-room-steps must be >= 1')
     for name in ('repeats', 'reference_repeats', 'scaling_steps'):
         if getattr(args, name) < 1:
             parser.error(f'--{name.replace("_", "-")} must be >= 1')
@@ -559,7 +574,7 @@ def main(argv=None):
         print(steal_line(result))
     if not args.no_many:
         started_steal = steal_mark()
-        result['many_obstacles'] = many_obstacles(args.repeats, args.time_budget)
+        result['many_obstacles'] = many_obstacles(args.repeats, args.time_budget, args.many_room_steps)
         result['many_obstacles']['steal_percent'] = steal_percent(started_steal)
         print('\n'.join(many_lines(result)), flush=True)
     if not args.no_scaling:

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,3 +158,55 @@ def test_the_report_is_made_from_the_figures_file(figures, tmp_path):
     bad = subprocess.run([sys.executable, script, '--from-json', str(tmp_path / 'missing.json'),
                           '--report', str(md)], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.startswith('solver_bench: cannot make a report'), bad.stderr
+
+
+def test_the_clutter_and_far_circles_are_as_described(monkeypatch):
+    """clutter_circles: Omega_7's two and the others with edges 0.45 m from every other circle's,
+    0.8 m from the start's O_r and the goal camera; far_circles: every edge ``corridor`` from the straight path and the two."""
+    monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
+    import solver_bench
+    circles = solver_bench.clutter_circles(20)
+    assert circles.shape == (20, 3) and np.all((circles[2:, 2] >= 0.08) & (circles[2:, 2] <= 0.22))
+    np.testing.assert_array_equal(circles[:2].reshape(-1), solver_bench.OMEGA07_CIRCLES)
+    gaps = np.hypot(*(circles[:, None, :2] - circles[None, :, :2]).transpose(2, 0, 1)) \
+        - circles[:, None, 2] - circles[None, :, 2]
+    gaps[0, 1] = gaps[1, 0] = np.inf                  # Omega_7's own two are 0.1 m apart
+    assert gaps[~np.eye(20, dtype=bool)].min() >= 0.45 - 1e-3      # rounded to the mm
+    for point in ((0.0, -1.5), (4.0, 0.0)):
+        assert (np.hypot(*(circles[2:, :2] - point).T) - circles[2:, 2]).min() >= 0.8 - 1e-3
+    far = solver_bench.far_circles(500, (-8.0, -1.0, -5.0, 2.0), 1, 0.5)
+    assert far.shape == (500, 3) and far[:, 0].max() <= -1.0
+    t = np.clip((far[:, :2] - (0.0, -1.5)) @ (4.0, 1.5) / (4.0**2 + 1.5**2), 0.0, 1.0)
+    along = np.hypot(*(far[:, :2] - (0.0, -1.5) - t[:, None] * (4.0, 1.5)).T)
+    assert (along - far[:, 2]).min() >= 0.5 - 1e-3
+
+
+@pytest.fixture(scope='module')
+def many(tmp_path_factory):
+    out = tmp_path_factory.mktemp('solver_bench_many') / 'performance.json'
+    args = ['--configs', 'clutter20', '--reference', '', '--repeats', '1', '--no-scaling', '--no-pipeline',
+            '--many-room-steps', '3', '--json', str(out)]
+    result = subprocess.run([sys.executable, str(ROOT / 'benchmarks' / 'solver_bench.py'), *args], cwd=ROOT,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return json.loads(out.read_text()), result.stdout
+
+
+def test_the_20_obstacle_row_and_the_many_obstacles_figures(many):
+    """Short form: the 20-obstacle scene (Np = Nc = 40) runs its closed loop to the goal without
+    entering a safety zone; the 300-circle ratio is that of its medians; the 3000-circle run
+    answers each of its steps, reading the message taking part of the answer."""
+    fig, stdout = many
+    entry = fig['configs']['clutter20']
+    for who in ('project', 'solver'):
+        assert entry[who]['converged'] and entry[who]['min_obstacle_clearance_m'] >= 0.1 - 1e-6, who
+        assert 0 < entry[who]['median_ms'] <= entry[who]['max_ms'], who
+    many_fig = fig['many_obstacles']
+    assert (many_fig['two']['circles'], many_fig['behind300']['circles']) == (2, 302)
+    medians = (many_fig['behind300']['median_ms'], many_fig['two']['median_ms'])
+    assert many_fig['ratio_300'] == pytest.approx(medians[0] / medians[1])
+    room = many_fig['room3000']
+    assert room['circles'] == 3000 and room['steps'] == 3 and room['time_budget_ms'] == 15.0
+    assert 0 < room['read_median_ms'] < room['median_ms'] <= room['max_ms']
+    assert 0 <= room['over_budget_steps'] <= 3
+    assert 'clutter20    solver' in stdout and '300 behind the start / the two alone' in stdout

@@ -7,7 +7,7 @@ import pytest
 import vpc_ros.core.solver as solver_module
 from vpc_ros.core.closed_loop import make_controller, make_solver, measure_features, sense_obstacles
 from vpc_ros.core.kinematics import step
-from vpc_ros.core.obstacle_rows import REACH_MARGIN, ClearanceRows, within_reach
+from vpc_ros.core.obstacle_rows import REACH_MARGIN, ClearanceRows, clearances, within_reach
 from vpc_ros.core.problem import InputBounds, VPCSettings
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.tools.run import resolve_config
@@ -165,3 +165,25 @@ def test_the_guard_checks_every_circle():
     assert result.mode == 'vpc'
     assert controller.margins(result.prediction, seen)['obstacle'].shape == (len(seen), 60)
     assert not within_reach(seen, scenario.settings, scenario.delta_t).all()
+
+
+def test_the_compiled_clearances_equal_numpys_to_the_bit(monkeypatch):
+    """clearances() and ClearanceRows @ d give the same bits through the compiled pass (many
+    pairs) as through numpy, and the clearance is the distance to the centre less delta_s."""
+    import vpc_ros.core.obstacle_rows as obstacle_rows
+    rng = np.random.default_rng(2)
+    xy = rng.normal(size=(60, 2))
+    circles = np.column_stack((rng.normal(size=(90, 2)), rng.uniform(0.1, 0.3, 90)))
+    delta_s = 0.35 + circles[:, 2]
+    d_xy, d = rng.normal(size=(60, 2, 30)), rng.normal(size=30)
+    results = []
+    for threshold in (1, 10**9):                       # compiled, then numpy
+        monkeypatch.setattr(obstacle_rows, 'COMPILED_FROM', threshold)
+        clearance, ux, uy = clearances(xy, circles, delta_s, units=True)
+        rows = ClearanceRows(ux, uy, d_xy)
+        results.append((clearance, ux, uy, rows @ d, clearances(xy, circles, delta_s)[0]))
+    for compiled, numpy_ in zip(*results):
+        np.testing.assert_array_equal(compiled, numpy_)
+    exact = np.linalg.norm(xy[None] - circles[:, None, :2], axis=-1) - delta_s[:, None]
+    np.testing.assert_allclose(results[0][0], exact, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.hypot(results[0][1], results[0][2]), 1.0, rtol=0, atol=1e-15)

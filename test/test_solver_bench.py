@@ -162,7 +162,8 @@ def test_the_report_is_made_from_the_figures_file(figures, tmp_path):
 
 def test_the_clutter_and_far_circles_are_as_described(monkeypatch):
     """clutter_circles: Omega_7's two and the others with edges 0.45 m from every other circle's,
-    0.8 m from the start's O_r and the goal camera; far_circles: every edge ``corridor`` from the straight path and the two."""
+    0.8 m from the start's O_r and the goal camera; far_circles: every edge ``corridor`` from the
+    straight path and the two."""
     monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
     import solver_bench
     circles = solver_bench.clutter_circles(20)

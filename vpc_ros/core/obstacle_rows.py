@@ -93,6 +93,37 @@ def within_reach(obstacles, settings, delta_t, reach=None):
     return (reach or Reach(settings, delta_t)).mask(obstacles)
 
 
+COMPILED_FROM = 4096   # (circle, step) pairs from which the compiled pass (clearance_kernel) is used
+
+
+@functools.cache
+def _kernel():
+    """clearance_kernel, imported on first use: scenes with few circles never load it."""
+    from vpc_ros.core import clearance_kernel
+    return clearance_kernel
+
+
+def clearances(xy, circles, delta_s, units=False):
+    """(clearance, ux, uy) (No, Np) m of the predicted O_r xy (Np, 2) to circles (No, 3), delta_s (No,).
+
+    clearance = |O_r(p) - c_i| - delta_s_i; ux, uy: the unit vector from c_i to O_r(p) (with
+    ``units``; else None).  Compiled from COMPILED_FROM pairs on, the same values to the bit.
+    """
+    xy, circles = np.asarray(xy, dtype=float), np.asarray(circles, dtype=float)
+    if circles.shape[0] * xy.shape[0] >= COMPILED_FROM:
+        clearance, ux, uy = _kernel().clearances(np.ascontiguousarray(xy), np.ascontiguousarray(circles),
+                                                 np.ascontiguousarray(delta_s, dtype=float), bool(units))
+        return (clearance, ux, uy) if units else (clearance, None, None)
+    dx = xy[:, 0] - circles[:, 0, None]
+    dy = xy[:, 1] - circles[:, 1, None]
+    dist = np.sqrt(dx * dx + dy * dy)
+    clearance = dist - np.asarray(delta_s, dtype=float)[:, None]
+    if not units:
+        return clearance, None, None
+    inverse = 1.0 / np.maximum(dist, 1e-12)
+    return clearance, dx * inverse, dy * inverse
+
+
 class ClearanceRows:
     """d clearance / dU of eq. (10) as rows (No Np, n) over the n = n_u Nc free inputs, formed lazily.
 
@@ -111,6 +142,8 @@ class ClearanceRows:
     def __matmul__(self, d):
         """rows @ d (No Np,) m for a step d (n,) of the free inputs."""
         moved = self.d_xy @ d                                     # (Np, 2)
+        if self.ux.size >= COMPILED_FROM:
+            return _kernel().along(self.ux, self.uy, np.ascontiguousarray(moved))
         return (self.ux * moved[:, 0] + self.uy * moved[:, 1]).reshape(-1)
 
     def __getitem__(self, mask):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vpc_ros.core.kinematics import hold_last
-from vpc_ros.core.obstacle_rows import ClearanceRows
+from vpc_ros.core.obstacle_rows import ClearanceRows, clearances
 
 
 @dataclass(frozen=True)
@@ -136,12 +136,10 @@ class VPCProblem:
         term = err[-1].reshape(-1)
         lower, upper = pred.features - self._s_min, self._s_max - pred.features
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-        clearance = np.zeros((0, n_p))
+        clearance, ux, uy = np.zeros((0, n_p)), np.zeros((0, n_p)), np.zeros((0, n_p))
         if len(obstacles):                                                 # (No, Np) each
-            dx = pred.base_xy[:, 0] - obstacles[:, 0, None]
-            dy = pred.base_xy[:, 1] - obstacles[:, 1, None]
-            dist = np.sqrt(dx * dx + dy * dy)
-            clearance = dist - (st.safety_distance + st.robot_radius + obstacles[:, 2])[:, None]
+            delta_s = st.safety_distance + st.robot_radius + obstacles[:, 2]
+            clearance, ux, uy = clearances(pred.base_xy, obstacles, delta_s, derivatives)
         ev = Evaluation(pred, residual, float(residual @ residual), math.sqrt(float(term @ term)),
                         lower, upper, clearance, pred.depth - st.min_depth)
         if derivatives:
@@ -149,10 +147,6 @@ class VPCProblem:
             ev.d_features = pred.d_features.reshape(pred.features.shape + (n,))   # (Np, Nv, 2, n_u Nc)
             ev.d_residual = ev.d_features.reshape(residual.size, n)
             d_xy = pred.d_base_xy.reshape(n_p, 2, n)
-            ux = uy = np.zeros((0, n_p))                                  # unit vectors (No, Np)
-            if len(obstacles):
-                inverse = 1.0 / np.maximum(dist, 1e-12)
-                ux, uy = dx * inverse, dy * inverse
             ev.clearance_rows = ClearanceRows(ux, uy, d_xy)                # rows (No Np, n_u Nc)
             ev.d_depth = pred.d_depth.reshape(pred.depth.shape + (n,))     # (Np, Nv, n_u Nc)
         return ev

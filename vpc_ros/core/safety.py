@@ -77,6 +77,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from vpc_ros.core.obstacle_rows import clearances
 from vpc_ros.core.prediction import Prediction
 from vpc_ros.core.solver import VPCResult
 
@@ -258,8 +259,7 @@ class SafeController:
                'obstacle': np.zeros((0, len(xy))), 'occultation': np.zeros((0, 1, 2))}
         if st.obstacle_enabled and len(obstacles):
             delta_s = st.safety_distance + obstacles[:, 2] + st.robot_radius
-            dx, dy = xy[:, 0] - obstacles[:, 0, None], xy[:, 1] - obstacles[:, 1, None]   # (No, Np)
-            out['obstacle'] = np.sqrt(dx * dx + dy * dy) - delta_s[:, None]
+            out['obstacle'] = clearances(xy, obstacles, delta_s)[0]                      # (No, Np)
         if st.occultation_enabled:
             out['occultation'] = np.minimum(feats - np.asarray(st.s_min), np.asarray(st.s_max) - feats)
         self._margins = (prediction, obstacles, out)

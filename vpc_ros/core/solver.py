@@ -69,6 +69,7 @@ import numpy as np
 import scipy.linalg
 
 from vpc_ros.core.obstacle_rows import Reach, within_reach
+from vpc_ros.core.obstacle_rows import _kernel as obstacle_rows_kernel
 from vpc_ros.core.prediction import Prediction
 from vpc_ros.core.problem import VPCProblem
 
@@ -191,6 +192,8 @@ class VPCSolver:
         """
         if self.problem.model.name == 'global':
             _box_qp()
+            if self.settings.obstacle_enabled:
+                obstacle_rows_kernel()           # the clearances of many circles (clearance_kernel)
 
     def warm_start(self, features=None, shift=1):
         """Candidate initial guesses: the previous plan shifted by ``shift`` steps and unshifted.

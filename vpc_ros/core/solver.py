@@ -73,6 +73,8 @@ import daqp
 import numpy as np
 import scipy.linalg
 
+from vpc_ros.core.obstacle_rows import Reach, within_reach
+from vpc_ros.core.obstacle_rows import _kernel as obstacle_rows_kernel
 from vpc_ros.core.prediction import Prediction
 from vpc_ros.core.problem import VPCProblem
 
@@ -160,6 +162,9 @@ class VPCSolver:
         self._range = self._ub - self._lb   # each input's range: the trust region's and step sizes' unit
         self.reset()
         self.longest_iteration = 0.0  # s, of the last solve (0: none ran)
+        self._pruned = False                      # given circles already pruned (a coarse level)
+        delta_t = getattr(model, 'delta_t', None)  # obstacle_rows.Reach, made here, not in a solve
+        self._reach = Reach(settings, delta_t) if settings.obstacle_enabled and delta_t else None
         self._coarse = None
         if m > self.COARSE_FACTOR or settings.terminal_enabled:
             # the cold start's initial guess: the plan that minimises the cost alone (no
@@ -168,6 +173,7 @@ class VPCSolver:
             self._expand = np.arange(m) * blocks // m          # our input i -> its coarse input
             self._coarse = VPCSolver(model, dataclasses.replace(settings, terminal_enabled=False),
                                      desired_features, self._expand[self.problem.free])
+            self._coarse._pruned = True      # it is given the circles pruned here
 
     def reset(self):
         """Forget the warm start (next solve starts from zero inputs)."""
@@ -194,6 +200,8 @@ class VPCSolver:
         """
         if self.problem.model.name == 'global':
             _box_qp()
+            if self.settings.obstacle_enabled:
+                obstacle_rows_kernel()           # the clearances of many circles (clearance_kernel)
 
     def warm_start(self, features=None, shift=1):
         """Candidate initial guesses: the previous plan shifted by ``shift`` steps and unshifted.
@@ -276,7 +284,7 @@ class VPCSolver:
                 groups.append(('occultation', ev.d_features.reshape(-1, n),
                                -ev.lower_margin.reshape(-1), ev.upper_margin.reshape(-1)))
             if st.obstacle_enabled and ev.clearance.size:       # clearance + d_clearance d >= 0
-                groups.append(('obstacle', ev.d_clearance.reshape(-1, n), -ev.clearance.reshape(-1), None))
+                groups.append(('obstacle', ev.clearance_rows, -ev.clearance.reshape(-1), None))
             groups.append(('depth', ev.d_depth.reshape(-1, n), -ev.depth_margin.reshape(-1), None))
             ev.groups = groups
         return ev.groups
@@ -571,6 +579,20 @@ class VPCSolver:
         self.longest_iteration = max(longest, self.longest_iteration)
         return result
 
+    def _relevant(self, obstacles):
+        """The circles (No, 3) the plan can come near (obstacle_rows.within_reach); none when (10) is off.
+
+        The others cannot change the cost nor the feasible set: the solver plans without them
+        (the guard checks every circle).
+        """
+        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        delta_t = getattr(self.problem.model, 'delta_t', None)
+        if not self.settings.obstacle_enabled:
+            return obstacles[:0]
+        if self._reach is None or not len(obstacles) or self._pruned:
+            return obstacles
+        return obstacles[within_reach(obstacles, self.settings, delta_t, self._reach)]
+
     def solve(self, features, depth, joints, obstacles=(), deadline=None, shift=1):
         """One VPC step from measured features (Nv, 2) px, depths (Nv,) m, joint angles (rad).
 
@@ -590,7 +612,7 @@ class VPCSolver:
         st = self.settings
         if deadline is None:
             deadline = start + st.time_budget if st.time_budget > 0 else np.inf
-        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        obstacles = self._relevant(obstacles)
         args = (features, depth, joints, obstacles)
         self._seed = None
         self._box_steps = True

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vpc_ros.core.camera import project, world_to_camera
+from vpc_ros.core.escape import Escape
 from vpc_ros.core.kinematics import step
 from vpc_ros.core.prediction import make_model
 from vpc_ros.core.safety import SafeController, Stall, planning_settings
@@ -57,14 +58,20 @@ def make_solver(scenario, settings=None):
 def make_controller(scenario):
     """The guarded controller: SafeController on the scenario's constraints, around a VPCSolver.
 
-    The solver plans with the constraints tightened (:func:`~vpc_ros.core.safety.planning_settings`).
+    The solver plans with the constraints tightened (:func:`~vpc_ros.core.safety.planning_settings`);
+    with ``vpc.escape.enabled`` the guard tries the escape's plans (:mod:`vpc_ros.core.escape`).
     """
     p = scenario.params
     solver = make_solver(scenario, planning_settings(scenario.settings, p['vpc.obstacle_planning_margin']))
+    escape = None
+    if p['vpc.escape.enabled']:
+        escape = Escape(scenario.mounting, scenario.intrinsics.focal_length, scenario.desired_features(),
+                        scenario.delta_t, solver.settings, p['vpc.escape.stall_time'],
+                        p['controller.stall_progress'])
     return SafeController(solver, scenario.delta_t, scenario.settings,
                           stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
                                       scenario.desired_features()),
-                          goal_threshold=p['run.convergence_threshold'])
+                          goal_threshold=p['run.convergence_threshold'], escape=escape)
 
 
 def joints_of(scenario, theta_p, theta_t=0.0):

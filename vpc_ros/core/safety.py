@@ -154,6 +154,7 @@ class GuardedResult(VPCResult):
     mode: str = 'vpc'
     reason: str = ''
     solver_status: object = None
+    escape: object = None      # one line when an escape was tried at this step (None: not tried)
 
 
 def planning_settings(settings, obstacle_margin=0.0):
@@ -199,13 +200,17 @@ class SafeController:
     ``_previous``); delta_t: sampling period T_s (s); settings: defaults to
     ``solver.settings``; max_fallbacks: consecutive fallbacks allowed (default Np);
     stall: a :class:`Stall` watchdog (default none); goal_threshold (px): the goal latch
-    (module docstring; default none).
+    (module docstring; default none); escape: a :class:`vpc_ros.core.escape.Escape` (default
+    none): at a cold start and when progress stalls, the solver also solves from its
+    candidate plans and the best acceptable result is kept; the stall watchdog starts
+    again when a candidate is adopted.
     """
 
     def __init__(self, solver, delta_t, settings=None, max_fallbacks=None, stall=None,
-                 goal_threshold=None):
+                 goal_threshold=None, escape=None):
         self.solver = solver
         self.stall = stall
+        self.escape = escape
         self.settings = settings if settings is not None else solver.settings
         self.delta_t = float(delta_t)
         st = self.settings
@@ -232,6 +237,8 @@ class SafeController:
         self.solver.reset()
         if self.stall is not None:
             self.stall.reset()
+        if self.escape is not None:
+            self.escape.reset()
 
     # -- checks ----------------------------------------------------------------------------
 
@@ -423,10 +430,17 @@ class SafeController:
         if stalled:
             return self._stop(stalled, args, start)
         shift = int(round(elapsed / self.delta_t))
-        result, status, iterations = None, None, 0
+        result, status, iterations, escaped = None, None, 0, None
         try:
             more = {'shift': shift} if self._solver_shifts else {}
+            cold = getattr(self.solver, '_previous', None) is None
             result = self.solver.solve(features, depth, joints, obstacles, **more)
+            if self.escape is not None and self.escape.due(features, elapsed, cold):
+                tried = result
+                result, escaped = self.escape.improve(
+                    self.solver, args, result, lambda r: self._solver_problem(r, obstacles) is None)
+                if result is not tried and self.stall is not None:
+                    self.stall.reset()             # a new plan: progress is measured from here
             status, iterations = result.status, int(result.iterations)
             why = self._solver_problem(result, obstacles)
         except Exception as exc:               # the guard's purpose: no solver fault escapes
@@ -441,7 +455,7 @@ class SafeController:
             reason = str(status)
             if status == 'constraints_violated':
                 reason += ' (planning margin only: the constraints hold)'
-            return GuardedResult(**values, mode='vpc', reason=reason, solver_status=status)
+            return GuardedResult(**values, mode='vpc', reason=reason, solver_status=status, escape=escaped)
         plan, ev, refused = self._shifted_plan(args, shift)
         if plan is None:
             return self._stop(f'solver {why}; no fallback: {refused}', args, start, status, iterations)

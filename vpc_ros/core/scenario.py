@@ -97,6 +97,13 @@ SCHEMA = {
     'vpc.time_budget': P('double', 0.0, 's',
                          'compute time per control step; an unfinished solve answers with its '
                          'current plan (status time_budget) and goes on at the next step; 0: none'),
+    'vpc.escape.enabled': P('bool', False, '',
+                            'escape local minima at obstacles: at a cold start and when progress stalls, '
+                            'also solve from initial plans along coarse free paths through the sensed '
+                            'circles and keep the best (vpc_ros.core.escape)'),
+    'vpc.escape.stall_time': P('double', 3.0, 's',
+                               'an escape is tried when ||S - S*|| has not improved by '
+                               'controller.stall_progress for this long (< controller.stall_timeout)'),
     'enable_stamped_cmd_vel': P('bool', False, '',
                                 'cmd_vel as geometry_msgs/TwistStamped instead of Twist (Nav2 name)'),
     'simulator.mode': P('string', 'lockstep', '',
@@ -415,6 +422,7 @@ def build_scenario(params):
         raise ConfigError(f"parameter controller.feature_timeout must be >= 2 x sampling_time "
                           f"({2.0 * delta_t} s); got {p['controller.feature_timeout']}")
     _positive(p, 'controller.stall_progress')
+    _check_escape(p)
     _check_inputs(p)
     _check_faults(p)
     if not np.isfinite(p['obstacles.sensor_range']):
@@ -514,6 +522,16 @@ def _check_tilt(p):
                           f'optical axis: robot.tilt_angle must be 0.0 and robot.tilt_velocity_bounds '
                           f'[0.0, 0.0]; got {tilt} and [{lo}, {hi}] (use global or local)')
     return float(tilt), tilt_is_input
+
+
+def _check_escape(p):
+    """The vpc.escape.* parameters (vpc_ros.core.escape)."""
+    wait, stall = p['vpc.escape.stall_time'], p['controller.stall_timeout']
+    if not (np.isfinite(wait) and wait > 0):
+        raise ConfigError(f'parameter vpc.escape.stall_time must be a finite number > 0; got {wait}')
+    if p['vpc.escape.enabled'] and stall > 0 and not wait < stall:
+        raise ConfigError(f'parameter vpc.escape.stall_time must be < controller.stall_timeout ({stall} s), '
+                          f'so that an escape is tried before the stall stop; got {wait}')
 
 
 def _check_faults(p):

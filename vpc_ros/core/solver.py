@@ -176,6 +176,29 @@ class VPCSolver:
         self._box_steps = True            # box_qp is tried (until it needs too many changes in a solve)
         self._last_qp = None              # (evaluation, model, held inputs, QP, its rows) for a correction
 
+    # the attributes that carry a solve's state to the next one (reset() sets them)
+    _STATE = ('_previous', '_last', '_seed', '_cold_pending', '_resume_damping', '_working', '_freed',
+              '_terminal_multiplier', '_settled', '_box_steps', '_last_qp', 'longest_iteration')
+
+    def state(self):
+        """A copy of what carries over to the next solve (the warm start ...), for restore()."""
+        return {name: dict(value) if isinstance(value, dict) else value
+                for name, value in ((n, getattr(self, n, None)) for n in self._STATE)}
+
+    def restore(self, state):
+        """Go back to a state() (e.g. after trying other initial plans: vpc_ros.core.escape)."""
+        for name, value in state.items():
+            setattr(self, name, dict(value) if isinstance(value, dict) else value)
+
+    def solve_from(self, plan, features, depth, joints, obstacles=(), deadline=None):
+        """One solve started from ``plan`` (Nc, n_u) instead of the warm start (which is forgotten).
+
+        The plan is clipped into the input bounds; the arguments are those of solve().
+        """
+        self.reset()
+        self._previous = self._clip(np.asarray(plan, dtype=float).reshape(-1)).reshape(-1, self.problem.n_u)
+        return self.solve(features, depth, joints, obstacles, deadline=deadline, shift=0)
+
     def load_compiled_code(self):
         """Load box_qp's compiled code now (global model), not in the first solve that uses it.
 

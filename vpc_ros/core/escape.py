@@ -1,0 +1,291 @@
+"""Escape from local minima at obstacles: initial plans along coarse free paths, in other homotopy classes.
+
+The VPC solver is a local optimiser over a non-convex free space: its warm start
+decides on which side of each obstacle the plan passes.  At a cold start and when
+||S - S*|| stops improving (not at every step), :class:`Escape` proposes other initial
+plans and the solver solves from each of them (the same cost, the image error of eq.
+(6), and the same constraints); the best acceptable result is kept.  Everything is
+computed in the robot frame at k from what the sensors report, without a map or
+localisation:
+
+1. the landmark points in the robot frame, from the features, their depths and the
+   joint angles (back-projection, eq. 11 inverted);
+2. a goal estimate: the camera pose in the robot frame whose projection of those
+   points is S* (a three-parameter least-squares fit), and the base position behind it
+   (pan at 0);
+3. coarse free paths to that position through the sensed circles inflated by
+   r_r + d_s + PATH_MARGIN (:func:`vpc_ros.core.passage.shortest_passage`): the
+   shortest one and, for each of the first FLIPS obstacles it runs along, the shortest
+   one that passes that obstacle on its other side (a wall of blocked discs from the
+   obstacle outward through the side the shortest path takes);
+4. each path as Nc inputs (:func:`track`): pure pursuit within the v and omega_r
+   bounds, turning in place at sharp corners, the pan keeping the landmark's centre
+   ahead (within the pan bounds), omega_t = 0.
+
+Units: m, rad, s, px.  Frames: the robot frame at k (O_r at the origin, x forward, y
+left), the camera frame F_c of vpc_ros.core.camera.
+"""
+
+import numpy as np
+import scipy.optimize
+
+from vpc_ros.core.camera import back_project, pose_matrix, world_to_camera
+from vpc_ros.core.kinematics import step
+from vpc_ros.core.passage import segment_clearance, shortest_passage
+
+PATH_MARGIN = (0.08, 0.02)   # m beyond r_r + d_s: the paths' inflation, the second when the first has none
+RESOLUTION = 0.05            # m, grid of the coarse paths
+FLIPS = 2                    # obstacles along the shortest path passed on their other side too
+WALL_DISC = 0.08             # m, radius of the discs of a flipping wall (spaced by this)
+WALL_LENGTH = 4.0            # m, length of a flipping wall
+LOOKAHEAD = 0.35             # m, pure pursuit
+TURN_IN_PLACE = 0.7          # rad: a heading error beyond this turns in place
+ARRIVED = 0.03               # m from the path's end: the tracker stops
+
+
+def landmark_points(features, depth, joints, mounting, focal_length):
+    """The landmark points (Nv, 3) m in the robot frame at k (z up) from S, z and the joints.
+
+    features (Nv, 2) px, depth (Nv,) m, joints theta_p or (theta_p, theta_t) rad.
+    """
+    theta_p, theta_t = (tuple(np.ravel(joints)) + (0.0,))[:2]
+    camera = mounting.camera_matrix(np.array([0.0, 0.0, 0.0, theta_p, theta_t]))   # robot <- camera
+    points = back_project(features, depth, focal_length)
+    return points @ camera[:3, :3].T + camera[:3, 3]
+
+
+def goal_camera_pose(points, desired, mounting, focal_length, tilt=0.0, guess=(0.0, 0.0, 0.0)):
+    """([x_c, y_c, theta_c] robot frame, rms image residual px): the camera pose that sees ``points`` as S*.
+
+    points (Nv, 3) m in the robot frame; desired S* (Nv, 2) px; the optical axis tilted
+    by ``tilt`` (rad).  Least squares from ``guess`` and from a pose facing the points.
+    """
+    desired = np.asarray(desired, dtype=float).reshape(-1, 2)
+
+    def residual(pose):
+        cam = world_to_camera(pose_matrix(pose, mounting.height, tilt), points)
+        z = np.maximum(cam[:, 2], 1e-3)
+        return (focal_length * cam[:, :2] / z[:, None] - desired).ravel()
+
+    centre = points[:, :2].mean(axis=0)
+    facing = np.array([0.0, 0.0, np.arctan2(centre[1], centre[0])])
+    best = None
+    for start in (np.asarray(guess, dtype=float), facing):
+        fit = scipy.optimize.least_squares(residual, start, method='lm', max_nfev=200)
+        if best is None or fit.cost < best.cost:
+            best = fit
+    cam = world_to_camera(pose_matrix(best.x, mounting.height, tilt), points)
+    if np.any(cam[:, 2] <= 0):
+        return None, np.inf
+    return best.x, float(np.sqrt(2.0 * best.cost / desired.size))
+
+
+def base_behind(camera_pose, mounting):
+    """The base position (2,) m whose camera is at ``camera_pose`` [x_c, y_c, theta_c] with the pan at 0."""
+    x, y, th = camera_pose
+    back = mounting.delta_rp + mounting.c_x
+    return np.array([x - back * np.cos(th) + mounting.c_y * np.sin(th),
+                     y - back * np.sin(th) - mounting.c_y * np.cos(th)])
+
+
+def touched(path, circles, inflation, tolerance):
+    """Indices of the circles whose inflated edge the path passes within ``tolerance`` (m), in path order."""
+    order = []
+    grown = np.column_stack((circles[:, :2], circles[:, 2] + inflation))
+    for a, b in zip(path[:-1], path[1:]):
+        near = np.flatnonzero(segment_clearance(a, b, grown) < tolerance)
+        ahead = (grown[near, :2] - a) @ (b - a)
+        for i in near[np.argsort(ahead)]:
+            if i not in order:
+                order.append(int(i))
+    return order
+
+
+def flipping_wall(path, circle, inflation, start, goal):
+    """Blocked discs (M, 3) from ``circle`` outward through the side of it that ``path`` takes.
+
+    Discs over the start or the goal are left out (the path must still reach them).
+    """
+    centre = circle[:2]
+    gaps = [(float(np.min(segment_clearance(a, b, circle[None]))), a, b) for a, b in zip(path[:-1], path[1:])]
+    _, a, b = min(gaps, key=lambda g: g[0])
+    ab = b - a
+    t = np.clip((centre - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    side = a + t * ab - centre
+    if np.linalg.norm(side) < 1e-9:
+        side = np.array([-ab[1], ab[0]])
+    side = side / np.linalg.norm(side)
+    along = np.arange(0.0, WALL_LENGTH, WALL_DISC) + circle[2]
+    discs = np.column_stack((centre + along[:, None] * side, np.full(along.size, WALL_DISC)))
+    clear = ((np.linalg.norm(discs[:, :2] - start, axis=1) > WALL_DISC + inflation)
+             & (np.linalg.norm(discs[:, :2] - goal, axis=1) > WALL_DISC + inflation))
+    return discs[clear]
+
+
+def candidate_paths(goal, obstacles, inflation, flips=FLIPS):
+    """[(name, path (n, 2))]: the shortest free path from O_r to ``goal`` and its flipped variants.
+
+    goal (2,) m and obstacles (No, 3) [x, y, r] in the robot frame; inflation (m):
+    r_r + d_s.  Paths keep inflation + PATH_MARGIN[0] from the circles, or + PATH_MARGIN[1]
+    when no such path exists.  Empty when no path exists.
+    """
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    origin = np.zeros(2)
+    for margin in PATH_MARGIN:
+        grow = inflation + margin
+        first = shortest_passage(origin, goal, obstacles, grow, resolution=RESOLUTION)
+        if first is not None:
+            break
+    if first is None:
+        return []
+    out = [('shortest path', first)]
+    for i in touched(first, obstacles, grow, 0.5 * RESOLUTION + 1e-3)[:flips]:
+        wall = flipping_wall(first, np.append(obstacles[i, :2], obstacles[i, 2] + grow), grow, origin, goal)
+        other = shortest_passage(origin, goal, obstacles, grow, resolution=RESOLUTION, blocked=wall)
+        if other is not None:
+            out.append((f'obstacle {i} on its other side', other))
+    return out
+
+
+def track(path, target, joints, bounds, delta_t, n_c, lookahead=LOOKAHEAD):
+    """Nc inputs (n_c, n_u) that drive O_r along ``path`` (n, 2) from the robot frame's origin.
+
+    Pure pursuit at ``lookahead`` m within the v and omega_r bounds (v = 0 and a turn
+    in place when the heading error exceeds TURN_IN_PLACE), stopping ARRIVED m from the
+    end; the pan turns the optical axis towards ``target`` (2,) m (the landmark's centre)
+    within its bounds; omega_t (a 4th input when the bounds have 4 values) is 0.
+    The motion is the exact kinematics (kinematics.step).
+    """
+    lo, hi = np.asarray(bounds.lower, dtype=float), np.asarray(bounds.upper, dtype=float)
+    path = np.asarray(path, dtype=float)
+    seg = np.diff(path, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate(([0.0], np.cumsum(lengths)))
+    total = cum[-1]
+
+    def point_at(s):
+        s = min(max(s, 0.0), total)
+        i = min(int(np.searchsorted(cum, s, side='right')) - 1, len(seg) - 1)
+        return path[i] + (s - cum[i]) / max(lengths[i], 1e-12) * seg[i]
+
+    def progress_of(p, s_from):
+        """Arc length of the point of the path nearest p, not behind s_from."""
+        best, best_s = np.inf, s_from
+        for i in range(len(seg)):
+            if cum[i + 1] < s_from:
+                continue
+            t = np.clip((p - path[i]) @ seg[i] / max(lengths[i] ** 2, 1e-12), 0.0, 1.0)
+            d = np.linalg.norm(path[i] + t * seg[i] - p)
+            if d < best and cum[i] + t * lengths[i] >= s_from - 1e-9:
+                best, best_s = d, cum[i] + t * lengths[i]
+        return best_s
+
+    joints = tuple(np.ravel(joints)) + (0.0,)
+    state = np.array([0.0, 0.0, 0.0, joints[0], joints[1]])
+    plan = np.zeros((n_c, lo.size))
+    s = 0.0
+    for k in range(n_c):
+        p, th = state[:2], state[2]
+        s = progress_of(p, s)
+        q = np.zeros(lo.size)
+        if np.linalg.norm(path[-1] - p) > ARRIVED:
+            aim = point_at(s + lookahead) if total - s > lookahead else path[-1]
+            to = aim - p
+            alpha = (np.arctan2(to[1], to[0]) - th + np.pi) % (2.0 * np.pi) - np.pi
+            if abs(alpha) > TURN_IN_PLACE:
+                q[1] = alpha / delta_t
+            else:
+                dist = max(float(np.linalg.norm(to)), 1e-6)
+                kappa = 2.0 * np.sin(alpha) / dist
+                v = min(hi[0], np.linalg.norm(path[-1] - p) / delta_t)
+                if abs(kappa) > 1e-9:
+                    v = min(v, max(hi[1], -lo[1]) / abs(kappa))
+                q[0], q[1] = v, v * kappa
+        q[:2] = np.clip(q[:2], lo[:2], hi[:2])
+        after = step(state, np.append(q[:3], 0.0)[:4] if lo.size == 4 else q[:3], delta_t)
+        bearing = np.arctan2(target[1] - after[1], target[0] - after[0]) - after[2]
+        want = (bearing - state[3] + np.pi) % (2.0 * np.pi) - np.pi
+        q[2] = np.clip(want / delta_t, lo[2], hi[2])
+        plan[k] = np.clip(q, lo, hi)
+        state = step(state, plan[k], delta_t)[:5]
+    return plan
+
+
+class Escape:
+    """When to try other initial plans, which ones, and which result to keep (module docstring).
+
+    mounting, focal_length (px): the camera; desired: S* (Nv, 2) px; delta_t: T_s (s);
+    settings: the solver's VPCSettings (bounds, Nc, d_s, r_r); stall_time (s): an
+    escape is due when ||S - S*|| has not improved by ``progress`` (px) for this long,
+    and at a cold start.
+    """
+
+    def __init__(self, mounting, focal_length, desired, delta_t, settings, stall_time, progress):
+        self.mounting, self.focal_length = mounting, float(focal_length)
+        self.desired = np.asarray(desired, dtype=float).reshape(-1, 2)
+        self.delta_t, self.settings = float(delta_t), settings
+        self.stall_time, self.progress = float(stall_time), float(progress)
+        self.reset()
+
+    def reset(self):
+        """Forget the progress history (the next call at a cold start tries)."""
+        self.best, self.since = np.inf, 0.0
+
+    def due(self, features, elapsed, cold):
+        """Whether to try now: a cold start, or no progress of ``progress`` px for stall_time s."""
+        error = float(np.linalg.norm(np.asarray(features, dtype=float) - self.desired))
+        if error < self.best - self.progress:
+            self.best, self.since = error, 0.0
+            return cold
+        self.since += float(elapsed)
+        if cold or self.since >= self.stall_time:
+            self.since = 0.0
+            return True
+        return False
+
+    def plans(self, features, depth, joints, obstacles):
+        """[(name, plan (Nc, n_u))] of candidate initial plans for these measurements (maybe empty)."""
+        st = self.settings
+        joints_t = tuple(np.ravel(joints)) + (0.0,)
+        points = landmark_points(features, depth, joints, self.mounting, self.focal_length)
+        pose, _ = goal_camera_pose(points, self.desired, self.mounting, self.focal_length, joints_t[1])
+        if pose is None:
+            return []
+        goal = base_behind(pose, self.mounting)
+        inflation = st.robot_radius + st.safety_distance
+        target = points[:, :2].mean(axis=0)
+        return [(name, track(path, target, joints, st.bounds, self.delta_t, st.control_horizon))
+                for name, path in candidate_paths(goal, obstacles, inflation)]
+
+    @staticmethod
+    def rank(result, acceptable):
+        """Sort key of a solver result, smaller is better: acceptable, terminal met, then cost."""
+        ok = acceptable(result)
+        return (not ok, result.terminal_feasible is False, float(result.cost) if ok else np.inf)
+
+    def improve(self, solver, args, result, acceptable):
+        """(result, note): the best of ``result`` and the solves from each candidate plan.
+
+        solver: the VPCSolver that just returned ``result`` for ``args`` (features, depth,
+        joints, obstacles); acceptable(result) -> bool (the guard's check).  The solver is
+        left in the state of the kept solve.  note: one line on what was tried.
+        """
+        try:
+            candidates = self.plans(*args)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            return result, f'no candidate plans ({type(exc).__name__})'
+        if not candidates:
+            return result, 'tried: no free path to the goal estimate'
+        best, best_name, best_state = result, None, solver.state()
+        for name, plan in candidates:
+            try:
+                trial = solver.solve_from(plan, *args)
+            except (ValueError, np.linalg.LinAlgError):
+                continue
+            if self.rank(trial, acceptable) < self.rank(best, acceptable):
+                best, best_name, best_state = trial, name, solver.state()
+        solver.restore(best_state)
+        if best_name is None:
+            return result, f'tried {len(candidates)} plans, kept the warm start (cost {result.cost:.0f} px^2)'
+        return best, (f'adopted the plan along the {best_name} (cost {best.cost:.0f} px^2, '
+                      f'the warm start {result.cost:.0f}), {len(candidates)} tried')

@@ -22,7 +22,8 @@ loop (exact measurements, every obstacle known).  Per run: converged (||S - S*||
 run.convergence_threshold), collision (robot and obstacle discs overlap on an executed
 arc, sampled 10 times per period), least clearance (m), steps, final ||S - S*|| (px),
 path length over the straight line, escape attempts and plans adopted, and the
-solve time (ms, median and worst step).  Success = converged without collision.
+step time (ms, escape included: median and worst of the steps that solved after the
+first, and the first, cold, step).  Success = converged without collision.
 --export writes scene INDEX of set SET as a params file (the base config with its
 circles), e.g. config/cluttered_8.yaml.
 """
@@ -123,7 +124,8 @@ def run_record(scenario, run):
                               run.final_state)
     xy = np.vstack((states[:, :2], run.final_state[None, :2]))
     straight = float(np.linalg.norm(goal_base(scenario) - scenario.initial_state[:2]))
-    times = [float(rec.result.solve_time_ms) for rec in run.steps]
+    times = [float(rec.result.solve_time_ms) for rec in run.steps[1:]
+             if getattr(rec.result, 'mode', 'vpc') != 'stop']      # solving steps, the cold one apart
     modes = Counter(getattr(rec.result, 'mode', 'vpc') for rec in run.steps)
     escapes = [getattr(rec.result, 'escape', None) for rec in run.steps]
     return {
@@ -138,6 +140,7 @@ def run_record(scenario, run):
         'modes': dict(modes),
         'solve_ms_median': float(np.median(times)) if times else 0.0,
         'solve_ms_max': float(max(times, default=0.0)),
+        'cold_start_ms': float(run.steps[0].result.solve_time_ms) if run.steps else 0.0,
     }
 
 
@@ -189,6 +192,7 @@ def summarise(records):
         'escape_adopted': int(sum(r['escape_adopted'] for r in records)),
         'solve_ms_median': float(np.median([r['solve_ms_median'] for r in records])),
         'solve_ms_max': float(max(r['solve_ms_max'] for r in records)),
+        'cold_start_ms_median': float(np.median([r['cold_start_ms'] for r in records])),
     }
 
 
@@ -246,7 +250,7 @@ def table_lines(out):
             failed = ', '.join(f'{v:g}' for v in s['final_error_px_failed']) or '-'
             lines.append(f'{name:14s} {s["scenes"]:3d} {detour:>16s} {condition:>8s} {success:>8s} '
                          f'{s["collisions"]:4d} {s["min_arc_clearance_m"]:7.3f} {steps:>5s} {path:>5s} '
-                         f'{escapes:>9s} {times:>11s}  {failed}')
+                         f'{escapes:>9s} {times:>11s} {s["cold_start_ms_median"]:7.0f}  {failed}')
     return lines
 
 
@@ -255,8 +259,9 @@ LEGEND = """n: scenes; detour: passage length over the straight line (min/median
 and obstacle discs overlap on an executed arc; clear m: least clearance (centre distance - r_o - r_r)
 of all runs along the executed arcs (d_s = {d_s:g} m); steps, path: median over the successful runs of
 the steps and of the executed path over the straight line; esc/adopt: escape attempts / plans adopted
-(all runs); ms med/max: median of the runs' median solve times and the worst step; failed: final
-||S - S*|| of the runs that did not succeed"""
+(all runs); ms med/max: median of the runs' median solve times and the worst step, over the steps
+that solved (not stopped) after the first; cold ms: median time of the first step (escape included);
+failed: final ||S - S*|| of the runs that did not succeed"""
 
 
 def result_lines(out):

@@ -1,0 +1,186 @@
+"""The escape from local minima (vpc_ros.core.escape) and the free passages it plans on.
+
+Geometry against hand truths (tangent-and-arc lengths, the pinhole camera of conftest,
+the exact kinematics), the solver's state hooks against a solver that never left its
+warm start, and the closed loop on scenes with a known local minimum: the two-obstacle
+Omega_7 scene from a start heading at the first obstacle, and a pocket of three
+circles on the way, where the controller without the escape parks and with it reaches
+the goal.
+"""
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import integrate, pinhole, points_in_camera, to_robot_frame
+from vpc_ros.core import escape
+from vpc_ros.core.closed_loop import make_controller, make_solver, measure_features, run_closed_loop
+from vpc_ros.core.passage import path_length, segment_clearance, shortest_passage
+from vpc_ros.core.problem import InputBounds
+from vpc_ros.core.scenario import ConfigError, load_scenario
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'omega07.yaml'
+
+
+def tangent_arc_length(distance, radius):
+    """Shortest path between two points at ``distance`` either side of a circle's centre (on a line)."""
+    tangent = np.sqrt(distance ** 2 - radius ** 2)
+    return 2.0 * tangent + radius * (np.pi - 2.0 * np.arccos(radius / distance))
+
+
+# -- passages ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('radius', [0.3, 0.6, 1.0])
+def test_passage_around_one_circle_is_the_tangent_and_arc_path(radius):
+    circles = np.array([[0.0, 0.0, radius - 0.25]])
+    path = shortest_passage([-2.0, 0.0], [2.0, 0.0], circles, 0.25, resolution=0.02)
+    exact = tangent_arc_length(2.0, radius)
+    assert np.allclose(path[0], [-2.0, 0.0]) and np.allclose(path[-1], [2.0, 0.0])
+    for a, b in zip(path[:-1], path[1:]):      # free for the inflated circle
+        assert segment_clearance(a, b, [[0.0, 0.0, radius]])[0] >= -1e-12
+    assert exact - 1e-9 <= path_length(path) <= 1.03 * exact
+
+
+def test_passage_straight_when_free_and_none_when_walled_in():
+    assert np.allclose(shortest_passage([0, 0], [3, 0], [[1.5, 2.0, 0.2]], 0.3), [[0, 0], [3, 0]])
+    ring = np.array([[2.0 * np.cos(a), 2.0 * np.sin(a), 0.3] for a in np.linspace(0, 2 * np.pi, 24,
+                                                                                    endpoint=False)])
+    assert shortest_passage([0, 0], [4, 0], ring, 0.3) is None
+    assert shortest_passage([0, 0], [4, 0], [[0.1, 0.0, 0.2]], 0.3) is None    # start inside
+
+
+def side_of(path, centre):
+    """+1 when the polyline passes left of ``centre`` (seen along the path), -1 right."""
+    gaps = [(segment_clearance(a, b, [[*centre, 0.0]])[0], a, b) for a, b in zip(path[:-1], path[1:])]
+    _, a, b = min(gaps, key=lambda g: g[0])
+    rel = np.asarray(centre) - a
+    return -np.sign((b - a)[0] * rel[1] - (b - a)[1] * rel[0])
+
+
+def test_candidate_paths_pass_the_obstacle_on_both_sides():
+    obstacles = np.array([[1.5, 0.1, 0.2], [3.0, -0.2, 0.15]])
+    paths = escape.candidate_paths(np.array([4.5, 0.0]), obstacles, 0.35)
+    names = [name for name, _ in paths]
+    assert names[0] == 'shortest path' and 'obstacle 0 on its other side' in names
+    shortest, flipped = paths[0][1], dict(paths)['obstacle 0 on its other side']
+    assert side_of(shortest, obstacles[0, :2]) == -side_of(flipped, obstacles[0, :2])
+    assert path_length(flipped) >= path_length(shortest)
+    for _, path in paths:                      # every one free with the paths' margin
+        for a, b in zip(path[:-1], path[1:]):
+            grown = obstacles + [0.0, 0.0, 0.35 + escape.PATH_MARGIN[0] - 1e-9]
+            assert np.all(segment_clearance(a, b, grown) >= 0.0)
+
+
+# -- what is measured, and the goal estimate -----------------------------------------------
+
+@pytest.fixture(scope='module')
+def scenario():
+    return load_scenario(CONFIG)
+
+
+def test_landmark_points_and_goal_estimate_against_the_pinhole_camera(scenario):
+    state = np.array([0.3, -1.2, 0.25, 0.2])
+    m, f = scenario.mounting, scenario.intrinsics.focal_length
+    features, depth = pinhole(points_in_camera(state, m, scenario.landmark), f)
+    points = escape.landmark_points(features, depth, state[3], m, f)
+    truth = np.column_stack((to_robot_frame(scenario.landmark[:, :2], state), scenario.landmark[:, 2]))
+    assert np.allclose(points, truth, atol=1e-9)
+    pose, rms = escape.goal_camera_pose(points, scenario.desired_features(), m, f)
+    goal = scenario.goal_pose                     # [x_c, y_c, theta_c] world
+    assert rms < 1e-6
+    assert np.allclose(pose[:2], to_robot_frame(goal[:2], state), atol=1e-6)
+    assert abs((pose[2] - (goal[2] - state[2]) + np.pi) % (2 * np.pi) - np.pi) < 1e-6
+    # the base behind it with the pan at 0: its camera is that pose
+    base = escape.base_behind(pose, m)
+    cam = np.array([base[0] + (m.delta_rp + m.c_x) * np.cos(pose[2]),
+                    base[1] + (m.delta_rp + m.c_x) * np.sin(pose[2])])
+    assert np.allclose(cam, pose[:2], atol=1e-12)
+
+
+def test_track_follows_the_path_within_the_bounds():
+    bounds = InputBounds((0.0, -0.1, -0.1), (0.4, 0.1, 0.1))
+    path = np.array([[0.0, 0.0], [1.5, 0.6], [3.0, 0.6]])
+    target = np.array([5.0, 0.0])
+    plan = escape.track(path, target, 0.3, bounds, 0.5, 60)
+    assert np.all(plan >= np.array(bounds.lower) - 1e-12) and np.all(plan <= np.array(bounds.upper) + 1e-12)
+    states = integrate([0.0, 0.0, 0.0, 0.3], plan, 0.5)   # the exact motion of the plan
+    assert np.linalg.norm(states[-1, :2] - path[-1]) < 0.1
+    # it stays near the path: every state within 0.25 m of the polyline
+    for s in states:
+        gap = min(segment_clearance(a, b, [[*s[:2], 0.0]])[0] for a, b in zip(path[:-1], path[1:]))
+        assert gap < 0.25
+    # and the optical axis turns towards the target (pan within its bounds)
+    bearing = np.arctan2(target[1] - states[-1, 1], target[0] - states[-1, 0])
+    assert abs(states[-1, 2] + states[-1, 3] - bearing) < 0.15
+
+
+def test_due_at_a_cold_start_and_after_stall_time_without_progress(scenario):
+    st = scenario.settings
+    e = escape.Escape(scenario.mounting, 400.0, np.zeros((1, 2)), 0.5, st, stall_time=2.0, progress=0.5)
+    assert e.due([[100.0, 0.0]], 0.5, cold=True)
+    assert not e.due([[99.0, 0.0]], 0.5, cold=False)       # progress
+    assert [e.due([[99.0, 0.0]], 0.5, cold=False) for _ in range(4)] == [False, False, False, True]
+    assert [e.due([[99.0, 0.0]], 0.5, cold=False) for _ in range(4)] == [False, False, False, True]
+
+
+# -- the solver's hooks --------------------------------------------------------------------
+
+def test_restore_brings_back_the_warm_start(scenario):
+    state = np.array(scenario.initial_state)
+    features, depth = measure_features(scenario, state)
+    args = (features, depth, state[3], scenario.obstacles - [*state[:2], 0.0])
+    solver = make_solver(scenario)
+    first = solver.solve(*args)
+    twin = copy.deepcopy(solver)
+    saved = solver.state()
+    other = solver.solve_from(np.zeros_like(first.sequence), *args)
+    assert other.cost != pytest.approx(first.cost)     # it did start elsewhere
+    solver.restore(saved)
+    again, reference = solver.solve(*args, shift=0), twin.solve(*args, shift=0)
+    assert np.array_equal(again.sequence, reference.sequence)
+
+
+# -- closed loop on known local minima -----------------------------------------------------
+
+HEADING_AT_FIRST = ['robot.initial_pose:=[0.5, -1.2, 0.32, 0.3]']
+POCKET = ['obstacles.circles:=[2.3, -0.75, 0.2, 2.0, -0.3, 0.2, 2.0, -1.2, 0.2]']
+
+
+def least_clearance(scenario, run):
+    xy = np.array([rec.state[:2] for rec in run.steps] + [run.final_state[:2]])
+    dist = np.linalg.norm(xy[:, None] - scenario.obstacles[None, :, :2], axis=-1)
+    return float((dist - scenario.obstacles[:, 2] - scenario.settings.robot_radius).min())
+
+
+@pytest.mark.parametrize('scene', [HEADING_AT_FIRST, POCKET], ids=['heading at the first obstacle', 'pocket'])
+def test_known_local_minimum_escaped(scene):
+    parked = load_scenario(CONFIG, scene + ['controller.stall_timeout:=10.0'])
+    run = run_closed_loop(parked, max_steps=90)
+    assert not run.converged
+    assert np.linalg.norm(run.final_features - run.desired) > 100.0       # parked far from S*
+    assert run.steps[-1].result.mode == 'stop' and 'stalled' in run.steps[-1].result.reason
+    escaping = load_scenario(CONFIG, scene + ['controller.stall_timeout:=10.0', 'vpc.escape.enabled:=true'])
+    run = run_closed_loop(escaping, max_steps=200)
+    assert run.converged
+    assert least_clearance(escaping, run) >= escaping.settings.safety_distance - 1e-6
+    notes = [rec.result.escape for rec in run.steps if rec.result.escape]
+    assert any(note.startswith('adopted') for note in notes)
+    assert len(notes) < len(run.steps) / 4                   # tried at times, not at every step
+
+
+def test_escape_parameters_validated():
+    with pytest.raises(ConfigError, match='vpc.escape.stall_time must be a finite number > 0'):
+        load_scenario(CONFIG, ['vpc.escape.stall_time:=0.0'])
+    with pytest.raises(ConfigError, match=r'vpc.escape.stall_time must be < controller.stall_timeout'):
+        load_scenario(CONFIG, ['vpc.escape.enabled:=true', 'vpc.escape.stall_time:=30.0'])
+    load_scenario(CONFIG, ['vpc.escape.enabled:=true', 'controller.stall_timeout:=0.0',
+                           'vpc.escape.stall_time:=30.0'])        # no stall stop: any wait
+
+
+def test_controller_without_escape_is_unchanged(scenario):
+    assert make_controller(scenario).escape is None
+    assert isinstance(make_controller(load_scenario(CONFIG, ['vpc.escape.enabled:=true'])).escape,
+                      escape.Escape)
+

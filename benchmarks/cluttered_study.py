@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/cluttered_study.py [--seed 0] [--scenes 20,10] [--jobs 2]
         [--config omega07] [--max-steps N] [-p name:=value ...] [--json FILE] [--report FILE.md]
-        [--export SET:INDEX FILE.yaml ...]
+        [--figures DIR] [--export COUNT:INDEX FILE.yaml ...]
 
 Scenes are variants of the base config (omega07: the start, the landmark, S* and the
 VPC settings): SETS lists (name, obstacle count, largest detour ratio).  Each circle
@@ -24,8 +24,11 @@ arc, sampled 10 times per period), least clearance (m), steps, final ||S - S*|| 
 path length over the straight line, escape attempts and plans adopted, and the
 step time (ms, escape included: median and worst of the steps that solved after the
 first, and the first, cold, step).  Success = converged without collision.
---export writes scene INDEX of set SET as a params file (the base config with its
-circles), e.g. config/cluttered_8.yaml.
+--figures DIR also runs the shipped scenes SHIPPED (config/cluttered_8.yaml, cluttered_12.yaml)
+both ways, as vpc_run does, writes each run's record and figures to
+DIR/cluttered/<scene>/<condition>/ and adds them to the report.  --export writes scene
+INDEX of the set of COUNT obstacles as a params file (the base config with its circles
+and the escape enabled): that is how the shipped scenes were made.
 """
 
 import argparse
@@ -47,7 +50,7 @@ from robustness_study import arc_clearance  # noqa: E402
 from vpc_ros.core.closed_loop import make_controller, run_closed_loop  # noqa: E402
 from vpc_ros.core.passage import path_length, shortest_passage  # noqa: E402
 from vpc_ros.core.scenario import ConfigError, build_scenario, load_params  # noqa: E402
-from vpc_ros.tools.run import resolve_config  # noqa: E402
+from vpc_ros.tools.run import resolve_config, write_run  # noqa: E402
 
 SETS = (('8 obstacles', 8, 1.25), ('12 obstacles', 12, 1.6))
 RADII = (0.08, 0.22)          # m, range of the circle radii
@@ -56,6 +59,11 @@ LATERAL = 1.0                 # m either side of the start-goal segment
 CLEAR = 0.05                  # m: start and goal this far outside every inflated circle
 RESOLUTION = 0.025            # m, grid of the passage
 CONDITIONS = ('disabled', 'escape')
+SHIPPED = ('cluttered_8', 'cluttered_12')
+FIGURE_ROWS = (('converged', 'converged', '{}'), ('steps', 'steps', '{}'),
+               ('final feature error (px)', 'final_feature_error_px', '{:.2f}'),
+               ('least obstacle clearance (m)', 'min_obstacle_clearance_m', '{:.3f}'),
+               ('last status', 'last_status', '{}'))
 MAX_DRAWS = 20000
 
 
@@ -273,6 +281,39 @@ def result_lines(out):
             *table_lines(out), LEGEND.format(d_s=out['safety_distance_m'])]
 
 
+def run_figures(folder):
+    """{scene: {condition: summary}}: the shipped scenes run both ways, records and figures in folder."""
+    out = {}
+    for stem in SHIPPED:
+        out[stem] = {}
+        for condition in CONDITIONS:
+            switch = f'vpc.escape.enabled:={str(condition == "escape").lower()}'
+            scenario = build_scenario(load_params(resolve_config(stem), [switch]))
+            out[stem][condition] = write_run(run_closed_loop(scenario), Path(folder) / 'cluttered' / stem /
+                                             condition, title=f'{stem}, {condition}')
+            s = out[stem][condition]
+            print(f'{stem} {condition}: converged {s["converged"]}, {s["steps"]} steps, final '
+                  f'{s["final_feature_error_px"]:.2f} px', file=sys.stderr)
+    return out
+
+
+def figure_lines(figures):
+    """The report's section on the shipped scenes: a table per scene and its figures."""
+    lines = []
+    for stem, runs in figures.items():
+        lines += ['', f'## config/{stem}.yaml', '', '| | ' + ' | '.join(runs) + ' |',
+                  '|---|' + '---|' * len(runs)]
+        for label, key, fmt in FIGURE_ROWS:
+            cells = ['-' if runs[c][key] is None else fmt.format(runs[c][key]).replace('|', '\\|')
+                     for c in runs]
+            lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
+        for condition in runs:
+            lines += ['', f'{stem}, {condition}:', '']
+            lines += [f'![{stem} {condition} {fig}](cluttered/{stem}/{condition}/{fig}.png)'
+                      for fig in ('top_view', 'image_plane')]
+    return lines
+
+
 def report(out):
     """docs/cluttered.md from a study's --json content."""
     return '\n'.join([
@@ -281,7 +322,7 @@ def report(out):
         'each figure is). Older runs are in git.', '',
         f'- machine: {out["machine"]}', f'- date: {out["date"]}',
         f'- command: `.venv/bin/python {out["command"].strip()}`', '',
-        '```', *result_lines(out), '```', ''])
+        '```', *result_lines(out), '```', *figure_lines(out.get('figures', {})), ''])
 
 
 def export_scene(params, config_text, spec, path, seed):
@@ -320,6 +361,7 @@ def parse_args(argv):
     parser.add_argument('-p', dest='overrides', action='append', default=[], metavar='NAME:=VALUE')
     parser.add_argument('--json', help='write the summary and every run to this file')
     parser.add_argument('--report', help='write the markdown report (docs/cluttered.md) to this file')
+    parser.add_argument('--figures', help='run the shipped scenes both ways, records and figures here')
     parser.add_argument('--export', nargs=2, action='append', default=[], metavar=('COUNT:INDEX', 'FILE'),
                         help='write that scene as a params file and exit; repeatable')
     args = parser.parse_args(argv)
@@ -374,6 +416,8 @@ def main(argv=None):
            'wall_s': time.perf_counter() - started, 'machine': machine(),
            'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()),
            'command': 'benchmarks/cluttered_study.py ' + ' '.join(argv), **study}
+    if args.figures:
+        out['figures'] = run_figures(args.figures)
     print('\n'.join(result_lines(out)), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + '\n', encoding='utf-8')

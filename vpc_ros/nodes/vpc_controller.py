@@ -392,7 +392,7 @@ class VPCControllerNode(LeanNode):
             'solve_time_ms': result.solve_time_ms, 'feature_error': error,
             'obstacles_seen': len(obstacles), 'occultation_violation': result.occultation_violation,
             'obstacle_violation': result.obstacle_violation, 'theta_p': pan, 'theta_t': tilt,
-            'elapsed': '' if elapsed is None else elapsed})
+            'elapsed': '' if elapsed is None else elapsed, 'escape': getattr(result, 'escape', None) or ''})
 
     def _trim(self):
         for k in sorted(self.answered)[:-KEEP]:

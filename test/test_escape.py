@@ -125,6 +125,35 @@ def test_due_at_a_cold_start_and_after_stall_time_without_progress(scenario):
     assert [e.due([[99.0, 0.0]], 0.5, cold=False) for _ in range(4)] == [False, False, False, True]
 
 
+def test_better_ranks_acceptable_then_terminal_then_cost():
+    from types import SimpleNamespace as R
+    ok = lambda r: r.ok                                            # noqa: E731
+    a = R(ok=True, terminal_feasible=False, terminal_error=160.0, cost=1.5e6)
+    assert escape.Escape.better(R(ok=True, terminal_feasible=True, terminal_error=9.0, cost=9e9), a, ok)
+    assert not escape.Escape.better(R(ok=False, terminal_feasible=True, terminal_error=0.0, cost=0.0), a, ok)
+    assert escape.Escape.better(R(ok=True, terminal_feasible=False, terminal_error=27.0, cost=1.8e6), a, ok)
+    worse_end = R(ok=True, terminal_feasible=False, terminal_error=200.0, cost=1.0)
+    assert not escape.Escape.better(worse_end, a, ok)
+    same = R(ok=True, terminal_feasible=False, terminal_error=159.0, cost=1.5e6 - 2.0)
+    assert not escape.Escape.better(same, a, ok)                   # a tie stays with the warm start
+    assert escape.Escape.better(R(ok=True, terminal_feasible=False, terminal_error=159.0, cost=1.0e6), a, ok)
+
+
+def test_attempts_that_keep_the_warm_start_back_off(scenario):
+    e = escape.Escape(scenario.mounting, 400.0, np.zeros((1, 2)), 0.5, scenario.settings, 2.0, 0.5)
+    e.due([[100.0, 0.0]], 0.5, cold=True)
+    solver = type('Solver', (), {'state': lambda self: {}, 'restore': lambda self, s: None})()
+    e.plans = lambda *args: []                  # no candidate: the attempt keeps the warm start
+    e.improve(solver, (), None, None)
+    assert e.wait == 4.0
+    for _ in range(5):
+        e.improve(solver, (), None, None)
+    assert e.wait == escape.BACKOFF * 2.0
+    assert not e.due([[100.0, 0.0]], 15.0, cold=False) and e.due([[100.0, 0.0]], 1.0, cold=False)
+    e.due([[90.0, 0.0]], 0.5, cold=False)      # progress: back to stall_time
+    assert e.wait == 2.0
+
+
 # -- the solver's hooks --------------------------------------------------------------------
 
 def test_restore_brings_back_the_warm_start(scenario):

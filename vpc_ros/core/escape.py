@@ -41,6 +41,8 @@ WALL_LENGTH = 4.0            # m, length of a flipping wall
 LOOKAHEAD = 0.35             # m, pure pursuit
 TURN_IN_PLACE = 0.7          # rad: a heading error beyond this turns in place
 ARRIVED = 0.03               # m from the path's end: the tracker stops
+GAIN = 0.05                  # a candidate of the same rank is kept when its cost J is this much lower
+BACKOFF = 8.0                # after attempts that keep the warm start, the wait doubles up to this x
 
 
 def landmark_points(features, depth, joints, mounting, focal_length):
@@ -127,23 +129,29 @@ def candidate_paths(goal, obstacles, inflation, flips=FLIPS):
 
     goal (2,) m and obstacles (No, 3) [x, y, r] in the robot frame; inflation (m):
     r_r + d_s.  Paths keep inflation + PATH_MARGIN[0] from the circles, or + PATH_MARGIN[1]
-    when no such path exists.  Empty when no path exists.
+    when no such path exists; a circle that would hold O_r or the goal is shrunk to leave
+    them 1 mm outside (the robot parked at d_s: the path starts by leaving the zone).
+    Empty when no path exists.
     """
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-    origin = np.zeros(2)
+    origin, goal = np.zeros(2), np.asarray(goal, dtype=float)
+    room = np.minimum(np.linalg.norm(obstacles[:, :2], axis=1),
+                      np.linalg.norm(obstacles[:, :2] - goal, axis=1)) - 1e-3
     for margin in PATH_MARGIN:
-        grow = inflation + margin
-        first = shortest_passage(origin, goal, obstacles, grow, resolution=RESOLUTION)
+        grown = np.column_stack((obstacles[:, :2], np.minimum(obstacles[:, 2] + inflation + margin, room)))
+        index = np.flatnonzero(grown[:, 2] > 0)           # the sensed obstacles' numbers
+        grown = grown[index]
+        first = shortest_passage(origin, goal, grown, 0.0, resolution=RESOLUTION)
         if first is not None:
             break
     if first is None:
         return []
     out = [('shortest path', first)]
-    for i in touched(first, obstacles, grow, 0.5 * RESOLUTION + 1e-3)[:flips]:
-        wall = flipping_wall(first, np.append(obstacles[i, :2], obstacles[i, 2] + grow), grow, origin, goal)
-        other = shortest_passage(origin, goal, obstacles, grow, resolution=RESOLUTION, blocked=wall)
+    for i in touched(first, grown, 0.0, 0.5 * RESOLUTION + 1e-3)[:flips]:
+        wall = flipping_wall(first, grown[i], inflation, origin, goal)
+        other = shortest_passage(origin, goal, grown, 0.0, resolution=RESOLUTION, blocked=wall)
         if other is not None:
-            out.append((f'obstacle {i} on its other side', other))
+            out.append((f'obstacle {index[i]} on its other side', other))
     return out
 
 
@@ -217,7 +225,8 @@ class Escape:
     mounting, focal_length (px): the camera; desired: S* (Nv, 2) px; delta_t: T_s (s);
     settings: the solver's VPCSettings (bounds, Nc, d_s, r_r); stall_time (s): an
     escape is due when ||S - S*|| has not improved by ``progress`` (px) for this long,
-    and at a cold start.
+    and at a cold start.  Each attempt that keeps the warm start doubles that wait (up to
+    BACKOFF times), an adopted plan or progress sets it back.
     """
 
     def __init__(self, mounting, focal_length, desired, delta_t, settings, stall_time, progress):
@@ -229,16 +238,16 @@ class Escape:
 
     def reset(self):
         """Forget the progress history (the next call at a cold start tries)."""
-        self.best, self.since = np.inf, 0.0
+        self.best, self.since, self.wait = np.inf, 0.0, self.stall_time
 
     def due(self, features, elapsed, cold):
         """Whether to try now: a cold start, or no progress of ``progress`` px for stall_time s."""
         error = float(np.linalg.norm(np.asarray(features, dtype=float) - self.desired))
         if error < self.best - self.progress:
-            self.best, self.since = error, 0.0
+            self.best, self.since, self.wait = error, 0.0, self.stall_time
             return cold
         self.since += float(elapsed)
-        if cold or self.since >= self.stall_time:
+        if cold or self.since >= self.wait:
             self.since = 0.0
             return True
         return False
@@ -258,10 +267,25 @@ class Escape:
                 for name, path in candidate_paths(goal, obstacles, inflation)]
 
     @staticmethod
-    def rank(result, acceptable):
-        """Sort key of a solver result, smaller is better: acceptable, terminal met, then cost."""
-        ok = acceptable(result)
-        return (not ok, result.terminal_feasible is False, float(result.cost) if ok else np.inf)
+    def better(trial, best, acceptable):
+        """Whether solver result ``trial`` beats ``best`` (a tie stays with ``best``).
+
+        Acceptable to the guard first, then the terminal constraint (8) met; when neither
+        meets it, a terminal error ||S_hat(k+Np) - S*|| lower by GAIN (the solver's own
+        priority: the elastic constraint's penalty outweighs the cost); then a cost J lower
+        by GAIN.
+        """
+        rank = [(not acceptable(r), r.terminal_feasible is False) for r in (trial, best)]
+        if rank[0] != rank[1]:
+            return rank[0] < rank[1]
+        if rank[0][0]:
+            return False
+        if rank[0][1]:
+            if trial.terminal_error < (1.0 - GAIN) * best.terminal_error:
+                return True
+            if trial.terminal_error > (1.0 + GAIN) * best.terminal_error:
+                return False
+        return float(trial.cost) < (1.0 - GAIN) * float(best.cost)
 
     def improve(self, solver, args, result, acceptable):
         """(result, note): the best of ``result`` and the solves from each candidate plan.
@@ -275,6 +299,7 @@ class Escape:
         except (ValueError, np.linalg.LinAlgError) as exc:
             return result, f'no candidate plans ({type(exc).__name__})'
         if not candidates:
+            self.wait = min(2.0 * self.wait, BACKOFF * self.stall_time)
             return result, 'tried: no free path to the goal estimate'
         best, best_name, best_state = result, None, solver.state()
         for name, plan in candidates:
@@ -282,9 +307,11 @@ class Escape:
                 trial = solver.solve_from(plan, *args)
             except (ValueError, np.linalg.LinAlgError):
                 continue
-            if self.rank(trial, acceptable) < self.rank(best, acceptable):
+            if self.better(trial, best, acceptable):
                 best, best_name, best_state = trial, name, solver.state()
         solver.restore(best_state)
+        self.wait = self.stall_time if best_name is not None else min(2.0 * self.wait,
+                                                                       BACKOFF * self.stall_time)
         if best_name is None:
             return result, f'tried {len(candidates)} plans, kept the warm start (cost {result.cost:.0f} px^2)'
         return best, (f'adopted the plan along the {best_name} (cost {best.cost:.0f} px^2, '

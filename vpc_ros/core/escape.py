@@ -26,11 +26,12 @@ Units: m, rad, s, px.  Frames: the robot frame at k (O_r at the origin, x forwar
 left), the camera frame F_c of vpc_ros.core.camera.
 """
 
+import math
+
 import numpy as np
 import scipy.optimize
 
 from vpc_ros.core.camera import back_project, pose_matrix, world_to_camera
-from vpc_ros.core.kinematics import step
 from vpc_ros.core.passage import segment_clearance, shortest_passage
 
 PATH_MARGIN = (0.08, 0.02)   # m beyond r_r + d_s: the paths' inflation, the second when the first has none
@@ -162,7 +163,7 @@ def track(path, target, joints, bounds, delta_t, n_c, lookahead=LOOKAHEAD):
     in place when the heading error exceeds TURN_IN_PLACE), stopping ARRIVED m from the
     end; the pan turns the optical axis towards ``target`` (2,) m (the landmark's centre)
     within its bounds; omega_t (a 4th input when the bounds have 4 values) is 0.
-    The motion is the exact kinematics (kinematics.step).
+    The motion is the exact arc of eq. (2) over each period.
     """
     lo, hi = np.asarray(bounds.lower, dtype=float), np.asarray(bounds.upper, dtype=float)
     path = np.asarray(path, dtype=float)
@@ -178,44 +179,46 @@ def track(path, target, joints, bounds, delta_t, n_c, lookahead=LOOKAHEAD):
 
     def progress_of(p, s_from):
         """Arc length of the point of the path nearest p, not behind s_from."""
-        best, best_s = np.inf, s_from
-        for i in range(len(seg)):
-            if cum[i + 1] < s_from:
-                continue
-            t = np.clip((p - path[i]) @ seg[i] / max(lengths[i] ** 2, 1e-12), 0.0, 1.0)
-            d = np.linalg.norm(path[i] + t * seg[i] - p)
-            if d < best and cum[i] + t * lengths[i] >= s_from - 1e-9:
-                best, best_s = d, cum[i] + t * lengths[i]
-        return best_s
+        t = np.clip(np.einsum('ij,ij->i', p - path[:-1], seg) / np.maximum(lengths ** 2, 1e-24), 0.0, 1.0)
+        at = cum[:-1] + t * lengths
+        gap = np.linalg.norm(path[:-1] + t[:, None] * seg - p, axis=1)
+        gap[at < s_from - 1e-9] = np.inf
+        return float(at[int(np.argmin(gap))]) if np.isfinite(gap).any() else s_from
 
-    joints = tuple(np.ravel(joints)) + (0.0,)
-    state = np.array([0.0, 0.0, 0.0, joints[0], joints[1]])
+    def drive(x, y, th, v, w):
+        """The exact arc of the base over one period (kinematics.step, in scalars)."""
+        a = w * delta_t
+        chord = v * delta_t * (math.sin(a / 2.0) / (a / 2.0) if abs(a) > 1e-9 else 1.0)
+        return x + chord * math.cos(th + a / 2.0), y + chord * math.sin(th + a / 2.0), th + a
+
+    x, y, th, pan = 0.0, 0.0, 0.0, float(np.ravel(joints)[0])
     plan = np.zeros((n_c, lo.size))
     s = 0.0
     for k in range(n_c):
-        p, th = state[:2], state[2]
+        p = np.array([x, y])
         s = progress_of(p, s)
         q = np.zeros(lo.size)
         if np.linalg.norm(path[-1] - p) > ARRIVED:
             aim = point_at(s + lookahead) if total - s > lookahead else path[-1]
             to = aim - p
-            alpha = (np.arctan2(to[1], to[0]) - th + np.pi) % (2.0 * np.pi) - np.pi
+            alpha = (math.atan2(to[1], to[0]) - th + math.pi) % (2.0 * math.pi) - math.pi
             if abs(alpha) > TURN_IN_PLACE:
                 q[1] = alpha / delta_t
             else:
                 dist = max(float(np.linalg.norm(to)), 1e-6)
-                kappa = 2.0 * np.sin(alpha) / dist
+                kappa = 2.0 * math.sin(alpha) / dist
                 v = min(hi[0], np.linalg.norm(path[-1] - p) / delta_t)
                 if abs(kappa) > 1e-9:
                     v = min(v, max(hi[1], -lo[1]) / abs(kappa))
                 q[0], q[1] = v, v * kappa
         q[:2] = np.clip(q[:2], lo[:2], hi[:2])
-        after = step(state, np.append(q[:3], 0.0)[:4] if lo.size == 4 else q[:3], delta_t)
-        bearing = np.arctan2(target[1] - after[1], target[0] - after[0]) - after[2]
-        want = (bearing - state[3] + np.pi) % (2.0 * np.pi) - np.pi
+        nx, ny, nth = drive(x, y, th, q[0], q[1])
+        bearing = math.atan2(target[1] - ny, target[0] - nx) - nth
+        want = (bearing - pan + math.pi) % (2.0 * math.pi) - math.pi
         q[2] = np.clip(want / delta_t, lo[2], hi[2])
         plan[k] = np.clip(q, lo, hi)
-        state = step(state, plan[k], delta_t)[:5]
+        x, y, th = drive(x, y, th, plan[k, 0], plan[k, 1])
+        pan += plan[k, 2] * delta_t
     return plan
 
 

@@ -36,12 +36,24 @@ def path_length(points):
 
 
 def _shorten(points, circles):
-    """The polyline with every vertex joined to the farthest later one it sees (free segment)."""
-    out, i = [points[0]], 0
-    while i < len(points) - 1:
-        j = len(points) - 1
-        while j > i + 1 and np.any(segment_clearance(points[i], points[j], circles) < 0.0):
-            j -= 1
+    """The polyline with each vertex joined to a far later vertex it sees (a free segment).
+
+    From each vertex: the last vertex if it is seen, else a bisection for the farthest seen
+    one (neighbouring grid cells always see each other).
+    """
+    def sees(i, j):
+        return not np.any(segment_clearance(points[i], points[j], circles) < 0.0)
+
+    out, i, last = [points[0]], 0, len(points) - 1
+    while i < last:
+        if sees(i, last):
+            j = last
+        else:
+            lo, hi = i + 1, last           # lo seen, hi not
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                lo, hi = (mid, hi) if sees(i, mid) else (lo, mid)
+            j = lo
         out.append(points[j])
         i = j
     return np.array(out)

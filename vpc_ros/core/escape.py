@@ -4,7 +4,8 @@ The VPC solver is a local optimiser over a non-convex free space: its warm start
 decides on which side of each obstacle the plan passes.  At a cold start and when
 ||S - S*|| stops improving (not at every step), :class:`Escape` proposes other initial
 plans and the solver solves from each of them (the same cost, the image error of eq.
-(6), and the same constraints); the best acceptable result is kept.  Everything is
+(6), and the same constraints); the best result is kept (:meth:`Escape.better`: acceptable
+to the guard, then the terminal constraint met or nearer, then a lower J).  Everything is
 computed in the robot frame at k from what the sensors report, without a map or
 localisation:
 
@@ -42,7 +43,7 @@ WALL_LENGTH = 4.0            # m, length of a flipping wall
 LOOKAHEAD = 0.35             # m, pure pursuit
 TURN_IN_PLACE = 0.7          # rad: a heading error beyond this turns in place
 ARRIVED = 0.03               # m from the path's end: the tracker stops
-GAIN = 0.05                  # a candidate of the same rank is kept when its cost J is this much lower
+GAIN = 0.05                  # relative: a candidate must lower the terminal error or J this much (better)
 BACKOFF = 8.0                # after attempts that keep the warm start, the wait doubles up to this x
 
 
@@ -61,7 +62,8 @@ def goal_camera_pose(points, desired, mounting, focal_length, tilt=0.0, guess=(0
     """([x_c, y_c, theta_c] robot frame, rms image residual px): the camera pose that sees ``points`` as S*.
 
     points (Nv, 3) m in the robot frame; desired S* (Nv, 2) px; the optical axis tilted
-    by ``tilt`` (rad).  Least squares from ``guess`` and from a pose facing the points.
+    by ``tilt`` (rad).  Least squares from ``guess`` and from a pose facing the points;
+    (None, inf) when a point would be behind that camera.
     """
     desired = np.asarray(desired, dtype=float).reshape(-1, 2)
 
@@ -244,7 +246,11 @@ class Escape:
         self.best, self.since, self.wait = np.inf, 0.0, self.stall_time
 
     def due(self, features, elapsed, cold):
-        """Whether to try now: a cold start, or no progress of ``progress`` px for stall_time s."""
+        """Whether to try now: a cold start, or no progress of ``progress`` px for the wait (s).
+
+        features (Nv, 2) px; elapsed (s) since the previous call.  The wait is stall_time,
+        doubled by each attempt that kept the warm start (class docstring).
+        """
         error = float(np.linalg.norm(np.asarray(features, dtype=float) - self.desired))
         if error < self.best - self.progress:
             self.best, self.since, self.wait = error, 0.0, self.stall_time

@@ -9,7 +9,8 @@
 configs: each configuration of Table 1, omega07_tilt (the Omega_7 scene with
 a tilt joint: robot.tilt_velocity_bounds [-0.1, 0.1], so Q has four inputs, Np =
 Nc = 60) and clutter20 (the Omega_7 scene with 20 circles, clutter_circles, and
-Np = Nc = 40: whatever the solver does, e.g. when stalled, is in its closed loop),
+Np = Nc = 40, vpc.escape.enabled: the guarded "project" runs include the escape's
+attempts, at the cold start and when stalled; the bare "solver" runs have none),
 runs its whole closed loop (exact plant,
 every step counted, the cold first step included), `--repeats` times; per run
 the median, p95 and max of the wall-clock solve time and the SQP iterations of
@@ -138,7 +139,8 @@ def circles_override(circles):
 # rows beyond Table 1: a shipped scene with overrides
 VARIANTS = {'omega07_tilt': ('omega07', ('robot.tilt_velocity_bounds:=[-0.1, 0.1]',)),
             'clutter20': ('omega07', (circles_override(clutter_circles(20)[2:]),
-                                      'vpc.prediction_horizon:=40', 'vpc.control_horizon:=40'))}
+                                      'vpc.prediction_horizon:=40', 'vpc.control_horizon:=40',
+                                      'vpc.escape.enabled:=true'))}
 ALL_CONFIGS = [f'omega{i:02d}' for i in range(1, 11)] + list(VARIANTS)
 SCALING_NP = (10, 20, 40, 60, 100)
 
@@ -417,6 +419,10 @@ def _solver(name, key):
     return lambda result: result['configs'][name]['solver'][key]
 
 
+def _project(name, key):
+    return lambda result: result['configs'][name]['project'][key]
+
+
 # (what, figure of a run's result, bound, at most?): the targets the figures are read against
 TARGETS = [
     ('Omega_6 solver median ms', _solver('omega06', 'median_ms'), 2.0, True),
@@ -431,6 +437,9 @@ TARGETS = [
     ('Omega_7 with a tilt joint: worst step ms', _solver('omega07_tilt', 'max_ms'), 20.0, True),
     ('20-obstacle scene (Np = Nc = 40): solver median ms', _solver('clutter20', 'median_ms'), 3.0, True),
     ('20-obstacle scene (Np = Nc = 40): worst step ms', _solver('clutter20', 'max_ms'), 30.0, True),
+    ('20-obstacle scene, guarded with the escape: median ms', _project('clutter20', 'median_ms'), 3.0, True),
+    ('20-obstacle scene, guarded with the escape: worst step ms', _project('clutter20', 'max_ms'), 30.0,
+     True),
     ('300 circles behind the start: median / the two alone', lambda r: r['many_obstacles']['ratio_300'], 2.0,
      True),
     ('3000 circles: steps answered later than the time budget',

@@ -32,15 +32,21 @@ class InputBounds:
 class VPCSettings:
     """Everything that defines one VPC problem except the measurements.
 
-    prediction_horizon Np and control_horizon Nc (steps); terminal_threshold
-    delta_tc (px, on ||S_hat(k+Np) - S*||); image bounds S_min / S_max per
-    point [X, Y] (px); safety_distance d_s and robot_radius r_r (m);
-    min_depth (m): every predicted landmark point stays this far in front of
-    the camera, the domain where the pinhole prediction (11) is valid.  This
-    visibility condition is not in the paper; without it the optimiser can
-    exploit the sign flip of points predicted behind the camera.
-    time_budget (s): no SQP iteration starts when it would end past this much
-    compute time in the control step (0: none; see VPCSolver.solve).
+    Attributes:
+        prediction_horizon: Np (steps).
+        control_horizon: Nc (steps, <= Np); inputs Q(k+Nc..k+Np-1) repeat Q(k+Nc-1).
+        bounds: InputBounds on Q.
+        terminal_enabled, terminal_threshold: constraint (8) and delta_tc (px, on
+            ||S_hat(k+Np) - S*||).
+        occultation_enabled, s_min, s_max: constraint (9), the image bounds per point [X, Y] (px).
+        obstacle_enabled, safety_distance, robot_radius: constraint (10), d_s and r_r (m).
+        min_depth: every predicted landmark point stays this far in front of the camera (m), the
+            domain where the pinhole prediction (11) is valid.  Not in the paper: without it the
+            optimiser can exploit the sign flip of points predicted behind the camera.
+        max_iterations: SQP iterations per solve (per level of a cold start).
+        tolerance: relative predicted decrease below which the SQP stops.
+        time_budget: no SQP iteration starts when it would end past this much compute time in the
+            control step (s; 0: none; see VPCSolver.solve).
     """
 
     prediction_horizon: int = 40

@@ -1,8 +1,7 @@
 """Gauss-Newton SQP for the VPC problem, with exact derivatives and a dense QP solver.
 
-Each iteration linearises the predicted features, base positions and
-constraints around the current free inputs U and solves the quadratic
-sub-problem
+Each iteration linearises the predicted features, base positions and constraints
+around the current free inputs U and solves the quadratic sub-problem
 
     min_d  g'd + 1/2 d'(H + mu_t C + lambda D)d + rho s_t   H = 2/Np J'J (Gauss-Newton), g = 2/Np J'r
     s.t.   lb - U <= d <= ub - U, |d| <= r (ub - lb)            input bounds (hard), trust region
@@ -11,57 +10,14 @@ sub-problem
            clearance + grad(clearance) d >= 0                   obstacles (10)
            z_hat + dz d >= min_depth                            points in front of the camera
 
-with DAQP (dual active-set), in least-distance form after a LAPACK Cholesky
-factorisation (_LeastDistanceQP; small QPs of the global model as they are,
-_DirectQP), over the inputs not at a bound: those
-at a bound stay there unless their multiplier shows the Lagrangian pushing
-them into the box, and then the QP is solved again with them.  When no row
-and no cut binds, DAQP is not called: with the global model the QP over the
-bounds alone is solved exactly in O(Nc) on the semi-separable form of its
-Gauss-Newton Hessian (box_qp), unless a row was active or violated at the
-start or the terminal curvature is in the Hessian (then DAQP), with or without
-a tilt (n_u = 3 or 4 inputs per free input); with the other models (no
-gram_blocks: the solver forms J'J), the unconstrained minimiser over the
-inputs not at a bound is taken when it lies in the box (_interior_step).
-Either is the solution when it meets every row and the terminal cut.  C is the
-Gauss-Newton curvature of the terminal constraint ||e_N||, weighted by its
-multiplier mu_t in the previous QP (the Lagrangian's Hessian), so that steps
-follow the cone.  Rows
-enter by constraint generation (those active or violated first, then every
-row the step violates), so the sub-problem is solved exactly with only a few
-rows.  The terminal constraint is always elastic: when it cannot be met the
-solver returns the best inputs that respect the bounds, the occultation and
-the obstacles, and reports the violation.  If the hard sub-problem is
-infeasible (e.g. the robot already inside a safety zone) the occultation and
-obstacle rows become elastic too and the violation is reported; the terminal
-penalty rho is raised while that makes the step meet the terminal plane better
-(steering), and no longer in this solve once it does not (Omega_8).  Steps are
-globalised by Levenberg-Marquardt damping lambda D (D = the mean Gauss-Newton
-diagonal times I), raised when the ratio of actual to predicted decrease of
-the l1 merit function is poor and lowered when it is good, and by an l-inf
-trust region r, a fraction of each input's range: the whole box (r = 1) at
-every solve until a step is poor, then a quarter of that step, doubled again
-after good steps that reach it.  The damping alone left a long step unchanged
-over several rejections (cold starts, far from the optimum); a trust region
-kept small all the time would make every bound active and DAQP slow.  A rejected step whose
-constraint violation grew gets a second-order correction first: its QP is the step's with
-other row bounds, so that QP is solved again from its active set (rebound) when it can be.
-A solve never returns a plan violating the occultation, obstacle or depth constraint (or a
-failed QP) while it met a plan within them: it returns its best such iterate
-('feasible_iterate'); when it met none (an infeasible warm start), it solves again from the
-hold plan, zero inputs, which meets them whenever the measurement does, so that every QP of
-that solve is feasible (a time-budget stop aside: the next solve goes on from its iterate).
-The iteration stops when the predicted decrease falls below ``tolerance`` (relative) with the
-hard constraints met or with no step left (a violation the sub-problem cannot
-repair, reported), or before an iteration that would overrun
-``time_budget`` (the next solve goes on from there: real-time iteration).  The
-last QP's step is not taken (it would need an evaluation): the plan returned is
-the last evaluated iterate.  When no row and no cut is active in that QP, the
-next solve starts from the plan plus that step (it gains less than the
-tolerance, but leaves the next solve fewer iterations and inputs exactly at
-their bounds); on the same measurements again the returned plan competes with
-it, so a repeated solve does not raise the cost.  The cost is scaled by 1/Np
-internally; reported costs are J of eq. (6).
+C: the Gauss-Newton curvature of ||e_N|| weighted by the terminal multiplier mu_t of the
+previous QP; lambda D: Levenberg-Marquardt damping; r: the l-inf trust region (a fraction of
+each input's range).  The QP goes to box_qp (no row binds: O(Nc) on the semi-separable J'J) or
+DAQP (least-distance form after a Cholesky factorisation, _LeastDistanceQP, or on the Hessian
+for small QPs, _DirectQP), rows entering by constraint generation.  The cost is scaled by 1/Np
+internally; reported costs are J of eq. (6).  The algorithm step by step (initial guess, cold
+start levels, steering, second-order correction, stopping, the feasible restart) and why each
+choice: docs/design.md, "The solver".
 """
 
 import dataclasses
@@ -87,23 +43,28 @@ _CUT = 'terminal cut'      # the tag of the terminal cut's row in _OuterApproxim
 class VPCResult:
     """Outcome of one VPC solve.
 
-    command: Q(k) to apply [v, omega_r, omega_p(, omega_t)] (n_u values); sequence: the Nc free
-    inputs (Nc, n_u);
-    prediction: the predicted features and base path for the sequence (without the
-    derivatives, about 1 MiB at Np = Nc = 60, which a run's records would keep);
-    cost: J of eq. (6) (px^2); terminal_error: ||S_hat(k+Np) - S*|| (px);
-    terminal_feasible: terminal_error <= delta_tc (None when the constraint
-    is disabled); occultation_violation (px), obstacle_violation and
-    depth_violation (m): the largest violation of each enabled constraint at
-    the predicted samples (0 when met); status: 'solved', 'max_iterations', 'time_budget'
-    (settings.time_budget ran out: the current iterate, constraints not guaranteed),
-    'feasible_iterate' (the SQP ended on a failed QP or a plan violating the occultation,
-    obstacle or depth constraint: the plan is its best iterate that met them),
-    'cold_start' (it ran out in the coarse levels of a cold start: the plan is
-    the coarse one, which ignores the terminal constraint and does not meet
-    every other one), 'terminal_infeasible', 'constraints_violated' or 'qp_failed'.
-    iterations: the SQP iterations of this solve, those of a cold start's coarser
-    levels included (each level runs at most settings.max_iterations).
+    Attributes:
+        command: Q(k) to apply, [v, omega_r, omega_p(, omega_t)] (m/s, rad/s), n_u values.
+        sequence: the Nc free inputs (Nc, n_u), same units.
+        prediction: the predicted features (px), depths (m), base path (m, robot frame at k)
+            and camera poses for the sequence, without the derivatives (about 1 MiB at
+            Np = Nc = 60, which a run's records would keep).
+        cost: J of eq. (6) (px^2).
+        terminal_error: ||S_hat(k+Np) - S*|| (px).
+        terminal_feasible: terminal_error <= delta_tc; None when (8) is disabled.
+        occultation_violation: the largest violation of (9) at the predicted samples (px, 0 when
+            met or disabled).
+        obstacle_violation: the same for (10) (m).
+        depth_violation: the same for the points' min_depth (m).
+        iterations: the SQP iterations of this solve, a cold start's coarser levels included
+            (each level runs at most settings.max_iterations).
+        solve_time_ms: the wall-clock time of the solve (ms).
+        status: 'solved'; 'max_iterations'; 'time_budget' (settings.time_budget ran out: the
+            current iterate, constraints not guaranteed); 'feasible_iterate' (the SQP ended on
+            a failed QP or a plan violating (9), (10) or the depth constraint: its best iterate
+            that met them); 'cold_start' (it ran out in the coarse levels of a cold start: the
+            coarse plan, which ignores (8) and may violate the others); 'terminal_infeasible';
+            'constraints_violated'; 'qp_failed'.
     """
 
     command: np.ndarray

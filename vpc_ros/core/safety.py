@@ -1,74 +1,11 @@
 """The guarded controller: a VPC solver wrapped in checks, a fallback, a recovery and a stop.
 
-:class:`SafeController` has the solver's interface, ``solve(features, depth,
-joints, obstacles, elapsed) -> GuardedResult`` (joints: theta_p or (theta_p,
-theta_t), rad; obstacles [x, y, r] in the robot frame at k, m; elapsed: s since
-the previous call's measurement), and is what the headless loop and the
-vpc_controller node run.  Commands and plans have n_u = len(bounds.lower)
-columns (3, or 4 with omega_t).  Features may come at another rate than the
-model's T_s: the warm start and the fallback plan are shifted by round(elapsed /
-T_s) whole steps (0 when they come faster than T_s: the same plan again), and
-the stall watchdog counts elapsed seconds.  The
-solver plans with the obstacle, depth and occultation constraints tightened by
-PLANNING_MARGIN (1e-5 m, 1e-3 px, :func:`planning_settings`); the guard checks
-the true ones.  Every control step ends in one of four modes:
-
-- ``vpc``: the solver's result is used when its command and plan are finite and
-  within the input bounds and its predicted horizon meets the obstacle (10),
-  depth and, when enabled, occultation (9) constraints to CONSTRAINT_TOLERANCE
-  (1e-6 m or px), checked here on the returned prediction.  An infeasible
-  terminal constraint (8) alone is accepted (the paper's Omega_8 drives on),
-  and so is the solver's ``constraints_violated`` when only the planning
-  margin is violated, and ``time_budget`` (the solve ran out of time: its
-  current plan).  A ``cold_start`` plan is not one for this problem: refused.
-- ``fallback``: when the solver fails (``qp_failed``, a violated constraint, a
-  non-finite or out-of-bound input, a malformed result, an exception), the
-  previous accepted plan shifted by one step (its last input repeated) is
-  re-evaluated with the current measurements (``solver.problem.evaluate``)
-  and applied if it still meets the same constraints and the bounds; it
-  becomes the solver's warm start, except after ``cold_start`` or
-  ``time_budget`` (the solver goes on where it stopped).  At most Np fallbacks
-  in a row.
-- ``recovery``: O_r inside a sensed obstacle's safety zone, |(x, y)| <
-  d_s + r_o + r_r by more than ZONE_TOLERANCE (1e-6 m), with the obstacle
-  constraint enabled (eq. 10 cannot hold at k, the solver is not asked).
-  Clearance depends only on O_r, so turning in place changes nothing, and
-  v >= 0 forbids reversing.  A motion direction m (unit, robot frame) is
-  usable when it moves away from every violated centre c_i, m . c_i / |c_i|
-  <= -kappa (kappa: half the best value any direction reaches), and its
-  straight segment to EXIT_MARGIN (0.01 m) outside the violated zones enters
-  no other sensed zone (nor goes deeper into one).  If the forward direction
-  (or, when v may be negative, the backward one) is usable, the robot drives
-  straight (omega_r = 0) at most RECOVERY_SPEED (a quarter) of the v bound, in
-  equal steps that end exactly EXIT_MARGIN outside: along a straight line from
-  O_r with m . c_i < 0 the distance to c_i grows monotonically.  Otherwise it
-  turns in place (v = 0) toward the usable direction reached soonest within
-  the omega_r bounds (directions every 0.5 deg).  The pan velocity is zero, so
-  the camera turns with the base (the landmark may leave the image); omega_t is zero too.  The
-  solver's warm start is reset; the VPC resumes once O_r is outside every
-  zone.  Recovery needs 0 within the v, omega_r and pan bounds; no way out
-  (surrounded, or every exit crosses another zone) is a stop.
-- ``stop``: the zero command, when no fallback is possible, the inputs are
-  unusable (non-finite features, obstacles or pan angle, depths <= 0), no
-  recovery exists, or the loop has stalled (:class:`Stall`: ||S - S*|| has not
-  improved by ``controller.stall_progress`` px for ``controller.stall_timeout``
-  s: a local minimum, or a limit cycle such as the one an uncompensated
-  measurement delay causes near the goal).  A stall stop lasts until
-  ||S - S*|| moves away from its value at the stop by that much (the robot
-  or the landmark was moved).  The stop is exactly zero even if a bound excludes zero.
-  The solver keeps its warm start (the robot stands, so the unshifted plan is
-  the right guess) unless it is non-finite or out of bounds.
-
-With a ``goal_threshold`` (px), once ||S - S*|| falls below it the mode is ``goal``:
-status 'goal reached', the zero command, latched (whatever is measured next) until
-reset().
-
-A final guard turns any other command that is non-finite or outside the input
-bounds into a stop.  The result keeps every field of VPCResult (cost, terminal
-error, prediction and violations describe the applied plan, against the true
-constraints) and adds ``mode``, ``reason`` (one line) and ``solver_status``.
-``status`` is the solver's status in mode ``vpc`` and ``'<mode>: <reason>'``
-otherwise (``'stopped: <reason>'``), the text the node publishes.
+:class:`SafeController` has the solver's interface, ``solve(features, depth, joints,
+obstacles, elapsed) -> GuardedResult``, and is what the headless loop and the vpc_controller
+node run.  Each step ends in one mode: ``vpc`` (the solver's plan, checked against the true
+constraints), ``fallback`` (the previous plan shifted and re-checked), ``recovery`` (straight
+out of a safety zone), ``stop`` (the zero command and why) or ``goal`` (latched).  The rules of
+each mode, the tolerances and margins below, and why: docs/design.md, "The guarded controller".
 """
 
 import inspect

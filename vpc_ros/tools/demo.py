@@ -222,65 +222,16 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, r
              and (n != 'fault_injector' or injector)]
     procs = launch(names)
     started_order = list(procs.items())
-    outputs = ['cmd_vel', 'pan_velocity', 'vpc/status', 'vpc/predicted_path', 'obstacles']
-    if scenario.tilt_is_input:
-        outputs.append('tilt_velocity')
-    if not ground_truth:
-        outputs += ['features', 'feature_extractor/status']
-    if p['obstacle_sensor.source'] == 'scan':
-        outputs.append('obstacle_sensor/status')
-    if injector:
-        outputs += ['features/raw', 'fault_injector/status']
+    outputs = _node_outputs(scenario, ground_truth, injector)
     deadline = time.monotonic() + 60.0
     while not all(recorder.matched_publishers(t) for t in outputs) and time.monotonic() < deadline:
         time.sleep(0.02)
     procs.update(launch(['simulator']))
     started_order.append(('simulator', procs['simulator']))
-    started = time.monotonic()
-    reason, shown, tty = 'timeout', -1, sys.stderr.isatty()
-    killed_wall = None
+    tty = sys.stderr.isatty()
     try:
-        while time.monotonic() - started < timeout:
-            time.sleep(0.02)
-            dead = [n for n, proc in procs.items() if proc.poll() is not None]
-            if dead:
-                reason = f'node(s) {", ".join(dead)} exited'
-                break
-            if latest[0] is not None and latest[0][0] != shown:
-                shown, error = latest[0]
-                if tty or shown % 10 == 0:
-                    print(f'{chr(13) if tty else ""}step {shown:4d}  error {error:8.2f} px',
-                          end='' if tty else '\n', file=sys.stderr, flush=True)
-                if error < p['run.convergence_threshold']:
-                    reason = 'converged'
-                    break
-                if shown >= p['run.max_steps']:
-                    reason = 'step limit'
-                    break
-            if restart and restart.killed_at_step is None and shown >= restart.kill_step:
-                procs.pop('vpc_controller').kill()
-                restart.killed_at_step, killed_wall = shown, time.monotonic()
-                print(f'vpc_demo: vpc_controller killed (SIGKILL) at step {shown}', file=sys.stderr)
-            if killed_wall is not None and time.monotonic() - killed_wall >= restart.after:
-                procs.update(launch(['vpc_controller'], append=True))
-                started_order.append(('vpc_controller', procs['vpc_controller']))
-                restart.restarted_at_step, killed_wall = shown, None
-                print(f'vpc_demo: vpc_controller restarted at step {shown}', file=sys.stderr)
-
-        # let the bag catch up with what the monitor saw: steps 0..shown of the simulator's
-        # topics (a step published again counts again) and the answers to steps 0..shown-1
-        # (one status per answered step)
-        seen = max(shown + 1, published[0])
-
-        def recorded():
-            counts = recorder.counts
-            return (all(counts.get(t, 0) >= seen for t in ('/odom', '/joint_states',
-                                                            '/features/ground_truth'))
-                    and counts.get('/vpc/status', 0) >= shown)
-
-        end = time.monotonic() + 5.0
-        while not recorded() and time.monotonic() < end:
-            time.sleep(0.02)
+        reason, shown = _watch(procs, started_order, latest, p, timeout, launch, restart, tty)
+        _catch_up(recorder, shown, published[0])
     finally:
         stop_nodes(procs)
         recorder.close()
@@ -293,6 +244,74 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, r
     for _, proc in started_order:
         proc.wait()                               # the killed controller: reaped
     return reason, recorder, [(name, proc.returncode) for name, proc in started_order]
+
+
+def _node_outputs(scenario, ground_truth, injector):
+    """The topics the recorder must have matched before the simulator starts the run."""
+    outputs = ['cmd_vel', 'pan_velocity', 'vpc/status', 'vpc/predicted_path', 'obstacles']
+    if scenario.tilt_is_input:
+        outputs.append('tilt_velocity')
+    if not ground_truth:
+        outputs += ['features', 'feature_extractor/status']
+    if scenario.params['obstacle_sensor.source'] == 'scan':
+        outputs.append('obstacle_sensor/status')
+    if injector:
+        outputs += ['features/raw', 'fault_injector/status']
+    return outputs
+
+
+def _watch(procs, started_order, latest, p, timeout, launch, restart, tty):
+    """Watch a started run until it ends: (reason, the last step shown).
+
+    latest: [(step, feature error px) or None], set by the ground-truth subscription; the
+    controller is killed and restarted as ``restart`` asks (its new process appended to
+    started_order).
+    """
+    started = time.monotonic()
+    reason, shown, killed_wall = 'timeout', -1, None
+    while time.monotonic() - started < timeout:
+        time.sleep(0.02)
+        dead = [n for n, proc in procs.items() if proc.poll() is not None]
+        if dead:
+            return f'node(s) {", ".join(dead)} exited', shown
+        if latest[0] is not None and latest[0][0] != shown:
+            shown, error = latest[0]
+            if tty or shown % 10 == 0:
+                print(f'{chr(13) if tty else ""}step {shown:4d}  error {error:8.2f} px',
+                      end='' if tty else '\n', file=sys.stderr, flush=True)
+            if error < p['run.convergence_threshold']:
+                return 'converged', shown
+            if shown >= p['run.max_steps']:
+                return 'step limit', shown
+        if restart and restart.killed_at_step is None and shown >= restart.kill_step:
+            procs.pop('vpc_controller').kill()
+            restart.killed_at_step, killed_wall = shown, time.monotonic()
+            print(f'vpc_demo: vpc_controller killed (SIGKILL) at step {shown}', file=sys.stderr)
+        if killed_wall is not None and time.monotonic() - killed_wall >= restart.after:
+            procs.update(launch(['vpc_controller'], append=True))
+            started_order.append(('vpc_controller', procs['vpc_controller']))
+            restart.restarted_at_step, killed_wall = shown, None
+            print(f'vpc_demo: vpc_controller restarted at step {shown}', file=sys.stderr)
+    return reason, shown
+
+
+def _catch_up(recorder, shown, published, wait=5.0):
+    """Let the bag catch up with what the monitor saw (at most ``wait`` s).
+
+    Steps 0..shown of the simulator's topics (a step published again counts again:
+    ``published`` ground-truth messages) and the answers to steps 0..shown-1 (one status per
+    answered step).
+    """
+    seen = max(shown + 1, published)
+
+    def recorded():
+        counts = recorder.counts
+        return (all(counts.get(t, 0) >= seen for t in ('/odom', '/joint_states', '/features/ground_truth'))
+                and counts.get('/vpc/status', 0) >= shown)
+
+    end = time.monotonic() + wait
+    while not recorded() and time.monotonic() < end:
+        time.sleep(0.02)
 
 
 def node_exits(codes, restart=None):

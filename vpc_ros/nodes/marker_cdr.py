@@ -42,91 +42,114 @@ def read_markers(raw):
     the alignment repeats) and every following marker of that size has the same length fields
     and frame_id bytes, the rest are read at once as rows of that size (numpy).
     """
-    data = bytes(raw)
-    if len(data) < 8 or data[0] != 0 or data[1] not in (0, 1):
-        raise ValueError('not a CDR-encoded message (bad encapsulation header)')
-    end = '<' if data[1] == 1 else '>'
-    u32, i32x3 = struct.Struct(end + 'I'), struct.Struct(end + 'iii')
-    stamp, f64x3 = struct.Struct(end + 'iI'), struct.Struct(end + 'ddd')
-    size = len(data)
-    data += bytes(8)                             # room for the padding the last marker does not have
-    out = MarkerFields()
-    layout = []                                  # the current marker's (offset, length) of its length fields
+    reader = _MarkerReader(raw)
+    try:
+        markers, pos = reader.count(4)
+        if markers > reader.size:
+            raise ValueError(f'{markers} markers in {reader.size} bytes')
+        for i in range(markers):
+            pos += -(pos - 4) % 4
+            first = pos
+            pos, at = reader.walk(pos)
+            rest = markers - i - 1
+            if i < FAST_TRIES and rest > 1 and reader.alike(first, pos + -(pos - 4) % 4 - first, rest, at):
+                break
+    except struct.error:
+        raise ValueError('truncated message') from None
+    return reader.out
 
-    def count(pos):                              # a uint32 length at pos (aligned): (value, next pos)
+
+class _MarkerReader:
+    """The bytes of one serialized MarkerArray and the MarkerFields read from them so far (``out``)."""
+
+    def __init__(self, raw):
+        data = bytes(raw)
+        if len(data) < 8 or data[0] != 0 or data[1] not in (0, 1):
+            raise ValueError('not a CDR-encoded message (bad encapsulation header)')
+        self.end = end = '<' if data[1] == 1 else '>'
+        self.u32, self.i32x3 = struct.Struct(end + 'I'), struct.Struct(end + 'iii')
+        self.stamp, self.f64x3 = struct.Struct(end + 'iI'), struct.Struct(end + 'ddd')
+        self.size = len(data)
+        self.data = data + bytes(8)              # room for the padding the last marker does not have
+        self.out = MarkerFields()
+        self.layout = []                         # the current marker's (offset, length) of its length fields
+
+    def count(self, pos):
+        """A uint32 length at pos (aligned): (value, next pos)."""
         pos += -(pos - 4) % 4
-        layout.append((pos, 4))
-        return u32.unpack_from(data, pos)[0], pos + 4
+        self.layout.append((pos, 4))
+        return self.u32.unpack_from(self.data, pos)[0], pos + 4
 
-    def skip_string(pos):
-        length, pos = count(pos)
+    def skip_string(self, pos):
+        length, pos = self.count(pos)
         return pos + length
 
-    def skip_sequence(pos, item, align):
-        n, pos = count(pos)
+    def skip_sequence(self, pos, item, align):
+        n, pos = self.count(pos)
         if n:
             pos += -(pos - 4) % align
         pos += n * item
-        if pos > size:
+        if pos > self.size:
             raise ValueError('a sequence runs past the end')
         return pos
 
-    def walk(pos):
+    def walk(self, pos):
         """Read the marker at pos (aligned to 4); returns its end and the offsets of its fields."""
-        layout.clear()
+        data, out = self.data, self.out
+        self.layout.clear()
         at = {'stamp': pos}
-        out.stamps.append(stamp.unpack_from(data, pos))
-        length, pos = count(pos + 8)
-        if pos + length > size or length == 0:
+        out.stamps.append(self.stamp.unpack_from(data, pos))
+        length, pos = self.count(pos + 8)
+        if pos + length > self.size or length == 0:
             raise ValueError('a frame_id runs past the end')
-        layout.append((pos, length))
+        self.layout.append((pos, length))
         out.frames.append(data[pos:pos + length - 1].decode('utf-8', 'replace'))
-        pos = skip_string(pos + length)                  # ns
+        pos = self.skip_string(pos + length)             # ns
         pos += -(pos - 4) % 4
         at['kind'] = pos
-        _, kind, action = i32x3.unpack_from(data, pos)
+        _, kind, action = self.i32x3.unpack_from(data, pos)
         out.types.append(kind)
         out.actions.append(action)
         pos += 12
         pos += -(pos - 4) % 8
         at['position'] = pos
-        x, y, _ = f64x3.unpack_from(data, pos)           # pose.position
-        sx, sy, _ = f64x3.unpack_from(data, pos + 56)    # scale, after the orientation (4 doubles)
+        x, y, _ = self.f64x3.unpack_from(data, pos)      # pose.position
+        sx, sy, _ = self.f64x3.unpack_from(data, pos + 56)   # scale, after the orientation (4 doubles)
         out.x.append(x)
         out.y.append(y)
         out.scale_x.append(sx)
         out.scale_y.append(sy)
         pos += 80                                        # position, orientation, scale
         pos += 16 + 8 + 1                                # color (4 floats), lifetime, frame_locked
-        pos = skip_sequence(pos, 24, 8)                  # points
-        pos = skip_sequence(pos, 16, 4)                  # colors
-        pos = skip_string(pos)                           # texture_resource
-        pos = skip_string(pos + -(pos - 4) % 4 + 8)      # texture: stamp, frame_id
-        pos = skip_string(pos)                           # texture.format
-        pos = skip_sequence(pos, 1, 1)                   # texture.data
-        pos = skip_sequence(pos, 8, 4)                   # uv_coordinates
-        pos = skip_string(skip_string(pos))              # text, mesh_resource
-        pos = skip_string(pos)                           # mesh_file.filename
-        pos = skip_sequence(pos, 1, 1) + 1               # mesh_file.data, mesh_use_embedded_materials
-        if pos > size:
+        pos = self.skip_sequence(pos, 24, 8)             # points
+        pos = self.skip_sequence(pos, 16, 4)             # colors
+        pos = self.skip_string(pos)                      # texture_resource
+        pos = self.skip_string(pos + -(pos - 4) % 4 + 8)     # texture: stamp, frame_id
+        pos = self.skip_string(pos)                      # texture.format
+        pos = self.skip_sequence(pos, 1, 1)              # texture.data
+        pos = self.skip_sequence(pos, 8, 4)              # uv_coordinates
+        pos = self.skip_string(self.skip_string(pos))    # text, mesh_resource
+        pos = self.skip_string(pos)                      # mesh_file.filename
+        pos = self.skip_sequence(pos, 1, 1) + 1          # mesh_file.data, mesh_use_embedded_materials
+        if pos > self.size:
             raise ValueError('a marker runs past the end')
         return pos, at
 
-    def alike(first, width, rows, at):
+    def alike(self, first, width, rows, at):
         """Read ``rows`` markers of ``width`` bytes from ``first`` if they match the one walked there."""
-        if width % 8 or first + (rows + 1) * width > size + 3:    # the last marker ends unpadded
+        if width % 8 or first + (rows + 1) * width > self.size + 3:    # the last marker ends unpadded
             return False
-        block = np.frombuffer(data, np.uint8, (rows + 1) * width, first).reshape(rows + 1, width)
-        fixed = np.concatenate([np.arange(o - first, o - first + n) for o, n in layout])
+        block = np.frombuffer(self.data, np.uint8, (rows + 1) * width, first).reshape(rows + 1, width)
+        fixed = np.concatenate([np.arange(o - first, o - first + n) for o, n in self.layout])
         if not np.array_equal(block[1:, fixed], np.broadcast_to(block[0, fixed], (rows, fixed.size))):
             return False
-        order = np.dtype(np.int32).newbyteorder(end)
 
         def column(offset, dtype, n=1):
             values = block[1:, offset - first:offset - first + n * dtype.itemsize].copy()
             return values.view(dtype).reshape(rows, n)
 
-        s32, f64 = np.dtype(order), np.dtype(np.float64).newbyteorder(end)
+        out = self.out
+        s32, f64 = np.dtype(np.int32).newbyteorder(self.end), np.dtype(np.float64).newbyteorder(self.end)
         secs = column(at['stamp'], s32, 2)
         out.stamps += list(zip(secs[:, 0].tolist(), (secs[:, 1].astype(np.int64) % 2**32).tolist()))
         kinds = column(at['kind'], s32, 3)
@@ -139,21 +162,6 @@ def read_markers(raw):
         out.scale_y += scale[:, 1].tolist()
         out.frames += out.frames[-1:] * rows
         return True
-
-    try:
-        markers, pos = count(4)
-        if markers > size:
-            raise ValueError(f'{markers} markers in {size} bytes')
-        for i in range(markers):
-            pos += -(pos - 4) % 4
-            first = pos
-            pos, at = walk(pos)
-            rest = markers - i - 1
-            if i < FAST_TRIES and rest > 1 and alike(first, pos + -(pos - 4) % 4 - first, rest, at):
-                break
-    except struct.error:
-        raise ValueError('truncated message') from None
-    return out
 
 
 def obstacles_from_serialized(raw, base_frame):

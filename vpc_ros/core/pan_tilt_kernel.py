@@ -140,6 +140,10 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
     and diag (m, n_u, n_u), n_g = n_u + 1 (module docstring; else empty arrays), and whether
     the features, depths and their derivatives are all finite.  ValueError when ``free`` is
     not such an index.
+
+    One compiled function of the whole pass on purpose: the step's rollout, chain rule and
+    running Gram sums share the loop's scalars; split into functions they would pass (or
+    allocate) per-step arrays, the temporaries this kernel exists to avoid.
     """
     n, nv, n_u = q.shape[0], features.shape[0], q.shape[1]
     if free.shape[0] != n or n == 0 or free[0] != 0:

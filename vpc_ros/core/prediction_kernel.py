@@ -182,6 +182,10 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     and diag (m, 3, 3) (see _gram_blocks; else empty arrays), and whether the features,
     depths and their derivatives are all finite.
     ValueError when ``free`` is not such an index (as kinematics.Rollout).
+
+    One compiled function of the whole pass on purpose: the step's rollout, chain rule and
+    running Gram sums share the loop's scalars; split into functions they would pass (or
+    allocate) per-step arrays, the temporaries this kernel exists to avoid.
     """
     n, nv = q.shape[0], features.shape[0]
     if free.shape[0] != n or n == 0 or free[0] != 0:

@@ -15,8 +15,14 @@ depend on --jobs.
 Conditions, on the same starts: 'noisy' (the default) feeds the controller
 features with Gaussian noise of --feature-noise px (each coordinate, each
 step) and depths times (1 + N(0, --depth-noise)); 'exact' (--conditions
-noisy,exact adds it as a baseline) feeds the exact measurements.  The
-plant, the obstacle sensing and every reported figure stay exact.  The
+noisy,exact adds it as a baseline) feeds the exact measurements; 'feature'
+the feature noise alone, 'depth' the depth noise alone (they act differently:
+the depths scale the predicted motion of the points).  The plant, the
+obstacle sensing and every reported figure stay exact.  With
+``-p landmark_filter.enabled:=true`` the controller is fed the landmark
+filter's estimate (vpc_ros.core.landmark_filter); the study then reports the
+estimate's error against the exact measurement beside the raw measurement's
+(per point and step: pixel error ||S_j - S_j(exact)||, relative depth error).  The
 controller is the closed loop's default, the guarded one (make_controller:
 fallback, recovery, stop), or with --controller bare the VPC solver alone
 (make_solver).
@@ -31,8 +37,10 @@ stops (as in summary.json), steps per guard mode (vpc, fallback, recovery,
 stop), steps whose solver status was 'qp_failed' or
 'constraints_violated', whether the landmark left the image, and the SQP
 iterations (all steps, and the most in one step, a cold start's coarse levels
-included).  Success =
-converged without collision.  Prints a table per condition; --json writes the
+included), steps stopped by the stall watchdog, the landmark filter's resets,
+and the measurement errors (raw and estimate: median and p95).  Success =
+converged without collision; within 2 px: the final ||S - S*|| < 2 px
+(exact features) without collision.  Prints a table per condition; --json writes the
 summary and every run; --report writes the printed result as docs/robustness.md
 (machine, date, command).
 """
@@ -63,7 +71,8 @@ START_REGION = {'x_r': (-0.5, 0.5), 'y_r': (-2.0, -1.0), 'theta_r': (-0.4, 0.4),
 ARC_SAMPLES = 10            # clearance samples per sampling period (both ends included)
 ZONE_TOLERANCE = 1e-6       # m: clearance below d_s by more than this counts as entering the zone
 FAILED_STATUSES = ('qp_failed', 'constraints_violated')
-CONDITIONS = ('noisy', 'exact')
+CONDITIONS = ('noisy', 'exact', 'feature', 'depth')
+WITHIN_PX = 2.0             # px: the 'within 2 px' rate counts final errors below this
 CONTROLLERS = {'guarded': make_controller, 'bare': make_solver}
 MODES = ('vpc', 'fallback', 'recovery', 'stop')
 
@@ -88,15 +97,35 @@ class NoisyMeasurements:
         self.feature_sigma = float(feature_sigma)
         self.depth_sigma = float(depth_sigma)
         self.rng = rng
+        # per step: pixel error (Nv,) px and relative depth error (Nv,) of what was measured
+        # and of what the controller was fed (its 'estimate', when it has one)
+        self.errors = {'raw_px': [], 'raw_depth': [], 'estimate_px': [], 'estimate_depth': []}
 
     def solve(self, features, depth, theta_p, obstacles=()):
         features = np.asarray(features, dtype=float)
         depth = np.asarray(depth, dtype=float)
         noisy_features = features + self.rng.normal(0.0, self.feature_sigma, features.shape)
         noisy_depth = depth * (1.0 + self.rng.normal(0.0, self.depth_sigma, depth.shape))
-        return self.solver.solve(noisy_features, noisy_depth, theta_p, obstacles)
+        result = self.solver.solve(noisy_features, noisy_depth, theta_p, obstacles)
+        self._record(features, depth, 'raw', noisy_features, noisy_depth)
+        estimate = getattr(self.solver, 'estimate', None)
+        if estimate is not None:
+            self._record(features, depth, 'estimate', *estimate)
+        return result
+
+    def _record(self, features, depth, name, seen_features, seen_depth):
+        if np.shape(seen_features) == features.shape and np.shape(seen_depth) == depth.shape:
+            self.errors[f'{name}_px'].append(np.linalg.norm(np.asarray(seen_features) - features, axis=-1))
+            self.errors[f'{name}_depth'].append(np.abs(np.asarray(seen_depth) / depth - 1.0))
+
+    def error_figures(self):
+        """Median and p95 of each recorded error (px, or relative for depths); None when not recorded."""
+        return {f'{name}_{q}': (float(np.percentile(np.concatenate(values), pc)) if values else None)
+                for name, values in self.errors.items() for q, pc in (('median', 50), ('p95', 95))}
 
     def __getattr__(self, name):
+        if name == 'solver':                      # not yet set (copy, unpickling)
+            raise AttributeError(name)
         return getattr(self.solver, name)
 
 
@@ -175,6 +204,9 @@ def run_record(scenario, run):
     iterations = [int(rec.result.iterations) for rec in run.steps]
     return {
         'converged': bool(run.converged),
+        'within_2px': bool(float(np.linalg.norm(run.final_features - run.desired)) < WITHIN_PX
+                           and not (clearance is not None and clearance < 0.0)),
+        'stall_steps': sum(str(getattr(rec.result, 'reason', '')).startswith('stalled') for rec in run.steps),
         'steps': len(run.steps),
         'final_state': [float(v) for v in run.final_state],
         'final_feature_error_px': float(np.linalg.norm(run.final_features - run.desired)),
@@ -211,15 +243,26 @@ def run_start(index, seed, conditions, feature_noise, depth_noise, max_steps=Non
     out = {'index': index, 'start': start.tolist(), 'rejected': dict(rejected), 'noise_seed': noise_seed,
            'conditions': {}}
     for condition in conditions:
-        solver = CONTROLLERS[controller](scenario)
-        if condition == 'noisy':
-            solver = NoisyMeasurements(solver, feature_noise, depth_noise, np.random.default_rng(noise_seed))
+        inner = CONTROLLERS[controller](scenario)
+        sigmas = condition_noise(condition, feature_noise, depth_noise)
+        solver = NoisyMeasurements(inner, *sigmas, np.random.default_rng(noise_seed))
         started = time.perf_counter()
         run = run_closed_loop(scenario, max_steps=max_steps, solver=solver)
         record = run_record(scenario, run)
         record['wall_s'] = time.perf_counter() - started
+        record['measurement_errors'] = solver.error_figures()
+        record['_step_errors'] = {k: np.concatenate(v).tolist() if v else []
+                                  for k, v in solver.errors.items()}
+        estimator = getattr(inner, 'filter', None)
+        record['filter_resets'] = None if estimator is None else int(estimator.resets)
         out['conditions'][condition] = record
     return out
+
+
+def condition_noise(condition, feature_noise, depth_noise):
+    """(feature std px, relative depth std) of a condition: noisy, exact, feature or depth."""
+    return {'noisy': (feature_noise, depth_noise), 'exact': (0.0, 0.0), 'feature': (feature_noise, 0.0),
+            'depth': (0.0, depth_noise)}[condition]
 
 
 def _run_start(job):
@@ -236,9 +279,20 @@ def summarise(records, safety_distance):
     steps = np.array([r['steps'] for r in records])
     final = np.array([r['final_feature_error_px'] for r in records])
     stops = np.array([r['forward_stops'] for r in records])
+    errors = {}
+    for name in ('raw_px', 'raw_depth', 'estimate_px', 'estimate_depth'):
+        values = [v for r in records for v in r.get('_step_errors', {}).get(name, [])]
+        for q, pc in (('median', 50), ('p95', 95)):
+            errors[f'{name}_{q}'] = float(np.percentile(values, pc)) if values else None
     return {
         'runs': n,
         'success_rate': float(np.mean(converged & ~collision)),
+        'within_2px_rate': float(np.mean([r.get('within_2px', False) for r in records])),
+        'within_2px': int(sum(r.get('within_2px', False) for r in records)),
+        'runs_with_stall_stop': int(sum(r.get('stall_steps', 0) > 0 for r in records)),
+        'filter_resets': (None if any(r.get('filter_resets') is None for r in records)
+                          else int(sum(r['filter_resets'] for r in records))),
+        'measurement_errors': errors,
         'converged': int(converged.sum()),
         'collisions': int(collision.sum()),
         'safety_zone_entered': int(sum(r['safety_zone_entered'] for r in records)),
@@ -289,6 +343,9 @@ def run_study(config='omega07', runs=100, seed=0, jobs=1, conditions=CONDITIONS,
         rejected.update(r['rejected'])
     summary = {c: summarise([r['conditions'][c] for r in results], safety_distance)
                for c in conditions}
+    for r in results:                     # the per-step errors are summarised, not kept
+        for record in r['conditions'].values():
+            record.pop('_step_errors', None)
     return {'runs': results, 'summary': summary, 'rejected': dict(rejected),
             'draws': runs + sum(rejected.values())}
 
@@ -299,7 +356,7 @@ def _scenario_params(config, overrides):
 
 HEADER = (f'{"condition":9s} {"runs":>4s} {"success":>7s} {"conv":>4s} {"coll":>4s} {"in d_s":>6s} '
           f'{"clear m":>7s} {"arc m":>6s} {"steps":>7s} {"final px":>17s} {"fwd stops":>9s} '
-          f'{"fb/rec/stop":>11s} {"lost":>4s}')
+          f'{"fb/rec/stop":>11s} {"lost":>4s} {"< 2 px":>6s}')
 
 
 def table_row(condition, s):
@@ -309,17 +366,36 @@ def table_row(condition, s):
     final = (f'{s["final_error_px_median"]:.2f}/{s["final_error_px_p95"]:.2f}/'
              f'{s["final_error_px_max"]:.1f}')
     guard = f'{s["runs_with_fallback"]}/{s["runs_with_recovery"]}/{s["runs_with_stop"]}'
+    within = f'{100 * s["within_2px_rate"]:.0f}%' if 'within_2px_rate' in s else '-'
     return (f'{condition:9s} {s["runs"]:4d} {100 * s["success_rate"]:6.0f}% {s["converged"]:4d} '
             f'{s["collisions"]:4d} {s["safety_zone_entered"]:6d} {clear:>7s} {arc:>6s} '
             f'{s["steps_median"]:>3.0f}/{s["steps_max"]:<3d} {final:>17s} '
-            f'{s["forward_stops_mean"]:>4.1f}/{s["forward_stops_max"]:<4d} {guard:>11s} {s["view_lost"]:4d}')
+            f'{s["forward_stops_mean"]:>4.1f}/{s["forward_stops_max"]:<4d} {guard:>11s} {s["view_lost"]:4d} '
+            f'{within:>6s}')
 
 
 LEGEND = """success: converged without collision; conv: converged; coll: robot and obstacle discs overlap
 on an executed arc; in d_s: clearance at a sampling instant < d_s = {d_s:g} m; clear / arc: least
 clearance of all runs at the sampling instants / along the arcs; steps: median/max; final px:
 ||S - S*|| at the end, median/p95/max; fwd stops: mean/max per run; fb/rec/stop: runs where the
-guard fell back / recovered / stopped; lost: runs where the landmark left the image"""
+guard fell back / recovered / stopped; lost: runs where the landmark left the image; < 2 px: runs
+ending within 2 px of S* (exact features) without collision"""
+
+
+def error_line(condition, s):
+    """The measurement errors of a condition summary: raw and fed to the VPC, median/p95 (one line)."""
+    e = s.get('measurement_errors') or {}
+
+    def pair(name, scale=1.0, unit=' px'):
+        med, p95 = e.get(f'{name}_median'), e.get(f'{name}_p95')
+        return '-' if med is None else f'{scale * med:.2f}/{scale * p95:.2f}{unit}'
+
+    fed = ('the filter estimate ' + pair('estimate_px') + ', depth ' + pair('estimate_depth', 100, ' %')
+           if e.get('estimate_px_median') is not None else 'no filter')
+    resets = '' if s.get('filter_resets') is None else f', {s["filter_resets"]} filter resets'
+    return (f'{condition}: error vs exact, median/p95 per point and step: measured '
+            f'{pair("raw_px")}, depth {pair("raw_depth", 100, " %")}; {fed}{resets}; '
+            f'{s.get("runs_with_stall_stop", 0)} runs stopped by the stall watchdog')
 
 
 def result_lines(out):
@@ -327,14 +403,18 @@ def result_lines(out):
     region = ', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in out['start_region'].items())
     rejected = ', '.join(f'{n} {why}' for why, n in sorted(out['rejected'].items())) or 'none'
     d_s = next(iter(out['summary'].values()))['safety_distance_m']
+    overrides = [o.replace(' ', '') for o in out.get('overrides', [])]
+    filtered = ' with the landmark filter' if 'landmark_filter.enabled:=true' in overrides else ''
     return [f'machine: {out["machine"]}',
             f'{out["config"]}: {len(out["runs"])} starts ({region}); {out["draws"]} draws, '
             f'rejected: {rejected}',
-            f'controller {out["controller"]}; noise (noisy): features {out["feature_noise_px"]:g} px, depth '
-            f'{100 * out["depth_noise"]:g} %; seed {out["seed"]}; {out["jobs"]} jobs; {out["wall_s"]:.0f} s',
+            f'controller {out["controller"]}{filtered}; noise (noisy): features '
+            f'{out["feature_noise_px"]:g} px, depth {100 * out["depth_noise"]:g} %; seed {out["seed"]}; '
+            f'{out["jobs"]} jobs; {out["wall_s"]:.0f} s',
             HEADER, '-' * len(HEADER),
             *(table_row(condition, summary) for condition, summary in out['summary'].items()),
             LEGEND.format(d_s=d_s),
+            *(error_line(condition, summary) for condition, summary in out['summary'].items()),
             '; '.join(f'{c}: {v["wall_s_per_run"]:.1f} s per run, {v["runs_with_failed_solves"]} runs with a '
                       f'failed solve, {v["sqp_iterations_per_step"]:.2f} SQP iterations per step (at most '
                       f'{v["max_step_iterations"]} in one)' for c, v in out['summary'].items())]
@@ -357,7 +437,9 @@ def parse_args(argv):
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--jobs', type=int, default=2, help='worker processes (default 2)')
     parser.add_argument('--config', default='omega07', help='params file or shipped scene (default omega07)')
-    parser.add_argument('--conditions', default='noisy', help='noisy (default), exact or noisy,exact')
+    parser.add_argument('--conditions', default='noisy',
+                        help='comma list of noisy (default), exact, feature (feature noise alone), '
+                        'depth (depth noise alone)')
     parser.add_argument('--controller', choices=sorted(CONTROLLERS), default='guarded',
                         help='guarded (the closed loop default) or bare (the VPC solver alone)')
     parser.add_argument('--feature-noise', type=float, default=1.0, help='feature noise std (px)')

@@ -15,6 +15,7 @@ import numpy as np
 
 from vpc_ros.core.camera import project, world_to_camera
 from vpc_ros.core.kinematics import step
+from vpc_ros.core.landmark_filter import FilteredController, landmark_filter
 from vpc_ros.core.prediction import make_model
 from vpc_ros.core.safety import SafeController, Stall, planning_settings
 from vpc_ros.core.solver import VPCSolver
@@ -58,13 +59,17 @@ def make_controller(scenario):
     """The guarded controller: SafeController on the scenario's constraints, around a VPCSolver.
 
     The solver plans with the constraints tightened (:func:`~vpc_ros.core.safety.planning_settings`).
+    With ``landmark_filter.enabled`` it is fed the landmark filter's estimate
+    (:class:`~vpc_ros.core.landmark_filter.FilteredController`).
     """
     p = scenario.params
     solver = make_solver(scenario, planning_settings(scenario.settings, p['vpc.obstacle_planning_margin']))
-    return SafeController(solver, scenario.delta_t, scenario.settings,
-                          stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
-                                      scenario.desired_features()),
-                          goal_threshold=p['run.convergence_threshold'])
+    guarded = SafeController(solver, scenario.delta_t, scenario.settings,
+                             stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
+                                         scenario.desired_features()),
+                             goal_threshold=p['run.convergence_threshold'])
+    estimator = landmark_filter(scenario)
+    return guarded if estimator is None else FilteredController(guarded, estimator, scenario.delta_t)
 
 
 def joints_of(scenario, theta_p, theta_t=0.0):

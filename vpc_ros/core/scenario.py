@@ -172,6 +172,16 @@ SCHEMA = {
     'controller.input_wait': P('double', 0.05, 's',
                                'a feature set waits this long (steady clock) for joint_states and '
                                'obstacles stamped at or after it, then uses the newest; 0: no wait'),
+    'landmark_filter.enabled': P('bool', False, '',
+                                 'feed the VPC the estimate of a filter over the landmark points (an EKF '
+                                 'in the robot frame, predicted with the applied inputs) instead of each '
+                                 'raw measurement'),
+    'landmark_filter.feature_noise': P('double', 1.0, 'px', 'std of the measured X and Y told to the filter'),
+    'landmark_filter.depth_noise': P('double', 0.05, '',
+                                     'std of the measured depth told to the filter, relative (0.05: 5 %)'),
+    'landmark_filter.process_noise': P('double', 0.002, 'm/sqrt(s)',
+                                       'std of the random walk of each landmark coordinate in the robot '
+                                       'frame (slip, input errors); 0: the inputs are exact'),
     'fault_injector.drop_probability': P('double', 0.0, '', 'probability of dropping a feature message'),
     'fault_injector.pixel_noise_std': P('double', 0.0, 'px', 'std of the Gaussian noise added to X and Y'),
     'fault_injector.depth_noise_fraction': P('double', 0.0, '',
@@ -417,6 +427,7 @@ def build_scenario(params):
     _positive(p, 'controller.stall_progress')
     _check_inputs(p)
     _check_faults(p)
+    _check_filter(p)
     if not np.isfinite(p['obstacles.sensor_range']):
         raise ConfigError('parameter obstacles.sensor_range must be a finite number (<= 0: unlimited)')
     for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance', 'vpc.obstacle_planning_margin',
@@ -529,6 +540,13 @@ def _check_faults(p):
     for name in ('fault_injector.nan_steps', 'fault_injector.short_steps'):
         if any(k < 0 for k in p[name]):
             raise ConfigError(f'parameter {name} must list steps >= 0; got {p[name]}')
+
+
+def _check_filter(p):
+    """The landmark_filter.* parameters (see vpc_ros.core.landmark_filter)."""
+    for name in ('landmark_filter.feature_noise', 'landmark_filter.depth_noise'):
+        _positive(p, name)
+    _positive(p, 'landmark_filter.process_noise', allow_zero=True)
 
 
 def _choice(p, name, allowed):

@@ -66,7 +66,7 @@ def make_controller(scenario):
     solver = make_solver(scenario, planning_settings(scenario.settings, p['vpc.obstacle_planning_margin']))
     guarded = SafeController(solver, scenario.delta_t, scenario.settings,
                              stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
-                                         scenario.desired_features()),
+                                         scenario.desired_features(), p['run.convergence_threshold']),
                              goal_threshold=p['run.convergence_threshold'])
     estimator = landmark_filter(scenario)
     return guarded if estimator is None else FilteredController(guarded, estimator, scenario.delta_t)

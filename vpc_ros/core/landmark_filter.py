@@ -12,11 +12,18 @@ with the pan and tilt joints moving the camera, not the points.  The measurement
 point is its image coordinates and depth, h(p) = [f x_c / z_c, f y_c / z_c, z_c] with
 p_c = R_rc^T (p - t_rc), the camera in F_r at the measured joint angles (the same
 mounting as the VPC model, :meth:`~vpc_ros.core.camera.Mounting.camera_matrix` of the
-state [0, 0, 0, theta_p, theta_t]).  Noise model (``landmark_filter.*``): each coordinate
-of p follows a random walk of ``process_noise`` m per sqrt(s) (wheel slip, input
-errors), X and Y are measured with ``feature_noise`` px std, the depth with
-``depth_noise`` times the predicted depth.  The points are independent (one 3 x 3
-covariance each), so one step costs O(Nv).
+state [0, 0, 0, theta_p, theta_t]).  Noise model (``landmark_filter.*``): over a period
+each coordinate of p gets a random error of variance
+
+    motion_noise^2 (c^2 + a^2 r^2) + process_noise^2 dt
+
+(r: the point's horizontal distance from O_r, m): the motion executed differs from the
+commanded one by ``motion_noise`` (relative) of the distance and of the angle turned
+(wheel slip, input errors), and ``process_noise`` (m per sqrt(s)) covers what moves
+without a command; X and Y are measured with ``feature_noise`` px std, the depth with
+``depth_noise`` times the predicted depth.  A robot at rest adds no motion noise, so the
+estimate keeps averaging the measurements where precision matters: near S*.  The points
+are independent (one 3 x 3 covariance each), so one step costs O(Nv).
 
 The first measurement (and one that the estimate cannot explain, a normalised
 innovation beyond the chi-square quantile of RESET_PROBABILITY: the robot or the landmark
@@ -59,18 +66,21 @@ class LandmarkFilter:
     """EKF over the Nv landmark points in the robot frame (module docstring).
 
     mounting: the camera :class:`~vpc_ros.core.camera.Mounting`; focal_length f (px);
-    feature_noise (px), depth_noise (relative), process_noise (m / sqrt(s)) standard
-    deviations.  ``points`` (Nv, 3) m and ``covariance`` (Nv, 3, 3) m^2 are None until
-    the first :meth:`correct`; ``nis`` is the last normalised innovation squared
-    (3 Nv degrees of freedom), ``resets`` counts re-initialisations after the first.
+    feature_noise (px), depth_noise (relative), process_noise (m / sqrt(s)) and
+    motion_noise (relative) standard deviations.  ``points`` (Nv, 3) m and ``covariance``
+    (Nv, 3, 3) m^2 are None until the first :meth:`correct`; ``nis`` is the last normalised
+    innovation squared (3 Nv degrees of freedom), ``resets`` counts re-initialisations
+    after the first.
     """
 
-    def __init__(self, mounting, focal_length, feature_noise=1.0, depth_noise=0.05, process_noise=0.002):
+    def __init__(self, mounting, focal_length, feature_noise=1.0, depth_noise=0.05, process_noise=0.0,
+                 motion_noise=0.0):
         self.mounting = mounting
         self.f = float(focal_length)
         self.feature_noise = float(feature_noise)
         self.depth_noise = float(depth_noise)
         self.process_noise = float(process_noise)
+        self.motion_noise = float(motion_noise)
         self.reset()
 
     def reset(self):
@@ -86,7 +96,10 @@ class LandmarkFilter:
             return
         rot, trans = base_motion(v, omega_r, dt)
         self.points = (self.points - trans) @ rot
-        self.covariance = rot.T @ self.covariance @ rot + self.process_noise**2 * dt * np.eye(3)
+        turned = float(omega_r) * float(dt)
+        variance = (self.motion_noise**2 * (trans @ trans + turned**2 * np.sum(self.points[:, :2]**2, axis=1))
+                    + self.process_noise**2 * dt)
+        self.covariance = rot.T @ self.covariance @ rot + variance[:, None, None] * np.eye(3)
 
     def measurement_noise(self, depth):
         """(Nv, 3, 3) covariance of [X, Y, z] (px^2, px^2, m^2) for depths (Nv,) m."""
@@ -171,7 +184,7 @@ def landmark_filter(scenario):
         return None
     return LandmarkFilter(scenario.mounting, scenario.intrinsics.focal_length,
                           p['landmark_filter.feature_noise'], p['landmark_filter.depth_noise'],
-                          p['landmark_filter.process_noise'])
+                          p['landmark_filter.process_noise'], p['landmark_filter.motion_noise'])
 
 
 class FilteredController:
@@ -184,6 +197,8 @@ class FilteredController:
     the image stamps), else the last command returned held for ``elapsed`` (s; None: one
     T_s), as in the headless loop.  A measurement it cannot use (non-finite, non-positive
     depth, malformed) goes to the controller unchanged, which stops and says why.
+    When the controller holds its goal latch (SafeController.at_goal) and the estimate is
+    no longer within its goal threshold of S*, the latch is released: the VPC plans again.
     ``estimate`` holds the last (features, depths) fed to the controller; any other
     attribute is the controller's.
     """
@@ -224,9 +239,26 @@ class FilteredController:
             self.filter.reset()                   # the guard below reports the measurement
             fed = (features, depth)
         self.estimate = fed
+        self._release_goal(fed[0])
         result = self.controller.solve(fed[0], fed[1], joints, obstacles, elapsed)
         self.last_command = np.asarray(result.command, dtype=float)
         return result
+
+    def _release_goal(self, features):
+        """Leave the controller's goal latch when the estimate, refined at rest, shows S* not reached.
+
+        The latch fires on the first estimate within the goal threshold; the robot then stands,
+        the filter keeps averaging, and a later estimate may well be farther.
+        """
+        threshold = getattr(self.controller, 'goal_threshold', None)
+        if threshold is None or not getattr(self.controller, 'at_goal', False):
+            return
+        s_star = self.controller.solver.problem.s_star
+        f = np.asarray(features, dtype=float)
+        if f.shape == np.shape(s_star) and np.all(np.isfinite(f)) and np.linalg.norm(f - s_star) >= threshold:
+            self.controller.release_goal()
+            if getattr(self.controller, 'stall', None) is not None:
+                self.controller.stall.reset()         # its best error was the estimate now disowned
 
     def __getattr__(self, name):
         if name == 'controller':                  # not yet set (copy, unpickling)

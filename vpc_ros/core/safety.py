@@ -96,7 +96,9 @@ class Stall:
     check), whatever the rate of the features.
 
     timeout (s) <= 0 disables it; progress (px): least improvement of the best error
-    that counts; desired: S* (Nv, 2) px.  After a stall stop the error first settles
+    that counts, or half the distance from the best error to ``goal`` (px, the goal
+    latch's threshold; 0, the default: not used) when that is less: a run still closing in
+    on the goal latch is not stopped; desired: S* (Nv, 2) px.  After a stall stop the error first settles
     (SETTLE consecutive values within progress / 2: the robot at rest is what the
     features show, however late they are); the stop lasts until the error then
     moves away from that value by ``progress`` (the robot or the landmark was moved).
@@ -104,9 +106,10 @@ class Stall:
 
     SETTLE = 4
 
-    def __init__(self, timeout, progress, desired):
+    def __init__(self, timeout, progress, desired, goal=0.0):
         self.timeout, self.progress = float(timeout), float(progress)
         self.desired = np.asarray(desired, dtype=float)
+        self.goal = float(goal)
         self.reset()
 
     def reset(self):
@@ -130,7 +133,10 @@ class Stall:
                 return (f'stalled: ||S - S*|| = {error:.2f} px, no progress of {self.progress} px '
                         f'in {self.timeout} s (controller.stall_timeout)')
             self.reset()                       # moved since the stop: try again
-        if error < self.best - self.progress:
+        needed = self.progress
+        if self.goal > 0:
+            needed = min(needed, max(self.best - self.goal, 0.0) / 2.0)
+        if error < self.best - needed:
             self.best, self.since = error, 0.0
             return None
         self.since += delta_t
@@ -232,6 +238,15 @@ class SafeController:
         self.solver.reset()
         if self.stall is not None:
             self.stall.reset()
+
+    @property
+    def at_goal(self):
+        """True while the goal latch holds (mode 'goal', the zero command)."""
+        return self._goal
+
+    def release_goal(self):
+        """Leave the goal latch: the next step plans again (a better estimate shows S* not reached)."""
+        self._goal = False
 
     # -- checks ----------------------------------------------------------------------------
 

@@ -179,9 +179,12 @@ SCHEMA = {
     'landmark_filter.feature_noise': P('double', 1.0, 'px', 'std of the measured X and Y told to the filter'),
     'landmark_filter.depth_noise': P('double', 0.05, '',
                                      'std of the measured depth told to the filter, relative (0.05: 5 %)'),
-    'landmark_filter.process_noise': P('double', 0.002, 'm/sqrt(s)',
+    'landmark_filter.motion_noise': P('double', 0.005, '',
+                                      'std of the executed base motion relative to the commanded one '
+                                      '(distance and angle turned; slip, input errors), told to the filter'),
+    'landmark_filter.process_noise': P('double', 0.0, 'm/sqrt(s)',
                                        'std of the random walk of each landmark coordinate in the robot '
-                                       'frame (slip, input errors); 0: the inputs are exact'),
+                                       'frame, also at rest (e.g. a landmark that sways)'),
     'fault_injector.drop_probability': P('double', 0.0, '', 'probability of dropping a feature message'),
     'fault_injector.pixel_noise_std': P('double', 0.0, 'px', 'std of the Gaussian noise added to X and Y'),
     'fault_injector.depth_noise_fraction': P('double', 0.0, '',
@@ -546,7 +549,8 @@ def _check_filter(p):
     """The landmark_filter.* parameters (see vpc_ros.core.landmark_filter)."""
     for name in ('landmark_filter.feature_noise', 'landmark_filter.depth_noise'):
         _positive(p, name)
-    _positive(p, 'landmark_filter.process_noise', allow_zero=True)
+    for name in ('landmark_filter.process_noise', 'landmark_filter.motion_noise'):
+        _positive(p, name, allow_zero=True)
 
 
 def _choice(p, name, allowed):

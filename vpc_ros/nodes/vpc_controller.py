@@ -62,7 +62,9 @@ from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
 from vpc_ros.core.closed_loop import joints_of, make_controller
+from vpc_ros.core.command_history import CommandHistory
 from vpc_ros.core.input_sync import JointHistory, ObstacleHistory
+from vpc_ros.core.landmark_filter import FilteredController
 from vpc_ros.core.scenario import SCHEMA, ConfigError, build_scenario
 from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import (BASE_FRAME, features_from_message, joint_state_fields,
@@ -84,7 +86,8 @@ LIVE = frozenset(name for name in SCHEMA if name.startswith(('vpc.', 'goal.', 'c
     'robot.delta_rp', 'robot.camera_offset', 'robot.camera_height', 'robot.radius',
     'robot.linear_velocity_bounds', 'robot.angular_velocity_bounds', 'robot.pan_velocity_bounds',
     'controller.feature_timeout', 'controller.stall_timeout', 'controller.stall_progress',
-    'controller.joint_state_tolerance', 'controller.obstacle_timeout'}
+    'controller.joint_state_tolerance', 'controller.obstacle_timeout'} | {
+    name for name in SCHEMA if name.startswith('landmark_filter.')}
 _RESTART = 'read-only: changing it needs a restart of the nodes'
 _UNUSED = 'read-only on vpc_controller: not used by this node'
 NOTES = {name: _UNUSED for name in SCHEMA if name not in LIVE} | {
@@ -107,6 +110,7 @@ class VPCControllerNode(LeanNode):
         self.pan_joint, self.tilt_joint = p['controller.pan_joint'], p['controller.tilt_joint']
         self.joints = JointHistory((self.pan_joint, self.tilt_joint), p['controller.joint_state_tolerance'])
         self.obstacle_track = ObstacleHistory(p['controller.obstacle_timeout'])
+        self.commands = CommandHistory()         # what the base was told, for the landmark filter
         self._install(sc)
         # before the subscriptions (the simulator waits for this node meanwhile): the first
         # control step does not load compiled code
@@ -375,7 +379,11 @@ class VPCControllerNode(LeanNode):
             self.stop(stamp, why)
             return
         elapsed = None if self.last_solved is None else (key - self.last_solved) * 1e-9
-        result = self.controller.solve(features, depth, joints, obstacles, elapsed)   # never out of bounds
+        more = {}
+        if isinstance(self.controller, FilteredController):   # predicts with the commands applied
+            more['motion'] = [] if self.last_solved is None else self.commands.motion(self.last_solved, key)
+        # never out of bounds
+        result = self.controller.solve(features, depth, joints, obstacles, elapsed, **more)
         self.last_solved = key
         if result.mode not in ('vpc', 'goal'):
             self.get_logger().warning(result.status, throttle_duration_sec=THROTTLE)
@@ -392,7 +400,14 @@ class VPCControllerNode(LeanNode):
             'solve_time_ms': result.solve_time_ms, 'feature_error': error,
             'obstacles_seen': len(obstacles), 'occultation_violation': result.occultation_violation,
             'obstacle_violation': result.obstacle_violation, 'theta_p': pan, 'theta_t': tilt,
-            'elapsed': '' if elapsed is None else elapsed})
+            'elapsed': '' if elapsed is None else elapsed, **self._filter_values()})
+
+    def _filter_values(self):
+        """Status values of the landmark filter (when enabled): its last NIS and resets."""
+        if not isinstance(self.controller, FilteredController):
+            return {}
+        nis = self.controller.filter.nis
+        return {'filter_nis': '' if nis is None else nis, 'filter_resets': self.controller.filter.resets}
 
     def _trim(self):
         for k in sorted(self.answered)[:-KEEP]:
@@ -433,6 +448,8 @@ class VPCControllerNode(LeanNode):
     # -- outputs -----------------------------------------------------------------------
 
     def publish_command(self, command, stamp):
+        # applied from now on (never before the stamp it answers): the landmark filter's motion
+        self.commands.add(max(self._now_ns(), stamp_key(stamp)), command[0], command[1])
         twist = Twist()
         twist.linear.x, twist.angular.z = float(command[0]), float(command[1])
         if self.stamped:

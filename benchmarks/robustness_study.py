@@ -317,7 +317,7 @@ def summarise(records, safety_distance):
     }
 
 
-def run_study(config='omega07', runs=100, seed=0, jobs=1, conditions=CONDITIONS, feature_noise=1.0,
+def run_study(config='omega07', runs=100, seed=0, jobs=1, conditions=('noisy', 'exact'), feature_noise=1.0,
               depth_noise=0.05, max_steps=None, overrides=(), progress=None, controller='guarded'):
     """Run the study; returns {'runs': [...], 'summary': {condition: {...}}, 'rejected': {...}}."""
     overrides = list(overrides)

@@ -268,6 +268,9 @@ def test_run_study_against_replayed_runs(params):
             assert rec['steps'] == len(run.steps) <= 40
             assert rec['final_feature_error_px'] == pytest.approx(error, abs=1e-6)
             assert rec['converged'] == (error < scenario.params['run.convergence_threshold'])
+            assert rec['within_2px'] == (error < 2.0 and not rec['collision'])
+            stalled = sum(str(r.result.reason).startswith('stalled') for r in run.steps)
+            assert rec['stall_steps'] == stalled and rec['filter_resets'] is None
             arc = true_clearance(states, commands, scenario.delta_t, scenario.obstacles, 0.25)
             assert rec['min_arc_clearance_m'] == pytest.approx(arc, abs=0.4 * 0.5 / (2 * rs.ARC_SAMPLES))
             assert rec['collision'] == (rec['min_arc_clearance_m'] < 0)
@@ -305,6 +308,8 @@ def test_results_do_not_depend_on_jobs():
     (['--config', 'no_such_scene'], 'neither a file nor a shipped scenario'),
     (['-p', 'vpc.no_such:=1'], "unknown parameter 'vpc.no_such'"),
     (['--controller', 'fancy'], 'invalid choice'),
+    (['--from-json', 'no_such.json'], '--from-json needs --report'),
+    (['--from-json', 'no_such.json', '--report', 'r.md'], '--from-json: [Errno 2]'),
 ])
 def test_bad_arguments_are_one_line_and_exit_2(capsys, args, needle):
     with pytest.raises(SystemExit) as exc:
@@ -331,3 +336,57 @@ def test_the_report_is_the_printed_result(tmp_path, capsys):
     assert '--runs 2' in text and all(line in text for line in printed)
     row = next(line for line in printed if line.startswith('exact '))
     assert row == rs.table_row('exact', study['summary']['exact'])
+
+
+def test_each_condition_has_its_noise_and_the_errors_are_recorded():
+    """feature: pixel noise alone (depths untouched, bit for bit), depth: depth noise alone; the
+    recorded errors are the measured and fed values minus the exact ones, by hand."""
+    assert rs.condition_noise('noisy', 1.0, 0.05) == (1.0, 0.05)
+    assert rs.condition_noise('exact', 1.0, 0.05) == (0.0, 0.0)
+    assert rs.condition_noise('feature', 1.0, 0.05) == (1.0, 0.0)
+    assert rs.condition_noise('depth', 1.0, 0.05) == (0.0, 0.05)
+    seen = []
+    fed = (np.full((4, 2), 0.5), np.full(4, 2.2))             # what a filter would feed the VPC
+    inner = SimpleNamespace(solve=lambda f, z, thp, obs: seen.append((f, z)) or 'r', estimate=fed)
+    features, depth = np.zeros((4, 2)), np.full(4, 2.0)
+    only_f = rs.NoisyMeasurements(inner, *rs.condition_noise('feature', 1.0, 0.05), np.random.default_rng(3))
+    only_f.solve(features, depth, 0.0, ())
+    np.testing.assert_array_equal(seen[-1][1], depth)
+    assert np.all(seen[-1][0] != 0.0)
+    only_z = rs.NoisyMeasurements(inner, *rs.condition_noise('depth', 1.0, 0.05), np.random.default_rng(3))
+    only_z.solve(features, depth, 0.0, ())
+    np.testing.assert_array_equal(seen[-1][0], features)
+    assert np.all(seen[-1][1] != depth)
+    e = only_z.errors
+    np.testing.assert_allclose(e['raw_px'][0], 0.0)
+    np.testing.assert_allclose(e['raw_depth'][0], np.abs(seen[-1][1] / depth - 1.0))
+    np.testing.assert_allclose(e['estimate_px'][0], np.hypot(0.5, 0.5))
+    np.testing.assert_allclose(e['estimate_depth'][0], 0.1)
+    figures = only_z.error_figures()
+    assert figures['estimate_depth_median'] == pytest.approx(0.1)
+    assert figures['raw_px_p95'] == 0.0
+
+
+def test_a_report_of_several_studies(tmp_path, capsys):
+    """--from-json: an overview row per study and condition, then each study's printed table."""
+    import json
+
+    files = []
+    for seed in (2, 3):
+        out = tmp_path / f'study{seed}.json'
+        args = ['--config', str(CONFIG), '--runs', '1', '--jobs', '1', '--conditions', 'exact,depth',
+                '--seed', str(seed), '--max-steps', '3', '--json', str(out),
+                *[a for o in [*SMALL, 'landmark_filter.enabled:=true'] for a in ('-p', o)]]
+        assert rs.main(args) == 0
+        files.append(out)
+    printed = capsys.readouterr().out
+    md = tmp_path / 'robustness.md'
+    assert rs.main(['--from-json', *map(str, files), '--report', str(md)]) == 0
+    text = md.read_text()
+    studies = [json.loads(f.read_text()) for f in files]
+    for study in studies:
+        assert f'## Seed {study["seed"]}' in text
+        for condition, s in study['summary'].items():
+            assert f'| {study["seed"]} | yes | {condition} | 1 | {s["converged"]} ' in text
+            assert rs.table_row(condition, s) in text and rs.table_row(condition, s) in printed
+    assert 'with the landmark filter' in text

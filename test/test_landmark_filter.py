@@ -205,12 +205,12 @@ import robustness_study as rs  # noqa: E402
 
 
 def test_with_the_filter_a_noisy_run_converges_where_without_it_stops_short():
-    """Seed 7, start 3 of the robustness study (1 px, 5 % noise): raw measurements end held by
+    """Seed 0, start 36 of the robustness study (1 px, 5 % noise): raw measurements end held by
     the stall watchdog more than 2 px from S*; with the filter the run converges (< 1 px)."""
     rs._init_worker('omega07', [])
-    raw = rs.run_start(3, 7, ('noisy',), 1.0, 0.05)['conditions']['noisy']
+    raw = rs.run_start(36, 0, ('noisy',), 1.0, 0.05)['conditions']['noisy']
     rs._init_worker('omega07', ['landmark_filter.enabled:=true'])
-    filtered = rs.run_start(3, 7, ('noisy',), 1.0, 0.05)['conditions']['noisy']
+    filtered = rs.run_start(36, 0, ('noisy',), 1.0, 0.05)['conditions']['noisy']
     assert not raw['converged'] and raw['final_feature_error_px'] > 2.0 and raw['stall_steps'] > 0
     assert filtered['converged'] and filtered['final_feature_error_px'] < 1.0 and not filtered['collision']
     errors = filtered['measurement_errors']

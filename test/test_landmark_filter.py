@@ -268,3 +268,17 @@ def test_the_stall_watchdog_counts_progress_towards_the_goal_latch():
     stops = [[s.check(np.array([[e, 0.0]]), 0.5) for e in errors] for s in (with_goal, without)]
     assert not any(stops[0])
     assert any(stops[1])
+
+
+def test_exact_measurements_through_the_filter_leave_the_tilt_joint_run_unchanged():
+    """config/pan_tilt.yaml (a tilt joint, 5-value states, n_u = 4): fed exact measurements, the
+    filtered loop follows the unfiltered one: the same steps, the final state within 1e-3 m and
+    rad (the estimate equals the measurement to round-off, and the SQP, which stops at its
+    tolerances, turns a round-off difference of its input into one of that order over 64 steps)."""
+    from vpc_ros.core.closed_loop import run_closed_loop
+    runs = [run_closed_loop(load_scenario(CONFIG / 'pan_tilt.yaml', extra)) for extra in
+            ([], ['landmark_filter.enabled:=true'])]
+    assert runs[0].converged and runs[1].converged
+    assert len(runs[0].steps) == len(runs[1].steps)
+    np.testing.assert_allclose(runs[1].final_state, runs[0].final_state, atol=1e-3)
+    assert len(runs[1].final_state) == 5

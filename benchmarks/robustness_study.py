@@ -421,21 +421,40 @@ def result_lines(out):
 
 
 def overview(outs):
-    """Markdown table of several studies: per seed and condition, the 1 px and 2 px rates."""
+    """Markdown table of several studies (per seed and condition) and the runs missing 2 px.
+
+    Columns: the 1 px and 2 px counts, collisions, the estimate's and the measurement's errors.
+    """
     lines = ['| seed | filter | condition | runs | converged (< 1 px) | within 2 px | collisions | '
-             'estimate px median/p95 | measured px median/p95 |', '|---|---|---|---|---|---|---|---|---|']
+             'estimate px | measured px | estimate depth % | measured depth % |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
+    misses = []
     for out in outs:
         filtered = 'landmark_filter.enabled:=true' in [o.replace(' ', '') for o in out.get('overrides', [])]
         for condition, s in out['summary'].items():
             e = s.get('measurement_errors') or {}
             pair = {name: '-' if e.get(f'{name}_median') is None else
-                    f'{e[f"{name}_median"]:.2f}/{e[f"{name}_p95"]:.2f}' for name in ('estimate_px', 'raw_px')}
+                    f'{scale * e[f"{name}_median"]:.2f}/{scale * e[f"{name}_p95"]:.2f}'
+                    for name, scale in (('estimate_px', 1), ('raw_px', 1), ('estimate_depth', 100),
+                                        ('raw_depth', 100))}
             within = s.get('within_2px')
             lines.append(f'| {out["seed"]} | {"yes" if filtered else "no"} | {condition} | {s["runs"]} | '
                          f'{s["converged"]} ({100 * s["success_rate"]:.0f} %) | '
                          f'{"-" if within is None else within} | {s["collisions"]} | '
-                         f'{pair["estimate_px"]} | {pair["raw_px"]} |')
-    return lines
+                         f'{pair["estimate_px"]} | {pair["raw_px"]} | {pair["estimate_depth"]} | '
+                         f'{pair["raw_depth"]} |')
+            missed = [f'start {r["index"]} at {c["final_feature_error_px"]:.1f} px'
+                      + (f' ({c["stall_steps"]} steps stopped by the stall watchdog)' if c.get('stall_steps')
+                         else '')
+                      for r in out['runs'] for c in [r['conditions'][condition]]
+                      if not c.get('within_2px', c['converged'])]
+            if missed:
+                misses.append(f'- seed {out["seed"]}, {"with" if filtered else "without"} the filter, '
+                              f'{condition}: ' + '; '.join(missed))
+    legend = ('Errors: median/p95 over every point and step of the estimate fed to the VPC and of the '
+              'measurement, against the exact one (pixel: ||S_j - S_j(exact)||; depth: relative). '
+              'Runs not ending within 2 px of S*:')
+    return lines + ['', legend, '', *(misses or ['- none'])]
 
 
 def report(out, *more):

@@ -3,6 +3,11 @@
     .venv/bin/python benchmarks/robustness_study.py [--runs 100] [--seed 0] [--jobs 2]
         [--config omega07] [--conditions noisy] [--controller guarded] [--feature-noise 1.0]
         [--depth-noise 0.05] [--max-steps N] [-p name:=value ...] [--json FILE] [--report FILE.md]
+    .venv/bin/python benchmarks/robustness_study.py --from-json A.json B.json ... --report FILE.md
+
+docs/robustness.md is the report of one such run per seed (0, 1, 7; --conditions
+noisy,exact,feature,depth -p landmark_filter.enabled:=true) and of runs without the
+filter, written with --from-json.
 
 Every run starts from a pose drawn uniformly in START_REGION (world frame:
 x_r in [-0.5, 0.5] m, y_r in [-2, -1] m, theta_r in [-0.4, 0.4] rad, theta_p in

@@ -474,7 +474,10 @@ def report(out, *more):
     if more:
         lines += [*overview(outs), '']
     for one in outs:
-        lines += [f'## Seed {one["seed"]}', ''] if more else []
+        filtered = 'landmark_filter.enabled:=true' in [o.replace(' ', '') for o in one.get('overrides', [])]
+        which = 'with the landmark filter' if filtered else 'without the filter'
+        heading = f'## Seed {one["seed"]}, {which}: '
+        lines += [heading + ', '.join(one['summary']), ''] if more else []
         lines += [f'- machine: {one["machine"]}', f'- date: {one["date"]}',
                   f'- command: `.venv/bin/python {one["command"].strip()}`', '',
                   '```', *result_lines(one), '```', '']

@@ -385,7 +385,7 @@ def test_a_report_of_several_studies(tmp_path, capsys):
     text = md.read_text()
     studies = [json.loads(f.read_text()) for f in files]
     for study in studies:
-        assert f'## Seed {study["seed"]}' in text
+        assert f'## Seed {study["seed"]}, with the landmark filter: exact, depth' in text
         for condition, s in study['summary'].items():
             assert f'| {study["seed"]} | yes | {condition} | 1 | {s["converged"]} ' in text
             assert rs.table_row(condition, s) in text and rs.table_row(condition, s) in printed

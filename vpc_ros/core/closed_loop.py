@@ -15,9 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vpc_ros.core.camera import project, world_to_camera
-from vpc_ros.core.ibvs import IBVSController
 from vpc_ros.core.escape import Escape
+from vpc_ros.core.ibvs import IBVSController
 from vpc_ros.core.kinematics import step
+from vpc_ros.core.landmark_filter import FilteredController, landmark_filter
 from vpc_ros.core.prediction import make_model
 from vpc_ros.core.safety import SafeController, Stall, planning_settings
 from vpc_ros.core.solver import VPCSolver
@@ -72,6 +73,8 @@ def make_controller(scenario):
     (:func:`~vpc_ros.core.safety.planning_settings`); with ``vpc.escape.enabled`` the guard
     tries the escape's plans (:mod:`vpc_ros.core.escape`).  IBVS has no constraint to check
     (:func:`~vpc_ros.core.ibvs.ibvs_settings`): the guard gives it the goal latch and the stops.
+    With ``landmark_filter.enabled`` it is fed the landmark filter's estimate
+    (:class:`~vpc_ros.core.landmark_filter.FilteredController`).
     """
     p = scenario.params
     if p['controller.law'] == 'ibvs':
@@ -86,10 +89,12 @@ def make_controller(scenario):
         escape = Escape(scenario.mounting, scenario.intrinsics.focal_length, scenario.desired_features(),
                         scenario.delta_t, solver.settings, p['vpc.escape.stall_time'],
                         p['controller.stall_progress'])
-    return SafeController(solver, scenario.delta_t, scenario.settings,
-                          stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
-                                      scenario.desired_features()),
-                          goal_threshold=p['run.convergence_threshold'], escape=escape)
+    guarded = SafeController(solver, scenario.delta_t, scenario.settings,
+                             stall=Stall(p['controller.stall_timeout'], p['controller.stall_progress'],
+                                         scenario.desired_features(), p['run.convergence_threshold']),
+                             goal_threshold=p['run.convergence_threshold'], escape=escape)
+    estimator = landmark_filter(scenario)
+    return guarded if estimator is None else FilteredController(guarded, estimator, scenario.delta_t)
 
 
 def joints_of(scenario, theta_p, theta_t=0.0):

@@ -5,9 +5,10 @@
         [--depth-noise 0.05] [--max-steps N] [-p name:=value ...] [--json FILE] [--report FILE.md]
     .venv/bin/python benchmarks/robustness_study.py --from-json A.json B.json ... --report FILE.md
 
-docs/robustness.md is the report of one such run per seed (0, 1, 7; --conditions
-noisy,exact,feature,depth -p landmark_filter.enabled:=true) and of runs without the
-filter, written with --from-json.
+docs/robustness.md is the report, written with --from-json, of one run per seed with
+the landmark filter and the escape (-p landmark_filter.enabled:=true -p
+vpc.escape.enabled:=true; seed 0 --conditions noisy,exact,feature,depth, seeds 1 and 7
+noisy,exact) and of runs with neither (seed 0: all four conditions, seed 1: noisy,exact).
 
 Every run starts from a pose drawn uniformly in START_REGION (world frame:
 x_r in [-0.5, 0.5] m, y_r in [-2, -1] m, theta_r in [-0.4, 0.4] rad, theta_p in
@@ -403,17 +404,29 @@ def error_line(condition, s):
             f'{s.get("runs_with_stall_stop", 0)} runs stopped by the stall watchdog')
 
 
+def _features(out):
+    """(landmark filter on, escape on) of a study, from its -p overrides."""
+    overrides = [o.replace(' ', '') for o in out.get('overrides', [])]
+    return 'landmark_filter.enabled:=true' in overrides, 'vpc.escape.enabled:=true' in overrides
+
+
+def _with(out):
+    """'with the landmark filter and the escape', ..., or 'without the filter' (headings)."""
+    names = [name for name, on in zip(('the landmark filter', 'the escape'), _features(out)) if on]
+    return 'with ' + ' and '.join(names) if names else 'without the filter'
+
+
 def result_lines(out):
     """The printed result of a study (its --json content): machine, starts, the table, the legend."""
     region = ', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in out['start_region'].items())
     rejected = ', '.join(f'{n} {why}' for why, n in sorted(out['rejected'].items())) or 'none'
     d_s = next(iter(out['summary'].values()))['safety_distance_m']
-    overrides = [o.replace(' ', '') for o in out.get('overrides', [])]
-    filtered = ' with the landmark filter' if 'landmark_filter.enabled:=true' in overrides else ''
+    label = _with(out)
+    label = '' if label == 'without the filter' else ' ' + label
     return [f'machine: {out["machine"]}',
             f'{out["config"]}: {len(out["runs"])} starts ({region}); {out["draws"]} draws, '
             f'rejected: {rejected}',
-            f'controller {out["controller"]}{filtered}; noise (noisy): features '
+            f'controller {out["controller"]}{label}; noise (noisy): features '
             f'{out["feature_noise_px"]:g} px, depth {100 * out["depth_noise"]:g} %; seed {out["seed"]}; '
             f'{out["jobs"]} jobs; {out["wall_s"]:.0f} s',
             HEADER, '-' * len(HEADER),
@@ -430,12 +443,12 @@ def overview(outs):
 
     Columns: the 1 px and 2 px counts, collisions, the estimate's and the measurement's errors.
     """
-    lines = ['| seed | filter | condition | runs | converged (< 1 px) | within 2 px | collisions | '
+    lines = ['| seed | filter | escape | condition | runs | converged (< 1 px) | within 2 px | collisions | '
              'estimate px | measured px | estimate depth % | measured depth % |',
-             '|---|---|---|---|---|---|---|---|---|---|---|']
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
     misses = []
     for out in outs:
-        filtered = 'landmark_filter.enabled:=true' in [o.replace(' ', '') for o in out.get('overrides', [])]
+        filtered, escaping = _features(out)
         for condition, s in out['summary'].items():
             e = s.get('measurement_errors') or {}
             pair = {name: '-' if e.get(f'{name}_median') is None else
@@ -443,7 +456,8 @@ def overview(outs):
                     for name, scale in (('estimate_px', 1), ('raw_px', 1), ('estimate_depth', 100),
                                         ('raw_depth', 100))}
             within = s.get('within_2px')
-            lines.append(f'| {out["seed"]} | {"yes" if filtered else "no"} | {condition} | {s["runs"]} | '
+            lines.append(f'| {out["seed"]} | {"yes" if filtered else "no"} | {"yes" if escaping else "no"} | '
+                         f'{condition} | {s["runs"]} | '
                          f'{s["converged"]} ({100 * s["success_rate"]:.0f} %) | '
                          f'{"-" if within is None else within} | {s["collisions"]} | '
                          f'{pair["estimate_px"]} | {pair["raw_px"]} | {pair["estimate_depth"]} | '
@@ -454,7 +468,7 @@ def overview(outs):
                       for r in out['runs'] for c in [r['conditions'][condition]]
                       if not c.get('within_2px', c['converged'])]
             if missed:
-                misses.append(f'- seed {out["seed"]}, {"with" if filtered else "without"} the filter, '
+                misses.append(f'- seed {out["seed"]}, {_with(out)}, '
                               f'{condition}: ' + '; '.join(missed))
     legend = ('Errors: median/p95 over every point and step of the estimate fed to the VPC and of the '
               'measurement, against the exact one (pixel: ||S_j - S_j(exact)||; depth: relative). '
@@ -474,9 +488,7 @@ def report(out, *more):
     if more:
         lines += [*overview(outs), '']
     for one in outs:
-        filtered = 'landmark_filter.enabled:=true' in [o.replace(' ', '') for o in one.get('overrides', [])]
-        which = 'with the landmark filter' if filtered else 'without the filter'
-        heading = f'## Seed {one["seed"]}, {which}: '
+        heading = f'## Seed {one["seed"]}, {_with(one)}: '
         lines += [heading + ', '.join(one['summary']), ''] if more else []
         lines += [f'- machine: {one["machine"]}', f'- date: {one["date"]}',
                   f'- command: `.venv/bin/python {one["command"].strip()}`', '',

@@ -387,6 +387,12 @@ def test_a_report_of_several_studies(tmp_path, capsys):
     for study in studies:
         assert f'## Seed {study["seed"]}, with the landmark filter: exact, depth' in text
         for condition, s in study['summary'].items():
-            assert f'| {study["seed"]} | yes | {condition} | 1 | {s["converged"]} ' in text
+            assert f'| {study["seed"]} | yes | no | {condition} | 1 | {s["converged"]} ' in text
             assert rs.table_row(condition, s) in text and rs.table_row(condition, s) in printed
     assert 'with the landmark filter' in text
+    # a study with the escape too is labelled so in its heading and its row
+    studies[0]['overrides'] = [*studies[0].get('overrides', []), 'vpc.escape.enabled:=true']
+    text = rs.report(*studies)
+    assert f'## Seed {studies[0]["seed"]}, with the landmark filter and the escape: exact, depth' in text
+    assert f'| {studies[0]["seed"]} | yes | yes | exact | 1 |' in text
+    assert f'| {studies[1]["seed"]} | yes | no | exact | 1 |' in text

@@ -411,6 +411,53 @@ def build_scenario(params):
     """Validate a flat parameter dict and build the :class:`Scenario`."""
     p = params
     delta_t = _positive(p, 'sampling_time')
+    _check_numbers(p, delta_t)
+    c_x, c_y = _list_of(p, 'robot.camera_offset', 2)
+    width, height = (int(v) for v in _list_of(p, 'camera.image_size', 2))
+    if width < 2 or height < 2:
+        raise ConfigError(f'parameter camera.image_size must be [width, height] >= 2 px; '
+                          f'got {[width, height]}')
+    margin = p['vpc.occultation_constraint.margin']
+    if 2 * margin >= min(width, height):
+        raise ConfigError(f'parameter vpc.occultation_constraint.margin must be < half the image size; '
+                          f'got {margin}')
+    bounds = [_bounds(p, f'robot.{k}_velocity_bounds') for k in ('linear', 'angular', 'pan')]
+    tilt, tilt_is_input = _check_tilt(p)
+    if tilt_is_input:
+        bounds.append(_bounds(p, 'robot.tilt_velocity_bounds'))
+    mounting = Mounting(p['robot.delta_rp'], c_x, c_y, p['robot.camera_height'])
+    intrinsics = Intrinsics(p['camera.focal_length'], width, height)
+    s_min, s_max = intrinsics.image_bounds(margin)
+    landmark = _list_of(p, 'landmark.points', multiple=3).reshape(-1, 3)
+    if len(landmark) < 1:
+        raise ConfigError('parameter landmark.points must hold at least one point [x, y, z]')
+    obstacles = _list_of(p, 'obstacles.circles', multiple=3).reshape(-1, 3)
+    if np.any(obstacles[:, 2] <= 0):
+        raise ConfigError('parameter obstacles.circles: every radius (third value) must be > 0')
+    goal, goal_tilt = _goal_pose(p, tilt, tilt_is_input)
+    initial = np.append(_list_of(p, 'robot.initial_pose', 4), tilt)
+    for name, value in (('landmark.points', landmark), ('goal.camera_pose', goal),
+                        ('robot.initial_pose', initial), ('obstacles.circles', obstacles)):
+        if not np.all(np.isfinite(value)):
+            raise ConfigError(f'parameter {name} must be finite numbers')
+    settings = _vpc_settings(p, bounds, s_min, s_max)
+    scenario = Scenario(dict(p), delta_t, initial, mounting, intrinsics, landmark, goal, obstacles,
+                        p['obstacles.sensor_range'], settings, p['vpc.prediction_model'],
+                        p['vpc.local_model_substeps'], tilt_is_input, goal_tilt)
+    explicit = p['goal.desired_features']
+    if explicit and (len(explicit) != 2 * len(landmark) or not np.all(np.isfinite(explicit))):
+        raise ConfigError(f'parameter goal.desired_features must hold 2 x {len(landmark)} finite values '
+                          f'(X, Y per landmark point) or be empty; got {len(explicit)}')
+    _check_sensors(p, scenario)
+    _check_visible(scenario, 'robot.initial_pose' + (' with robot.tilt_angle' if tilt else ''),
+                   mounting.camera_matrix(initial))
+    _check_visible(scenario, 'goal.camera_pose', scenario.goal_matrix())
+    return scenario
+
+
+
+def _check_numbers(p, delta_t):
+    """The scalar parameters: horizons, choices, counts, the ones that must be > 0 or >= 0."""
     n_p, n_c = p['vpc.prediction_horizon'], p['vpc.control_horizon']
     if n_p < 1:
         raise ConfigError(f'parameter vpc.prediction_horizon must be >= 1; got {n_p}')
@@ -457,36 +504,12 @@ def build_scenario(params):
                  'vpc.min_depth',
                  'run.convergence_threshold'):
         _positive(p, name)
-    c_x, c_y = _list_of(p, 'robot.camera_offset', 2)
-    width, height = (int(v) for v in _list_of(p, 'camera.image_size', 2))
-    if width < 2 or height < 2:
-        raise ConfigError(f'parameter camera.image_size must be [width, height] >= 2 px; '
-                          f'got {[width, height]}')
-    margin = p['vpc.occultation_constraint.margin']
-    if 2 * margin >= min(width, height):
-        raise ConfigError(f'parameter vpc.occultation_constraint.margin must be < half the image size; '
-                          f'got {margin}')
-    bounds = [_bounds(p, f'robot.{k}_velocity_bounds') for k in ('linear', 'angular', 'pan')]
-    tilt, tilt_is_input = _check_tilt(p)
-    if tilt_is_input:
-        bounds.append(_bounds(p, 'robot.tilt_velocity_bounds'))
-    mounting = Mounting(p['robot.delta_rp'], c_x, c_y, p['robot.camera_height'])
-    intrinsics = Intrinsics(p['camera.focal_length'], width, height)
-    s_min, s_max = intrinsics.image_bounds(margin)
-    landmark = _list_of(p, 'landmark.points', multiple=3).reshape(-1, 3)
-    if len(landmark) < 1:
-        raise ConfigError('parameter landmark.points must hold at least one point [x, y, z]')
-    obstacles = _list_of(p, 'obstacles.circles', multiple=3).reshape(-1, 3)
-    if np.any(obstacles[:, 2] <= 0):
-        raise ConfigError('parameter obstacles.circles: every radius (third value) must be > 0')
-    goal, goal_tilt = _goal_pose(p, tilt, tilt_is_input)
-    initial = np.append(_list_of(p, 'robot.initial_pose', 4), tilt)
-    for name, value in (('landmark.points', landmark), ('goal.camera_pose', goal),
-                        ('robot.initial_pose', initial), ('obstacles.circles', obstacles)):
-        if not np.all(np.isfinite(value)):
-            raise ConfigError(f'parameter {name} must be finite numbers')
-    settings = VPCSettings(
-        prediction_horizon=n_p, control_horizon=n_c,
+
+
+def _vpc_settings(p, bounds, s_min, s_max):
+    """The VPCSettings of validated parameters; bounds [(low, high)] per input, S_min / S_max px."""
+    return VPCSettings(
+        prediction_horizon=p['vpc.prediction_horizon'], control_horizon=p['vpc.control_horizon'],
         bounds=InputBounds(tuple(b[0] for b in bounds), tuple(b[1] for b in bounds)),
         terminal_enabled=p['vpc.terminal_constraint.enabled'],
         terminal_threshold=p['vpc.terminal_constraint.threshold'],
@@ -496,18 +519,6 @@ def build_scenario(params):
         safety_distance=p['vpc.safety_distance'], robot_radius=p['robot.radius'],
         min_depth=p['vpc.min_depth'],
         max_iterations=p['vpc.max_iterations'], time_budget=p['vpc.time_budget'])
-    scenario = Scenario(dict(p), delta_t, initial, mounting, intrinsics, landmark, goal, obstacles,
-                        p['obstacles.sensor_range'], settings, p['vpc.prediction_model'],
-                        p['vpc.local_model_substeps'], tilt_is_input, goal_tilt)
-    explicit = p['goal.desired_features']
-    if explicit and (len(explicit) != 2 * len(landmark) or not np.all(np.isfinite(explicit))):
-        raise ConfigError(f'parameter goal.desired_features must hold 2 x {len(landmark)} finite values '
-                          f'(X, Y per landmark point) or be empty; got {len(explicit)}')
-    _check_sensors(p, scenario)
-    _check_visible(scenario, 'robot.initial_pose' + (' with robot.tilt_angle' if tilt else ''),
-                   mounting.camera_matrix(initial))
-    _check_visible(scenario, 'goal.camera_pose', scenario.goal_matrix())
-    return scenario
 
 
 def _check_law(p):

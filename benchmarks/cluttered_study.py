@@ -33,7 +33,6 @@ and the escape enabled): that is how the shipped scenes were made.
 
 import argparse
 import json
-import multiprocessing
 import sys
 import time
 from collections import Counter
@@ -44,7 +43,7 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from machine import machine  # noqa: E402
+from machine import machine, map_jobs  # noqa: E402
 from robustness_study import arc_clearance  # noqa: E402
 
 from vpc_ros.core.closed_loop import make_controller, run_closed_loop  # noqa: E402
@@ -209,20 +208,7 @@ def run_study(config='omega07', scenes=(20, 10), seed=0, jobs=1, conditions=COND
     """Run the study; {'scenes': [...], 'summary': {set: {condition: {...}}}, 'rejected': {...}}."""
     overrides = list(overrides)
     jobs_list = [(s, i, seed, tuple(conditions), max_steps) for s, n in enumerate(scenes) for i in range(n)]
-    results = []
-    if jobs > 1:
-        # spawn, not fork: a fork of a process running DDS threads (rclpy) can deadlock
-        with multiprocessing.get_context('spawn').Pool(jobs, _init_worker, (config, overrides)) as pool:
-            for result in pool.imap(_run_scene, jobs_list):
-                results.append(result)
-                if progress:
-                    progress(result)
-    else:
-        _init_worker(config, overrides)
-        for job in jobs_list:
-            results.append(run_scene(*job))
-            if progress:
-                progress(results[-1])
+    results = map_jobs(_run_scene, jobs_list, jobs, _init_worker, (config, overrides), progress)
     summary, rejected = {}, Counter()
     for name, _, _ in SETS:
         mine = [r for r in results if r['set'] == name]

@@ -1,4 +1,4 @@
-"""The machine a benchmark runs on, the hypervisor steal of a span, and the reports' heading.
+"""What benchmarks share: the machine, hypervisor steal, the reports' heading, worker processes.
 
 Every benchmark prints machine() first and reports steal next to its timed figures;
 this leaf module is what they share (it imports nothing of the project).
@@ -6,6 +6,7 @@ this leaf module is what they share (it imports nothing of the project).
 
 import argparse
 import datetime
+import multiprocessing
 import os
 import platform
 import time
@@ -102,3 +103,26 @@ def accuracy_main(argv, doc, script, title, measure, table, count, default, quic
         write_generated(args.output, title, command,
                         '\n'.join(doc.strip().splitlines()[4:]).strip() + '\n\n' + text)
     return 0
+
+
+def map_jobs(worker, jobs_list, jobs, init, initargs, progress=None):
+    """[worker(job) for job in jobs_list], in ``jobs`` worker processes when jobs > 1.
+
+    Each process (or this one, when jobs <= 1) runs init(*initargs) first; progress(result)
+    is called as each result comes, in order.  Processes are spawned, not forked: a fork of
+    a process running DDS threads (rclpy) can deadlock.
+    """
+    results = []
+    if jobs > 1:
+        with multiprocessing.get_context('spawn').Pool(jobs, init, initargs) as pool:
+            for result in pool.imap(worker, jobs_list):
+                results.append(result)
+                if progress:
+                    progress(result)
+        return results
+    init(*initargs)
+    for job in jobs_list:
+        results.append(worker(job))
+        if progress:
+            progress(results[-1])
+    return results

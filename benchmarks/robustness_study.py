@@ -53,7 +53,6 @@ summary and every run; --report writes the printed result as docs/robustness.md
 
 import argparse
 import json
-import multiprocessing
 import sys
 import time
 from collections import Counter
@@ -63,7 +62,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from machine import machine  # noqa: E402
+from machine import machine, map_jobs  # noqa: E402
 
 from vpc_ros.core.closed_loop import (make_controller, make_solver, measure_features,  # noqa: E402
                                       run_closed_loop)
@@ -329,20 +328,7 @@ def run_study(config='omega07', runs=100, seed=0, jobs=1, conditions=('noisy', '
     overrides = list(overrides)
     jobs_list = [(i, seed, tuple(conditions), feature_noise, depth_noise, max_steps, controller)
                  for i in range(runs)]
-    results = []
-    if jobs > 1:
-        # spawn, not fork: a fork of a process running DDS threads (rclpy) can deadlock
-        with multiprocessing.get_context('spawn').Pool(jobs, _init_worker, (config, overrides)) as pool:
-            for result in pool.imap(_run_start, jobs_list):
-                results.append(result)
-                if progress:
-                    progress(result)
-    else:
-        _init_worker(config, overrides)
-        for job in jobs_list:
-            results.append(run_start(*job))
-            if progress:
-                progress(results[-1])
+    results = map_jobs(_run_start, jobs_list, jobs, _init_worker, (config, overrides), progress)
     safety_distance = _scenario_params(config, overrides)['vpc.safety_distance']
     rejected = Counter()
     for r in results:

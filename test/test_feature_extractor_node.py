@@ -2,7 +2,6 @@
 
 import os
 from pathlib import Path
-import random
 import signal
 import subprocess
 import sys
@@ -25,10 +24,17 @@ TIMEOUT = 15.0      # s, for discovery and for every expected message
 
 @pytest.fixture
 def ros_env(monkeypatch):
-    """An isolated DDS domain on loopback for this test (and its child processes)."""
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(random.randint(100, 200)))
-    return dict(os.environ)
+    """A DDS domain of its own on loopback for this test (and its child processes), with the
+    shipped shared-memory transport: over Fast DDS's default one a 1.2 MB depth image took
+    seconds to cross from this process to the executable."""
+    from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile
+    from vpc_ros.tools.run import config_dirs
+
+    env = with_transport_profile(dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                                      ROS_DOMAIN_ID=str(claim_domain())), config_dirs())
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    return env
 
 
 @pytest.fixture(scope='module')

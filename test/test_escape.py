@@ -51,6 +51,26 @@ def test_passage_straight_when_free_and_none_when_walled_in():
     assert shortest_passage([0, 0], [4, 0], [[0.1, 0.0, 0.2]], 0.3) is None    # start inside
 
 
+def test_grid_masks_and_nearest_cells_against_brute_force():
+    from vpc_ros.core.passage import NEAREST, _free_cells, _nearest_cells
+
+    rng = np.random.default_rng(3)
+    for resolution in (0.02, 0.05, 0.2):
+        xs, ys = -1.3 + resolution * np.arange(120), -2.1 + resolution * np.arange(90)
+        circles = np.column_stack((rng.uniform(-2, 2, 30), rng.uniform(-3, 3, 30), rng.uniform(0, 0.6, 30)))
+        circles[0] = [xs[40], ys[30], 10 * resolution]        # grid points exactly on an edge: free
+        gx, gy = np.meshgrid(xs, ys, indexing='ij')
+        brute = np.all((gx[..., None] - circles[:, 0]) ** 2 + (gy[..., None] - circles[:, 1]) ** 2
+                       >= circles[:, 2] ** 2, axis=-1)
+        np.testing.assert_array_equal(_free_cells(xs, ys, circles), brute)
+        cells = np.column_stack((gx.ravel(), gy.ravel()))
+        for p in [rng.uniform([xs[0], ys[0]], [xs[-1], ys[-1]]) for _ in range(20)] + [cells[0] - 0.3]:
+            dist = np.linalg.norm(cells - p, axis=1)
+            got = _nearest_cells(p, xs, ys, cells, resolution)
+            assert len(got) == NEAREST and np.all(np.diff(dist[got]) >= 0)
+            assert dist[got[-1]] <= np.sort(dist)[NEAREST - 1]       # the NEAREST nearest of all
+
+
 def side_of(path, centre):
     """+1 when the polyline passes left of ``centre`` (seen along the path), -1 right."""
     gaps = [(segment_clearance(a, b, [[*centre, 0.0]])[0], a, b) for a, b in zip(path[:-1], path[1:])]

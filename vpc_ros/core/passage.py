@@ -59,6 +59,44 @@ def _shorten(points, circles):
     return np.array(out)
 
 
+NEAREST = 64     # cells tried around the start and the goal for the path's first and last cell
+_WINDOW = 8      # cells each side of a point where its NEAREST cells are looked for first
+
+
+def _free_cells(xs, ys, circles):
+    """(len(xs), len(ys)) bool: the grid points outside every circle (on an edge: free).
+
+    Each circle tests only the points of its bounding box, widened by a point each side
+    (the others are outside it).
+    """
+    free = np.ones((len(xs), len(ys)), dtype=bool)
+    for x, y, r in circles:
+        i0, i1 = np.searchsorted(xs, x - r) - 1, np.searchsorted(xs, x + r, side='right') + 1
+        j0, j1 = np.searchsorted(ys, y - r) - 1, np.searchsorted(ys, y + r, side='right') + 1
+        i0, j0 = max(i0, 0), max(j0, 0)
+        free[i0:i1, j0:j1] &= (xs[i0:i1, None] - x) ** 2 + (ys[None, j0:j1] - y) ** 2 >= r * r
+    return free
+
+
+def _nearest_cells(p, xs, ys, cells, resolution):
+    """Flat indices of the NEAREST grid points to p (2,), nearest first.
+
+    Looked for in the window of _WINDOW cells around p; the whole grid is sorted only when
+    that window cannot hold them all (a point outside it is at least (_WINDOW + 0.5) cells away).
+    """
+    ny = len(ys)
+    ci = int(np.clip(np.rint((p[0] - xs[0]) / resolution), 0, len(xs) - 1))
+    cj = int(np.clip(np.rint((p[1] - ys[0]) / resolution), 0, ny - 1))
+    i = np.arange(max(ci - _WINDOW, 0), min(ci + _WINDOW + 1, len(xs)))
+    j = np.arange(max(cj - _WINDOW, 0), min(cj + _WINDOW + 1, ny))
+    window = (i[:, None] * ny + j[None, :]).ravel()
+    dist = np.linalg.norm(cells[window] - p, axis=1)
+    order = np.argsort(dist, kind='stable')[:NEAREST]
+    if len(order) == NEAREST and dist[order[-1]] < (_WINDOW + 0.5) * resolution:
+        return window[order]
+    return np.argsort(np.linalg.norm(cells - p, axis=1), kind='stable')[:NEAREST]
+
+
 def shortest_passage(start, goal, circles, inflation, resolution=0.05, margin=1.0, blocked=None):
     """The shortest free path (n, 2) m from ``start`` to ``goal`` (both (2,)), or None if none.
 
@@ -85,9 +123,7 @@ def shortest_passage(start, goal, circles, inflation, resolution=0.05, margin=1.
     xs, ys = low[0] + resolution * np.arange(nx), low[1] + resolution * np.arange(ny)
     gx, gy = np.meshgrid(xs, ys, indexing='ij')
     cells = np.column_stack((gx.ravel(), gy.ravel()))
-    free = np.ones(len(cells), dtype=bool)
-    for x, y, r in grown:
-        free &= (cells[:, 0] - x) ** 2 + (cells[:, 1] - y) ** 2 >= r * r
+    free = _free_cells(xs, ys, grown).ravel()
     index = np.arange(nx * ny).reshape(nx, ny)
     rows, cols, weights = [], [], []
     for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
@@ -101,9 +137,8 @@ def shortest_passage(start, goal, circles, inflation, resolution=0.05, margin=1.
                                     shape=(nx * ny, nx * ny)).tocsr()
 
     def nearest_free(p):
-        """The free cell nearest p that sees p (a free segment), or None."""
-        order = np.argsort(np.linalg.norm(cells - p, axis=1))
-        for c in order[:64]:
+        """The free cell among the NEAREST cells to p that sees p (a free segment), or None."""
+        for c in _nearest_cells(p, xs, ys, cells, resolution):
             if free[c] and np.all(segment_clearance(p, cells[c], grown) >= 0.0):
                 return int(c)
         return None

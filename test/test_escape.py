@@ -233,3 +233,122 @@ def test_controller_without_escape_is_unchanged(scenario):
     assert isinstance(make_controller(load_scenario(CONFIG, ['vpc.escape.enabled:=true'])).escape,
                       escape.Escape)
 
+
+
+# -- the escape within a time budget -------------------------------------------------------
+
+class FakeClock:
+    """time.perf_counter for the escape module: advanced by hand (s)."""
+
+    def __init__(self):
+        self.now = 100.0
+
+    def perf_counter(self):
+        return self.now
+
+
+class FakeSolver:
+    """The solver hooks the escape uses; solves take ``solve_time`` s of the fake clock."""
+
+    def __init__(self, clock, statuses, solve_time=0.004):
+        self.clock, self.statuses, self.solve_time = clock, list(statuses), solve_time
+        self.longest_iteration, self.calls, self.label = 0.001, [], 'main'
+
+    def state(self):
+        return {'label': self.label}
+
+    def restore(self, state):
+        self.label = state['label']
+
+    def _result(self, label):
+        from types import SimpleNamespace
+        self.clock.now += self.solve_time
+        self.label = label
+        return SimpleNamespace(status=self.statuses.pop(0), cost=1.0, terminal_feasible=True,
+                               terminal_error=0.0)
+
+    def solve_from(self, plan, *args, deadline=None):
+        self.calls.append(('solve_from', np.array(plan), deadline))
+        return self._result('candidate')
+
+
+def pieces(clock, plan, piece=0.004):
+    """Escape.plans' generator: the goal estimate, then one path and its plan, each ``piece`` s."""
+    for made in (None, None, ('shortest path', plan)):
+        clock.now += piece
+        yield made
+
+
+def warm_start_result():
+    """The result of the step's own solve: the terminal constraint not met (a candidate beats it)."""
+    from types import SimpleNamespace
+    return SimpleNamespace(status='solved', cost=5.0, terminal_feasible=False, terminal_error=10.0)
+
+
+@pytest.fixture
+def budgeted(scenario, monkeypatch):
+    clock = FakeClock()
+    monkeypatch.setattr(escape, 'time', clock)
+    e = escape.Escape(scenario.mounting, 400.0, np.zeros((1, 2)), 0.5, scenario.settings, 2.0, 0.5)
+    return clock, e
+
+
+def test_budgeted_escape_makes_its_plans_in_turn_and_shifts_them(budgeted):
+    clock, e = budgeted
+    plan = np.arange(12.0).reshape(6, 2)
+    e.plans = lambda *args: pieces(clock, plan)
+    solver = FakeSolver(clock, ['solved'])
+    solver.longest_iteration = 0.008
+    main = warm_start_result()
+    # 11 ms left: the goal estimate (prior 10 ms) and the path (4 ms expected) fit, then the
+    # tracking (4 ms expected) would end past the deadline
+    result, note = e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.011)
+    assert result is main and note == 'under way: 0 plans made, 0 solved' and e.pending
+    assert clock.now == pytest.approx(100.008) and not solver.calls
+    result, note = e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.011, shift=1)
+    assert note == 'under way: 1 plans made, 0 solved'       # the plan; its solve would not fit
+    result, note = e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.011, shift=2)
+    # made one step after the attempt began, solved two steps later: shifted by 2
+    kind, started, _ = solver.calls[0]
+    assert kind == 'solve_from'
+    np.testing.assert_array_equal(started, np.vstack((plan[2:], plan[-1:], plan[-1:])))
+    assert result.status == 'solved' and note.startswith('adopted the plan along the shortest path')
+    assert solver.label == 'candidate' and not e.pending and e.wait == 2.0
+
+
+def test_budgeted_solves_cut_short_compete_and_the_worse_is_dropped(budgeted):
+    clock, e = budgeted
+    e.plans = lambda *args: pieces(clock, np.ones((6, 2)), piece=0.0)
+    solver = FakeSolver(clock, ['time_budget'], solve_time=0.012)      # to the deadline
+    main = warm_start_result()
+    result, note = e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.012)
+    # cut short, but better than the warm start: adopted, the solver goes on from it
+    assert result.status == 'time_budget' and note.startswith('adopted the plan along the shortest path')
+    assert solver.label == 'candidate' and e.pending             # no time left to see the end
+    result, note = e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.012)
+    assert result is main and note == 'tried 1 plans, one adopted at an earlier step' and not e.pending
+    e.reset()
+    solver.statuses, solver.label = ['time_budget'], 'main'
+    only_main = lambda r: r is main                                # noqa: E731
+    notes = [e.improve(solver, (), main, only_main, deadline=clock.now + 0.012)[1] for _ in range(2)]
+    assert notes[1].startswith('tried 1 plans, kept the warm start')
+    assert solver.label == 'main'                              # back to the warm start
+
+
+def test_budgeted_escape_without_time_gives_up(budgeted):
+    clock, e = budgeted
+    e.plans = lambda *args: pieces(clock, np.ones((6, 2)))
+    solver = FakeSolver(clock, [])
+    main = warm_start_result()
+    notes = [e.improve(solver, (), main, lambda r: True, deadline=clock.now - 1e-3)[1]
+             for _ in range(escape.STARVED)]
+    assert notes[:-1] == ['under way: 0 plans made, 0 solved'] * (escape.STARVED - 1)
+    assert notes[-1].startswith(f'given up: {escape.STARVED} steps without time') and not e.pending
+
+
+def test_known_local_minimum_escaped_within_a_time_budget():
+    scenario = load_scenario(CONFIG, POCKET + ['controller.stall_timeout:=10.0', 'vpc.escape.enabled:=true',
+                                               'vpc.time_budget:=0.05'])
+    run = run_closed_loop(scenario, max_steps=200)
+    notes = [rec.result.escape for rec in run.steps if rec.result.escape]
+    assert run.converged and any(note.startswith('adopted') for note in notes)

@@ -27,7 +27,9 @@ Units: m, rad, s, px.  Frames: the robot frame at k (O_r at the origin, x forwar
 left), the camera frame F_c of vpc_ros.core.camera.
 """
 
+import collections
 import math
+import time
 
 import numpy as np
 import scipy.optimize
@@ -44,6 +46,9 @@ LOOKAHEAD = 0.35             # m, pure pursuit
 TURN_IN_PLACE = 0.7          # rad: a heading error beyond this turns in place
 ARRIVED = 0.03               # m from the path's end: the tracker stops
 GAIN = 0.05                  # relative: a candidate must lower the terminal error or J this much (better)
+PIECE_PRIOR = 0.010          # s, a piece of plan making (goal estimate, path, tracking) until one is timed
+PIECES = 5                   # the latest pieces whose median is the next one's expected time
+STARVED = 10                 # calls in a row without time for any of its work end an attempt
 BACKOFF = 8.0                # after attempts that keep the warm start, the wait doubles up to this x
 
 
@@ -136,6 +141,11 @@ def candidate_paths(goal, obstacles, inflation, flips=FLIPS):
     them 1 mm outside (the robot parked at d_s: the path starts by leaving the zone).
     Empty when no path exists.
     """
+    return list(iter_candidate_paths(goal, obstacles, inflation, flips))
+
+
+def iter_candidate_paths(goal, obstacles, inflation, flips=FLIPS):
+    """candidate_paths one path at a time (each a grid search, computed when asked for)."""
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
     origin, goal = np.zeros(2), np.asarray(goal, dtype=float)
     room = np.minimum(np.linalg.norm(obstacles[:, :2], axis=1),
@@ -148,14 +158,13 @@ def candidate_paths(goal, obstacles, inflation, flips=FLIPS):
         if first is not None:
             break
     if first is None:
-        return []
-    out = [('shortest path', first)]
+        return
+    yield 'shortest path', first
     for i in touched(first, grown, 0.0, 0.5 * RESOLUTION + 1e-3)[:flips]:
         wall = flipping_wall(first, grown[i], inflation, origin, goal)
         other = shortest_passage(origin, goal, grown, 0.0, resolution=RESOLUTION, blocked=wall)
         if other is not None:
-            out.append((f'obstacle {index[i]} on its other side', other))
-    return out
+            yield f'obstacle {index[i]} on its other side', other
 
 
 def track(path, target, joints, bounds, delta_t, n_c, lookahead=LOOKAHEAD):
@@ -242,8 +251,14 @@ class Escape:
         self.reset()
 
     def reset(self):
-        """Forget the progress history (the next call at a cold start tries)."""
+        """Forget the progress history and any attempt under way (the next call at a cold start tries)."""
         self.best, self.since, self.wait = np.inf, 0.0, self.stall_time
+        self._attempt = None
+        self._pieces = collections.deque(maxlen=PIECES)   # s, the latest pieces of plan making
+
+    def _piece_time(self):
+        """The time (s) the next piece of plan making is expected to take."""
+        return float(np.median(self._pieces)) if self._pieces else PIECE_PRIOR
 
     def due(self, features, elapsed, cold):
         """Whether to try now: a cold start, or no progress of ``progress`` px for the wait (s).
@@ -262,18 +277,23 @@ class Escape:
         return False
 
     def plans(self, features, depth, joints, obstacles):
-        """[(name, plan (Nc, n_u))] of candidate initial plans for these measurements (maybe empty)."""
+        """Candidate initial plans for these measurements, made one piece of work at a time.
+
+        A generator: None after the goal estimate and after each free path (work done,
+        no plan yet), then (name, plan (Nc, n_u)) once the path is tracked.
+        """
         st = self.settings
         joints_t = tuple(np.ravel(joints)) + (0.0,)
         points = landmark_points(features, depth, joints, self.mounting, self.focal_length)
         pose, _ = goal_camera_pose(points, self.desired, self.mounting, self.focal_length, joints_t[1])
         if pose is None:
-            return []
+            return
         goal = base_behind(pose, self.mounting)
-        inflation = st.robot_radius + st.safety_distance
         target = points[:, :2].mean(axis=0)
-        return [(name, track(path, target, joints, st.bounds, self.delta_t, st.control_horizon))
-                for name, path in candidate_paths(goal, obstacles, inflation)]
+        yield None
+        for name, path in iter_candidate_paths(goal, obstacles, st.robot_radius + st.safety_distance):
+            yield None
+            yield name, track(path, target, joints, st.bounds, self.delta_t, st.control_horizon)
 
     @staticmethod
     def better(trial, best, acceptable):
@@ -296,32 +316,100 @@ class Escape:
                 return False
         return float(trial.cost) < (1.0 - GAIN) * float(best.cost)
 
-    def improve(self, solver, args, result, acceptable):
+    @property
+    def pending(self):
+        """Whether an attempt is under way (it goes on at the next call of improve)."""
+        return self._attempt is not None
+
+    def improve(self, solver, args, result, acceptable, deadline=None, shift=1):
         """(result, note): the best of ``result`` and the solves from each candidate plan.
 
         solver: the VPCSolver that just returned ``result`` for ``args`` (features, depth,
-        joints, obstacles); acceptable(result) -> bool (the guard's check).  The solver is
-        left in the state of the kept solve.  note: one line on what was tried.
+        joints, obstacles); acceptable(result) -> bool (the guard's check).  deadline: a
+        time.perf_counter() instant, or None: the whole attempt now.  With a deadline the
+        attempt is made in turn over the following calls, each with ``args`` and ``shift``
+        (sampling periods since the previous call) of its own step: a piece of work (the
+        goal estimate, a path and its tracking, a solve from a plan, to the deadline)
+        starts only when it can end in time, judging by the latest pieces and the
+        solver's longest iteration; a plan made k steps ago starts shifted by k; an attempt
+        that finds no time for STARVED calls in a row is given up.  A solve is kept when it
+        beats this step's best (cut short or not: the solver goes on from it).  The solver
+        is left in the state of the kept solve.  note: one line on what was done.
         """
+        limit = np.inf if deadline is None else deadline
+        attempt = self._attempt
+        if attempt is None:
+            attempt = self._attempt = _Attempt(iter(self.plans(*args)))
+        else:
+            attempt.steps += int(shift)
+        best, best_state, adopted, idle = result, solver.state(), None, True
         try:
-            candidates = self.plans(*args)
+            while attempt.work_left():
+                now = time.perf_counter()
+                if attempt.ready:
+                    if now + solver.longest_iteration >= limit:
+                        break
+                    idle = False
+                    name, plan, made = attempt.ready.pop(0)
+                    lag = min(attempt.steps - made, len(plan) - 1)     # made lag steps ago: shifted
+                    plan = np.concatenate((plan[lag:], np.repeat(plan[-1:], lag, axis=0)))
+                    attempt.solved += 1
+                    try:
+                        trial = solver.solve_from(plan, *args, deadline=deadline)
+                    except (ValueError, np.linalg.LinAlgError):
+                        trial = None
+                    if trial is not None and self.better(trial, best, acceptable):
+                        best, best_state, adopted = trial, solver.state(), name
+                        attempt.adopted = True
+                    solver.restore(best_state)
+                elif now + self._piece_time() < limit:
+                    idle = False
+                    made = next(attempt.plans, False)
+                    self._pieces.append(time.perf_counter() - now)
+                    if made is False:
+                        attempt.plans = None
+                    elif made is not None:
+                        attempt.ready.append((*made, attempt.steps))
+                        attempt.made += 1
+                else:
+                    break
         except (ValueError, np.linalg.LinAlgError) as exc:
-            return result, f'no candidate plans ({type(exc).__name__})'
-        if not candidates:
-            self.wait = min(2.0 * self.wait, BACKOFF * self.stall_time)
-            return result, 'tried: no free path to the goal estimate'
-        best, best_name, best_state = result, None, solver.state()
-        for name, plan in candidates:
-            try:
-                trial = solver.solve_from(plan, *args)
-            except (ValueError, np.linalg.LinAlgError):
-                continue
-            if self.better(trial, best, acceptable):
-                best, best_name, best_state = trial, name, solver.state()
-        solver.restore(best_state)
-        self.wait = self.stall_time if best_name is not None else min(2.0 * self.wait,
-                                                                       BACKOFF * self.stall_time)
-        if best_name is None:
-            return result, f'tried {len(candidates)} plans, kept the warm start (cost {result.cost:.0f} px^2)'
-        return best, (f'adopted the plan along the {best_name} (cost {best.cost:.0f} px^2, '
-                      f'the warm start {result.cost:.0f}), {len(candidates)} tried')
+            solver.restore(best_state)
+            self._attempt = None
+            return best, f'no candidate plans ({type(exc).__name__})'
+        attempt.idle = attempt.idle + 1 if idle else 0
+        if attempt.idle >= STARVED:
+            self._attempt = None
+            note = (f'given up: {STARVED} steps without time for its work '
+                    f'({attempt.made} plans made, {attempt.solved} solved)')
+        elif attempt.work_left():
+            note = f'under way: {attempt.made} plans made, {attempt.solved} solved'
+        else:
+            self._attempt = None
+            backoff = min(2.0 * self.wait, BACKOFF * self.stall_time)
+            self.wait = self.stall_time if attempt.adopted else backoff
+            if not attempt.made:
+                note = 'tried: no free path to the goal estimate'
+            elif attempt.adopted:
+                note = f'tried {attempt.made} plans, one adopted at an earlier step'
+            else:
+                note = f'tried {attempt.made} plans, kept the warm start (cost {result.cost:.0f} px^2)'
+        if adopted is not None:
+            return best, (f'adopted the plan along the {adopted} (cost {best.cost:.0f} px^2, '
+                          f'the warm start {result.cost:.0f}), {attempt.made} tried')
+        return result, note
+
+
+class _Attempt:
+    """An escape attempt under way: plans still to make and to solve (Escape.improve)."""
+
+    def __init__(self, plans):
+        self.plans = plans        # Escape.plans' generator (None once exhausted)
+        self.ready = []           # (name, plan (Nc, n_u), self.steps when it was made) not solved yet
+        self.steps = 0            # sampling periods since the attempt began
+        self.made = self.solved = 0
+        self.idle = 0             # calls in a row without time for any work
+        self.adopted = False
+
+    def work_left(self):
+        return self.plans is not None or bool(self.ready)

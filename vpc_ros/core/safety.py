@@ -146,7 +146,8 @@ class SafeController:
     stall: a :class:`Stall` watchdog (default none); goal_threshold (px): the goal latch
     (module docstring; default none); escape: a :class:`vpc_ros.core.escape.Escape` (default
     none): at a cold start and when progress stalls, the solver also solves from its
-    candidate plans and the best acceptable result is kept; the stall watchdog starts
+    candidate plans and the best acceptable result is kept (with vpc.time_budget B, over
+    the next steps, B per step after the solve: Escape.improve); the stall watchdog starts
     again when a candidate is adopted.
     """
 
@@ -387,10 +388,12 @@ class SafeController:
             more = {'shift': shift} if self._solver_shifts else {}
             cold = getattr(self.solver, '_previous', None) is None
             result = self.solver.solve(features, depth, joints, obstacles, **more)
-            if self.escape is not None and self.escape.due(features, elapsed, cold):
+            if self.escape is not None and (self.escape.due(features, elapsed, cold) or self.escape.pending):
                 tried = result
+                budget = self.solver.settings.time_budget    # the escape's work fits in what is left
                 result, escaped = self.escape.improve(
-                    self.solver, args, result, lambda r: self._solver_problem(r, obstacles) is None)
+                    self.solver, args, result, lambda r: self._solver_problem(r, obstacles) is None,
+                    deadline=time.perf_counter() + budget if budget > 0 else None, shift=shift)
                 if result is not tried and self.stall is not None:
                     self.stall.reset()             # a new plan: progress is measured from here
             status, iterations = result.status, int(result.iterations)

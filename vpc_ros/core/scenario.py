@@ -97,7 +97,8 @@ SCHEMA = {
     'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step (per level of a cold start)'),
     'vpc.time_budget': P('double', 0.0, 's',
                          'compute time per control step; an unfinished solve answers with its '
-                         'current plan (status time_budget) and goes on at the next step; 0: none'),
+                         'current plan (status time_budget) and goes on at the next step; an '
+                         'escape attempt has as much again per step, after the solve; 0: none'),
     'vpc.escape.enabled': P('bool', False, '',
                             'escape local minima at obstacles: at a cold start and when progress stalls, '
                             'also solve from initial plans along coarse free paths through the sensed '

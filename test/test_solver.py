@@ -1,5 +1,7 @@
 """The VPC problem (eqs. 6, 8, 9, 10) and its solver, checked against the exact simulation."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import assume, given, settings, strategies as st
@@ -490,7 +492,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     monkeypatch.setattr(solver_module, '_cholesky', counted)
     monkeypatch.setattr(solver_module._DirectQP, '__init__', counted_direct)
     if box:
-        monkeypatch.setattr(solver, '_BOX_CHANGES', 10 * u.size)
+        monkeypatch.setattr(solver, 'options', dataclasses.replace(solver.options, box_changes=10 * u.size))
     else:
         monkeypatch.setattr(solver_module, '_box_qp', lambda: lambda *args: (None, False, 0.0))
     damping = 1e-3
@@ -508,7 +510,7 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     moved = at & ~start_free & (np.abs(x) > 1e-9)      # at a bound, yet not at the solution:
     if box:
         assert builds == []
-    elif n > solver._HOLD_MIN_VARIABLES:
+    elif n > solver.options.hold_min_variables:
         assert builds[0] == n - int((at & ~start_free).sum())   # over the inputs not at a bound first
         assert moved.any() == (len(builds) > 1), builds        # freed, and the QP solved again
     else:

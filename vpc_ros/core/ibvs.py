@@ -26,7 +26,7 @@ terminal): that is the point of the comparison.
 
 :class:`IBVSController` has the VPCSolver interface that
 :class:`~vpc_ros.core.safety.SafeController` wraps (``solve``, ``settings``,
-``problem.evaluate``, ``reset``, ``_previous``), so the goal latch, the stops
+``problem.evaluate``, ``reset``, ``_previous``, ``is_cold``), so the goal latch, the stops
 (non-finite or missing features, stall) and every tool work for both laws.
 Its horizon is one step (Np = Nc = 1): the plan is the command, and the
 prediction its effect over one T_s by the scenario's prediction model (exact
@@ -116,6 +116,11 @@ class IBVSController:
     def reset(self):
         """Nothing carries over between steps but the last command (``_previous``)."""
         self._previous = None
+
+    @property
+    def is_cold(self):
+        """True before the first step and after reset() (VPCSolver.is_cold)."""
+        return self._previous is None
 
     def load_compiled_code(self):
         """Nothing to load ahead: the one-step prediction's compiled pass loads on import."""

@@ -141,7 +141,7 @@ class SafeController:
     """A VPC solver behind checks, fallback, recovery and stop (module docstring).
 
     solver: a VPCSolver (``solve``, ``settings``, ``problem.evaluate``, ``reset``,
-    ``_previous``); delta_t: sampling period T_s (s); settings: defaults to
+    ``_previous``, ``is_cold``); delta_t: sampling period T_s (s); settings: defaults to
     ``solver.settings``; max_fallbacks: consecutive fallbacks allowed (default Np);
     stall: a :class:`Stall` watchdog (default none); goal_threshold (px): the goal latch
     (module docstring; default none); escape: a :class:`vpc_ros.core.escape.Escape` (default
@@ -385,7 +385,7 @@ class SafeController:
         result, status, iterations, escaped = None, None, 0, None
         try:
             more = {'shift': shift} if self._solver_shifts else {}
-            cold = getattr(self.solver, '_previous', None) is None
+            cold = getattr(self.solver, 'is_cold', True)
             result = self.solver.solve(features, depth, joints, obstacles, **more)
             if self.escape is not None and self.escape.due(features, elapsed, cold):
                 tried = result

@@ -12,12 +12,8 @@ around the current free inputs U and solves the quadratic sub-problem
 
 C: the Gauss-Newton curvature of ||e_N|| weighted by the terminal multiplier mu_t of the
 previous QP; lambda D: Levenberg-Marquardt damping; r: the l-inf trust region (a fraction of
-each input's range).  The QP goes to box_qp (no row binds: O(Nc) on the semi-separable J'J) or
-DAQP (least-distance form after a Cholesky factorisation, _LeastDistanceQP, or on the Hessian
-for small QPs, _DirectQP), rows entering by constraint generation.  The cost is scaled by 1/Np
-internally; reported costs are J of eq. (6).  The algorithm step by step (initial guess, cold
-start levels, steering, second-order correction, stopping, the feasible restart) and why each
-choice: docs/design.md, "The solver".
+each input's range).  The cost is scaled by 1/Np internally; reported costs are J of eq. (6).
+The algorithm, its pieces and why each choice: docs/design.md, "The solver".
 """
 
 import dataclasses
@@ -33,10 +29,12 @@ from vpc_ros.core.obstacle_rows import Reach, within_reach
 from vpc_ros.core.obstacle_rows import _kernel as obstacle_rows_kernel
 from vpc_ros.core.prediction import Prediction
 from vpc_ros.core.problem import VPCProblem
+from vpc_ros.core.sqp_options import SQPOptions
 
 _INF = 1e30
 _DAQP_OPTIMAL = (1, 2)
 _CUT = 'terminal cut'      # the tag of the terminal cut's row in _OuterApproximation
+_DEFAULT_OPTIONS = SQPOptions()
 
 
 @dataclass
@@ -103,8 +101,8 @@ class VPCSolver:
     ``free``: see VPCProblem (default: the Nc inputs of the settings).  Without a
     previous plan (the first step, or after reset()) the initial guess comes
     from a coarser problem: the cost alone (no terminal constraint), move-blocked
-    on COARSE_FACTOR times fewer free inputs, itself started the same way down
-    to at most COARSE_FACTOR inputs.  From zero inputs the full problem needs
+    on options.coarse_factor times fewer free inputs, itself started the same way
+    down to at most that many inputs.  From zero inputs the full problem needs
     many more, and more expensive, iterations; the cost-only plan already brings
     the features near S*, where the terminal constraint is easy to meet.  A cold
     start cut short by the time budget goes on at the next solve, at the level
@@ -112,28 +110,29 @@ class VPCSolver:
     level (then this level goes on from it).
     """
 
-    COARSE_FACTOR = 4
-
-    def __init__(self, model, settings, desired_features, free=None):
+    def __init__(self, model, settings, desired_features, free=None, options=_DEFAULT_OPTIONS):
         self.problem = VPCProblem(model, settings, desired_features, free)
         self.settings = settings
+        self.options = options            # the SQP's tuning constants (sqp_options.SQPOptions)
         m = self.problem.n_free
         self._lb = np.tile(np.asarray(settings.bounds.lower, float), m)
         self._ub = np.tile(np.asarray(settings.bounds.upper, float), m)
         self._range = self._ub - self._lb   # each input's range: the trust region's and step sizes' unit
         self.reset()
+        self._restarting = False          # in a solve again from the hold plan (_restart_from_hold)
         self.longest_iteration = 0.0  # s, of the last solve (0: none ran)
         self._pruned = False                      # given circles already pruned (a coarse level)
         delta_t = getattr(model, 'delta_t', None)  # obstacle_rows.Reach, made here, not in a solve
         self._reach = Reach(settings, delta_t) if settings.obstacle_enabled and delta_t else None
         self._coarse = None
-        if m > self.COARSE_FACTOR or settings.terminal_enabled:
+        factor = options.coarse_factor
+        if m > factor or settings.terminal_enabled:
             # the cold start's initial guess: the plan that minimises the cost alone (no
-            # terminal constraint) on COARSE_FACTOR times fewer, nested, blocks of our inputs
-            blocks = -(-m // self.COARSE_FACTOR) if m > self.COARSE_FACTOR else m
+            # terminal constraint) on coarse_factor times fewer, nested, blocks of our inputs
+            blocks = -(-m // factor) if m > factor else m
             self._expand = np.arange(m) * blocks // m          # our input i -> its coarse input
             self._coarse = VPCSolver(model, dataclasses.replace(settings, terminal_enabled=False),
-                                     desired_features, self._expand[self.problem.free])
+                                     desired_features, self._expand[self.problem.free], options)
             self._coarse._pruned = True      # it is given the circles pruned here
 
     def reset(self):
@@ -149,7 +148,11 @@ class VPCSolver:
         self._settled = None              # (plan, evaluation, _measurement_key) when _previous is polished
         self._box_steps = True            # box_qp is tried (until it needs too many changes in a solve)
         self._last_qp = None              # (evaluation, model, held inputs, QP, its rows) for a correction
-        self._restarting = False          # in a solve again from the hold plan (_restart_from_hold)
+
+    @property
+    def is_cold(self):
+        """True without a previous plan (the first solve, after reset()): the next solve is a cold start."""
+        return self._previous is None
 
     # the attributes that carry a solve's state to the next one (reset() sets them)
     _STATE = ('_previous', '_last', '_seed', '_cold_pending', '_resume_damping', '_working', '_freed',
@@ -226,29 +229,10 @@ class VPCSolver:
     # -- merit and violations -------------------------------------------------------------
     # Each constraint group enters the l1 merit as rho * weight * (largest violation).
 
-    _MU = 1e-6  # least Levenberg-Marquardt damping lambda, relative to the mean GN diagonal
-    _MET_TOL = 1e-6  # a constraint counts as met within this violation (its units)
-    _MAX_DAMPING = 1e12
-    _NO_STEP = 1e-12  # a step this small (relative to the input ranges) changes nothing
-    _CUT_BACKOFF = 1e-2  # the terminal tangent plane aims at (1 - this) * delta_tc: room for curvature
-    _ROW_TOL = 1e-9  # a linearised row counts as violated (and is added) beyond this
-    _ACTIVE_TOL = 1e-7  # ... and as active (kept for the next QP) within this
-    # QPs over at most this many variables (n_u per free input) are solved over all of them:
-    # there, setting a QP up again (when an input held at a bound must be freed) costs more
-    # than the factorisation the held inputs save (the coarse levels of Omega_6's cold start:
-    # 9 and 30 variables); with the global model they go to DAQP as they are (_DirectQP),
-    # larger ones in least-distance form (_LeastDistanceQP)
-    _HOLD_MIN_VARIABLES = 30
-    # changes of the held bounds box_qp may make (one factorisation each) before the QP is
-    # left to DAQP
-    _BOX_CHANGES = 8
-    _WEIGHTS = {'terminal': 1.0, 'occultation': 1.0, 'obstacle': 1e3, 'depth': 1e3}
-    _WEIGHT_ORDER = tuple(_WEIGHTS.values())     # in the order of violations()
-
     def _violations(self, ev):
         if ev.violations is None:                # computed once per evaluation, with their merit term
             ev.violations = violations(self.settings, ev)
-            ev.penalty = sum(w * value for w, value in zip(self._WEIGHT_ORDER, ev.violations))
+            ev.penalty = sum(w * value for w, value in zip(self.options.weights, ev.violations))
         return ev.violations
 
     def _merit(self, ev, rho):
@@ -292,173 +276,21 @@ class VPCSolver:
         linearisation, c(u + d0) + A (d - d0), so that the corrected step
         follows the curvature of the constraints (against the Maratos effect:
         a good step rejected because it slightly violates a curved constraint).
-        d is None when the QP fails.
+        d is None when the QP fails.  The sub-problem is assembled and solved by
+        SubProblem; what its solution hands the next QP is kept here.
         """
-        st = self.settings
-        n = u.size
-        n_p = st.prediction_horizon
-        jac, grad, grad_max, trace, blocks = self._gauss_newton(ev)  # H = gn J'J (+ curvature)
-        gn = 2.0 / n_p
-        e_n, j_n, curvature, proj = None, None, 0.0, None
-        if st.terminal_enabled:
-            j_n = ev.d_features[-1].reshape(-1, n)
-            e_n = ev.residual[-j_n.shape[0]:]
-            if self._terminal_multiplier > 0.0 and ev.terminal_error > 1e-9:
-                # curvature of the terminal constraint ||e_N|| in the Lagrangian (Gauss-Newton
-                # part, weighted by its multiplier in the last QP): steps then follow the cone
-                unit = e_n / ev.terminal_error
-                proj = j_n - np.outer(unit, unit @ j_n)
-                curvature = self._terminal_multiplier / ev.terminal_error
-                trace = trace + curvature * float(np.sum(proj * proj))
-        if not (np.isfinite(trace) and np.isfinite(grad_max)):
-            return None, 0.0, 0.0     # finite but overflowing predictions
-        diagonal = damping * (1.0 + trace / n)    # J'J has one on the diagonal too
-        groups = self._groups(ev)
-        if correction is not None:
-            trial, d0 = correction
-            groups = [(name, rows, low + rows @ d0, None if up is None else up + rows @ d0)
-                      for (name, rows, _, _), (_, _, low, up) in zip(groups, self._groups(trial))]
-            if e_n is not None:
-                e_n = trial.residual[-j_n.shape[0]:] - j_n @ d0
-        soft = (['terminal'] if st.terminal_enabled else []) + (
-            [g[0] for g in groups] if elastic else [])
-        slack_of = [soft.index(name) if name in soft else None for name, _, _, _ in groups]
-        reach = radius * self._range
-        box_lo, box_hi = np.maximum(self._lb - u, -reach), np.minimum(self._ub - u, reach)
-        # Inputs at a bound start fixed there (d_i = 0): the QP is solved over the others, and a
-        # fixed input whose multiplier has the wrong sign (the Lagrangian pushes it into the box)
-        # is freed and the QP solved again, so the step solves the whole sub-problem.  Those the
-        # last QP freed and moved inward start free (cold starts: fewer QPs solved again); in
-        # small QPs every input is free.
-        at_upper, at_lower = box_hi <= 0.0, box_lo >= 0.0
-        free = ~(at_upper | at_lower) | (self._freed & ~(at_upper & at_lower))
-        if n <= self._HOLD_MIN_VARIABLES or not free.any():
-            free[:] = True
-        chosen = []
-        for name, rows, low, up in groups:
-            pick = _near(0.0, low, up, self._ROW_TOL)     # active or violated at d = 0
-            remembered = self._working.get(name)
-            if remembered is not None and remembered.size == pick.size:
-                pick |= remembered
-            chosen.append(pick)
-        tangent, target = None, st.terminal_threshold * (1.0 - self._CUT_BACKOFF)
-        cut = None
-        if e_n is not None:
-            tangent = e_n / max(float(np.linalg.norm(e_n)), 1e-12)
-            cut = (tangent @ j_n, target - tangent @ e_n)
-        tol = 1e-9 * (1.0 + grad_max)     # a multiplier's sign counts beyond this
-        d, qp, slacks, d_hess_d = None, None, np.zeros(len(soft)), None
-        # a second-order correction differs from its step's QP in the rows' bounds only: that QP
-        # (factorised, its rows transformed, its active set) is solved again with the new bounds
-        # when it had the same Hessian, box and held inputs and no slacks but the terminal one
-        model = (rho, damping, radius, curvature)
-        again, self._last_qp = self._last_qp, None
-        if correction is None or again is None or again[0] is not ev or again[1] != model \
-                or not np.array_equal(again[2], free):
-            again = None
-        if blocks is not None and proj is None and self._box_steps and not any(p.any() for p in chosen):
-            # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
-            d, solved, quadratic = _box_qp()(*blocks, gn, diagonal, grad, box_lo, box_hi, free, tol,
-                                             self._BOX_CHANGES)
-            self._box_steps = solved
-            d, lins = _meets_rows(d, groups, cut, self._ROW_TOL) if solved else (None, None)
-            if d is not None:
-                d_hess_d = quadratic
-        while d is None:
-            columns = np.flatnonzero(free)
-            whole = columns.size == n
-            cols = slice(None) if whole else columns      # every input: views, not gathered copies
-            p_f = None if proj is None else proj[:, cols]
-            if again is not None:
-                qp = again[3]
-                qp.rebound(lambda tag: _bounds_of(groups, tag), tangent, j_n, e_n, target)
-                for g, (pick, old) in enumerate(zip(chosen, again[4])):
-                    _add_group_rows(qp, groups, g, pick & ~old, None)
-                    pick |= old
-                again = None
-            else:
-                if blocks is None:
-                    j_f = jac[:, cols]
-                    hess_f = gn * (j_f.T @ j_f)
-                else:
-                    gram = ev.prediction.feature_gram()
-                    hess_f = gn * (gram if whole else gram.take(columns, 0).take(columns, 1))
-                if p_f is not None:
-                    hess_f += curvature * (p_f.T @ p_f)
-                hess_f.flat[::columns.size + 1] += diagonal
-                direct = blocks is not None and n <= self._HOLD_MIN_VARIABLES
-                factor = hess_f if direct else _cholesky(hess_f)
-                if blocks is None:
-                    # the step when no row, no cut and no bound of the free inputs is active: one
-                    # solve (with the global model box_qp has found those, and they are rare here)
-                    d, lins = _interior_step(factor, grad, columns, box_lo, box_hi, groups,
-                                             self._ROW_TOL, cut)
-                if d is None:
-                    weights = [rho * self._WEIGHTS[name] for name in soft]
-                    qp = (_DirectQP if direct else _LeastDistanceQP)(
-                        factor, grad[cols], box_lo[cols], box_hi[cols], weights,
-                        None if whole else columns, n)
-                    for g, (pick, slack) in enumerate(zip(chosen, slack_of)):
-                        _add_group_rows(qp, groups, g, pick, slack)
-                    if tangent is not None:
-                        qp.add_cut(tangent, j_n, e_n, target)
-            while qp is not None:
-                d, slacks = qp.solve()
-                if d is None:
-                    return None, 0.0, 0.0
-                lins = [rows @ d for _, rows, _, _ in groups]
-                added = False
-                for g, (_, _, low, up) in enumerate(groups):
-                    pick, lin, slack = chosen[g], lins[g], slack_of[g]
-                    give = 0.0 if slack is None else slacks[slack]
-                    new = _beyond(lin, low, up, give + self._ROW_TOL)
-                    new &= ~pick
-                    if new.any():
-                        pick |= new
-                        _add_group_rows(qp, groups, g, new, slack)
-                        added = True
-                if not added:
-                    break
-            # gradient of the Lagrangian at d for the fixed inputs: H d + g + A' lambda
-            j_d = jac @ d                                  # d is 0 at the fixed inputs
-            lagrangian = gn * (jac.T @ j_d) + grad
-            if qp is not None:
-                qp.add_row_forces(lagrangian)
-            if proj is not None:
-                lagrangian += curvature * (proj.T @ (p_f @ d[columns]))
-            wrong = ~free & ((at_upper & (lagrangian > tol)) | (at_lower & (lagrangian < -tol))) \
-                & ~(at_upper & at_lower)
-            if wrong.any():
-                free |= wrong
-                d, qp, slacks = None, None, np.zeros(len(soft))
-        self._freed = (at_upper | at_lower) & (np.abs(d) > self._NO_STEP * self._range)
-        if correction is None and not elastic and qp is not None:
-            self._last_qp = (ev, model, free, qp, [pick.copy() for pick in chosen])
-        # rows active at the solution start the next QP
-        for (name, _, low, up), pick, lin in zip(groups, chosen, lins):
-            self._working[name] = pick & _near(lin, low, up, self._ACTIVE_TOL)
-        slack = float(slacks[0]) if e_n is not None else 0.0
-        if correction is None:
-            self._terminal_multiplier = 0.0 if qp is None else qp.cut_multiplier()
-        # predicted decrease of the merit: Gauss-Newton cost, GN terminal cone (or, when the
-        # step leaves the cone, the tangent plane the QP saw: a lower bound that keeps the
-        # decrease consistent with the QP), linearised rows
-        now = self._merit(ev, rho) - ev.cost / n_p
-        after = 0.0
-        if e_n is not None:
-            w = e_n + j_n @ d
-            seen = float(np.linalg.norm(w))
-            if seen > st.terminal_threshold + slack + self._ROW_TOL:
-                seen = float(tangent @ w)
-            after += rho * max(0.0, seen - st.terminal_threshold)
-        for (name, _, low, up), lin in zip(groups, lins):
-            excess = low - lin if up is None else np.maximum(lin - up, low - lin)
-            after += rho * self._WEIGHTS[name] * float(excess.max(initial=0.0))
-        if d_hess_d is None:                             # the step of the loop above
-            d_hess_d = gn * float(j_d @ j_d)
-            if proj is not None:
-                d_hess_d += curvature * float(np.sum((p_f @ d[columns]) ** 2))
-        return d, -(grad @ d + 0.5 * d_hess_d) + now - after, slack
+        found = SubProblem(self, u, ev, rho, damping, radius, elastic, correction).solve(self._last_qp)
+        if not found.keep_reusable:
+            self._last_qp = found.reusable
+        if found.box_steps is not None:
+            self._box_steps = found.box_steps
+        if found.freed is not None:
+            self._freed = found.freed
+        if found.working is not None:
+            self._working.update(found.working)
+        if found.terminal_multiplier is not None:
+            self._terminal_multiplier = found.terminal_multiplier
+        return found.step, found.decrease, found.slack
 
     @staticmethod
     def _ratio(actual, predicted):
@@ -527,8 +359,8 @@ class VPCSolver:
         return u, (ev if ev.d_residual is not None else self.problem.evaluate(u, *args)), rho
 
     def _hard_met(self, ev):
-        """True when an evaluation meets the occultation, obstacle and depth constraints (to _MET_TOL)."""
-        return max(self._violations(ev)[1:]) <= self._MET_TOL
+        """True when an evaluation meets the occultation, obstacle and depth constraints (to met_tol)."""
+        return max(self._violations(ev)[1:]) <= self.options.met_tol
 
     def hold_plan(self):
         """The plan that holds the robot still: zero inputs (moved into the bounds), (Nc, n_u).
@@ -546,18 +378,16 @@ class VPCSolver:
         without meeting any feasible iterate (an infeasible warm start, or a cold start
         whose linearisations lead nowhere): from the hold plan every QP is feasible
         (d = 0 meets its rows) and the solve returns its best feasible iterate.  The
-        warm start, the working set and the damping are forgotten.
+        warm start, the working set and the damping are forgotten (solve_from).
         """
         hold = self.hold_plan()
         ev = self._evaluate(hold.reshape(-1), args, derivatives=False)
         if ev is None or not self._hard_met(ev):
             return None
         longest = self.longest_iteration
-        self.reset()
-        self._previous = hold
         self._restarting = True
         try:
-            result = self.solve(*args, deadline=deadline, shift=0)
+            result = self.solve_from(hold, *args, deadline=deadline)
         finally:
             self._restarting = False
         self.longest_iteration = max(longest, self.longest_iteration)
@@ -598,6 +428,34 @@ class VPCSolver:
             deadline = start + st.time_budget if st.time_budget > 0 else np.inf
         obstacles = self._relevant(obstacles)
         args = (features, depth, joints, obstacles)
+        coarse_iterations, expected = self._cold_start(args, deadline)
+        key = _measurement_key(args)
+        u, ev, rho = self._initial_guess(args, key, shift)
+        if self._cold_pending and max(self._violations(ev)) <= self.options.met_tol:
+            self._cold_pending = False           # the coarse plan meets every constraint here
+        u, ev, best, status, iterations, polished, damping = self._iterate(u, ev, rho, args, deadline,
+                                                                           expected)
+        self._resume_damping = damping if status in ('cold_start', 'time_budget') else None
+        if (status == 'qp_failed' or not self._hard_met(ev)) and (
+                self._restarting or status not in ('cold_start', 'time_budget')):
+            if best is not None:                 # no infeasible plan when this solve met a feasible one
+                u, ev, polished, status = best[0], best[1], None, 'feasible_iterate'
+            elif not self._restarting:
+                restart = self._restart_from_hold(args, deadline)
+                if restart is not None:
+                    return dataclasses.replace(
+                        restart, iterations=coarse_iterations + iterations + restart.iterations,
+                        solve_time_ms=1e3 * (time.perf_counter() - start))
+        return self._result(u, ev, status, polished, (key, features),
+                            coarse_iterations + iterations, start)
+
+    def _cold_start(self, args, deadline):
+        """The coarse level's plan as the warm start, at a cold start (class docstring).
+
+        Without a previous plan, or when a cold start is unfinished.  Returns (the coarse
+        levels' SQP iterations, the expected time (s) of this level's first iteration, None
+        when no coarse level ran).
+        """
         self._seed = None
         self._box_steps = True
         expected = None                          # the first iteration's expected time (s)
@@ -610,19 +468,26 @@ class VPCSolver:
             self._cold_pending = coarse.status in ('cold_start', 'time_budget')
             self._seed = self._previous = coarse.sequence[self._expand]
             expected = self._coarse.longest_iteration * self.problem.n_free / self._coarse.problem.n_free
-        key = _measurement_key(args)
-        u, ev, rho = self._initial_guess(args, key, shift)
-        if self._cold_pending and max(self._violations(ev)) <= self._MET_TOL:
-            self._cold_pending = False           # the coarse plan meets every constraint here
+        return coarse_iterations, expected
+
+    def _iterate(self, u, ev, rho, args, deadline, expected):
+        """The SQP iterations from the initial guess (u, ev) with penalty rho.
+
+        Returns (u, ev, best, status, iterations, polished, damping): the last iterate and
+        its evaluation, the best iterate meeting the hard constraints ((u, ev) or None), the
+        status, the iterations run, the final QP's step taken into the plan when no
+        constraint was active in it (or None), and the damping it ended with.
+        """
+        st, opt = self.settings, self.options
         status = 'cold_start' if self._cold_pending else 'max_iterations'
         iterations, polished = 0, None
         best = (u, ev) if self._hard_met(ev) else None   # the best iterate meeting the hard constraints
         # Levenberg-Marquardt damping (an unfinished solve goes on with its own) and the l-inf
         # trust region, a fraction of the input box: whole at every solve, since a region
         # carried over from an interrupted solve kept the next plans from moving (stalls)
-        damping, radius = self._resume_damping or self._MU, 1.0
-        rho_max = 1e3 * rho
-        steer = True                             # until raising rho fails to help (see below)
+        damping, radius = self._resume_damping or opt.min_damping, 1.0
+        rho_max = opt.penalty_ceiling * rho
+        steer = True                             # until raising rho fails to help (see _steer)
         self.longest_iteration, began = 0.0, None
         for iterations in range(1, 0 if self._cold_pending else st.max_iterations + 1):
             now = time.perf_counter()
@@ -633,29 +498,22 @@ class VPCSolver:
                 break
             began = now
             elastic = False
-            d, decrease, slack = self._qp(u, ev, rho, damping, radius, elastic)
-            if d is None:
+            step = self._qp(u, ev, rho, damping, radius, elastic)
+            if step[0] is None:
                 elastic = True
-                d, decrease, slack = self._qp(u, ev, rho, damping, radius, elastic)
-            if d is None:
+                step = self._qp(u, ev, rho, damping, radius, elastic)
+            if step[0] is None:
                 status = 'qp_failed'
                 break
-            # steering: the step leaves the linearised terminal constraint violated; raise
-            # the penalty while that makes the step meet it better.  Once it does not, the
-            # constraint is locally infeasible (Omega_8): not tried again in this solve
-            while steer and slack > 1e-9 and rho < rho_max:
-                higher = min(rho_max, 10.0 * rho)
-                d2, decrease2, slack2 = self._qp(u, ev, higher, damping, radius, elastic)
-                if d2 is None or slack2 > 0.9 * slack:
-                    steer = False
-                    break
-                rho, d, decrease, slack = higher, d2, decrease2, slack2
+            if steer:
+                steer, rho, step = self._steer(u, ev, rho, rho_max, damping, radius, elastic, step)
+            d, decrease, _ = step
             merit0 = self._merit(ev, rho)
             # converged: nothing left to gain, and the hard constraints met (a step that only
             # repairs a small violation can gain less than the tolerance of a large merit), or
             # no step at all: a violation the sub-problem cannot repair stays (reported)
             if decrease <= st.tolerance * (1.0 + abs(merit0)) and (
-                    max(self._violations(ev)[1:]) <= self._MET_TOL or self._step_size(d) <= self._NO_STEP):
+                    max(self._violations(ev)[1:]) <= opt.met_tol or self._step_size(d) <= opt.no_step):
                 status = 'solved'
                 if self._terminal_multiplier == 0.0 and not any(w.any() for w in self._working.values()):
                     # no row and no cut active in that QP: its step, too small to be worth an
@@ -665,54 +523,89 @@ class VPCSolver:
             trial_u = self._clip(u + d)
             trial = self._evaluate(trial_u, args)
             if trial is None:                    # the step leaves the model's domain: shorter
-                damping *= 10.0
-                radius = 0.25 * self._step_size(trial_u - u)
+                damping *= opt.damping_increase
+                radius = opt.radius_shrink * self._step_size(trial_u - u)
                 continue
             ratio = self._ratio(merit0 - self._merit(trial, rho), decrease)
-            if ratio < 0.25 and self._merit(trial, rho) - trial.cost / st.prediction_horizon > \
+            if ratio < opt.poor_ratio and self._merit(trial, rho) - trial.cost / st.prediction_horizon > \
                     merit0 - ev.cost / st.prediction_horizon:
                 # the constraint violation grew: try the second-order correction of the step
-                d2, _, _ = self._qp(u, ev, rho, damping, radius, elastic=False, correction=(trial, d))
-                if d2 is not None:
-                    trial2_u = self._clip(u + d2)
-                    trial2 = self._evaluate(trial2_u, args)
-                    ratio2 = -np.inf if trial2 is None else self._ratio(merit0 - self._merit(trial2, rho),
-                                                                         decrease)
-                    if ratio2 > ratio:
-                        trial_u, trial, ratio = trial2_u, trial2, ratio2
-            size = self._step_size(trial_u - u)
-            if ratio < 0.25:
-                damping *= 10.0
-                radius = 0.25 * size
-            elif ratio > 0.75:
-                damping = max(self._MU, damping / 3.0)
-                if size >= 0.99 * radius:
-                    radius = min(1.0, 2.0 * radius)
-            if ratio > 1e-4:
+                trial_u, trial, ratio = self._second_order_correction(
+                    u, ev, rho, damping, radius, (d, decrease, merit0), (trial_u, trial, ratio), args)
+            damping, radius = self._trust_region(ratio, self._step_size(trial_u - u), damping, radius)
+            if ratio > opt.accept_ratio:
                 u, ev = trial_u, trial
                 if self._hard_met(ev) and (best is None or self._merit(ev, rho) < self._merit(best[1], rho)):
                     best = (u, ev)
-            if damping > self._MAX_DAMPING:
+            if damping > opt.max_damping:
                 status = 'solved'                # no step of any length decreases the merit
                 break
         if began is not None and status != 'time_budget':
             self.longest_iteration = max(self.longest_iteration, time.perf_counter() - began)
-        self._resume_damping = damping if status in ('cold_start', 'time_budget') else None
-        if (status == 'qp_failed' or not self._hard_met(ev)) and (
-                self._restarting or status not in ('cold_start', 'time_budget')):
-            if best is not None:                 # no infeasible plan when this solve met a feasible one
-                u, ev, polished, status = best[0], best[1], None, 'feasible_iterate'
-            elif not self._restarting:
-                restart = self._restart_from_hold(args, deadline)
-                if restart is not None:
-                    return dataclasses.replace(
-                        restart, iterations=coarse_iterations + iterations + restart.iterations,
-                        solve_time_ms=1e3 * (time.perf_counter() - start))
+        return u, ev, best, status, iterations, polished, damping
+
+    def _steer(self, u, ev, rho, rho_max, damping, radius, elastic, step):
+        """Steering: raise the penalty rho while that makes the step meet the terminal row better.
+
+        The step (d, decrease, slack) leaves the linearised terminal constraint violated.
+
+        Returns (steer, rho, step).  steer is False once raising rho did not help: the
+        constraint is locally infeasible (Omega_8), not tried again in this solve.
+        """
+        opt = self.options
+        slack = step[2]
+        while slack > opt.steer_slack and rho < rho_max:
+            higher = min(rho_max, opt.steer_factor * rho)
+            stronger = self._qp(u, ev, higher, damping, radius, elastic)
+            if stronger[0] is None or stronger[2] > opt.steer_gain * slack:
+                return False, rho, step
+            rho, step, slack = higher, stronger, stronger[2]
+        return True, rho, step
+
+    def _second_order_correction(self, u, ev, rho, damping, radius, step, trial, args):
+        """The trial of a step or, when its ratio is higher, that of its second-order correction.
+
+        step: (d, predicted decrease, merit at u); the correction: _qp.  trial: (u + d
+        clipped, its evaluation, its ratio).  Returns the kept (u, evaluation, ratio).
+        """
+        d, decrease, merit0 = step
+        d2, _, _ = self._qp(u, ev, rho, damping, radius, elastic=False, correction=(trial[1], d))
+        if d2 is not None:
+            trial2_u = self._clip(u + d2)
+            trial2 = self._evaluate(trial2_u, args)
+            ratio2 = -np.inf if trial2 is None else self._ratio(merit0 - self._merit(trial2, rho), decrease)
+            if ratio2 > trial[2]:
+                return trial2_u, trial2, ratio2
+        return trial
+
+    def _trust_region(self, ratio, size, damping, radius):
+        """(damping, trust-region radius) after a step of ``size`` (_step_size) and ``ratio``.
+
+        ratio: actual over predicted merit decrease (_ratio).
+        """
+        opt = self.options
+        if ratio < opt.poor_ratio:
+            damping *= opt.damping_increase
+            radius = opt.radius_shrink * size
+        elif ratio > opt.good_ratio:
+            damping = max(opt.min_damping, damping / opt.damping_decrease)
+            if size >= opt.radius_reached * radius:
+                radius = min(1.0, opt.radius_grow * radius)
+        return damping, radius
+
+    def _result(self, u, ev, status, polished, measured, iterations, start):
+        """The VPCResult of plan u (its evaluation ev), kept as the next warm start.
+
+        polished: u with its final QP step, the next warm start, or None; measured: (the
+        _measurement_key, the measured features); start: the solve's perf_counter() start.
+        """
+        st, met_tol = self.settings, self.options.met_tol
+        key, features = measured
         term, occ, obs, depth = self._violations(ev)
         if status == 'solved':
-            if max(occ, obs, depth) > self._MET_TOL:
+            if max(occ, obs, depth) > met_tol:
                 status = 'constraints_violated'
-            elif term > self._MET_TOL:
+            elif term > met_tol:
                 status = 'terminal_infeasible'
         n_u = self.problem.n_u
         self._previous = (u if polished is None else polished).reshape(-1, n_u).copy()
@@ -720,15 +613,304 @@ class VPCSolver:
         self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features.copy())
         feasible, pred = None, ev.prediction
         if st.terminal_enabled:
-            feasible = bool(ev.terminal_error <= st.terminal_threshold + self._MET_TOL)
+            feasible = bool(ev.terminal_error <= st.terminal_threshold + met_tol)
         return VPCResult(
             command=u[:n_u].copy(), sequence=u.reshape(-1, n_u).copy(),
             prediction=Prediction(pred.features, pred.depth, pred.base_xy, pred.camera_pose),
             cost=ev.cost, terminal_error=ev.terminal_error,
             terminal_feasible=feasible, occultation_violation=occ, obstacle_violation=obs,
             depth_violation=depth,
-            iterations=coarse_iterations + iterations, solve_time_ms=1e3 * (time.perf_counter() - start),
+            iterations=iterations, solve_time_ms=1e3 * (time.perf_counter() - start),
             status=status)
+
+@dataclass
+class SubProblemSolution:
+    """What one solve of a SubProblem found; VPCSolver._qp keeps what it hands the next QP.
+
+    Attributes:
+        step: d (n,), in the inputs' units (m/s, rad/s), or None when the QP failed.
+        decrease: the merit decrease the QP predicts for d (cost units / Np; 0 on failure).
+        slack: the terminal slack s_t (px; 0 without the terminal constraint or on failure).
+        freed: the inputs at a bound that moved inward (bool (n,)): they start free in the
+            next QP; None: unchanged (a failed QP).
+        working: constraint group -> rows active at the solution: they start the next QP;
+            None: unchanged.
+        terminal_multiplier: of the terminal cut (cost units / Np per px), weighting the
+            terminal curvature of the next QP; None: unchanged (a correction, a failed QP).
+        reusable: (evaluation, (rho, damping, radius, curvature), free inputs, QP, its rows)
+            for a second-order correction of this step, or None.
+        keep_reusable: the previous QP's reusable record stays (the QP was not assembled).
+        box_steps: whether box_qp solved its QP (None: not tried).
+    """
+
+    step: object
+    decrease: float
+    slack: float
+    freed: object = None
+    working: object = None
+    terminal_multiplier: object = None
+    reusable: object = None
+    keep_reusable: bool = False
+    box_steps: object = None
+
+
+class SubProblem:
+    """The QP sub-problem at u, assembled (module docstring; the arguments: VPCSolver._qp).
+
+    It holds the linearisation, the input bounds and trust region, the groups of rows and
+    the terminal cut.
+
+    ``solver``: the VPCSolver, read only: its settings and options, input bounds,
+    linearisation of ``ev`` and what its last QP left (terminal multiplier, freed inputs,
+    working set, whether box_qp is tried).  solve() (once) returns a SubProblemSolution.
+    """
+
+    def __init__(self, solver, u, ev, rho, damping, radius, elastic, correction=None):
+        self.settings, self.options = solver.settings, solver.options
+        self.u, self.ev, self.rho, self.elastic, self.correction = u, ev, rho, elastic, correction
+        self.n = u.size
+        self.gn = 2.0 / self.settings.prediction_horizon
+        # H = gn J'J (+ curvature)
+        self.jac, self.grad, self.grad_max, trace, self.blocks = solver._gauss_newton(ev)
+        self._terminal(solver._terminal_multiplier, trace)
+        if not self.finite:
+            return                               # finite but overflowing predictions
+        self.diagonal = damping * (1.0 + self.trace / self.n)    # J'J has one on the diagonal too
+        self._rows(solver._groups(ev), None if correction is None else solver._groups(correction[0]))
+        self.range = solver._range
+        reach = radius * solver._range
+        self.box_lo, self.box_hi = np.maximum(solver._lb - u, -reach), np.minimum(solver._ub - u, reach)
+        self._hold(solver._freed)
+        self.chosen = []
+        for name, rows, low, up in self.groups:
+            pick = _near(0.0, low, up, self.options.row_tol)     # active or violated at d = 0
+            remembered = solver._working.get(name)
+            if remembered is not None and remembered.size == pick.size:
+                pick |= remembered
+            self.chosen.append(pick)
+        self.tol = self.options.multiplier_tol * (1.0 + self.grad_max)   # a multiplier's sign counts beyond
+        self.model = (rho, damping, radius, self.curvature)
+        self.box_steps = solver._box_steps
+        self.merit_now = solver._merit(ev, rho) - ev.cost / self.settings.prediction_horizon
+
+    def _terminal(self, multiplier, trace):
+        """e_N, J_N and the curvature of ||e_N|| weighted by the last QP's terminal multiplier."""
+        st, ev = self.settings, self.ev
+        self.e_n, self.j_n, self.curvature, self.proj = None, None, 0.0, None
+        if st.terminal_enabled:
+            self.j_n = ev.d_features[-1].reshape(-1, self.n)
+            self.e_n = ev.residual[-self.j_n.shape[0]:]
+            if multiplier > 0.0 and ev.terminal_error > 1e-9:
+                # curvature of the terminal constraint ||e_N|| in the Lagrangian (Gauss-Newton
+                # part, weighted by its multiplier in the last QP): steps then follow the cone
+                unit = self.e_n / ev.terminal_error
+                self.proj = self.j_n - np.outer(unit, unit @ self.j_n)
+                self.curvature = multiplier / ev.terminal_error
+                trace = trace + self.curvature * float(np.sum(self.proj * self.proj))
+        self.trace = trace
+        self.finite = bool(np.isfinite(trace) and np.isfinite(self.grad_max))
+
+    def _rows(self, groups, trial_groups):
+        """The groups of rows (shifted for a correction), their slacks and the terminal cut."""
+        st = self.settings
+        if self.correction is not None:
+            trial, d0 = self.correction
+            groups = [(name, rows, low + rows @ d0, None if up is None else up + rows @ d0)
+                      for (name, rows, _, _), (_, _, low, up) in zip(groups, trial_groups)]
+            if self.e_n is not None:
+                self.e_n = trial.residual[-self.j_n.shape[0]:] - self.j_n @ d0
+        self.groups = groups
+        self.soft = (['terminal'] if st.terminal_enabled else []) + (
+            [g[0] for g in groups] if self.elastic else [])
+        self.slack_of = [self.soft.index(name) if name in self.soft else None for name, _, _, _ in groups]
+        self.tangent, self.target = None, st.terminal_threshold * (1.0 - self.options.cut_backoff)
+        self.cut = None
+        if self.e_n is not None:
+            self.tangent = self.e_n / max(float(np.linalg.norm(self.e_n)), 1e-12)
+            self.cut = (self.tangent @ self.j_n, self.target - self.tangent @ self.e_n)
+
+    def _hold(self, freed):
+        """The inputs the QP starts over (``free``); the others are held at their bound.
+
+        Inputs at a bound start fixed there (d_i = 0): the QP is solved over the others, and a
+        fixed input whose multiplier has the wrong sign (the Lagrangian pushes it into the box)
+        is freed and the QP solved again, so the step solves the whole sub-problem.  Those the
+        last QP freed and moved inward (``freed``) start free (cold starts: fewer QPs solved
+        again); in small QPs every input is free.
+        """
+        self.at_upper, self.at_lower = self.box_hi <= 0.0, self.box_lo >= 0.0
+        at_upper, at_lower = self.at_upper, self.at_lower
+        self.free = ~(at_upper | at_lower) | (freed & ~(at_upper & at_lower))
+        if self.n <= self.options.hold_min_variables or not self.free.any():
+            self.free[:] = True
+
+    def solve(self, previous=None):
+        """The solution (a SubProblemSolution); ``previous``: the last QP's reusable record.
+
+        A second-order correction differs from its step's QP in the rows' bounds only: that QP
+        (factorised, its rows transformed, its active set) is solved again with the new bounds
+        when it had the same Hessian, box and held inputs and no slacks but the terminal one.
+        """
+        if not self.finite:
+            return SubProblemSolution(None, 0.0, 0.0, keep_reusable=True)
+        again = previous
+        if self.correction is None or again is None or again[0] is not self.ev or again[1] != self.model \
+                or not np.array_equal(again[2], self.free):
+            again = None
+        found, box_steps = None, None
+        if self.blocks is not None and self.proj is None and self.box_steps and \
+                not any(p.any() for p in self.chosen):
+            # the bounds alone, exactly in O(Nc) (box_qp): the solution when no row and no cut binds
+            d, box_steps, quadratic = _box_qp()(*self.blocks, self.gn, self.diagonal, self.grad,
+                                                self.box_lo, self.box_hi, self.free, self.tol,
+                                                self.options.box_changes)
+            d, lins = (_meets_rows(d, self.groups, self.cut, self.options.row_tol) if box_steps
+                       else (None, None))
+            if d is not None:
+                found = (d, None, np.zeros(len(self.soft)), lins, quadratic)
+        if found is None:
+            found = self._held_step(again)
+            if found is None:
+                return SubProblemSolution(None, 0.0, 0.0, box_steps=box_steps)
+        return self._solution(*found, box_steps)
+
+    def _held_step(self, again):
+        """The step over the free inputs; a held input whose multiplier has the wrong sign is freed.
+
+        Returns (d, QP or None, slacks, [rows @ d per group], d'Hd), or None when a QP
+        fails.  ``again``: the reusable record of the QP to solve again, or None.
+        """
+        d = None
+        while d is None:
+            columns = np.flatnonzero(self.free)
+            whole = columns.size == self.n
+            cols = slice(None) if whole else columns      # every input: views, not gathered copies
+            p_f = None if self.proj is None else self.proj[:, cols]
+            slacks = np.zeros(len(self.soft))
+            if again is not None:
+                qp = again[3]
+                qp.rebound(lambda tag: _bounds_of(self.groups, tag), self.tangent, self.j_n, self.e_n,
+                           self.target)
+                for g, (pick, old) in enumerate(zip(self.chosen, again[4])):
+                    _add_group_rows(qp, self.groups, g, pick & ~old, None)
+                    pick |= old
+                again = None
+            else:
+                d, lins, qp = self._set_up(columns, whole, cols, p_f)
+            if qp is not None:
+                found = self._generate_rows(qp)
+                if found is None:
+                    return None
+                d, slacks, lins = found
+            # gradient of the Lagrangian at d for the fixed inputs: H d + g + A' lambda
+            j_d = self.jac @ d                             # d is 0 at the fixed inputs
+            lagrangian = self.gn * (self.jac.T @ j_d) + self.grad
+            if qp is not None:
+                qp.add_row_forces(lagrangian)
+            if p_f is not None:
+                lagrangian += self.curvature * (self.proj.T @ (p_f @ d[columns]))
+            at_upper, at_lower, tol = self.at_upper, self.at_lower, self.tol
+            wrong = ~self.free & ((at_upper & (lagrangian > tol)) | (at_lower & (lagrangian < -tol))) \
+                & ~(at_upper & at_lower)
+            if wrong.any():
+                self.free |= wrong
+                d = None
+        d_hess_d = self.gn * float(j_d @ j_d)
+        if p_f is not None:
+            d_hess_d += self.curvature * float(np.sum((p_f @ d[columns]) ** 2))
+        return d, qp, slacks, lins, d_hess_d
+
+    def _set_up(self, columns, whole, cols, p_f):
+        """The Hessian over the free inputs ``columns``, factorised, and the step or the QP.
+
+        Returns (d, lins, None) when the unconstrained step meets everything
+        (_interior_step), else (None, None, the QP with its first rows).
+        """
+        opt = self.options
+        if self.blocks is None:
+            j_f = self.jac[:, cols]
+            hess_f = self.gn * (j_f.T @ j_f)
+        else:
+            gram = self.ev.prediction.feature_gram()
+            hess_f = self.gn * (gram if whole else gram.take(columns, 0).take(columns, 1))
+        if p_f is not None:
+            hess_f += self.curvature * (p_f.T @ p_f)
+        hess_f.flat[::columns.size + 1] += self.diagonal
+        direct = self.blocks is not None and self.n <= opt.hold_min_variables
+        factor = hess_f if direct else _cholesky(hess_f)
+        if self.blocks is None:
+            # the step when no row, no cut and no bound of the free inputs is active: one
+            # solve (with the global model box_qp has found those, and they are rare here)
+            d, lins = _interior_step(factor, self.grad, columns, self.box_lo, self.box_hi, self.groups,
+                                     opt.row_tol, self.cut)
+            if d is not None:
+                return d, lins, None
+        weights = [self.rho * opt.weight(name) for name in self.soft]
+        qp = (_DirectQP if direct else _LeastDistanceQP)(
+            factor, self.grad[cols], self.box_lo[cols], self.box_hi[cols], weights,
+            None if whole else columns, self.n)
+        for g, (pick, slack) in enumerate(zip(self.chosen, self.slack_of)):
+            _add_group_rows(qp, self.groups, g, pick, slack)
+        if self.tangent is not None:
+            qp.add_cut(self.tangent, self.j_n, self.e_n, self.target)
+        return None, None, qp
+
+    def _generate_rows(self, qp):
+        """Solve ``qp``, adding every row its step violates, until none: (d, slacks, lins) or None."""
+        while True:
+            d, slacks = qp.solve()
+            if d is None:
+                return None
+            lins = [rows @ d for _, rows, _, _ in self.groups]
+            added = False
+            for g, (_, _, low, up) in enumerate(self.groups):
+                pick, lin, slack = self.chosen[g], lins[g], self.slack_of[g]
+                give = 0.0 if slack is None else slacks[slack]
+                new = _beyond(lin, low, up, give + self.options.row_tol)
+                new &= ~pick
+                if new.any():
+                    pick |= new
+                    _add_group_rows(qp, self.groups, g, new, slack)
+                    added = True
+            if not added:
+                return d, slacks, lins
+
+    def _solution(self, d, qp, slacks, lins, d_hess_d, box_steps):
+        """The SubProblemSolution of step d (QP ``qp``, None: box_qp or the interior step)."""
+        opt = self.options
+        freed = (self.at_upper | self.at_lower) & (np.abs(d) > opt.no_step * self.range)
+        reusable = None
+        if self.correction is None and not self.elastic and qp is not None:
+            reusable = (self.ev, self.model, self.free, qp, [pick.copy() for pick in self.chosen])
+        # rows active at the solution start the next QP
+        working = {name: pick & _near(lin, low, up, opt.active_tol)
+                   for (name, _, low, up), pick, lin in zip(self.groups, self.chosen, lins)}
+        slack = float(slacks[0]) if self.e_n is not None else 0.0
+        multiplier = None
+        if self.correction is None:
+            multiplier = 0.0 if qp is None else qp.cut_multiplier()
+        return SubProblemSolution(d, self._decrease(d, lins, slack, d_hess_d), slack, freed, working,
+                                  multiplier, reusable, False, box_steps)
+
+    def _decrease(self, d, lins, slack, d_hess_d):
+        """The predicted decrease of the merit for step d (cost units / Np).
+
+        Gauss-Newton cost, GN terminal cone (or, when the step leaves the cone, the tangent
+        plane the QP saw: a lower bound that keeps the decrease consistent with the QP),
+        linearised rows.
+        """
+        st, rho = self.settings, self.rho
+        after = 0.0
+        if self.e_n is not None:
+            w = self.e_n + self.j_n @ d
+            seen = float(np.linalg.norm(w))
+            if seen > st.terminal_threshold + slack + self.options.row_tol:
+                seen = float(self.tangent @ w)
+            after += rho * max(0.0, seen - st.terminal_threshold)
+        for (name, _, low, up), lin in zip(self.groups, lins):
+            excess = low - lin if up is None else np.maximum(lin - up, low - lin)
+            after += rho * self.options.weight(name) * float(excess.max(initial=0.0))
+        return -(self.grad @ d + 0.5 * d_hess_d) + self.merit_now - after
 
 
 def _measurement_key(args):

@@ -32,14 +32,18 @@ class SQPOptions:
         steer_slack: the terminal slack (px) beyond which steering is tried.
         met_tol: a constraint counts as met within this violation (px or m, its units).
         no_step: a step this small, relative to the input ranges, changes nothing (-).
-        cut_backoff: the terminal tangent plane aims at (1 - cut_backoff) delta_tc (-).
+        cut_backoff: the terminal tangent plane aims at (1 - cut_backoff) delta_tc: room for
+            the constraint's curvature (-).
         row_tol: a linearised row counts as violated, and enters the QP, beyond this
             (px or m, its units).
         active_tol: ... and as active, kept for the next QP, within this (px or m).
         multiplier_tol: a held input's multiplier counts beyond multiplier_tol (1 + max|g|)
             (units of the scaled cost per input unit).
         hold_min_variables: QPs over at most this many variables (n_u per free input) are
-            solved over all of them, with the global model on the Hessian (-).
+            solved over all of them, with the global model on the Hessian (_DirectQP), larger
+            ones in least-distance form: there, setting a QP up again (when an input held at
+            a bound must be freed) costs more than the factorisation the held inputs save
+            (the coarse levels of Omega_6's cold start: 9 and 30 variables) (-).
         box_changes: changes of the held bounds box_qp may make (one factorisation each)
             before the QP is left to DAQP (-).
         terminal_weight: weight of the terminal violation in the l1 merit (1/px).

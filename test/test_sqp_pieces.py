@@ -139,3 +139,49 @@ def test_no_function_of_the_solver_is_longer_than_80_lines():
         long = [(f.name, f.end_lineno - f.lineno + 1) for f in ast.walk(tree)
                 if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)) and f.end_lineno - f.lineno >= 80]
         assert long == [], (name, long)
+
+
+def test_most_violated_rows_by_hand():
+    from vpc_ros.core.solver import _most_violated
+    low = np.zeros(6)
+    lin = np.array([-1.0, -3.0, 0.5, -2.0, -0.1, -5.0])     # violations 1, 3, -, 2, 0.1, 5
+    new = lin < low
+    _most_violated(new, lin, low, None, 2)
+    assert np.flatnonzero(new).tolist() == [1, 5]
+    up = np.full(6, 1.0)
+    lin = np.array([4.0, -0.5, 0.0, 3.0, 0.2, -2.5])        # beyond up by 3, 2; below low by 0.5, 2.5
+    new = (lin < low) | (lin > up)
+    _most_violated(new, lin, low, up, 3)
+    assert np.flatnonzero(new).tolist() == [0, 3, 5]
+    few = np.array([True, False, True, False, False, False])
+    _most_violated(few, lin, low, up, 3)                     # fewer than the count: all kept
+    assert np.flatnonzero(few).tolist() == [0, 2]
+
+
+def test_rows_added_a_few_per_round_give_the_same_solve(monkeypatch):
+    """Constraint generation adds every violated row in the end, a few per round or all at
+    once: the same sub-problems, so the same SQP iterates (20 circles round Omega_7's path)."""
+    from vpc_ros.core import solver as solver_module
+
+    circles = [2.0, 0.3, 0.25, 2.4, -0.6, 0.2] + [float(v) for i in range(18)
+                                                   for v in (1.0 + 0.35 * i, (-1) ** i * 0.9, 0.15)]
+    scenario = load_scenario(resolve_config('omega07'), [f'obstacles.circles:={circles}'])
+    state = np.array(scenario.initial_state, dtype=float)
+    feats, depth = measure_features(scenario, state)
+    args = (feats, depth, state[3], sense_obstacles(scenario.obstacles, scenario.sensor_range, state))
+    base = make_solver(scenario)
+    every, few = (VPCSolver(base.problem.model, base.settings, scenario.desired_features(),
+                            options=SQPOptions(rows_per_round=count)) for count in (10 ** 9, 2))
+    violated = []
+    cap = solver_module._most_violated
+
+    def counting(new, lin, low, up, count):
+        violated.append((int(new.sum()), count))
+        cap(new, lin, low, up, count)
+    monkeypatch.setattr(solver_module, '_most_violated', counting)
+    a = every.solve(*args)
+    violated.clear()
+    b = few.solve(*args)
+    assert max(n for n, _ in violated) > 2                       # the cap was reached: rounds
+    assert a.iterations == b.iterations and a.status == b.status
+    np.testing.assert_allclose(b.sequence, a.sequence, rtol=0, atol=1e-7)

@@ -868,6 +868,7 @@ class SubProblem:
                 give = 0.0 if slack is None else slacks[slack]
                 new = _beyond(lin, low, up, give + self.options.row_tol)
                 new &= ~pick
+                _most_violated(new, lin, low, up, self.options.rows_per_round)
                 if new.any():
                     pick |= new
                     _add_group_rows(qp, self.groups, g, new, slack)
@@ -994,6 +995,17 @@ def _near(lin, low, up, margin):
     if up is not None:
         edge |= lin >= up - margin
     return edge
+
+
+def _most_violated(new, lin, low, up, count):
+    """Keep in the mask ``new`` (changed in place) only its ``count`` most violated rows."""
+    index = np.flatnonzero(new)
+    if index.size > count:
+        excess = low[index] - lin[index]
+        if up is not None:
+            excess = np.maximum(excess, lin[index] - up[index])
+        new[:] = False
+        new[index[np.argpartition(-excess, count - 1)[:count]]] = True
 
 
 def _beyond(lin, low, up, margin):

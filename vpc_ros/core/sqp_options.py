@@ -37,6 +37,9 @@ class SQPOptions:
         row_tol: a linearised row counts as violated, and enters the QP, beyond this
             (px or m, its units).
         active_tol: ... and as active, kept for the next QP, within this (px or m).
+        rows_per_round: constraint generation adds at most this many of the rows a step
+            violates, per group and round, the most violated first (a cold start among
+            thousands of circles violated 14019 obstacle rows at once) (-).
         multiplier_tol: a held input's multiplier counts beyond multiplier_tol (1 + max|g|)
             (units of the scaled cost per input unit).
         hold_min_variables: QPs over at most this many variables (n_u per free input) are
@@ -73,6 +76,7 @@ class SQPOptions:
     cut_backoff: float = 1e-2
     row_tol: float = 1e-9
     active_tol: float = 1e-7
+    rows_per_round: int = 256
     multiplier_tol: float = 1e-9
     hold_min_variables: int = 30
     box_changes: int = 8

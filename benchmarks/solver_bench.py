@@ -279,7 +279,8 @@ class ThroughMessage:
 
     The sensed circles as the obstacles MarkerArray the obstacle_sensor publishes, serialized
     (untimed: the publisher's work), then, timed, read as vpc_controller reads it
-    (nodes/marker_cdr) and the guarded step.
+    (nodes/marker_cdr) and the guarded step, its deadline the read's start plus vpc.time_budget
+    (the node's: the callback's start).
     """
 
     def __init__(self, controller):
@@ -301,6 +302,9 @@ class ThroughMessage:
         began = time.perf_counter()
         _, circles = obstacles_from_serialized(raw, BASE_FRAME)
         read = time.perf_counter()
+        budget = self._controller.solver.settings.time_budget    # from the arrival, as the node counts
+        if budget > 0:
+            kwargs['deadline'] = began + budget
         result = self._controller.solve(features, depth, joints, circles, **kwargs)
         self.answers.append(time.perf_counter() - began)
         self.reads.append(read - began)

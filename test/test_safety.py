@@ -609,3 +609,24 @@ def test_the_obstacle_planning_margin_keeps_the_plans_further_out():
     assert converged and 0.1 - 1e-6 <= plain < 0.1 + 1e-3
     converged, wide = least_clearance(['vpc.obstacle_planning_margin:=0.02'])
     assert converged and 0.12 - 1e-6 <= wide < 0.12 + 1e-3
+
+
+@pytest.mark.parametrize('law', ['vpc', 'ibvs'])
+def test_a_deadline_given_to_the_guard_reaches_the_solver(law):
+    """The node passes the message's arrival plus vpc.time_budget: a deadline already past
+    leaves the VPC's cold start unfinished (status cold_start, a stop), while without one it
+    solves; IBVS, a law without a deadline, answers as before."""
+    import time
+
+    from vpc_ros.core.closed_loop import measure_features
+    sc = load_scenario(resolve_config('omega07'), [f'controller.law:={law}'])
+    state = np.array(sc.initial_state)
+    args = (*measure_features(sc, state), state[3], sc.obstacles - [*state[:2], 0.0])
+    late = make_controller(sc).solve(*args, deadline=time.perf_counter() - 1.0)
+    free = make_controller(sc).solve(*args)
+    if law == 'vpc':
+        assert late.solver_status == 'cold_start' and late.mode == 'stop'
+        assert free.solver_status == 'solved' and free.mode == 'vpc'
+    else:
+        assert late.mode == free.mode == 'vpc'
+        np.testing.assert_array_equal(late.command, free.command)

@@ -217,7 +217,7 @@ class FilteredController:
         self.estimate = None
         self.controller.reset()
 
-    def solve(self, features, depth, joints, obstacles=(), elapsed=None, motion=None):
+    def solve(self, features, depth, joints, obstacles=(), elapsed=None, motion=None, deadline=None):
         """One control step on the filtered measurement (arguments of SafeController.solve, and motion)."""
         if motion is None:
             dt = self.delta_t if elapsed is None else elapsed
@@ -240,7 +240,8 @@ class FilteredController:
             fed = (features, depth)
         self.estimate = fed
         self._release_goal(fed[0])
-        result = self.controller.solve(fed[0], fed[1], joints, obstacles, elapsed)
+        more = {} if deadline is None else {'deadline': deadline}
+        result = self.controller.solve(fed[0], fed[1], joints, obstacles, elapsed, **more)
         self.last_command = np.asarray(result.command, dtype=float)
         return result
 

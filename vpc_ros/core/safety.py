@@ -118,6 +118,15 @@ def planning_settings(settings, obstacle_margin=0.0):
                    s_max=tuple(np.asarray(settings.s_max, dtype=float) - PLANNING_MARGIN_PX))
 
 
+def _takes(function, keyword):
+    """Whether ``function`` takes the keyword argument ``keyword`` (False when it cannot be told)."""
+    try:
+        params = inspect.signature(function).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == keyword or p.kind is p.VAR_KEYWORD for p in params)
+
+
 def _first_line(text):
     lines = str(text).strip().splitlines()
     return lines[0] if lines else ''
@@ -165,11 +174,10 @@ class SafeController:
         self.goal_threshold = None if goal_threshold is None else float(goal_threshold)
         self.max_fallbacks = st.prediction_horizon if max_fallbacks is None else max_fallbacks
         self._goal = False         # the goal latch
-        try:                       # a solver without VPCSolver.solve's shift keyword: one step per call
-            params = inspect.signature(solver.solve).parameters.values()
-            self._solver_shifts = any(p.name == 'shift' or p.kind is p.VAR_KEYWORD for p in params)
-        except (TypeError, ValueError):
-            self._solver_shifts = False
+        # a solver without VPCSolver.solve's shift keyword: one step per call; without its
+        # deadline keyword: no deadline (IBVS: a closed-form law)
+        self._solver_shifts = _takes(solver.solve, 'shift')
+        self._solver_deadline = _takes(solver.solve, 'deadline')
         self._plan = None          # (Nc, n_u) plan whose first input was applied at the last step
         self._fallbacks = 0
         self._margins = None       # (prediction, obstacles, their margins) of the last check
@@ -327,14 +335,16 @@ class SafeController:
 
     # -- the control step ------------------------------------------------------------------
 
-    def solve(self, features, depth, joints, obstacles=(), elapsed=None):
-        """One guarded control step; the arguments of VPCSolver.solve, and ``elapsed``.
+    def solve(self, features, depth, joints, obstacles=(), elapsed=None, deadline=None):
+        """One guarded control step; the arguments of VPCSolver.solve, ``elapsed`` and ``deadline``.
 
         features (Nv, 2) px, depth (Nv,) m; joints: theta_p, or (theta_p, theta_t) (rad);
         obstacles (No, 3) [x, y, r] in the robot frame at k (m).  elapsed (s): time since
         the previous call's measurement (e.g. image-stamp differences); None means one T_s.
         The warm start and the fallback plan are shifted by round(elapsed / T_s) whole steps
-        (0: the same plan again), and the stall watchdog counts elapsed seconds.
+        (0: the same plan again), and the stall watchdog counts elapsed seconds.  deadline: the
+        time.perf_counter() instant the solve must end by (VPCSolver.solve; default: the
+        solver's vpc.time_budget from its own start), e.g. a message's arrival plus the budget.
         """
         start = time.perf_counter()
         try:
@@ -353,13 +363,13 @@ class SafeController:
                 result = self._stop(f'elapsed time {elapsed} s since the previous measurement is not a '
                                     f'finite number >= 0', args, start)
             else:
-                result = self._step(args, start, elapsed)
+                result = self._step(args, start, elapsed, deadline)
         if result.mode != 'stop' and not self.in_bounds(result.command):
             result = self._stop(f'final guard: {result.mode} command {list(result.command)} is '
                                 f'non-finite or outside the input bounds', args, start)
         return result
 
-    def _step(self, args, start, elapsed):
+    def _step(self, args, start, elapsed, deadline=None):
         st = self.settings
         features, depth, joints, obstacles = args
         if self._goal:
@@ -386,6 +396,8 @@ class SafeController:
         result, status, iterations, escaped = None, None, 0, None
         try:
             more = {'shift': shift} if self._solver_shifts else {}
+            if deadline is not None and self._solver_deadline:
+                more['deadline'] = deadline
             cold = getattr(self.solver, 'is_cold', True)
             result = self.solver.solve(features, depth, joints, obstacles, **more)
             if self.escape is not None and (self.escape.due(features, elapsed, cold) or self.escape.pending):

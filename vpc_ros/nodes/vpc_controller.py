@@ -121,6 +121,7 @@ class VPCControllerNode(LeanNode):
         self.params = dict(sc.params)            # accepted values (applied at the next step)
         self._pending, self._lock = None, threading.Lock()
         self.answered = {}                       # stamp (ns) -> command published for it
+        self.arrival = time.perf_counter()       # when the callback that may complete a set began
         self.held = None                         # feature set waiting for its inputs (dict)
         self.last_solved = None                  # stamp (ns) of the last feature set the core solved
         self.refused = dict.fromkeys(TOPICS, 0)
@@ -257,6 +258,7 @@ class VPCControllerNode(LeanNode):
 
     def on_features(self, msg):
         """Check a feature set; answer a bad one with a stop, hold a good one for its inputs."""
+        self.arrival = time.perf_counter()
         stamp = msg.header.stamp
         key = stamp_key(stamp)
         if key in self.answered:                 # a duplicate delivery: answered already
@@ -298,6 +300,7 @@ class VPCControllerNode(LeanNode):
         self.try_solve()
 
     def on_joint_state(self, msg):
+        self.arrival = time.perf_counter()
         stamp_ns, names, positions, velocities, efforts = joint_state_fields(msg)
         stored, reasons = self.joints.add(stamp_ns, names, positions, velocities, efforts)
         for why in reasons:
@@ -307,6 +310,7 @@ class VPCControllerNode(LeanNode):
 
     def on_obstacles(self, msg):
         """An obstacles MarkerArray, serialized (bytes, the subscription's) or as a message."""
+        self.arrival = time.perf_counter()      # reading 3000 markers takes ms: the budget counts them
         try:
             if isinstance(msg, (bytes, bytearray, memoryview)):
                 stamp_ns, circles = obstacles_from_serialized(msg, BASE_FRAME)
@@ -360,6 +364,7 @@ class VPCControllerNode(LeanNode):
 
     def on_hold_expired(self):
         """The wait of a held feature set is over: solve it with the newest inputs."""
+        self.arrival = time.perf_counter()
         self.hold_timer.cancel()
         if self.held is not None and time.monotonic() - self.held['since'] >= 0.999 * self.input_wait:
             self.try_solve(expired=True)
@@ -395,6 +400,9 @@ class VPCControllerNode(LeanNode):
         more = {}
         if isinstance(self.controller, FilteredController):   # predicts with the commands applied
             more['motion'] = [] if self.last_solved is None else self.commands.motion(self.last_solved, key)
+        budget = self.scenario.settings.time_budget       # from the callback that completed the set
+        if budget > 0:
+            more['deadline'] = self.arrival + budget
         # never out of bounds
         result = self.controller.solve(features, depth, joints, obstacles, elapsed, **more)
         self.last_solved = key

@@ -142,6 +142,23 @@ def assert_jacobian_close(analytic, numeric, n_in, rtol, what=''):
         f'(abs {err[worst]:.3e}, |fd| {ref[worst]:.3e}, rtol {rtol})')
 
 
+def bounds_only_step(ev, u, lb, ub, damping, radius, n_p):
+    """The sub-problem's step with no row, by hand: DAQP on H = 2/Np J'J + LM damping, g = 2/Np J'r,
+    within the bounds and the l-inf trust region (radius, in units of each input's range)."""
+    import daqp
+
+    n = u.size
+    jac = ev.d_residual
+    hess = 2.0 / n_p * (jac.T @ jac)
+    hess[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
+    grad = 2.0 / n_p * (jac.T @ ev.residual)
+    reach = radius * (ub - lb)
+    x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), np.minimum(ub - u, reach),
+                               np.maximum(lb - u, -reach), np.zeros(n, dtype=np.int32))
+    assert flag == 1
+    return x
+
+
 # -- nodes as processes on a DDS domain of their own (test_hardware_robot, test_fuzz) ------------
 
 class DDSRun:

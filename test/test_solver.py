@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings, strategies as st
 
-from conftest import (assert_jacobian_close, camera_axes, central_difference, integrate, pinhole,
-                      points_in_camera, to_robot_frame)
+from conftest import (assert_jacobian_close, bounds_only_step, camera_axes, central_difference, integrate,
+                      pinhole, points_in_camera, to_robot_frame)
 from vpc_ros.core.camera import Intrinsics, Mounting
 from vpc_ros.core.closed_loop import make_solver, measure_features, run_closed_loop, sense_obstacles
 from vpc_ros.core.prediction import MODEL_NAMES, make_model
@@ -459,7 +459,6 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
     is not used (a row binds, too many changes), by that dense path (a small QP of the global
     model given to DAQP as it is, _DirectQP).  The same with a tilt (``tilt``: fixed, 3 inputs, or
     omega_t, 4), whose global model gives gram_blocks too."""
-    import daqp
     import vpc_ros.core.solver as solver_module
     sc = load_scenario(resolve_config('omega03'), horizons(12, n_c) + [f'vpc.prediction_model:={model}']
                        + ([] if tilt is None else [tilt]))
@@ -497,15 +496,8 @@ def test_qp_step_with_inputs_at_their_bounds_equals_the_whole_qp(model, remember
         monkeypatch.setattr(solver_module, '_box_qp', lambda: lambda *args: (None, False, 0.0))
     damping = 1e-3
     d, _, _ = solver._qp(u, ev, 10.0, damping, radius, elastic=False)
-    n, n_p = u.size, sc.settings.prediction_horizon
-    jac = ev.d_residual
-    hess = 2.0 / n_p * (jac.T @ jac)
-    hess[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
-    grad = 2.0 / n_p * (jac.T @ ev.residual)
-    reach = radius * (ub - lb)
-    x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), np.minimum(ub - u, reach),
-                               np.maximum(lb - u, -reach), np.zeros(n, dtype=np.int32))
-    assert flag == 1
+    n = u.size
+    x = bounds_only_step(ev, u, lb, ub, damping, radius, sc.settings.prediction_horizon)
     np.testing.assert_allclose(d, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
     moved = at & ~start_free & (np.abs(x) > 1e-9)      # at a bound, yet not at the solution:
     if box:

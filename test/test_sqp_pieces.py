@@ -4,10 +4,10 @@ import ast
 import dataclasses
 from pathlib import Path
 
-import daqp
 import numpy as np
 import pytest
 
+from conftest import bounds_only_step
 from vpc_ros.core.closed_loop import make_solver, measure_features, sense_obstacles
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.core.solver import SubProblem, VPCSolver
@@ -51,16 +51,10 @@ def test_the_sub_problem_returns_the_bounds_only_step_and_leaves_the_solver_alon
     after = qp_memory(solver)
     np.testing.assert_array_equal(before[0], after[0])
     assert before[1].keys() == after[1].keys() and before[2:] == after[2:]
-    n, n_p = u.size, scenario.settings.prediction_horizon
+    n_p = scenario.settings.prediction_horizon
+    x = bounds_only_step(ev, u, lb, ub, damping, radius, n_p)
     jac = ev.d_residual
-    gauss_newton = 2.0 / n_p * (jac.T @ jac)
-    hess = gauss_newton.copy()
-    hess[np.diag_indices(n)] += damping * (1.0 + np.trace(hess) / n)
-    grad = 2.0 / n_p * (jac.T @ ev.residual)
-    reach = radius * (ub - lb)
-    x, _, flag, _ = daqp.solve(hess, grad, np.zeros((0, n)), np.minimum(ub - u, reach),
-                               np.maximum(lb - u, -reach), np.zeros(n, dtype=np.int32))
-    assert flag == 1
+    gauss_newton, grad = 2.0 / n_p * (jac.T @ jac), 2.0 / n_p * (jac.T @ ev.residual)
     np.testing.assert_allclose(found.step, x, rtol=0, atol=1e-8 * (1.0 + np.abs(x).max()))
     at_bound = (u >= ub) | (u <= lb)
     np.testing.assert_array_equal(found.freed, at_bound & (np.abs(found.step) > 1e-12 * (ub - lb)))

@@ -75,6 +75,7 @@ class Sensors:
                              max_rms=3.0 * noise)
         self.misses = self.dropped = 0
         self.fit_error = 0.0
+        self.fits, self.steps = [], 0         # view_of_fits records, the scans so far
 
     def measure(self, state):
         """(features (4, 2) px or None when not detected, depths (Nv,) m, circles (K, 3) robot frame)."""
@@ -109,16 +110,47 @@ class Sensors:
                            noise_std=p['simulator.scan.range_noise'], rng=self.rng)
         circles, dropped = fit_scan(ranges, self.scan, self.fit)
         self.dropped += len(dropped)
+        self.steps += 1
         seen = np.array([[*compose(SCAN_POSE, c.centre), c.radius] for c in circles]).reshape(-1, 3)
         if len(seen):
             truth = sense_obstacles(sc.obstacles, 0.0, state)
             gaps = np.linalg.norm(seen[:, None, :2] - truth[None, :, :2], axis=-1).min(axis=1)
             self.fit_error = max(self.fit_error, float(gaps.max()))
+            self.fits += view_of_fits(self.scan, circles, truth, self.steps - 1, ranges)
         return features, depth, seen
 
 
-def run(config, features, depths, obstacles, max_steps=None, overrides=()):
-    """One closed loop; returns its row of figures (dict)."""
+def view_of_fits(scan, circles, truth, step_index, ranges=None):
+    """One record (dict) per fitted circle of a scan: its errors and how its post was seen.
+
+    circles: fit_scan's, in the scan frame (base_scan at SCAN_POSE); truth: (K, 3) the true posts
+    in the robot frame; step_index: the scan's step; ranges: its readings (count,) m.  Keys: step;
+    centre_mm (to the nearest true centre), radius_mm, edge_mm (the error of the distance from the
+    sensor to the post's edge), rms_mm; scan_fit_accuracy.cluster_view's post, count, span_deg,
+    distance (m), ends.
+    """
+    from vpc_ros.sensing.scan import relative
+
+    from scan_fit_accuracy import cluster_view, ray_hits
+
+    posts = np.c_[relative(SCAN_POSE, truth[:, :2]), truth[:, 2]]
+    hits = ray_hits(scan, posts)
+    records = []
+    for c in circles:
+        view = cluster_view(scan, c.first, c.last, posts, hits, ranges)
+        k = int(np.argmin(np.linalg.norm(posts[:, :2] - c.centre, axis=1)))
+        edge = np.linalg.norm(c.centre) - c.radius - (np.linalg.norm(posts[k, :2]) - posts[k, 2])
+        records.append(dict(step=step_index, centre_mm=1e3 * float(np.linalg.norm(c.centre - posts[k, :2])),
+                            radius_mm=1e3 * float(abs(c.radius - posts[k, 2])),
+                            edge_mm=1e3 * float(abs(edge)), rms_mm=1e3 * c.rms, **view))
+    return records
+
+
+def run(config, features, depths, obstacles, max_steps=None, overrides=(), worst=0):
+    """One closed loop; returns its row of figures (dict).
+
+    Under 'worst_fits': its ``worst`` worst fits (view_of_fits records, largest centre error first).
+    """
     scenario = load_scenario(resolve_config(config), list(overrides))
     sensors = Sensors(scenario, features, depths, obstacles)
     controller = make_controller(scenario)
@@ -153,7 +185,8 @@ def run(config, features, depths, obstacles, max_steps=None, overrides=()):
             'collision': bool(np.isfinite(clearance) and clearance < 0),
             'd_s': scenario.settings.safety_distance, 'misses': sensors.misses, 'dropped': sensors.dropped,
             'fit_error_mm': sensors.fit_error * 1e3 if obstacles == 'scan' else None,
-            'wall_s': time.perf_counter() - start}
+            'wall_s': time.perf_counter() - start,
+            'worst_fits': sorted(sensors.fits, key=lambda f: -f['centre_mm'])[:worst]}
 
 
 def table(rows):

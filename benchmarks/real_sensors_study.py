@@ -71,7 +71,8 @@ class Sensors:
                                            scenario.intrinsics)
         self.scan = ScanGeometry(**scenario.scan_fields())
         noise = max(p['obstacle_sensor.range_noise'], 0.01)
-        self.fit = FitParams(radius_prior=p['obstacle_sensor.radius_prior'], range_noise=noise,
+        self.fit = FitParams(radius_prior=p['obstacle_sensor.radius_prior'],
+                             radius_prior_std=p['obstacle_sensor.radius_prior_std'], range_noise=noise,
                              max_rms=3.0 * noise)
         self.misses = self.dropped = 0
         self.fit_error = 0.0

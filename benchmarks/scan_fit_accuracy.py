@@ -201,9 +201,9 @@ def measure_arcs(count=200, seed=3, settings=ARC_SETTINGS, arcs=ARCS, cuts=CUTS)
     """
     rng = np.random.default_rng(seed)
     out = {}
-    for label, radii, prior_std, noises in settings:
-        for cut in cuts:
-            for arc_bin in arcs:
+    for cut in cuts:
+        for arc_bin in arcs:
+            for label, radii, prior_std, noises in settings:
                 for noise in noises:
                     params = dataclasses.replace(params_for(noise), radius_prior_std=prior_std)
                     errs = {'centre': [], 'radius': [], 'edge': []}
@@ -250,13 +250,13 @@ def table(results):
 
 def arc_table(results):
     """The Markdown table of ``results`` (measure_arcs'), errors in mm."""
-    lines = ['| radius, prior std | cut | arc (deg) | noise (m) | scans | missed | readings median (min-max) '
+    lines = ['| cut | arc (deg) | radius, prior std | noise (m) | scans | missed | readings median (min-max) '
              '| centre error mm median / p95 / max | radius error mm median / p95 / max '
              '| near-edge error mm median / p95 / max |', '|---|---|---|---|---|---|---|---|---|---|']
     for (label, cut, abin, noise), r in results.items():
         c, e, g = (np.array(stats(r[k])) * 1e3 for k in ('centre', 'radius', 'edge'))
         n = r['readings']
-        lines.append(f'| {label} | {cut} | {abin[0]:g}-{abin[1]:g} | {noise:g} | {r["scans"]} | '
+        lines.append(f'| {cut} | {abin[0]:g}-{abin[1]:g} | {label} | {noise:g} | {r["scans"]} | '
                      f'{r["missed"]} | '
                      f'{np.median(n):.0f} ({n.min()}-{n.max()}) | '
                      f'{c[0]:.1f} / {c[1]:.1f} / {c[2]:.1f} | {e[0]:.1f} / {e[1]:.1f} / {e[2]:.1f} | '

@@ -370,6 +370,7 @@ def assert_fits(circles, truth):
     ('simulator.scan.field_of_view:=7.0', 'parameter simulator.scan.field_of_view must be in (0, 2 pi]'),
     ('simulator.scan.range_noise:=-0.1', 'parameter simulator.scan.range_noise must be >= 0'),
     ('obstacle_sensor.radius_prior:=2.0', 'parameter obstacle_sensor.radius_prior must be in [0.05, 1.0]'),
+    ('obstacle_sensor.radius_prior_std:=0.0', 'parameter obstacle_sensor.radius_prior_std must be > 0'),
     ('obstacle_sensor.range_noise:=0.0', 'parameter obstacle_sensor.range_noise must be > 0'),
     ('landmark.marker.size:=0.3', 'landmark.marker.size: 0.3 m disagrees with the landmark points'),
     ('landmark.marker.id:=587', 'landmark.marker.id: must be an integer in [0, 586]'),

@@ -195,3 +195,99 @@ def test_benchmark_short_form_prints_the_table(capsys):
     rows = [line for line in out.splitlines() if line.startswith('| 0')]
     assert len(rows) == len(scan_fit_accuracy.DISTANCES) * len(scan_fit_accuracy.NOISES)
     assert all(line.split('|')[4].strip() == '0' for line in rows)      # no post missed
+
+
+# -- short arcs: the arc a post is seen on, and the fit on it ------------------------------------
+
+def test_arc_span_of_points_on_a_known_arc():
+    centre = np.array([2.0, -1.0])
+    for start, span in ((170.0, 60.0), (-20.0, 35.0), (150.0, 100.0)):      # the second crosses 0, the
+        t = np.radians(start + np.linspace(0.0, span, 13))                 # third the +-180 deg seam
+        points = centre + 0.3 * np.c_[np.cos(t), np.sin(t)]
+        assert scan_fit_accuracy.arc_span(points, centre) == pytest.approx(span, abs=1e-9)
+
+
+def near_side(d, r, angles):
+    """Closed form: the returns on a post at (d, 0) of radius r of the rays at ``angles`` (rad)."""
+    t = d * np.cos(angles) - np.sqrt(r**2 - (d * np.sin(angles))**2)
+    return t[:, None] * np.c_[np.cos(angles), np.sin(angles)]
+
+
+def test_cluster_view_of_a_whole_post_and_of_a_range_cut_cap():
+    d, r = 2.0, 0.3
+    post = np.array([[d, 0.0, r]])
+    ranges = cast_scan(SCAN, [0, 0, 0], post)
+    (circle,), _ = fit_scan(ranges, SCAN, FitParams())
+    view = scan_fit_accuracy.cluster_view(SCAN, circle.first, circle.last, post)
+    # the rays within asin(r / d) of the x axis hit it: at 0.5 deg, -8.5 .. 8.5 deg
+    seen = SCAN.angles()[np.abs(SCAN.angles()) < np.arcsin(r / d)]
+    assert view['post'] == 0 and view['count'] == len(seen) == 35
+    assert view['ends'] == ('limb', 'limb') and view['distance'] == pytest.approx(d)
+    edge = near_side(d, r, seen[[0, -1]])
+    expected = np.degrees(np.abs(np.diff(np.arctan2(edge[:, 1], edge[:, 0] - d) % (2 * np.pi))))[0]
+    assert view['span_deg'] == pytest.approx(expected, abs=1e-6)
+    assert view['span_deg'] < np.degrees(2 * np.arccos(r / d))                # inside the limbs
+    # a range limit of 1.75 m keeps the cap |a| < a1 with d cos a - sqrt(r^2 - d^2 sin^2 a) = 1.75
+    short = ScanGeometry(SCAN.angle_min, SCAN.angle_increment, SCAN.count, SCAN.range_min, 1.75)
+    cut = cast_scan(short, [0, 0, 0], post)
+    (circle,), _ = fit_scan(cut, short, FitParams())
+    view = scan_fit_accuracy.cluster_view(short, circle.first, circle.last, post, readings=cut)
+    a = SCAN.angles()
+    inside = np.abs(a) < np.arcsin(r / d)
+    kept = a[inside][np.linalg.norm(near_side(d, r, a[inside]), axis=1) <= 1.75]
+    assert view['count'] == len(kept) and view['ends'] == ('range', 'range')
+
+
+def test_cluster_view_of_a_post_half_hidden_and_the_study_records():
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..', 'benchmarks'))
+    import real_sensors_study
+
+    posts = np.array([[2.0, 0.0, 0.3], [1.2, 0.25, 0.15]])        # the second hides the first's left
+    ranges = cast_scan(SCAN, [0, 0, 0], posts)
+    circles, _ = fit_scan(ranges, SCAN, FitParams())
+    records = real_sensors_study.view_of_fits(SCAN, circles, posts, 7, ranges)
+    far = [rec for rec in records if rec['post'] == 0]
+    assert len(far) == 1 and far[0]['step'] == 7
+    # its rays from the right limb (-asin(0.15)) up to the near post's right tangent
+    a = SCAN.angles()
+    near_tangent = np.arctan2(0.25, 1.2) - np.arcsin(0.15 / np.hypot(1.2, 0.25))
+    expected = np.count_nonzero((a > -np.arcsin(0.15)) & (a < near_tangent))
+    assert far[0]['count'] == expected and far[0]['ends'] == ('limb', 'occluded')
+    assert far[0]['span_deg'] < 0.75 * np.degrees(2 * np.arccos(0.15))
+    c = circles[[i for i, rec in enumerate(records) if rec['post'] == 0][0]]
+    assert far[0]['centre_mm'] == pytest.approx(1e3 * np.linalg.norm(c.centre - posts[0, :2]))
+    assert far[0]['edge_mm'] == pytest.approx(1e3 * abs(np.linalg.norm(c.centre) - c.radius - 1.7))
+
+
+@pytest.mark.parametrize('cut', ['centre', 'side'])
+def test_cut_to_arc_keeps_the_arc_asked_for(cut):
+    post = np.array([1.5, 0.4, 0.3])
+    keep = scan_fit_accuracy.cut_to_arc(SCAN, post, 40.0, cut, side=-1)
+    hit = cast_scan(SCAN, [0, 0, 0], [post])
+    a = SCAN.angles()
+    on = np.isfinite(hit)
+    points = hit[on, None] * np.c_[np.cos(a[on]), np.sin(a[on])]
+    bearing = np.degrees(np.arctan2(points[:, 1] - 0.4, points[:, 0] - 1.5) - np.arctan2(-0.4, -1.5))
+    bearing = (bearing + 180.0) % 360.0 - 180.0                  # about the direction to the sensor
+    if cut == 'centre':
+        inside = np.abs(bearing) <= 20.0
+    else:                                                         # from the clockwise limb inwards
+        inside = bearing <= -np.degrees(np.arccos(0.3 / np.hypot(1.5, 0.4))) + 40.0
+    assert not np.any(keep & ~on)
+    np.testing.assert_array_equal(keep[on], inside)
+    assert 20.0 < scan_fit_accuracy.arc_span(points[inside], post[:2]) <= 40.0
+
+
+def test_short_noisy_arc_is_not_fitted_by_a_small_circle():
+    # a 40 deg cap, 3 cm noise: from the algebraic start alone most fits ended at r ~ 0.07 m,
+    # 0.2-0.3 m off; the prior's start gives the circle (docs/scan_fit_accuracy.md, centre 30-45 deg)
+    post = np.array([1.5, 0.4, 0.3])
+    keep = scan_fit_accuracy.cut_to_arc(SCAN, post, 40.0, 'centre')
+    params = scan_fit_accuracy.params_for(0.03)
+    errors = []
+    for seed in range(20):
+        ranges = cast_scan(SCAN, [0, 0, 0], [post], noise_std=0.03, rng=np.random.default_rng(seed))
+        centre, radius, _ = fit_circle(SCAN.points(ranges)[keep], params)
+        assert radius > 0.2
+        errors.append(np.linalg.norm(centre - post[:2]))
+    assert max(errors) < 0.1 and np.median(errors) < 0.05

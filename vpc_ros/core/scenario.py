@@ -154,8 +154,13 @@ SCHEMA = {
                                      "std of the scanner's range noise, told to the circle fit "
                                      '(source scan; at least 0.01 is used)'),
     'obstacle_sensor.radius_prior': P('double', 0.3, 'm',
-                                      'expected post radius of the circle fit (source scan; std 0.1 m, '
-                                      'bounds 0.05-1.0 m)'),
+                                      'expected post radius of the circle fit (source scan; std '
+                                      'obstacle_sensor.radius_prior_std, bounds 0.05-1.0 m)'),
+    'obstacle_sensor.radius_prior_std': P('double', 0.1, 'm',
+                                          'std of the radius prior of the circle fit (source scan): '
+                                          'small when every post has the radius_prior (a post seen on '
+                                          'a short arc is then placed much better: '
+                                          'docs/scan_fit_accuracy.md), large when radii vary'),
     'obstacle_sensor.track_gate': P('double', 0.3, 'm',
                                     'a fitted post keeps the id of the track within this distance '
                                     '(odom frame; source scan)'),
@@ -642,6 +647,9 @@ def _check_sensors(p, scenario):
     if not 0.05 <= p['obstacle_sensor.radius_prior'] <= 1.0:
         raise ConfigError(f"parameter obstacle_sensor.radius_prior must be in [0.05, 1.0] m; "
                           f"got {p['obstacle_sensor.radius_prior']}")
+    if not p['obstacle_sensor.radius_prior_std'] > 0:
+        raise ConfigError(f"parameter obstacle_sensor.radius_prior_std must be > 0 m; "
+                          f"got {p['obstacle_sensor.radius_prior_std']}")
     if scenario.uses_marker():
         from vpc_ros.sensing.marker import MarkerGeometry, check_marker   # OpenCV only when needed
         geometry = MarkerGeometry.from_points(scenario.landmark.ravel(), 'landmark.points')

@@ -8,7 +8,7 @@ appears at once; id = index in obstacles.circles.
 
 `obstacle_sensor.source: scan`: for each ``scan`` (sensor_msgs/LaserScan, frame base_scan at
 messages.SCAN_POSE on the base), fits circles to its readings (sensing.circle_fit.fit_scan,
-told `obstacle_sensor.range_noise` and `obstacle_sensor.radius_prior`), moves their centres
+told `obstacle_sensor.range_noise`, `obstacle_sensor.radius_prior` and its std), moves their centres
 to the odom frame with the odometry at the scan's stamp (the two odom messages around it,
 interpolated; a scan waits for them, the last UNPAIRED), gives each a stable id
 (sensing.circle_tracker.CircleTracker, gate `obstacle_sensor.track_gate`) and publishes them in
@@ -164,7 +164,8 @@ class ObstacleSensorNode(LeanNode):
 
             self.fit_scan = fit_scan
             noise = max(p['obstacle_sensor.range_noise'], 0.01)
-            self.fit = FitParams(radius_prior=p['obstacle_sensor.radius_prior'], range_noise=noise,
+            self.fit = FitParams(radius_prior=p['obstacle_sensor.radius_prior'],
+                                 radius_prior_std=p['obstacle_sensor.radius_prior_std'], range_noise=noise,
                                  max_rms=3.0 * noise)
             self.tracker = CircleTracker(gate=p['obstacle_sensor.track_gate'])
             self.create_subscription(LaserScan, 'scan', self.on_scan,

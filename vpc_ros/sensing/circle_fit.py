@@ -7,12 +7,16 @@ compared across it; +inf (no return), -inf (too close) and finite readings out o
 readings of more than ``jump`` (m) or 5 sqrt(2) ``range_noise`` (a 5-sigma difference of noise).
 The scan is not wrapped around (a post across angle_min / angle_max is two clusters).
 
-Fit of a cluster (points in the scan frame, m): an algebraic least-squares circle (Kasa),
-refined with scipy.optimize.least_squares on the centre in polar form (rho, phi) from the sensor
-and the radius r, minimising sum(((|p_i - c| - r) / (sigma max(cos_i, MIN_COS)))^2) + ((r - r0) / sigma_r)^2:
-the distance of a reading to the circle over the cosine of the ray's incidence on it is its range
-error (the noise is along the rays; unweighted, the fit shrinks the circle: 3 cm noise at 0.5-1 m
-gave a median centre error of 27.5 mm, 8.1 mm weighted); sigma = ``range_noise``,
+Fit of a cluster (points in the scan frame, m): scipy.optimize.least_squares from two starts, the
+algebraic least-squares circle (Kasa; when it lies behind the arc within the bounds) and the
+prior's circle behind the arc's mean point, the lower cost kept (on a short noisy arc the Kasa
+start often ends at the radius bound: with 3 cm noise on 30-45 deg arcs the median centre error
+was 263 mm from it alone, 65 mm from both, 40 scans); the refinement is on the
+centre in polar form (rho, phi) from the sensor and the radius r, minimising
+sum(((|p_i - c| - r) / (sigma max(cos_i, MIN_COS)))^2) + ((r - r0) / sigma_r)^2: the distance
+of a reading to the circle over the cosine of the ray's incidence on it is its range error (the
+noise is along the rays; unweighted, the fit shrinks the circle: 3 cm noise at 0.5-1 m gave a
+median centre error of 27.5 mm, 8.1 mm weighted); sigma = ``range_noise``,
 r0 = ``radius_prior``, sigma_r = ``radius_prior_std``; within the bounds
 r in ``radius_bounds`` and rho >= the cluster's nearest range: the scanner sees only the near side
 of a post, so its centre lies behind the visible arc.  Dropped, with a reason: fewer than
@@ -126,14 +130,11 @@ def fit_circle(points, params):
     p = np.asarray(points, dtype=float)
     lo, hi = params.radius_bounds
     near = float(np.min(np.linalg.norm(p, axis=1)))
+    mid = p.mean(axis=0)
+    starts = [(mid + params.radius_prior * mid / np.linalg.norm(mid), params.radius_prior)]
     centre, radius = algebraic_circle(p)
-    behind = np.all(np.isfinite(centre)) and np.linalg.norm(centre) > near
-    if not (behind and lo <= radius <= hi):
-        mid = p.mean(axis=0)
-        radius = params.radius_prior
-        centre = mid + radius * mid / np.linalg.norm(mid)
-    x0 = np.array([max(np.linalg.norm(centre), near * (1 + 1e-9)), np.arctan2(centre[1], centre[0]),
-                   float(np.clip(radius, lo, hi))])
+    if np.all(np.isfinite(centre)) and np.linalg.norm(centre) > near and lo <= radius <= hi:
+        starts.insert(0, (centre, radius))
     sigma = params.range_noise
     rays = p / np.linalg.norm(p, axis=1)[:, None]
 
@@ -146,9 +147,15 @@ def fit_circle(points, params):
         return np.append((dist - x[2]) / (sigma * np.maximum(cos, MIN_COS)),
                          (x[2] - params.radius_prior) / params.radius_prior_std)
 
-    fit = least_squares(residuals, x0, bounds=([near, -np.inf, lo], [np.inf, np.inf, hi]), method='trf',
-                        x_scale=[0.1, 0.1, 0.1])
-    rho, phi, r = fit.x
+    best = None
+    for centre, radius in starts:
+        x0 = np.array([max(np.linalg.norm(centre), near * (1 + 1e-9)), np.arctan2(centre[1], centre[0]),
+                       float(np.clip(radius, lo, hi))])
+        fit = least_squares(residuals, x0, bounds=([near, -np.inf, lo], [np.inf, np.inf, hi]), method='trf',
+                            x_scale=[0.1, 0.1, 0.1])
+        if best is None or fit.cost < best.cost:
+            best = fit
+    rho, phi, r = best.x
     centre = rho * np.array([np.cos(phi), np.sin(phi)])
     rms = float(np.sqrt(np.mean((np.linalg.norm(p - centre, axis=1) - r) ** 2)))
     return centre, float(r), rms

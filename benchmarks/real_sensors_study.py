@@ -20,6 +20,7 @@ error: the largest distance between a fitted centre and its true circle's centre
 import argparse
 import os
 import sys
+import textwrap
 import time
 
 import numpy as np
@@ -34,20 +35,25 @@ from vpc_ros.core.scenario import load_scenario  # noqa: E402
 from vpc_ros.tools.run import resolve_config  # noqa: E402
 
 NOISY = ('simulator.image_noise:=5.0', 'simulator.image_blur:=3', 'simulator.scan.range_noise:=0.01')
+KNOWN_RADIUS = NOISY + ('obstacle_sensor.radius_prior_std:=0.02',)    # every post has the prior's 0.3 m
+WORST = 3                         # fits listed per noisy scan row
 ROWS = (   # (config, features, depths, obstacles, overrides)
     ('omega07', 'discs', 'exact', 'ground_truth', ()),
     ('omega07', 'marker', 'exact', 'ground_truth', ()),
     ('omega07', 'marker', 'marker_pose', 'ground_truth', ()),
     ('omega07', 'marker', 'marker_pose', 'scan', ()),
     ('omega07', 'marker', 'marker_pose', 'scan', NOISY),
+    ('omega07', 'marker', 'marker_pose', 'scan', KNOWN_RADIUS),
     ('omega09', 'discs', 'exact', 'ground_truth', ()),
     ('omega09', 'discs', 'exact', 'scan', ()),
     ('omega09', 'marker', 'marker_pose', 'scan', ()),
     ('omega09', 'marker', 'marker_pose', 'scan', NOISY),
+    ('omega09', 'marker', 'marker_pose', 'scan', KNOWN_RADIUS),
     ('omega10', 'discs', 'exact', 'ground_truth', ()),
     ('omega10', 'discs', 'exact', 'scan', ()),
     ('omega10', 'marker', 'marker_pose', 'scan', ()),
     ('omega10', 'marker', 'marker_pose', 'scan', NOISY),
+    ('omega10', 'marker', 'marker_pose', 'scan', KNOWN_RADIUS),
 )
 SCAN_POSE = (0.0, 0.0, 0.0)      # base_scan in base_link (vpc_ros.nodes.messages.SCAN_POSE)
 
@@ -180,7 +186,9 @@ def run(config, features, depths, obstacles, max_steps=None, overrides=(), worst
             command = controller.solve(measured, depth, joints_of(scenario, *state[3:5]), seen).command
         state = step(state, command, scenario.delta_t)
     return {'config': config, 'features': features, 'depths': depths, 'obstacles': obstacles,
-            'noise': 'image 5 grey, blur 3, scan 0.01 m' if overrides else 'none',
+            'noise': ('image 5 grey, blur 3, scan 0.01 m' if overrides else 'none')
+            + (f"; radius_prior_std {scenario.params['obstacle_sensor.radius_prior_std']:g} m"
+               if any(o.startswith('obstacle_sensor.radius_prior_std') for o in overrides) else ''),
             'converged': converged, 'steps': k, 'final_error_px': error,
             'clearance_m': clearance if np.isfinite(clearance) else None,
             'collision': bool(np.isfinite(clearance) and clearance < 0),
@@ -206,6 +214,58 @@ def table(rows):
     return '\n'.join(lines)
 
 
+def worst_table(rows):
+    """The Markdown table of the rows' worst_fits (those with any), errors in mm."""
+    lines = ['| config | noise | step | centre error mm | radius error mm | near-edge error mm | readings '
+             '| arc deg | distance m | arc ends |', '|---|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        for f in r['worst_fits']:
+            lines.append(f"| {r['config']} | {r['noise']} | {f['step']} | {f['centre_mm']:.1f} | "
+                         f"{f['radius_mm']:.1f} | {f['edge_mm']:.1f} | {f['count']} | {f['span_deg']:.0f} | "
+                         f"{f['distance']:.2f} | {' / '.join(f['ends'])} |")
+    return '\n'.join(lines)
+
+
+def shortarc(rows):
+    """The reading of the noisy scan rows: which fits are worst, and the clearance against d_s."""
+    noisy = [r for r in rows if r['worst_fits'] and 'radius_prior_std' not in r['noise']]
+    told = [r for r in rows if r['worst_fits'] and 'radius_prior_std' in r['noise']]
+    if not noisy:
+        return ''
+    fits = [f for r in noisy for f in r['worst_fits']]
+    ends = sorted({e for f in fits for e in f['ends']})
+    text = (f"With range noise the worst fitted centres (the table below, {WORST} per noisy row) are "
+            f"posts seen on a short arc: {min(f['span_deg'] for f in fits):.0f}-"
+            f"{max(f['span_deg'] for f in fits):.0f} deg of the post with "
+            f"{min(f['count'] for f in fits)}-{max(f['count'] for f in fits)} readings, the arc ended "
+            f"by {', '.join(ends)} (a whole post's near side spans 132-175 deg, the single-post rows "
+            "of docs/scan_fit_accuracy.md); that report's \"Posts seen on a short arc\" rows give "
+            "the error by arc and noise (cut side: hidden by the other post, centre: cut by the 1 m "
+            "range; \"0.3 m, std 0.1\" are these posts with the default prior).  The centre and "
+            "the radius err together along the line of sight, so the near edge, which the "
+            f"clearance depends on, is off by less: {max(f['edge_mm'] for f in fits):.1f} mm at "
+            "most in the listed fits.")
+    if told:
+        pairs = [(a['config'], a['fit_error_mm'], b['fit_error_mm']) for a in noisy for b in told
+                 if a['config'] == b['config']]
+        text += (" Telling the fit that every post has the prior's radius "
+                 "(obstacle_sensor.radius_prior_std 0.02 m) changes the worst centre error "
+                 + ', '.join(f'{c} {a:.1f} -> {b:.1f} mm' for c, a, b in pairs)
+                 + ": a tight prior fixes the radius, not the bearing of the centre, which a cap of a few "
+                 "readings leaves loose (the rows of few readings in the table below); it is no clear "
+                 "gain in the loop, and the default stays 0.1 m.")
+    scan_rows = [r for r in rows if r['obstacles'] == 'scan' and r['clearance_m'] is not None]
+    below = [r for r in scan_rows if r['clearance_m'] < r['d_s']]
+    if not below:
+        return text + '  The least clearance at the sampling instants stays at or above d_s in every row.'
+    deficit = max(1e3 * (r['d_s'] - r['clearance_m']) for r in below)
+    names = ', '.join(f"{r['config']} ({r['noise']})" for r in below)
+    return text + (f'  The least clearance at the sampling instants stays at or above d_s in every row but '
+                   f'{names}: below it by {deficit:.2f} mm at most, within the near-edge error of the '
+                   f"fits ({max(f['edge_mm'] for r in rows for f in r['worst_fits']):.1f} mm at most in the "
+                   'table below).')
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--quick', action='store_true', help='omega07 rows only, print, write nothing')
@@ -216,12 +276,19 @@ def main(argv=None):
     for row in ROWS:
         if args.quick and row[0] != 'omega07':
             continue
-        rows.append(run(*row[:4], overrides=row[4]))
+        rows.append(run(*row[:4], overrides=row[4], worst=WORST if row[4] and row[3] == 'scan' else 0))
         print(table(rows[-1:]).splitlines()[-1], flush=True)
     text = table(rows)
+    worst = worst_table(rows)
     if args.quick:
-        print(text)
+        print(text + '\n\n' + worst)
         return 0
+    reading = textwrap.fill(
+        "Reading: without noise the marker's corners (sub-pixel) and PnP depths change the loop by a step "
+        'at most and the fitted circles are the true ones (a noise-free near side determines the circle), '
+        f'so the clearance is that of the exact loop.  {shortarc(rows)}  Clusters dropped: arcs of too '
+        'few readings (a post entering the range, or its visible sliver beside the nearer post), said so '
+        'on obstacle_sensor/status in the nodes.', 96)
     body = f"""{__doc__.split(chr(10) + chr(10), 2)[2].strip()}
 
 Noise: none (the shipped configs set none), or Gaussian image noise of 5 grey levels after a
@@ -231,19 +298,18 @@ vpc_run's loop.
 
 {text}
 
-Reading: without noise the marker's corners (sub-pixel) and PnP depths change the loop by
-a step at most and the fitted circles are the true ones (a noise-free near side determines the
-circle), so the clearance is that of the exact loop.  With range noise the worst fitted centre
-is off by several centimetres, more than the single-post views of docs/scan_fit_accuracy.md
-(not analysed further; a post seen on a short arc, half hidden by the other one, is the likely
-case); the least clearance at the sampling instants stays at or above
-d_s in every row.  Clusters dropped: arcs of too few readings (a post entering the range, or
-its visible sliver beside the nearer post), said so on obstacle_sensor/status in the nodes.
+{reading}
 
 The same chain over DDS (`vpc_demo omega07 -p simulator.landmark_style:=marker
 -p feature_extractor.detector:=aruco -p feature_extractor.depth_source:=marker_pose
 -p simulator.publish_depth:=false -p obstacle_sensor.source:=scan`, or `make real-sensors` with
 config/real_sensors.yaml) is checked by test/test_end_to_end.py.
+
+The worst fits of the noisy scan rows (step: the scan's; readings, arc about the true centre,
+distance of the centre, and why the arc ends at either side: benchmarks/scan_fit_accuracy.py's
+cluster_view; near-edge error: of the distance from the sensor to the post's edge):
+
+{worst}
 """
     write_generated(args.out, 'The closed loop on the real-sensor front-ends',
                     'benchmarks/real_sensors_study.py', body)

@@ -291,3 +291,22 @@ def test_short_noisy_arc_is_not_fitted_by_a_small_circle():
         assert radius > 0.2
         errors.append(np.linalg.norm(centre - post[:2]))
     assert max(errors) < 0.1 and np.median(errors) < 0.05
+
+
+def test_study_reading_names_the_rows_below_d_s():
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..', 'benchmarks'))
+    import real_sensors_study
+
+    fit = dict(step=3, centre_mm=40.0, radius_mm=38.0, edge_mm=6.5, count=9, span_deg=31.0, distance=1.3,
+               ends=('occluded', 'range'))
+    rows = [dict(config='omega09', noise='scan 0.01 m', obstacles='scan', worst_fits=[fit], fit_error_mm=40.0,
+                 clearance_m=0.1003, d_s=0.1),
+            dict(config='omega10', noise='scan 0.01 m', obstacles='scan',
+                 worst_fits=[dict(fit, span_deg=12.0)], fit_error_mm=55.0, clearance_m=0.0988, d_s=0.1)]
+    text = real_sensors_study.shortarc(rows)
+    assert '12-31 deg' in text and '9-9 readings' in text and 'occluded, range' in text
+    assert 'but omega10 (scan 0.01 m): below it by 1.20 mm' in text
+    rows[1]['clearance_m'] = 0.1
+    assert real_sensors_study.shortarc(rows).endswith('stays at or above d_s in every row.')
+    table = real_sensors_study.worst_table(rows).splitlines()
+    assert len(table) == 4 and table[2].split('|')[4].strip() == '40.0'

@@ -49,7 +49,15 @@ the angle about the true centre that the kept noise-free returns span (what
 benchmarks/real_sensors_study.py reports for its fits); readings: how many are kept.  Near-edge
 error: |(|c| - r) fitted - (|c| - r) true|, the error of the distance from the sensor to the
 post's edge.  The same fit parameters as above; missed: no circle within 0.5 m (fewer than 5
-readings, or the cluster was dropped)."""
+readings, or the cluster was dropped).  A fit of docs/real_sensors.md (its worst fits are listed
+with their arc, readings and arc ends) is looked up here by its cut, arc, posts and noise.
+
+Reading: the error grows as the arc shortens and its readings thin out.  The centre and the
+radius err together along the line of sight, so on a cap (cut centre), whose near point is seen,
+the near-edge error stays far below the centre error; less so on a side arc.  Side arcs under
+about 30 deg keep fewer than 5 readings and are dropped.  Telling the fit the radius (std 0.02
+m) removes most of the radius error, and with it most of the centre error on side arcs; on caps
+of few readings the bearing of the centre stays loose."""
 
 
 def arc_span(points, centre):

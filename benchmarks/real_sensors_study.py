@@ -238,11 +238,12 @@ def shortarc(rows):
             f"posts seen on a short arc: {min(f['span_deg'] for f in fits):.0f}-"
             f"{max(f['span_deg'] for f in fits):.0f} deg of the post with "
             f"{min(f['count'] for f in fits)}-{max(f['count'] for f in fits)} readings, the arc ended "
-            f"by {', '.join(ends)} (a whole post's near side spans 132-175 deg, the single-post rows "
-            "of docs/scan_fit_accuracy.md); that report's \"Posts seen on a short arc\" rows give "
-            "the error by arc and noise (cut side: hidden by the other post, centre: cut by the 1 m "
-            "range; \"0.3 m, std 0.1\" are these posts with the default prior).  The centre and "
-            "the radius err together along the line of sight, so the near edge, which the "
+            f"by {', '.join(ends)} (a whole post of 0.3 m shows 2 arccos(0.3 / d), 145-166 deg at "
+            "1-2.5 m, as in the single-post rows of docs/scan_fit_accuracy.md); that report's "
+            "\"Posts seen on a short arc\" rows give the error by arc and noise (cut side: hidden by "
+            "the other post, centre: cut by the 1 m range; \"0.3 m, std 0.1\" are these posts with "
+            "the default prior).  The centre and the radius err together along the line of sight, "
+            "so the near edge, which the "
             f"clearance depends on, is off by less: {max(f['edge_mm'] for f in fits):.1f} mm at "
             "most in the listed fits.")
     if told:

@@ -10,7 +10,7 @@ range 0.05-8 m, Gaussian range noise of std ``noise`` (m).  Fit: the defaults of
 noise: range_noise = max(noise, 0.01 m), max_rms = 3 range_noise.  Centre error: distance (m)
 between the fitted and the true centre; radius error: |fitted - true| (m); missed: scans with no
 fitted circle within 0.5 m of the true centre.  The posts of these rows show the whole near
-side: an arc (about the centre) of 2 arccos(r / d), 132-175 deg.
+side: an arc (about the centre) of 2 arccos(r / d), 74-174 deg (133-174 deg from 1 m on).
 """
 
 import dataclasses

@@ -1,36 +1,15 @@
 """Image-based visual servoing (IBVS), the classic baseline of the VPC, on the same interfaces.
 
-The law (Chaumette & Hutchinson; ViSP's pioneer-pan servo): with the error
-e = S - S* (2 Nv,) px and the feature Jacobian of the inputs J = L_s J_r,
+    Q = -lambda (L_s J_r)^+ (S - S*)          lambda: controller.ibvs_gain (1/s)
 
-    Q = -lambda J^+ e                              lambda: controller.ibvs_gain (1/s)
-
-so that, to first order, S_dot = J Q = -lambda e: every point decays toward S*
-exponentially.  L_s is the interaction matrix of the points at their measured
-depths z_j (the paper assumes a depth sensor) and J_r the robot Jacobian (16):
-
-- pan only (horizontal optical axis, Q = [v, omega_r, omega_p]): the reduced
-  interaction matrix (corrected eq. 17, camera.interaction_matrix) for
-  [V_yc, V_zc, Omega_xc] = J_r Q (Mounting.robot_jacobian);
-- a tilt (fixed theta_t != 0, or omega_t an input): the full point
-  interaction matrix (camera.point_interaction_matrix) for the six-DOF camera
-  screw of Mounting.screw_jacobian.
-
-The inputs: an input whose bound interval is [0, 0] is held at 0, and one
-whose sign the bounds forbid (v < 0 with v >= 0) is held at 0 too and the law
-solved again over the others (the least-squares IBVS with that input fixed);
-the command is then scaled down, its direction kept, until every input is
-within its bounds.  The bounds must contain 0 (checked by build_scenario).
-No constraint of the VPC is taken into account (occultation, obstacles,
-terminal): that is the point of the comparison.
-
-:class:`IBVSController` has the VPCSolver interface that
-:class:`~vpc_ros.core.safety.SafeController` wraps (``solve``, ``settings``,
-``problem.evaluate``, ``reset``, ``_previous``, ``is_cold``), so the goal latch, the stops
-(non-finite or missing features, stall) and every tool work for both laws.
-Its horizon is one step (Np = Nc = 1): the plan is the command, and the
-prediction its effect over one T_s by the scenario's prediction model (exact
-with global and closed_form).
+L_s: the interaction matrix of the points at their measured depths (the reduced one,
+corrected eq. 17, for a horizontal optical axis; the full point matrix with a tilt); J_r:
+the robot Jacobian (16), or the camera screw of Mounting.screw_jacobian with a tilt.  An
+input whose sign its bounds forbid is held at 0 and the law solved over the others; the
+command is scaled into the bounds, its direction kept.  No constraint of the VPC.
+:class:`IBVSController` has the VPCSolver interface SafeController wraps (``solve``,
+``settings``, ``problem.evaluate``, ``reset``, ``_previous``, ``is_cold``), with Np = Nc = 1.
+Why and how: docs/design.md, "IBVS, the baseline".
 """
 
 import time

@@ -1,37 +1,14 @@
 """Joining inputs that come at their own rates: joint angles and obstacles at an image stamp.
 
-Stamps are integer nanoseconds (the exact ROS stamp, so that the lockstep case,
-where every input carries the image's own stamp, gives back the stored value
-bit for bit); angles in rad, velocities in rad/s, obstacles [x, y, r] (m) in
-the robot frame.  Nothing here raises on bad input: every refusal is a
-one-line reason string, and the refusals are counted (``refused``).
-
-JointHistory keeps, per tracked joint name, the last ``keep`` accepted
-(stamp, position, velocity) samples and answers the angle at an image stamp:
-
-- at a held stamp: that sample's position, exactly;
-- between two held samples: linear interpolation, unless they are more than
-  ``max_gap`` apart (default 2 x tolerance: every stamp inside a smaller gap
-  is within the tolerance of one of its two samples) -- refused;
-- after the newest sample: extrapolation with its reported velocity (0 when
-  the message had none) for at most ``tolerance`` s, refused beyond;
-- before the oldest held sample: refused.
-
-A message is validated before use: a negative stamp, a ``position`` whose
-length differs from ``name``, a non-empty ``velocity`` (or ``effort``) of
-another length, or a name listed twice refuse the whole message; a
-non-finite position or velocity, or a stamp equal to or older than the newest
-one held for that joint, refuse that joint's sample -- except an exact repeat
-of the newest sample (same stamp and values: a message delivered or published
-again), which is a duplicate, counted in ``duplicates``, not a refusal.  Out-of-order samples
-are refused, not inserted: the history only grows forwards, so an answer
-once given is never revised by a late sample.
-
-ObstacleHistory keeps the newest validated obstacles message (one with the same
-stamp replaces it; an older one is refused); at an image
-stamp it answers those circles unless their stamp is more than ``timeout`` s
-older than the image (an obstacle message newer than the image is used as
-is: the freshest knowledge of the surroundings).
+Stamps are integer nanoseconds (the lockstep case, every input at the image's own stamp,
+gives back the stored value bit for bit); angles rad, velocities rad/s, obstacles [x, y, r]
+(m) in the robot frame.  Nothing here raises on bad input: a refusal is a one-line reason,
+counted (``refused``).  :class:`JointHistory` answers a joint's angle at a stamp (exact at a
+held one, interpolated between two at most ``max_gap`` apart, extrapolated with the reported
+velocity for at most ``tolerance`` s; refused otherwise); samples only grow forwards (an
+out-of-order one is refused, an exact repeat is a duplicate).  :class:`ObstacleHistory` keeps
+the newest obstacles message and answers it unless it is more than ``timeout`` s older than
+the image.  What is refused and why: docs/interface.md, "Nodes and topics".
 """
 
 import bisect

@@ -1,35 +1,17 @@
 """A filter over the landmark points: each point's 3-D position in the robot frame (an EKF).
 
-The landmark is static in the world, so in the robot frame F_r (O_r, x forward, y
-left, z up; REP-103) a point only moves with the base: over a period dt of constant
-[v, omega_r] the base follows the exact arc of :mod:`vpc_ros.core.kinematics` (chord
-c = v dt sinc(a / 2) in the direction a / 2, heading change a = omega_r dt), and a
-point p of F_r becomes
+The landmark is static in the world, so in the robot frame F_r (x forward, y left, z up) a
+point moves only with the base, over each period dt of constant [v, omega_r] along the exact
+arc of :mod:`vpc_ros.core.kinematics` (a = omega_r dt, chord c = v dt sinc(a / 2)):
 
     p' = R_z(a)^T (p - [c cos(a / 2), c sin(a / 2), 0])          (predict, linear)
+    h(p) = [f x_c / z_c, f y_c / z_c, z_c],  p_c = R_rc^T (p - t_rc)   (measure)
 
-with the pan and tilt joints moving the camera, not the points.  The measurement of a
-point is its image coordinates and depth, h(p) = [f x_c / z_c, f y_c / z_c, z_c] with
-p_c = R_rc^T (p - t_rc), the camera in F_r at the measured joint angles (the same
-mounting as the VPC model, :meth:`~vpc_ros.core.camera.Mounting.camera_matrix` of the
-state [0, 0, 0, theta_p, theta_t]).  Noise model (``landmark_filter.*``): over a period
-each coordinate of p gets a random error of variance
-
-    motion_noise^2 (c^2 + a^2 r^2) + process_noise^2 dt
-
-(r: the point's horizontal distance from O_r, m): the motion executed differs from the
-commanded one by ``motion_noise`` (relative) of the distance and of the angle turned
-(wheel slip, input errors), and ``process_noise`` (m per sqrt(s)) covers what moves
-without a command; X and Y are measured with ``feature_noise`` px std, the depth with
-``depth_noise`` times the predicted depth.  A robot at rest adds no motion noise, so the
-estimate keeps averaging the measurements where precision matters: near S*.  The points
-are independent (one 3 x 3 covariance each), so one step costs O(Nv).
-
-The first measurement (and one that the estimate cannot explain, a normalised
-innovation beyond the chi-square quantile of RESET_PROBABILITY: the robot or the landmark
-was moved) initialises the points by back-projection, with the covariance the
-measurement noise gives them.  :class:`FilteredController` puts the filter in front of
-a controller with the guarded controller's interface: the VPC is fed the estimate.
+with the camera (R_rc, t_rc) in F_r at the measured joint angles.  Noise: ``landmark_filter.*``;
+one 3 x 3 covariance per point, O(Nv) a step; a measurement the estimate cannot explain
+(RESET_PROBABILITY) initialises the points again.  :class:`FilteredController` feeds a
+guarded controller the estimate.  The equations and their noise terms: docs/design.md,
+"The landmark filter".
 """
 
 import numpy as np

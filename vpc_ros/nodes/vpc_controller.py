@@ -1,50 +1,17 @@
-"""vpc_controller: the guarded VPC controller on ROS topics, its inputs at their own rates.
+"""vpc_controller: the guarded VPC (or IBVS) controller on ROS topics, its inputs at their own rates.
 
-For each new feature set (features, or features/ground_truth with
-`controller.use_ground_truth`) it takes the pan angle at the image stamp from
-the recent joint_states (`controller.pan_joint`, looked up by name among any
-other joints; vpc_ros.core.input_sync: exact at a held stamp, interpolated
-between two, extrapolated with the reported velocity for at most
-`controller.joint_state_tolerance`) and, when the obstacle constraint is on,
-the newest obstacles not older than `controller.obstacle_timeout` before the
-image stamp; a feature set first waits up to `controller.input_wait` (steady
-clock) for joint_states and obstacles stamped at or after it, so that in
-lockstep, where all of a step's inputs carry its stamp, exactly those are used.
-With a tilt joint (`robot.tilt_velocity_bounds` not zero) the tilt angle at the
-image stamp comes from `controller.tilt_joint` the same way; a fixed tilt is
-`robot.tilt_angle`.  It runs the guarded controller (vpc_ros.core.safety: VPC,
-fallback, recovery, stop or goal) with the time elapsed since the previous
-solved image stamp and publishes Q(k): cmd_vel (v, omega_r), pan_velocity
-(omega_p), with a tilt joint tilt_velocity (omega_t), the predicted camera path
-and a status with the mode.  `controller.law: ibvs` runs the IBVS baseline
-(vpc_ros.core.ibvs) behind the same guard, topics and statuses; it needs no
-obstacles (it ignores them).  The control law needs no
-localisation: obstacles come in the robot frame.  S* is the landmark seen
-from `goal.camera_pose` (teach by showing) unless `goal.desired_features`
-gives it explicitly.
-
-Never silent: a feature set it cannot use (empty, wrong count, non-finite
-values or depths, a stamp more than FUTURE s ahead of the node clock) or whose
-inputs are missing or too old is answered with zero velocity and an ERROR
-status saying why (`waiting for joint_states 'pan_joint'`, `obstacles older
-than 0.5 s`); so is the absence of features for `controller.feature_timeout`
-(`waiting for features`, `features older than ...`) on the node clock
-(simulated time under use_sim_time: a lockstep simulator waiting for a
-command never sees the controller time out), checked every T_s / 2 of the
-steady clock.  A malformed joint_states or obstacles message is refused: a
-WARN status names the topic and why, the `refused_<topic>` count of the status
-values grows, the log says so (throttled); the previous good inputs stay in use.
-An incompatible QoS offered on a subscribed topic is reported in the log
-(error) and in vpc/status.  The first camera/camera_info is checked once
-against the scenario's camera.* (f = K[0] = K[4], principal point at the image
-centre, width, height): a mismatch is a warning in the log; the controller's
-model keeps using camera.* (the feature extractor uses camera_info).
-
-Live parameters (LIVE): a change is validated as a whole with the core's
-build_scenario (a bad one is refused with its one-line reason) and applied
-between control steps, rebuilding the solver, the guard and S*: no step sees
-half-applied parameters.  Change Np and Nc together with
-set_parameters_atomically.  The other parameters are read-only (NOTES say why).
+Each feature set (features, or features/ground_truth with `controller.use_ground_truth`)
+is answered with Q(k): cmd_vel (v, omega_r), pan_velocity (omega_p), tilt_velocity
+(omega_t, with a tilt joint), the predicted camera path and vpc/status.  The joint angles
+at the image stamp come from joint_states by joint name (vpc_ros.core.input_sync), the
+obstacles (robot frame, no localisation) are the newest not older than
+`controller.obstacle_timeout`; the guarded controller (vpc_ros.core.safety) decides.  A
+feature set it cannot use, or whose inputs are missing or too old, is answered with zero
+velocity and an ERROR status saying why; a malformed joint_states or obstacles message is
+refused (WARN status, counted), the previous good inputs stay in use.  Live parameters are
+validated whole (build_scenario) and applied between control steps (LIVE; NOTES: why the
+others are read-only).  Topics, QoS, the input synchronisation, the statuses and the live
+parameters: docs/interface.md.
 """
 
 import sys

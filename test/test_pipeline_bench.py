@@ -59,7 +59,8 @@ def test_every_node_ran_in_its_own_process_and_exited_cleanly(figures):
 def test_each_step_is_consistent_in_time(figures):
     """Stamp <= features, pan angle and obstacles published <= cmd_vel published <= received (the
     controller answers a stamp once all three have come, omega06 senses obstacles, or it stops
-    saying which it waited for: then that one may come later); the solve fits inside."""
+    naming the first it waited for, in the order it checks them, features, joint_states,
+    obstacles: then that one and those after it may come later); the solve fits inside."""
     fig, _ = figures
     (run,) = fig['runs']
     assert len(run['rows']) == fig['samples']
@@ -69,9 +70,11 @@ def test_each_step_is_consistent_in_time(figures):
         assert math.isfinite(row['latency']) and row['publish'] > 0, row
         assert row['publish'] <= row['latency'], row
         waited = row.get('reason') or '' if row.get('mode') == 'stop' else ''
+        late = False                             # an input the stop named, or one checked after it
         for before, topic in (('to_features', 'features'), ('to_pan', 'joint_states'),
                               ('to_obstacles', 'obstacles')):
-            if row[before] is not None and f'waiting for {topic}' not in waited:
+            late = late or f'waiting for {topic}' in waited
+            if row[before] is not None and not late:
                 assert 0 < row[before] < row['publish'], (before, row)
         if row['solve'] is not None:
             assert 0 < row['solve'] < row['publish'], row

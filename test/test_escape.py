@@ -274,7 +274,7 @@ class FakeSolver:
 
 def pieces(clock, plan, piece=0.004):
     """Escape.plans' generator: the goal estimate, then one path and its plan, each ``piece`` s."""
-    for made in (None, None, ('shortest path', plan)):
+    for made in ('goal', 'path', ('shortest path', plan)):
         clock.now += piece
         yield made
 
@@ -300,20 +300,19 @@ def test_budgeted_escape_makes_its_plans_in_turn_and_shifts_them(budgeted):
     solver = FakeSolver(clock, ['solved'])
     solver.longest_iteration = 0.008
     main = warm_start_result()
-    # 11 ms left: the goal estimate (prior 10 ms) and the path (4 ms expected) fit, then the
-    # tracking (4 ms expected) would end past the deadline
-    result, note = e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.011)
-    assert result is main and note == 'under way: 0 plans made, 0 solved' and e.pending
-    assert clock.now == pytest.approx(100.008) and not solver.calls
-    result, note = e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.011, shift=1)
-    assert note == 'under way: 1 plans made, 0 solved'       # the plan; its solve would not fit
+    # 11 ms a step: each kind of piece is expected to take PIECE_PRIOR (10 ms) until one is timed,
+    # so one piece a step (4 ms each here), then the solve (8 ms expected) waits for a step of its own
+    notes = [e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.011, shift=1)[1]
+             for _ in range(3)]
+    assert notes == ['under way: 0 plans made, 0 solved'] * 2 + ['under way: 1 plans made, 0 solved']
+    assert clock.now == pytest.approx(100.012) and not solver.calls and e.pending
     result, note = e.improve(solver, (), main, lambda r: True, deadline=clock.now + 0.011, shift=2)
-    # made one step after the attempt began, solved two steps later: shifted by 2
+    # made two steps after the attempt began, solved two steps later: shifted by 2
     kind, started, _ = solver.calls[0]
     assert kind == 'solve_from'
     np.testing.assert_array_equal(started, np.vstack((plan[2:], plan[-1:], plan[-1:])))
     assert result.status == 'solved' and note.startswith('adopted the plan along the shortest path')
-    assert solver.label == 'candidate' and not e.pending and e.wait == 2.0
+    assert solver.label == 'candidate' and not e.pending and e.wait == 2.0   # no other path: done
 
 
 def test_budgeted_solves_cut_short_compete_and_the_worse_is_dropped(budgeted):

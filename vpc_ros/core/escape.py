@@ -47,7 +47,8 @@ TURN_IN_PLACE = 0.7          # rad: a heading error beyond this turns in place
 ARRIVED = 0.03               # m from the path's end: the tracker stops
 GAIN = 0.05                  # relative: a candidate must lower the terminal error or J this much (better)
 PIECE_PRIOR = 0.010          # s, a piece of plan making (goal estimate, path, tracking) until one is timed
-PIECES = 5                   # the latest pieces whose median is the next one's expected time
+PIECES = 5                   # the latest pieces of a kind whose longest is the next one's expected time
+AFTER = {None: 'goal', 'goal': 'path', 'path': 'tracking', 'tracking': 'path'}   # the piece after each
 STARVED = 10                 # calls in a row without time for any of its work end an attempt
 BACKOFF = 8.0                # after attempts that keep the warm start, the wait doubles up to this x
 
@@ -254,11 +255,12 @@ class Escape:
         """Forget the progress history and any attempt under way (the next call at a cold start tries)."""
         self.best, self.since, self.wait = np.inf, 0.0, self.stall_time
         self._attempt = None
-        self._pieces = collections.deque(maxlen=PIECES)   # s, the latest pieces of plan making
+        self._pieces = collections.defaultdict(lambda: collections.deque(maxlen=PIECES))   # kind -> s
+        self._iteration = 0.0     # s, the longest SQP iteration of the last solve from a plan
 
-    def _piece_time(self):
-        """The time (s) the next piece of plan making is expected to take."""
-        return float(np.median(self._pieces)) if self._pieces else PIECE_PRIOR
+    def _piece_time(self, kind):
+        """The time (s) the next piece of plan making of ``kind`` is expected to take."""
+        return max(self._pieces[kind]) if self._pieces[kind] else PIECE_PRIOR
 
     def due(self, features, elapsed, cold):
         """Whether to try now: a cold start, or no progress of ``progress`` px for the wait (s).
@@ -279,8 +281,8 @@ class Escape:
     def plans(self, features, depth, joints, obstacles):
         """Candidate initial plans for these measurements, made one piece of work at a time.
 
-        A generator: None after the goal estimate and after each free path (work done,
-        no plan yet), then (name, plan (Nc, n_u)) once the path is tracked.
+        A generator: 'goal' after the goal estimate and 'path' after each free path (work
+        done, no plan yet), then (name, plan (Nc, n_u)) once the path is tracked.
         """
         st = self.settings
         joints_t = tuple(np.ravel(joints)) + (0.0,)
@@ -290,9 +292,9 @@ class Escape:
             return
         goal = base_behind(pose, self.mounting)
         target = points[:, :2].mean(axis=0)
-        yield None
+        yield 'goal'
         for name, path in iter_candidate_paths(goal, obstacles, st.robot_radius + st.safety_distance):
-            yield None
+            yield 'path'
             yield name, track(path, target, joints, st.bounds, self.delta_t, st.control_horizon)
 
     @staticmethod
@@ -330,8 +332,9 @@ class Escape:
         attempt is made in turn over the following calls, each with ``args`` and ``shift``
         (sampling periods since the previous call) of its own step: a piece of work (the
         goal estimate, a path and its tracking, a solve from a plan, to the deadline)
-        starts only when it can end in time, judging by the latest pieces and the
-        solver's longest iteration; a plan made k steps ago starts shifted by k; an attempt
+        starts only when it can end in time, judging by the longest of the latest pieces of
+        its kind and the longest iteration of this step's solve and of the last solve from a
+        plan; a plan made k steps ago starts shifted by k; an attempt
         that finds no time for STARVED calls in a row is given up.  A solve is kept when it
         beats this step's best (cut short or not: the solver goes on from it).  The solver
         is left in the state of the kept solve.  note: one line on what was done.
@@ -347,7 +350,7 @@ class Escape:
             while attempt.work_left():
                 now = time.perf_counter()
                 if attempt.ready:
-                    if now + solver.longest_iteration >= limit:
+                    if now + max(solver.longest_iteration, self._iteration) >= limit:
                         break
                     idle = False
                     name, plan, made = attempt.ready.pop(0)
@@ -356,21 +359,25 @@ class Escape:
                     attempt.solved += 1
                     try:
                         trial = solver.solve_from(plan, *args, deadline=deadline)
+                        self._iteration = solver.longest_iteration
                     except (ValueError, np.linalg.LinAlgError):
                         trial = None
                     if trial is not None and self.better(trial, best, acceptable):
                         best, best_state, adopted = trial, solver.state(), name
                         attempt.adopted = True
                     solver.restore(best_state)
-                elif now + self._piece_time() < limit:
+                elif now + self._piece_time(AFTER[attempt.last]) < limit:
                     idle = False
                     made = next(attempt.plans, False)
-                    self._pieces.append(time.perf_counter() - now)
+                    kind = AFTER[attempt.last]
+                    self._pieces[kind].append(time.perf_counter() - now)
                     if made is False:
                         attempt.plans = None
-                    elif made is not None:
+                    elif isinstance(made, str):
+                        attempt.last = made
+                    else:
                         attempt.ready.append((*made, attempt.steps))
-                        attempt.made += 1
+                        attempt.made, attempt.last = attempt.made + 1, 'tracking'
                 else:
                     break
         except (ValueError, np.linalg.LinAlgError) as exc:
@@ -408,6 +415,7 @@ class _Attempt:
         self.ready = []           # (name, plan (Nc, n_u), self.steps when it was made) not solved yet
         self.steps = 0            # sampling periods since the attempt began
         self.made = self.solved = 0
+        self.last = None          # the kind of the last piece made (AFTER: the next one's)
         self.idle = 0             # calls in a row without time for any work
         self.adopted = False
 

@@ -909,8 +909,7 @@ class SubProblem:
                 seen = float(self.tangent @ w)
             after += rho * max(0.0, seen - st.terminal_threshold)
         for (name, _, low, up), lin in zip(self.groups, lins):
-            excess = low - lin if up is None else np.maximum(lin - up, low - lin)
-            after += rho * self.options.weight(name) * float(excess.max(initial=0.0))
+            after += rho * self.options.weight(name) * float(_excess(lin, low, up).max(initial=0.0))
         return -(self.grad @ d + 0.5 * d_hess_d) + self.merit_now - after
 
 
@@ -1001,11 +1000,14 @@ def _most_violated(new, lin, low, up, count):
     """Keep in the mask ``new`` (changed in place) only its ``count`` most violated rows."""
     index = np.flatnonzero(new)
     if index.size > count:
-        excess = low[index] - lin[index]
-        if up is not None:
-            excess = np.maximum(excess, lin[index] - up[index])
+        excess = _excess(lin[index], low[index], None if up is None else up[index])
         new[:] = False
         new[index[np.argpartition(-excess, count - 1)[:count]]] = True
+
+
+def _excess(lin, low, up):
+    """How far each row is beyond its bounds: low - lin, or max(lin - up, low - lin) (negative: within)."""
+    return low - lin if up is None else np.maximum(lin - up, low - lin)
 
 
 def _beyond(lin, low, up, margin):

@@ -366,10 +366,12 @@ class Escape:
                         best, best_state, adopted = trial, solver.state(), name
                         attempt.adopted = True
                     solver.restore(best_state)
-                elif now + self._piece_time(AFTER[attempt.last]) < limit:
+                else:
+                    kind = AFTER[attempt.last]
+                    if now + self._piece_time(kind) >= limit:
+                        break
                     idle = False
                     made = next(attempt.plans, False)
-                    kind = AFTER[attempt.last]
                     self._pieces[kind].append(time.perf_counter() - now)
                     if made is False:
                         attempt.plans = None
@@ -378,8 +380,6 @@ class Escape:
                     else:
                         attempt.ready.append((*made, attempt.steps))
                         attempt.made, attempt.last = attempt.made + 1, 'tracking'
-                else:
-                    break
         except (ValueError, np.linalg.LinAlgError) as exc:
             solver.restore(best_state)
             self._attempt = None

@@ -73,6 +73,11 @@ def arc_span(points, centre):
     return float(np.degrees(rel.max() - rel.min()))
 
 
+def unlimited(scan):
+    """``scan`` without its range limits (0 to 1e6 m): noise-free returns beyond range_max count."""
+    return ScanGeometry(scan.angle_min, scan.angle_increment, scan.count, 0.0, 1e6)
+
+
 def ray_hits(scan, circles):
     """Noise-free ranges (K, count) (m) of the rays of ``scan`` from the origin to each circle alone.
 
@@ -80,7 +85,7 @@ def ray_hits(scan, circles):
     first return of ray i is the minimum of column i, from the circle of its argmin).
     """
     circles = np.asarray(circles, dtype=float).reshape(-1, 3)
-    far = ScanGeometry(scan.angle_min, scan.angle_increment, scan.count, 0.0, 1e6)
+    far = unlimited(scan)
     return np.stack([cast_scan(far, [0.0, 0.0, 0.0], c[None]) for c in circles]).reshape(-1, scan.count)
 
 
@@ -106,8 +111,7 @@ def cluster_view(scan, first, last, circles, hits=None, readings=None):
     if k < 0:
         return dict(post=-1, count=len(rays), span_deg=float('nan'), distance=float('nan'), ends=('', ''))
     on = rays[post[rays] == k]
-    angles = scan.angles()[on]
-    points = ranges[on, None] * np.stack((np.cos(angles), np.sin(angles)), axis=-1)
+    points = unlimited(scan).points(ranges)[on]
 
     def cause(i):
         if i < 0 or i >= scan.count:
@@ -167,8 +171,7 @@ def cut_to_arc(scan, post, arc, cut, side=1):
     x, y, r = post
     hit = ray_hits(scan, [post])[0]
     ok = np.isfinite(hit)
-    a = scan.angles()
-    points = np.where(ok, hit, np.nan)[:, None] * np.stack((np.cos(a), np.sin(a)), axis=-1)
+    points = unlimited(scan).points(hit)                  # NaN where the ray misses
     with np.errstate(invalid='ignore'):
         rel = np.angle(np.exp(1j * (np.arctan2(points[:, 1] - y, points[:, 0] - x) - np.arctan2(-y, -x))))
     half = np.radians(arc) / 2.0
@@ -194,8 +197,7 @@ def draw_arc_post(rng, cut, arc_bin, radii, distance=ARC_DISTANCE, tries=100):
         keep = cut_to_arc(SCAN, post, rng.uniform(*arc_bin), cut, rng.choice((-1, 1)))
         if keep.sum() < 2:
             continue
-        a = SCAN.angles()[keep]
-        points = ray_hits(SCAN, [post])[0, keep, None] * np.stack((np.cos(a), np.sin(a)), axis=-1)
+        points = unlimited(SCAN).points(ray_hits(SCAN, [post])[0])[keep]
         if arc_bin[0] <= arc_span(points, post[:2]) < arc_bin[1]:
             break
     return post, keep

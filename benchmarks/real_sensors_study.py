@@ -138,7 +138,7 @@ def view_of_fits(scan, circles, truth, step_index, ranges=None):
     """
     from vpc_ros.sensing.scan import relative
 
-    from scan_fit_accuracy import cluster_view, ray_hits
+    from scan_fit_accuracy import cluster_view, fit_errors, ray_hits
 
     posts = np.c_[relative(SCAN_POSE, truth[:, :2]), truth[:, 2]]
     hits = ray_hits(scan, posts)
@@ -146,10 +146,9 @@ def view_of_fits(scan, circles, truth, step_index, ranges=None):
     for c in circles:
         view = cluster_view(scan, c.first, c.last, posts, hits, ranges)
         k = int(np.argmin(np.linalg.norm(posts[:, :2] - c.centre, axis=1)))
-        edge = np.linalg.norm(c.centre) - c.radius - (np.linalg.norm(posts[k, :2]) - posts[k, 2])
-        records.append(dict(step=step_index, centre_mm=1e3 * float(np.linalg.norm(c.centre - posts[k, :2])),
-                            radius_mm=1e3 * float(abs(c.radius - posts[k, 2])),
-                            edge_mm=1e3 * float(abs(edge)), rms_mm=1e3 * c.rms, **view))
+        centre, radius, edge = fit_errors(c, posts[k])
+        records.append(dict(step=step_index, centre_mm=1e3 * centre, radius_mm=1e3 * radius,
+                            edge_mm=1e3 * edge, rms_mm=1e3 * c.rms, **view))
     return records
 
 

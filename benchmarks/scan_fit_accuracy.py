@@ -229,14 +229,22 @@ def measure_arcs(count=200, seed=3, settings=ARC_SETTINGS, arcs=ARCS, cuts=CUTS)
                             missed += 1
                             continue
                         best = min(near, key=lambda c: np.linalg.norm(c.centre - post[:2]))
-                        errs['centre'].append(np.linalg.norm(best.centre - post[:2]))
-                        errs['radius'].append(abs(best.radius - post[2]))
-                        errs['edge'].append(abs(np.linalg.norm(best.centre) - best.radius
-                                                - (np.linalg.norm(post[:2]) - post[2])))
+                        for key, value in zip(('centre', 'radius', 'edge'), fit_errors(best, post)):
+                            errs[key].append(value)
                     out[label, cut, arc_bin, noise] = dict(**{k: np.array(v) for k, v in errs.items()},
                                                            readings=np.array(readings), scans=count,
                                                            missed=missed)
     return out
+
+
+def fit_errors(circle, post):
+    """(centre, radius, near-edge) errors (m) of a fitted circle against the true ``post`` [x, y, r].
+
+    Both in the scan frame; near edge: the distance from the sensor to the post's edge, |c| - r.
+    """
+    edge = np.linalg.norm(circle.centre) - circle.radius - (np.linalg.norm(post[:2]) - post[2])
+    return (float(np.linalg.norm(circle.centre - post[:2])), float(abs(circle.radius - post[2])),
+            float(abs(edge)))
 
 
 def stats(values):

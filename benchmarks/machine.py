@@ -112,17 +112,18 @@ def map_jobs(worker, jobs_list, jobs, init, initargs, progress=None):
     is called as each result comes, in order.  Processes are spawned, not forked: a fork of
     a process running DDS threads (rclpy) can deadlock.
     """
-    results = []
     if jobs > 1:
         with multiprocessing.get_context('spawn').Pool(jobs, init, initargs) as pool:
-            for result in pool.imap(worker, jobs_list):
-                results.append(result)
-                if progress:
-                    progress(result)
-        return results
+            return _collect(pool.imap(worker, jobs_list), progress)
     init(*initargs)
-    for job in jobs_list:
-        results.append(worker(job))
+    return _collect(map(worker, jobs_list), progress)
+
+
+def _collect(results, progress):
+    """The list of the iterable ``results``, progress(result) called as each comes."""
+    out = []
+    for result in results:
+        out.append(result)
         if progress:
-            progress(results[-1])
-    return results
+            progress(result)
+    return out

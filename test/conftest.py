@@ -161,6 +161,16 @@ def bounds_only_step(ev, u, lb, ub, damping, radius, n_p):
 
 # -- nodes as processes on a DDS domain of their own (test_hardware_robot, test_fuzz) ------------
 
+def isolated_dds_env(domain):
+    """os.environ on ROS_DOMAIN_ID ``domain``, discovery on loopback, the shipped shared-memory
+    transport (config/fastdds_shm.xml, for whole depth images), for a test and its processes."""
+    from vpc_ros.tools.dds_setup import with_transport_profile
+    from vpc_ros.tools.run import config_dirs
+
+    return with_transport_profile(dict(os.environ, ROS_DOMAIN_ID=str(domain),
+                                       ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'), config_dirs())
+
+
 class DDSRun:
     """Processes on a ROS_DOMAIN_ID of their own (dds_setup.claim_domain), and a probe node there.
 
@@ -171,12 +181,10 @@ class DDSRun:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
-        from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile
-        from vpc_ros.tools.run import config_dirs
+        from vpc_ros.tools.dds_setup import claim_domain
 
         self.domain = claim_domain()
-        self.env = with_transport_profile(dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
-                                               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'), config_dirs())
+        self.env = isolated_dds_env(self.domain)
         self.logs, self.procs, self.inbox = logs, {}, {}
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.domain)

@@ -1,6 +1,5 @@
 """The feature_extractor node over real DDS: a probe node publishes images and listens to it."""
 
-import os
 from pathlib import Path
 import signal
 import subprocess
@@ -10,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from conftest import isolated_dds_env
 from vpc_ros.nodes.qos import RELIABLE  # lockstep configs: reliable camera streams
 
 from vpc_ros.core.closed_loop import measure_features
@@ -27,11 +27,9 @@ def ros_env(monkeypatch):
     """A DDS domain of its own on loopback for this test (and its child processes), with the
     shipped shared-memory transport: over Fast DDS's default one a 1.2 MB depth image took
     seconds to cross from this process to the executable."""
-    from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile
-    from vpc_ros.tools.run import config_dirs
+    from vpc_ros.tools.dds_setup import claim_domain
 
-    env = with_transport_profile(dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                                      ROS_DOMAIN_ID=str(claim_domain())), config_dirs())
+    env = isolated_dds_env(claim_domain())
     for name, value in env.items():
         monkeypatch.setenv(name, value)
     return env

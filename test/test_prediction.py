@@ -289,6 +289,22 @@ def assert_gram_blocks(gram_blocks, truth, n_u, n_g, tol):
                                        rtol=0, atol=tol)
 
 
+def assert_weighted_gram(predict_with, pred, jac, rng, n_u, n_g):
+    """predict_with(weights) (the cost's weight of each step) gives the same prediction as
+    ``pred`` and the Gram matrix J' W J, W the weights repeated over each step's rows of J."""
+    n_p = pred.features.shape[0]
+    weights = rng.uniform(0.01, 2.0, n_p)
+    weighted = predict_with(weights)
+    for key in ('features', 'depth', 'd_features', 'd_depth', 'd_base_xy'):
+        np.testing.assert_array_equal(getattr(weighted, key), getattr(pred, key), err_msg=key)
+    truth = jac.T @ (np.repeat(weights, jac.shape[0] // n_p)[:, None] * jac)
+    tol = 1e-12 * np.abs(truth).max()
+    np.testing.assert_allclose(weighted.feature_gram(), truth, rtol=0, atol=tol)
+    assert_gram_blocks(weighted.gram_blocks, truth, n_u, n_g, tol)
+    with pytest.raises(ValueError, match='weights must be one per step'):
+        predict_with(weights[1:])
+
+
 @pytest.mark.parametrize('blocks', ('one_per_step', 'hold_last', 'blocked', 'one_input'))
 @pytest.mark.parametrize('special', (None, 0.0))
 def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
@@ -313,6 +329,8 @@ def test_global_model_feature_gram_equals_the_jacobian_product(blocks, special):
         assert_gram_blocks(pred.gram_blocks, truth, 3, 6, tol)
         assert model.predict(exact['features0'], exact['depth0'], exact['theta_p'], q, False,
                              free).gram_blocks is None
+        assert_weighted_gram(lambda w: model.predict(exact['features0'], exact['depth0'], exact['theta_p'],
+                                                     q, True, free, w), pred, jac, rng, 3, 6)
     for name in set(MODEL_NAMES) - {'global'}:
         model = make_model(name, MOUNTINGS[0], INTRINSICS, SAMPLING_TIME, 4)
         assert predict(model, exact, q, derivatives=True).gram_blocks is None
@@ -433,6 +451,8 @@ def test_tilted_global_model_feature_gram_equals_the_jacobian_product(blocks, n_
             assert_gram_blocks(pred.gram_blocks, truth, n_u, n_u + 1, tol)
             assert model.predict(exact['features0'], exact['depth0'], exact['joints'], q, False,
                                  free).gram_blocks is None
+            assert_weighted_gram(lambda w: model.predict(exact['features0'], exact['depth0'], exact['joints'],
+                                                         q, True, free, w), pred, jac, rng, n_u, n_u + 1)
 
 
 @pytest.mark.parametrize('name', ('global', 'local'))
@@ -449,7 +469,7 @@ def test_no_tilt_is_the_pan_only_path(name):
     for key in ('features', 'depth', 'base_xy', 'camera_pose', 'd_features', 'd_depth', 'd_base_xy'):
         np.testing.assert_array_equal(getattr(same, key), getattr(old, key), err_msg=key)
     tilted = model._predict_tilt(exact['features0'], exact['depth0'], exact['theta_p'], 0.0, q[free],
-                                 True, free)
+                                 True, free, np.ones(9))
     np.testing.assert_allclose(tilted[0], old.features, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(tilted[1], old.depth, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(tilted[4], old.d_features, rtol=1e-9, atol=1e-8)

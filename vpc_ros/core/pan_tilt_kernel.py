@@ -67,12 +67,12 @@ def _feature_derivative(d_feats, d_z, r, j, i, k, dx, dy, dz, f_z, x_z, y_z):
 
 
 @numba.njit(**_JIT)
-def _gram_step(c, c_r, own, t_sum, p_sum, q_sum):
-    """Add a step driven by free input c to the Gram matrix's running sums.
+def _gram_step(c, c_r, own, t_sum, p_sum, q_sum, weight):
+    """Add a step driven by free input c, with cost weight ``weight``, to the Gram matrix's running sums.
 
     c_r (2 Nv, n_g) the features' derivatives along the generators (J_r,i = C_r B_i for the
-    inputs i < c), own (Nv, 2, n_u) those with respect to input c itself: T[c] += C_r'C_r,
-    P[c] += C_r'J_r,c, Q[c] += J_r,c'J_r,c.
+    inputs i < c), own (Nv, 2, n_u) those with respect to input c itself: T[c] += w C_r'C_r,
+    P[c] += w C_r'J_r,c, Q[c] += w J_r,c'J_r,c.
     """
     rows, n_g = c_r.shape
     nv, n_u = own.shape[0], own.shape[2]
@@ -81,22 +81,22 @@ def _gram_step(c, c_r, own, t_sum, p_sum, q_sum):
             acc = 0.0
             for row in range(rows):
                 acc += c_r[row, a] * c_r[row, b]
-            t_sum[c, a, b] += acc
+            t_sum[c, a, b] += weight * acc
             if b != a:
-                t_sum[c, b, a] += acc
+                t_sum[c, b, a] += weight * acc
         for k in range(n_u):
             acc = 0.0
             for j in range(nv):
                 acc += c_r[2 * j, a] * own[j, 0, k] + c_r[2 * j + 1, a] * own[j, 1, k]
-            p_sum[c, a, k] += acc
+            p_sum[c, a, k] += weight * acc
     for k in range(n_u):
         for k2 in range(k + 1):                       # J_r,c'J_r,c is symmetric
             acc = 0.0
             for j in range(nv):
                 acc += own[j, 0, k] * own[j, 0, k2] + own[j, 1, k] * own[j, 1, k2]
-            q_sum[c, k, k2] += acc
+            q_sum[c, k, k2] += weight * acc
             if k2 != k:
-                q_sum[c, k2, k] += acc
+                q_sum[c, k2, k] += weight * acc
 
 
 @numba.njit(**_JIT)
@@ -126,9 +126,10 @@ def _gram_blocks(b_gen, t_sum, p_sum, q_sum, w_gen, diag):
         g += t_sum[c]
 
 
-@numba.njit('(f8[:, ::1], f8[::1], f8, f8, f8[:, ::1], i8[::1], f8, f8, f8, f8, f8, f8, b1)', **_JIT)
+@numba.njit('(f8[:, ::1], f8[::1], f8, f8, f8[:, ::1], i8[::1], f8, f8, f8, f8, f8, f8, b1, f8[::1])',
+            **_JIT)
 def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, focal, delta_rp, c_x, c_y,
-                        height, derivatives):
+                        height, derivatives, weights):
     """Global-model prediction with a tilt over len(q) steps from the robot frame at k.
 
     features (Nv, 2) px, depth (Nv,) m, theta_p and theta_t rad, q (Np, n_u) inputs (n_u = 3
@@ -137,7 +138,8 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
     theta_c], tilt (Np,) rad, with ``derivatives`` d_feats (Np, Nv, 2, m, n_u), d_z
     (Np, Nv, m, n_u), d_xy (Np, 2, m, n_u) and the Gram matrix of d_feats as a
     (Np Nv 2, n_u m) matrix in semi-separable form, b_gen (m, n_g, n_u), w_gen (m, n_g, n_u)
-    and diag (m, n_u, n_u), n_g = n_u + 1 (module docstring; else empty arrays), and whether
+    and diag (m, n_u, n_u), n_g = n_u + 1 (module docstring; else empty arrays), step r's
+    products weighted by weights[r] (the cost's weights, (Np,)), and whether
     the features, depths and their derivatives are all finite.  ValueError when ``free`` is
     not such an index.
 
@@ -292,7 +294,7 @@ def pan_tilt_prediction(features, depth, theta_p, theta_t, q, free, delta_t, foc
                     total += _feature_derivative(d_feats, d_z, r, j, i, 3, -zj * t, 0.0, xj * t,
                                                  f_z, x_z, y_z)
             finite &= math.isfinite(total)
-        _gram_step(i_r, c_r, d_feats[r, :, :, i_r, :], t_sum, p_sum, q_sum)
+        _gram_step(i_r, c_r, d_feats[r, :, :, i_r, :], t_sum, p_sum, q_sum, weights[r])
     if derivatives:
         for i in range(m):
             b_gen[i, 0, 0], b_gen[i, 1, 0] = s_dv[i, 0], s_dv[i, 1]

@@ -48,8 +48,9 @@ class Prediction:
     d_features (Np, Nv, 2, m, n_u), d_depth (Np, Nv, m, n_u) and d_base_xy
     (Np, 2, m, n_u): derivatives with respect to the m free inputs U(i) (None
     when not requested); gram_blocks: (b_gen (m, n_g, n_u), w_gen (m, n_g, n_u),
-    diag (m, n_u, n_u)), the Gram matrix d_features' d_features, with d_features
-    as a (Np Nv 2, n_u m) matrix (px^2 per input unit squared), in semi-separable
+    diag (m, n_u, n_u)), the Gram matrix d_features' W d_features, with d_features
+    as a (Np Nv 2, n_u m) matrix and W the cost's weight of each step (predict's
+    ``weights``) (px^2 per input unit squared), in semi-separable
     form, block (i, c), i < c, b_gen[i]' w_gen[c] (prediction_kernel._gram_blocks,
     n_g = 6, and pan_tilt_kernel, n_g = n_u + 1), when the model computes it with
     the derivatives (the global model), else None.
@@ -100,11 +101,12 @@ class PredictionModel:
         states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
         return rollout, self.mounting.camera_pose(states)
 
-    def predict(self, features, depth, joints, q, derivatives=True, free=None):
+    def predict(self, features, depth, joints, q, derivatives=True, free=None, weights=None):
         """Predict over len(q) steps (see the module docstring for units and frames).
 
         joints: theta_p, or (theta_p, theta_t) (rad); q (Np, 3) or (Np, 4) with omega_t.
         Derivatives are with respect to the free inputs indexed by ``free`` (default: one per step).
+        weights (Np,): the cost's weight of each step in gram_blocks (default: 1 each).
         Raises ValueError when the prediction is not finite: a landmark point predicted on the
         camera plane (z = 0), or the local model's Euler integration diverging.
         """
@@ -113,11 +115,14 @@ class PredictionModel:
             raise ValueError(f'inputs Q must be (Np, 3) or (Np, 4); got shape {q.shape}')
         theta_p, theta_t = split_joints(joints)
         free = np.arange(q.shape[0]) if free is None else np.asarray(free)
+        weights = np.ones(q.shape[0]) if weights is None else np.ascontiguousarray(weights, dtype=float)
+        if weights.shape != (q.shape[0],):
+            raise ValueError(f'weights must be one per step ({q.shape[0]}); got shape {weights.shape}')
         args = (np.asarray(features, float), np.asarray(depth, float))
         if theta_t == 0.0 and q.shape[1] == 3:          # pan only: today's code
-            out = self._predict(*args, theta_p, q, derivatives, free)
+            out = self._predict(*args, theta_p, q, derivatives, free, weights)
         else:
-            out = self._predict_tilt(*args, theta_p, theta_t, q, derivatives, free)
+            out = self._predict_tilt(*args, theta_p, theta_t, q, derivatives, free, weights)
         feats, z, xy, cam, d_feats, d_z, d_xy, blocks, finite = out
         if not finite:
             depths = z[np.isfinite(z)]
@@ -127,10 +132,11 @@ class PredictionModel:
                              f'{nearest})')
         return Prediction(feats, z, xy, cam, d_feats, d_z, d_xy, blocks)
 
-    def _predict(self, features, depth, theta_p, q, derivatives, free):
+    def _predict(self, features, depth, theta_p, q, derivatives, free, weights):
         """The prediction's fields in Prediction's order, then whether they are all finite.
 
-        The base rollout (kinematics.Rollout) and the model's own _features (no gram_blocks).
+        The base rollout (kinematics.Rollout) and the model's own _features (no gram_blocks:
+        ``weights`` unused).
         """
         rollout, cam = self._rollout(theta_p, q, derivatives, free)
         with np.errstate(all='ignore'):          # non-finite results are reported by predict
@@ -141,7 +147,7 @@ class PredictionModel:
         return (feats, z, rollout.xy, cam, d_feats, d_z, rollout.dxy_dq if derivatives else None, None,
                 finite)
 
-    def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free):
+    def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free, weights):
         """As _predict, with the tilt theta_t (rad) and q (Np, n_u): the model's _features_tilt."""
         rollout = Rollout((0.0, 0.0, 0.0, theta_p, theta_t), q, self.delta_t, derivatives, free)
         states = np.column_stack((rollout.xy, rollout.theta_r, rollout.theta_p))
@@ -189,26 +195,26 @@ class GlobalModel(PredictionModel):
         self._b_matrices = b_matrices
         self._tilt_kernel = pan_tilt_prediction
 
-    def _predict(self, features, depth, theta_p, q, derivatives, free):
+    def _predict(self, features, depth, theta_p, q, derivatives, free, weights):
         # one compiled pass (prediction_kernel): the Rollout, the camera path and eq. (13) with the
         # planar chain rule, filling the Jacobians only where a free input drives the step
         m = self.mounting
         feats, z, xy, cam, d_feats, d_z, d_xy, beta, w_gen, diag, finite = self._kernel(
             np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, np.ascontiguousarray(q),
             np.ascontiguousarray(free, dtype=np.int64), self.delta_t, self.f, float(m.delta_rp),
-            float(m.c_x), float(m.c_y), bool(derivatives))
+            float(m.c_x), float(m.c_y), bool(derivatives), weights)
         if not derivatives:
             return feats, z, xy, cam, None, None, None, None, finite
         return feats, z, xy, cam, d_feats, d_z, d_xy, (self._b_matrices(beta), w_gen, diag), finite
 
-    def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free):
+    def _predict_tilt(self, features, depth, theta_p, theta_t, q, derivatives, free, weights):
         # eq. (13) with the full camera pose (back-project at k, move O_c, turn F_c by theta_c and
         # theta_t, re-project): one compiled pass (pan_tilt_kernel), with the gram_blocks
         m = self.mounting
         feats, z, xy, cam, _, d_feats, d_z, d_xy, b_gen, w_gen, diag, finite = self._tilt_kernel(
             np.ascontiguousarray(features), np.ascontiguousarray(depth), theta_p, theta_t,
             np.ascontiguousarray(q), np.ascontiguousarray(free, dtype=np.int64), self.delta_t, self.f,
-            float(m.delta_rp), float(m.c_x), float(m.c_y), float(m.height), bool(derivatives))
+            float(m.delta_rp), float(m.c_x), float(m.c_y), float(m.height), bool(derivatives), weights)
         if not derivatives:
             return feats, z, xy, cam, None, None, None, None, finite
         return feats, z, xy, cam, d_feats, d_z, d_xy, (b_gen, w_gen, diag), finite

@@ -8,8 +8,9 @@ where a free input drives the step (i <= free[p]), about half of them for
 Nc = Np.  prediction.GlobalModel calls it; test_prediction checks it against an
 exact simulation, finite differences and kinematics.Rollout.
 
-The same pass gives the Gram matrix J'J of the feature Jacobian (the solver's
-Gauss-Newton Hessian up to 2/Np) in O(Np Nv + m), in semi-separable form (dense
+The same pass gives the Gram matrix J'WJ of the feature Jacobian, W the cost's
+weight of each step (the solver's Gauss-Newton Hessian up to 2/Np; W = I in the
+paper's cost (6)) in O(Np Nv + m), in semi-separable form (dense
 in O(m^2) by dense_gram), instead of the O(Np Nv m^2) of the product: once a
 free input i no longer drives the steps, its derivative at any later step r
 factorises as J_r,i = C_r B_i, C_r (2 Nv, 6)
@@ -47,14 +48,14 @@ def _sinc_derivative(u):
 
 @numba.njit(**_JIT)
 def _gram_step(r, c, d_feats, feats, z, y, focal, cos_c, sin_c, w_x, w_y, dthp_x, dthp_y, delta_t,
-               c_r, t_sum, p_sum, q_sum):
-    """Add step r, driven by free input c, to the running sums of the Gram matrix.
+               c_r, t_sum, p_sum, q_sum, weight):
+    """Add step r, driven by free input c, with cost weight ``weight``, to the Gram matrix's running sums.
 
     For an input i that no longer drives step r, G(r)[:, i, k] of the kernel (rows
     -e . dc, -e_perp . dc, dtheta_c) is M (3, 6) times B_i[:, k], B_i (6, 3) holding
     [s_dv (2), s_dw + dt perp(s_xy) (2), count, count] (see _gram_assemble); per point,
     the 2x3 map of (dz, dy) to the features turns M into two rows of C_r (2 Nv, 6).
-    Adds T[c] += C_r'C_r, P[c] += C_r'J_r,c and Q[c] += J_r,c'J_r,c, J_r,c (2 Nv, 3) the
+    Adds T[c] += w C_r'C_r, P[c] += w C_r'J_r,c and Q[c] += w J_r,c'J_r,c, J_r,c (2 Nv, 3) the
     derivative with respect to input c itself (its running sums are not final yet).
     """
     m_v0 = (-cos_c, sin_c, 0.0)
@@ -79,22 +80,22 @@ def _gram_step(r, c, d_feats, feats, z, y, focal, cos_c, sin_c, w_x, w_y, dthp_x
             acc = 0.0
             for row in range(2 * nv):
                 acc += c_r[row, a] * c_r[row, b]
-            t_sum[c, a, b] += acc
+            t_sum[c, a, b] += weight * acc
             if b != a:
-                t_sum[c, b, a] += acc
+                t_sum[c, b, a] += weight * acc
         for k in range(3):
             acc = 0.0
             for j in range(nv):
                 acc += c_r[2 * j, a] * own[j, 0, k] + c_r[2 * j + 1, a] * own[j, 1, k]
-            p_sum[c, a, k] += acc
+            p_sum[c, a, k] += weight * acc
     for k in range(3):
         for k2 in range(k + 1):                       # J_r,c'J_r,c is symmetric
             acc = 0.0
             for j in range(nv):
                 acc += own[j, 0, k] * own[j, 0, k2] + own[j, 1, k] * own[j, 1, k2]
-            q_sum[c, k, k2] += acc
+            q_sum[c, k, k2] += weight * acc
             if k2 != k:
-                q_sum[c, k2, k] += acc
+                q_sum[c, k2, k] += weight * acc
 
 
 @numba.njit(**_JIT)
@@ -170,8 +171,9 @@ def dense_gram(b_gen, w_gen, diag):
 
 
 # compiled (or loaded from the cache) at import for exactly these argument types
-@numba.njit('(f8[:, ::1], f8[::1], f8, f8[:, ::1], i8[::1], f8, f8, f8, f8, f8, b1)', **_JIT)
-def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_rp, c_x, c_y, derivatives):
+@numba.njit('(f8[:, ::1], f8[::1], f8, f8[:, ::1], i8[::1], f8, f8, f8, f8, f8, b1, f8[::1])', **_JIT)
+def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_rp, c_x, c_y, derivatives,
+                      weights):
     """Global-model prediction over len(q) steps from the robot frame at k (base at 0, heading 0).
 
     features (Nv, 2) px, depth (Nv,) m, theta_p rad, q (Np, 3) inputs, free (Np,) int64 the
@@ -179,7 +181,8 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
     Returns feats (Np, Nv, 2), z (Np, Nv), xy (Np, 2), cam (Np, 3), with ``derivatives``
     d_feats (Np, Nv, 2, m, 3), d_z (Np, Nv, m, 3), d_xy (Np, 2, m, 3) and the Gram matrix
     of d_feats as a (Np Nv 2, 3m) matrix in semi-separable form, beta (m, 5), w_gen (m, 6, 3)
-    and diag (m, 3, 3) (see _gram_blocks; else empty arrays), and whether the features,
+    and diag (m, 3, 3) (see _gram_blocks; else empty arrays), step r's products weighted by
+    weights[r] (the cost's weights, (Np,)), and whether the features,
     depths and their derivatives are all finite.
     ValueError when ``free`` is not such an index (as kinematics.Rollout).
 
@@ -319,7 +322,7 @@ def global_prediction(features, depth, theta_p, q, free, delta_t, focal, delta_r
             d_feats[r, j, :, i_r + 1:, :] = 0.0
         _gram_step(r, i_r, d_feats, feats, z_out, y_now, focal, cos_c, sin_c,
                    delta_t * (dthr_x - y), delta_t * (dthr_y + x), dthp_x, dthp_y, delta_t,
-                   c_r, t_sum, p_sum, q_sum)
+                   c_r, t_sum, p_sum, q_sum, weights[r])
     if derivatives:
         for i in range(m):
             beta[i, 0], beta[i, 1] = s_dv[i, 0], s_dv[i, 1]

@@ -47,6 +47,8 @@ class VPCSettings:
         tolerance: relative predicted decrease below which the SQP stops.
         time_budget: no SQP iteration starts when it would end past this much compute time in the
             control step (s; 0: none; see VPCSolver.solve).
+        cost_time_constant: tau (s): the prediction t_p = p T_s ahead enters the cost weighted
+            exp((t_p - Np T_s) / tau); 0: every prediction alike, the paper's cost (6) (VPCProblem).
     """
 
     prediction_horizon: int = 40
@@ -64,6 +66,7 @@ class VPCSettings:
     max_iterations: int = 30
     tolerance: float = 1e-5
     time_budget: float = 0.0
+    cost_time_constant: float = 0.0
 
 
 def expand_controls(u, n_p, n_u=None):
@@ -77,7 +80,8 @@ def expand_controls(u, n_p, n_u=None):
 class Evaluation:
     """Cost, constraints and (optionally) their Jacobians at one U.
 
-    cost: J of eq. (6) (px^2).  terminal_error: ||S_hat(k+Np) - S*|| (px).
+    cost: J of eq. (6), weighted as VPCProblem says (px^2); residual: its terms
+    sqrt(w_p) (S_hat(p) - S*) flattened (px).  terminal_error: ||S_hat(k+Np) - S*|| (px).
     occultation: (Np, Nv, 2) lower and upper margins S - S_min and S_max - S
     (px, >= 0 when satisfied).  clearance: (No, Np) distance to each centre
     minus delta_s (m, >= 0 when satisfied).  depth_margin: (Np, Nv) predicted
@@ -116,6 +120,14 @@ class VPCProblem:
     ``free`` (Np,): the free input driving each predicted step (default
     kinematics.hold_last(Np, Nc): the Nc inputs of eq. (6), the last repeated);
     a coarser index gives a move-blocked problem on fewer variables.
+
+    The cost is J = sum_p w_p ||S_hat(p) - S*||^2, w_p = exp((p - Np) T_s / tau)
+    (tau: settings.cost_time_constant, T_s: the model's delta_t); tau = 0 means w_p = 1,
+    eq. (6).  With tau > 0 the early predictions, where most of (6) lies, weigh less and
+    the plan finishes the task sooner; exponential weights keep the shifted plan a good
+    warm start, as a receding horizon only scales them (docs/design.md, "The cost's
+    weights over the horizon").  w_Np = 1: the residual's last block is the terminal
+    error of constraint (8).
     """
 
     def __init__(self, model, settings, desired_features, free=None):
@@ -127,6 +139,9 @@ class VPCProblem:
         self.n_free = int(self.free[-1]) + 1
         self.n_u = len(settings.bounds.lower)
         self._s_min, self._s_max = np.asarray(settings.s_min, float), np.asarray(settings.s_max, float)
+        tau = float(settings.cost_time_constant)
+        self.weights = None if tau == 0.0 else \
+            np.exp((np.arange(1, n_p + 1) - n_p) * (float(model.delta_t) / tau))    # w_p (Np,)
 
     def evaluate(self, u, features, depth, joints, obstacles, derivatives=True):
         """Evaluate at free inputs u (m, n_u).
@@ -136,10 +151,11 @@ class VPCProblem:
         st = self.settings
         n_p = st.prediction_horizon
         q = np.asarray(u, dtype=float).reshape(-1, self.n_u)[self.free]
-        pred = self.model.predict(features, depth, joints, q, derivatives, self.free)
+        pred = self.model.predict(features, depth, joints, q, derivatives, self.free, self.weights)
         err = pred.features - self.s_star                                # (Np, Nv, 2)
-        residual = err.reshape(-1)
         term = err[-1].reshape(-1)
+        root = None if self.weights is None else np.sqrt(self.weights)
+        residual = err.reshape(-1) if root is None else (err * root[:, None, None]).reshape(-1)
         lower, upper = pred.features - self._s_min, self._s_max - pred.features
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
         clearance, ux, uy = np.zeros((0, n_p)), np.zeros((0, n_p)), np.zeros((0, n_p))
@@ -151,7 +167,8 @@ class VPCProblem:
         if derivatives:
             n = self.n_u * self.n_free
             ev.d_features = pred.d_features.reshape(pred.features.shape + (n,))   # (Np, Nv, 2, n_u Nc)
-            ev.d_residual = ev.d_features.reshape(residual.size, n)
+            ev.d_residual = ev.d_features.reshape(residual.size, n) if root is None else \
+                (ev.d_features * root[:, None, None, None]).reshape(residual.size, n)
             d_xy = pred.d_base_xy.reshape(n_p, 2, n)
             ev.clearance_rows = ClearanceRows(ux, uy, d_xy)                # rows (No Np, n_u Nc)
             ev.d_depth = pred.d_depth.reshape(pred.depth.shape + (n,))     # (Np, Nv, n_u Nc)

@@ -25,6 +25,9 @@ DETECTORS = ('blobs', 'aruco')
 DEPTH_SOURCES = ('depth_image', 'marker_pose')
 OBSTACLE_SOURCES = ('ground_truth', 'scan')
 LAWS = ('vpc', 'ibvs')              # controller.law
+# vpc.cost_time_constant: the first prediction's weight exp(-(Np - 1) T_s / tau) may be this small at
+# least (e^-30, 1e-13 of the last one's: below, the Gauss-Newton Hessian loses it)
+LEAST_WEIGHT_EXPONENT = 30.0
 
 
 class ConfigError(ValueError):
@@ -95,6 +98,11 @@ SCHEMA = {
     'vpc.min_depth': P('double', 0.1, 'm',
                        'predicted landmark points stay this far in front of the camera'),
     'vpc.max_iterations': P('int', 30, '', 'SQP iterations per control step (per level of a cold start)'),
+    'vpc.cost_time_constant': P('double', 0.0, 's',
+                                'tau: the prediction t s ahead enters the cost weighted '
+                                'exp((t - N_p T_s) / tau), the last one 1; the plan finishes the '
+                                'task sooner (1.0: docs/design.md); 0: every prediction alike, '
+                                "the paper's cost (6)"),
     'vpc.time_budget': P('double', 0.0, 's',
                          'compute time per control step; an unfinished solve answers with its '
                          'current plan (status time_budget) and goes on at the next step; an '
@@ -499,6 +507,7 @@ def _check_numbers(p, delta_t):
     _check_inputs(p)
     _check_faults(p)
     _check_filter(p)
+    _check_cost_time_constant(p, delta_t, n_p)
     if not np.isfinite(p['obstacles.sensor_range']):
         raise ConfigError('parameter obstacles.sensor_range must be a finite number (<= 0: unlimited)')
     for name in ('robot.delta_rp', 'robot.radius', 'vpc.safety_distance', 'vpc.obstacle_planning_margin',
@@ -524,7 +533,17 @@ def _vpc_settings(p, bounds, s_min, s_max):
         obstacle_enabled=p['vpc.obstacle_constraint.enabled'],
         safety_distance=p['vpc.safety_distance'], robot_radius=p['robot.radius'],
         min_depth=p['vpc.min_depth'],
-        max_iterations=p['vpc.max_iterations'], time_budget=p['vpc.time_budget'])
+        max_iterations=p['vpc.max_iterations'], time_budget=p['vpc.time_budget'],
+        cost_time_constant=p['vpc.cost_time_constant'])
+
+
+def _check_cost_time_constant(p, delta_t, n_p):
+    """vpc.cost_time_constant: 0, or large enough that no weight underflows (LEAST_WEIGHT_EXPONENT)."""
+    tau = p['vpc.cost_time_constant']
+    least = (n_p - 1) * delta_t / LEAST_WEIGHT_EXPONENT
+    if not (np.isfinite(tau) and (tau == 0.0 or tau >= least)):
+        raise ConfigError(f'parameter vpc.cost_time_constant must be 0 (off) or a number >= (N_p - 1) T_s / '
+                          f'{LEAST_WEIGHT_EXPONENT:g} = {least:.3g} s; got {tau}')
 
 
 def _check_law(p):

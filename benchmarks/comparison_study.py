@@ -1,15 +1,17 @@
 """IBVS beside the VPC: the same scenes, the same plant, the same guard; docs/comparison.md.
 
     .venv/bin/python benchmarks/comparison_study.py [--starts 100] [--seed 0] [--jobs 2]
-        [--gain 1.0] [--gains 0.5,1.0,2.0,4.0] [--max-steps N] [--figures DIR] [--report FILE.md]
-        [--json FILE]
+        [--gain 1.0] [--gains 0.5,1.0,2.0,4.0] [--cost-time-constant 1.0] [--max-steps N]
+        [--figures DIR] [--report FILE.md] [--json FILE]
 
 Scenes: the ten of Table 1 (config/omega01..10.yaml), every config/cluttered_*.yaml
 present, and the robustness study's random starts on Omega_7 (its start generator,
 benchmarks/robustness_study.py: start i drawn from the generator seeded (seed, i)).
-Each scene runs headless twice, with ``controller.law`` vpc and ibvs
-(``controller.ibvs_gain`` = --gain), exact measurements, the guarded controller
-of each law (goal latch, stall watchdog, stops).
+Each scene runs headless three times: the VPC with the paper's cost (6), the VPC
+with the cost's exponential weights over the horizon (``vpc.cost_time_constant`` =
+--cost-time-constant), and IBVS (``controller.law`` ibvs, ``controller.ibvs_gain`` =
+--gain), with exact measurements and the guarded controller of each law (goal latch,
+stall watchdog, stops).
 
 Per run: converged (||S - S*|| < run.convergence_threshold); steps to the goal
 (the closed loop's steps when converged); steps to 1 px (first k with
@@ -56,7 +58,7 @@ from vpc_ros.tools.run import resolve_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE1 = [f'omega{i:02d}' for i in range(1, 11)]
-LAWS = ('vpc', 'ibvs')
+LAWS = ('vpc', 'vpc_tau', 'ibvs')   # the VPC with cost (6), with vpc.cost_time_constant, IBVS
 ONE_PX = 1.0
 TAIL_SCENES = ('omega03', 'omega04')
 TAIL_WEIGHTS = (10.0, 30.0, 100.0, 300.0, 1000.0)   # on the steps from the best IBVS's on
@@ -70,8 +72,16 @@ def named_scenes(folder=ROOT / 'config'):
     return scenes
 
 
-def law_overrides(law, gain):
-    return [f'controller.law:={law}', f'controller.ibvs_gain:={float(gain)}']
+def law_overrides(law, gain, tau=None):
+    """The -p overrides of one of LAWS; ``tau``: vpc_tau's vpc.cost_time_constant (s)."""
+    weights = [f'vpc.cost_time_constant:={float(tau)}'] if law == 'vpc_tau' else []
+    return [f"controller.law:={'ibvs' if law == 'ibvs' else 'vpc'}", f'controller.ibvs_gain:={float(gain)}',
+            *weights]
+
+
+def law_label(law, tau):
+    """How the report names one of LAWS."""
+    return f'vpc, tau {tau:g} s' if law == 'vpc_tau' else law
 
 
 def steps_to(run, threshold):
@@ -95,32 +105,34 @@ def run_scene(params, max_steps=None):
 
 
 def _job(job):
-    kind, name, params, max_steps = job
+    kind, name, law, params, max_steps = job
     started = time.perf_counter()
     record = run_scene(params, max_steps)
     record['wall_s'] = time.perf_counter() - started
-    return kind, name, params['controller.law'], params['controller.ibvs_gain'], record
+    return kind, name, law, params['controller.ibvs_gain'], record
 
 
 def jobs_of(args):
-    """Every closed loop of the study, as (kind, name, params, max_steps)."""
+    """Every closed loop of the study, as (kind, name, law, params, max_steps)."""
     jobs = []
+    tau = args.cost_time_constant
     for name, path in named_scenes():
         for law in LAWS:
-            jobs.append(('scene', name, load_params(path, law_overrides(law, args.gain)), args.max_steps))
+            jobs.append(('scene', name, law, load_params(path, law_overrides(law, args.gain, tau)),
+                         args.max_steps))
     for name in TAIL_SCENES:
         for gain in args.gains:
             if gain != args.gain:
-                jobs.append(('gain', name, load_params(resolve_config(name), law_overrides('ibvs', gain)),
-                             args.max_steps))
+                jobs.append(('gain', name, 'ibvs',
+                             load_params(resolve_config(name), law_overrides('ibvs', gain)), args.max_steps))
     base = load_params(resolve_config(ROBUSTNESS_CONFIG))
     base_scenario = with_start(base, base['robot.initial_pose'])
     for i in range(args.starts):
         start, _ = draw_start(base_scenario, np.random.default_rng([args.seed, i]))
         for law in LAWS:
-            params = {**load_params(resolve_config(ROBUSTNESS_CONFIG), law_overrides(law, args.gain)),
+            params = {**load_params(resolve_config(ROBUSTNESS_CONFIG), law_overrides(law, args.gain, tau)),
                       'robot.initial_pose': [float(v) for v in start]}
-            jobs.append(('start', f'start {i}', params, args.max_steps))
+            jobs.append(('start', f'start {i}', law, params, args.max_steps))
     return jobs
 
 
@@ -221,13 +233,13 @@ def most_different(scenes):
     return max(scenes.items(), key=score)[0]
 
 
-def write_figures(name, gain, folder, max_steps=None):
-    """summary.json, trajectory.csv and the figures of both laws on scene ``name``."""
+def write_figures(name, gain, tau, folder, max_steps=None):
+    """summary.json, trajectory.csv and the figures of every law on scene ``name``."""
     from vpc_ros.tools.run import write_run
 
     path = dict(named_scenes())[name]
     for law in LAWS:
-        scenario = build_scenario(load_params(path, law_overrides(law, gain)))
+        scenario = build_scenario(load_params(path, law_overrides(law, gain, tau)))
         out = Path(folder) / name / law
         write_run(run_closed_loop(scenario, max_steps=max_steps), out, title=f'{name} {law}')
         (out / 'predictions.csv').unlink(missing_ok=True)
@@ -248,7 +260,7 @@ def _clearance(record):
     return f"{record['min_arc_clearance_m']:.3f}" + (' **collision**' if record['collision'] else '')
 
 
-def scene_rows(scenes):
+def scene_rows(scenes, tau):
     lines = ['| Scene | Law | Success | Converged | Steps to the goal | Steps to 1 px | Final error (px) '
              '| Min clearance on the arcs (m) | Safety zone entered | Landmark left the image '
              '| Last status |',
@@ -256,7 +268,7 @@ def scene_rows(scenes):
     for name, laws in scenes.items():
         for law in LAWS:
             r = laws[law]
-            lines.append(f"| {name} | {law} | {'yes' if r['success'] else '**no**'} | "
+            lines.append(f"| {name} | {law_label(law, tau)} | {'yes' if r['success'] else '**no**'} | "
                          f"{'yes' if r['converged'] else 'no'} | {_cell(r['steps_to_goal'])} | "
                          f"{_cell(r['steps_to_1px'])} | {r['final_feature_error_px']:.2f} | "
                          f"{_clearance(r)} | "
@@ -265,7 +277,7 @@ def scene_rows(scenes):
     return lines
 
 
-def start_rows(starts):
+def start_rows(starts, tau):
     lines = ['| Law | Starts | Success | Converged | Collisions | Safety zone entered '
              '| Landmark left the image | Steps to 1 px, median (converged runs) | Least arc clearance (m) |',
              '|---|---|---|---|---|---|---|---|---|']
@@ -274,29 +286,36 @@ def start_rows(starts):
         n = len(records)
         to_1px = [r['steps_to_1px'] for r in records if r['steps_to_1px'] is not None]
         clear = [r['min_arc_clearance_m'] for r in records if r['min_arc_clearance_m'] is not None]
-        lines.append(f"| {law} | {n} | {sum(r['success'] for r in records)} | "
+        lines.append(f"| {law_label(law, tau)} | {n} | {sum(r['success'] for r in records)} | "
                      f"{sum(r['converged'] for r in records)} | {sum(r['collision'] for r in records)} | "
                      f"{sum(r['safety_zone_entered'] for r in records)} | "
                      f"{sum(r['view_lost'] for r in records)} | "
                      f"{_cell(float(np.median(to_1px)) if to_1px else None, '{:.0f}')} | "
                      f"{_cell(min(clear) if clear else None, '{:.3f}')} |")
-    both = [(v['vpc']['steps_to_1px'], v['ibvs']['steps_to_1px']) for v in starts.values()
-            if v['vpc']['steps_to_1px'] is not None and v['ibvs']['steps_to_1px'] is not None]
-    faster = sum(a < b for a, b in both)
-    slower = sum(a > b for a, b in both)
-    lines += ['', f'Starts where both reach 1 px: {len(both)}; the VPC is faster on {faster}, slower on '
-              f'{slower}, as fast on {len(both) - faster - slower}.']
+    lines.append('')
+    for law in LAWS[:-1]:
+        both = [(v[law]['steps_to_1px'], v['ibvs']['steps_to_1px']) for v in starts.values()
+                if v[law]['steps_to_1px'] is not None and v['ibvs']['steps_to_1px'] is not None]
+        faster = sum(a < b for a, b in both)
+        slower = sum(a > b for a, b in both)
+        lines.append(f'- Starts where {law_label(law, tau)} and ibvs both reach 1 px: {len(both)}; the VPC '
+                     f'is faster on {faster}, slower on {slower}, as fast on {len(both) - faster - slower}.')
     return lines
 
 
-def gain_rows(gains):
+def gain_rows(gains, scenes, tau):
+    """Steps to 1 px of IBVS at each gain, then of the VPC with each cost, on the tail scenes."""
     names = sorted(gains)
     values = sorted({float(g) for n in names for g in gains[n]})
-    lines = ['| IBVS gain (1/s) | ' + ' | '.join(f'{n}: steps to 1 px' for n in names) + ' |',
+    lines = ['| Law | ' + ' | '.join(f'{n}: steps to 1 px' for n in names) + ' |',
              '|---|' + '---|' * len(names)]
     for g in values:
-        lines.append(f'| {g:g} | ' + ' | '.join(_cell(gains[n].get(str(g), {}).get('steps_to_1px'))
-                                                 for n in names) + ' |')
+        lines.append(f'| ibvs, gain {g:g} 1/s | ' + ' | '.join(
+            _cell(gains[n].get(str(g), {}).get('steps_to_1px')) for n in names) + ' |')
+    for law in LAWS[:-1]:
+        label = law_label(law, tau) if law != 'vpc' else 'vpc, cost (6)'
+        lines.append(f'| {label} | ' + ' | '.join(
+            _cell(scenes.get(n, {}).get(law, {}).get('steps_to_1px')) for n in names) + ' |')
     return lines
 
 
@@ -332,7 +351,7 @@ def tail_rows(tails):
     return lines
 
 
-def tail_verdict(tails, scenes):
+def tail_verdict(tails, scenes, tau):
     """What the tail analysis shows, from its figures (one paragraph)."""
     optimal = all(abs(t['default_cost'] - t['cold_tight_cost']) <= 1e-4 * t['cold_tight_cost']
                   and min(t['multi_start_costs'], default=np.inf) >= t['cold_tight_cost'] * (1 - 1e-4)
@@ -358,19 +377,30 @@ def tail_verdict(tails, scenes):
         text += (' A plan that reaches 1 px as early as the best IBVS exists, but cost (6) ranks it '
                  'lower: a faster tail needs another cost (a weight on the later predictions), not '
                  'another solver or stopping rule.')
+    weighted = [(t['scene'], scenes.get(t['scene'], {}).get('vpc_tau', {}).get('steps_to_1px'),
+                 t['ibvs_steps']) for t in tails]
+    if weighted and all(w is not None and b is not None for _, w, b in weighted):
+        as_fast = all(w <= b for _, w, b in weighted)
+        text += (" With the cost's exponential weights over the horizon "
+                 f'(vpc.cost_time_constant = {tau:g} s) '
+                 'the VPC reaches 1 px in ' + ', '.join(f'{w} steps on {n}' for n, w, _ in weighted)
+                 + ', against ' + ', '.join(f'{b}' for _, _, b in weighted) + ' for the best IBVS: '
+                 + ('as fast or faster, with its constraints kept.' if as_fast else 'still slower.'))
     return text
 
 
 def report(out):
-    scenes, starts = out['scenes'], out['starts']
+    scenes, starts, tau = out['scenes'], out['starts'], out['cost_time_constant']
     differ = out['figures_scene']
     rel = out['figures_rel']
     region = ', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in START_REGION.items())
     lines = [
         '# IBVS beside the VPC', '',
         'Generated by `benchmarks/comparison_study.py` (its docstring says what each figure is). '
-        'Both laws run headless on the exact plant with exact measurements, each behind the guarded '
-        'controller (goal latch, stall watchdog, stops). IBVS is Q = -lambda (L_s J_r)^+ (S - S*) '
+        'The laws run headless on the exact plant with exact measurements, each behind the guarded '
+        "controller (goal latch, stall watchdog, stops): the VPC with the paper's cost (6) (vpc), the VPC "
+        f"with the cost weighted exp((t - N_p T_s) / tau) over the horizon (`vpc.cost_time_constant`, "
+        f"tau = {tau:g} s) and IBVS. IBVS is Q = -lambda (L_s J_r)^+ (S - S*) "
         '(`controller.law: ibvs`, vpc_ros/core/ibvs.py), scaled into the input bounds with its direction '
         'kept; it knows no obstacle and no image boundary.', '',
         f"- machine: {out['machine']}", f"- date: {out['date']}",
@@ -378,14 +408,15 @@ def report(out):
         f"- IBVS gain lambda = {out['gain']:g} 1/s; wall time {out['wall_s']:.0f} s", '',
         '## Table 1 scenes' + (' and cluttered scenes' if any(n.startswith('cluttered') for n in scenes)
                                else ''),
-        '', *scene_rows(scenes), '',
+        '', *scene_rows(scenes, tau), '',
         'Success: converged, no collision, the landmark always in the image. A collision is counted '
         'wherever the robot and an obstacle disc overlap on the executed arcs, whether or not the law was '
         'told about the obstacle.', '',
         f'## Random starts ({ROBUSTNESS_CONFIG}, the robustness study\'s start region: {region}; '
-        f"seed {out['seed']})", '', *start_rows(starts), '',
-        '## IBVS gain and the VPC\'s tail (obstacle-free scenes)', '', *gain_rows(out['gains']), '',
-        *tail_rows(out['tails']), '', tail_verdict(out['tails'], out['scenes']), '',
+        f"seed {out['seed']})", '', *start_rows(starts, tau), '',
+        '## IBVS gain and the VPC\'s tail (obstacle-free scenes)', '',
+        *gain_rows(out['gains'], scenes, tau), '',
+        *tail_rows(out['tails']), '', tail_verdict(out['tails'], out['scenes'], tau), '',
         f'## Where the laws differ most: {differ}', '',
         *[f'![{differ} {law} {fig}]({rel}/{differ}/{law}/{fig}.png)' for law in LAWS
           for fig in ('top_view', 'image_plane', 'inputs')], '']
@@ -399,6 +430,8 @@ def parse_args(argv):
     parser.add_argument('--jobs', type=int, default=2)
     parser.add_argument('--gain', type=float, default=1.0, help='IBVS gain lambda (1/s) of the main tables')
     parser.add_argument('--gains', default='0.5,1.0,2.0,4.0', help='IBVS gains tried on Omega_3 and Omega_4')
+    parser.add_argument('--cost-time-constant', type=float, default=1.0,
+                        help="the weighted VPC's vpc.cost_time_constant tau (s, > 0; default 1.0)")
     parser.add_argument('--random-starts', type=int, default=8, help='random plans of the tail analysis')
     parser.add_argument('--max-steps', type=int, help='closed-loop step limit (default run.max_steps)')
     parser.add_argument('--figures', help='figure folder (default: comparison/ beside the report)')
@@ -409,9 +442,10 @@ def parse_args(argv):
         args.gains = [float(g) for g in args.gains.split(',') if g]
     except ValueError:
         parser.error(f'--gains must be a comma list of numbers; got {args.gains!r}')
-    for name in ('gain',):
-        if not (np.isfinite(args.gain) and args.gain > 0):
-            parser.error(f'--{name} must be a finite number > 0; got {args.gain}')
+    for name in ('gain', 'cost_time_constant'):
+        value = getattr(args, name)
+        if not (np.isfinite(value) and value > 0):
+            parser.error(f'--{name.replace("_", "-")} must be a finite number > 0; got {value}')
     if not all(np.isfinite(g) and g > 0 for g in args.gains):
         parser.error(f'--gains must be finite numbers > 0; got {args.gains}')
     if args.gain not in args.gains:
@@ -423,7 +457,8 @@ def parse_args(argv):
         parser.error('--jobs and --max-steps must be >= 1')
     try:
         for _, path in named_scenes():
-            build_scenario(load_params(path, law_overrides('ibvs', args.gain)))
+            for law in LAWS:
+                build_scenario(load_params(path, law_overrides(law, args.gain, args.cost_time_constant)))
     except ConfigError as exc:
         parser.error(str(exc))
     return args
@@ -436,7 +471,7 @@ def main(argv=None):
 
     def progress(result):
         kind, name, law, gain, r = result
-        print(f"{kind:5s} {name:12s} {law:4s} gain {gain:g}: converged {r['converged']}, steps "
+        print(f"{kind:5s} {name:12s} {law:7s} gain {gain:g}: converged {r['converged']}, steps "
               f"{r['steps']}, to 1 px {r['steps_to_1px']}, collision {r['collision']}, image lost "
               f"{r['view_lost']} ({r['wall_s']:.1f} s)", flush=True)
 
@@ -444,10 +479,11 @@ def main(argv=None):
     out['figures_scene'] = most_different(out['scenes'])
     report_dir = Path(args.report).parent if args.report else Path('.')
     figures = Path(args.figures) if args.figures else report_dir / 'comparison'
-    write_figures(out['figures_scene'], args.gain, figures, args.max_steps)
+    write_figures(out['figures_scene'], args.gain, args.cost_time_constant, figures, args.max_steps)
     command = ' '.join(['benchmarks/comparison_study.py', *(sys.argv[1:] if argv is None else argv)])
     out.update(machine=machine(), date=time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()), command=command,
-               gain=args.gain, seed=args.seed, wall_s=time.perf_counter() - started,
+               gain=args.gain, cost_time_constant=args.cost_time_constant, seed=args.seed,
+               wall_s=time.perf_counter() - started,
                figures_rel=str(Path(figures).resolve().relative_to(report_dir.resolve()))
                if Path(figures).resolve().is_relative_to(report_dir.resolve()) else str(figures))
     for t in out['tails']:

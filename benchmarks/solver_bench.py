@@ -8,7 +8,8 @@
 
 configs: each configuration of Table 1, omega07_tilt (the Omega_7 scene with
 a tilt joint: robot.tilt_velocity_bounds [-0.1, 0.1], so Q has four inputs, Np =
-Nc = 60) and clutter20 (the Omega_7 scene with 20 circles, clutter_circles, and
+Nc = 60), omega07_tau (the Omega_7 scene with the cost's weights over the horizon,
+vpc.cost_time_constant 1 s) and clutter20 (the Omega_7 scene with 20 circles, clutter_circles, and
 Np = Nc = 40, vpc.escape.enabled: the guarded "project" runs include the escape's
 attempts, at the cold start and when stalled; the bare "solver" runs have none),
 runs its whole closed loop (exact plant,
@@ -138,6 +139,7 @@ def circles_override(circles):
 
 # rows beyond Table 1: a shipped scene with overrides
 VARIANTS = {'omega07_tilt': ('omega07', ('robot.tilt_velocity_bounds:=[-0.1, 0.1]',)),
+            'omega07_tau': ('omega07', ('vpc.cost_time_constant:=1.0',)),
             'clutter20': ('omega07', (circles_override(clutter_circles(20)[2:]),
                                       'vpc.prediction_horizon:=40', 'vpc.control_horizon:=40',
                                       'vpc.escape.enabled:=true'))}

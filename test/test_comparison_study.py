@@ -69,11 +69,44 @@ def test_the_tail_verdict_follows_the_figures():
             'multi_start_costs': [100.0, 250.0], 'multi_start_statuses': ['solved', 'max_iterations'],
             'early_cost': 117.0, 'ibvs_steps': 16, 'early_arrival': 16, 'early_weight': 100.0}
     scenes = {'omega03': {'vpc': {'steps_to_1px': 35}}}
-    verdict = cs.tail_verdict([tail], scenes)
+    verdict = cs.tail_verdict([tail], scenes, 1.0)
     assert verdict.startswith("The VPC solves the paper's cost to its optimum") and 'another cost' in verdict
     assert 'reaches 1 px when that plan predicts it' in verdict
     assert '1 of 2 end at the' in cs._multi_start_text(tail) and 'higher J' in cs._multi_start_text(tail)
-    assert 'when that plan' not in cs.tail_verdict([tail], {'omega03': {'vpc': {'steps_to_1px': 30}}})
-    assert 'the solver, not the cost' in cs.tail_verdict([{**tail, 'default_cost': 120.0}], scenes)
-    assert 'the solver, not the cost' in cs.tail_verdict([{**tail, 'multi_start_costs': [90.0]}], scenes)
-    assert 'another cost' not in cs.tail_verdict([{**tail, 'early_cost': 99.0}], scenes)
+    assert 'when that plan' not in cs.tail_verdict([tail], {'omega03': {'vpc': {'steps_to_1px': 30}}}, 1.0)
+    assert 'the solver, not the cost' in cs.tail_verdict([{**tail, 'default_cost': 120.0}], scenes, 1.0)
+    assert 'the solver, not the cost' in cs.tail_verdict([{**tail, 'multi_start_costs': [90.0]}], scenes, 1.0)
+    assert 'another cost' not in cs.tail_verdict([{**tail, 'early_cost': 99.0}], scenes, 1.0)
+    assert 'cost_time_constant' not in verdict          # no weighted run among the records
+    weighted = {'omega03': {'vpc': {'steps_to_1px': 35}, 'vpc_tau': {'steps_to_1px': 16}}}
+    assert '16 steps on omega03, against 16 for the best IBVS: as fast or faster' in \
+        cs.tail_verdict([tail], weighted, 1.0)
+    weighted['omega03']['vpc_tau']['steps_to_1px'] = 17
+    assert cs.tail_verdict([tail], weighted, 1.0).endswith('still slower.')
+
+
+def test_the_weighted_vpc_runs_with_its_time_constant():
+    """The vpc_tau arm is the VPC with vpc.cost_time_constant set; the others leave it at 0."""
+    tau = 1.5
+    built = {law: build_scenario(load_params(resolve_config('omega03'), cs.law_overrides(law, 1.0, tau)))
+             for law in cs.LAWS}
+    assert built['vpc_tau'].settings.cost_time_constant == tau
+    assert built['vpc'].settings.cost_time_constant == built['ibvs'].settings.cost_time_constant == 0.0
+    assert [built[law].params['controller.law'] for law in cs.LAWS] == ['vpc', 'vpc', 'ibvs']
+    assert cs.law_label('vpc_tau', tau) == 'vpc, tau 1.5 s' and cs.law_label('ibvs', tau) == 'ibvs'
+
+
+def test_weighted_vpc_reaches_1px_no_later_than_the_best_ibvs():
+    """Issue: where IBVS works the VPC must not be slower.  On Omega_3 and Omega_4 (no obstacle)
+    the VPC with vpc.cost_time_constant = 1 s reaches 1 px in at most the steps of IBVS at its
+    best gain among 0.5 .. 4 1/s, without leaving the image; with the paper's cost (6) it is
+    slower (the reason the option exists)."""
+    for name in cs.TAIL_SCENES:
+        path = resolve_config(name)
+        ibvs = min(cs.run_scene(load_params(path, cs.law_overrides('ibvs', gain)))['steps_to_1px']
+                   for gain in (0.5, 1.0, 2.0, 4.0))
+        weighted = cs.run_scene(load_params(path, cs.law_overrides('vpc_tau', 1.0, 1.0)))
+        assert weighted['success'] and not weighted['view_lost']
+        assert weighted['steps_to_1px'] <= ibvs, (name, weighted['steps_to_1px'], ibvs)
+        plain = cs.run_scene(load_params(path, cs.law_overrides('vpc', 1.0)))
+        assert plain['steps_to_1px'] > ibvs, (name, plain['steps_to_1px'], ibvs)

@@ -12,7 +12,7 @@ from vpc_ros.core.camera import Intrinsics, Mounting
 from vpc_ros.core.closed_loop import make_solver, measure_features, run_closed_loop, sense_obstacles
 from vpc_ros.core.prediction import MODEL_NAMES, make_model
 from vpc_ros.core.problem import VPCProblem, VPCSettings, expand_controls
-from vpc_ros.core.scenario import load_scenario
+from vpc_ros.core.scenario import ConfigError, load_scenario
 from vpc_ros.core.solver import VPCSolver
 from vpc_ros.tools.run import resolve_config
 
@@ -85,8 +85,10 @@ def problem_scene(seed, n_p=8, n_c=3):
 
 @pytest.mark.parametrize('name', MODEL_NAMES)
 @pytest.mark.parametrize('n_c', (1, 3, 8))
-def test_problem_jacobians_equal_finite_differences(name, n_c):
+@pytest.mark.parametrize('tau', (0.0, 1.0))
+def test_problem_jacobians_equal_finite_differences(name, n_c, tau):
     mounting, intr, state, feats, depth, s_star, u, obs, settings_ = problem_scene(21 + n_c, 8, n_c)
+    settings_ = dataclasses.replace(settings_, cost_time_constant=tau)
     problem = VPCProblem(make_model(name, mounting, intr, 0.5, 6), settings_, s_star)
     ev = problem.evaluate(u, feats, depth, state[3], obs)
 
@@ -119,6 +121,44 @@ def test_problem_values_equal_exact_simulation():
     np.testing.assert_allclose(ev.clearance, dist - (0.1 + obs[:, 2:3] + 0.25), atol=1e-9)
     depth = np.array([points_in_camera(s, mounting, LANDMARK)[:, 2] for s in states])
     np.testing.assert_allclose(ev.depth_margin, depth - settings_.min_depth, atol=1e-9)
+
+
+@pytest.mark.parametrize('tau', (0.5, 1.0, 4.0))
+def test_weighted_cost_equals_exact_simulation(tau):
+    """With vpc.cost_time_constant tau, J = sum_p exp((p - Np) T_s / tau) ||S(p) - S*||^2 from the
+    exact horizon; the terminal error and the residual's last block are unweighted (w_Np = 1),
+    and its Gauss-Newton Hessian (the global model's J'WJ) is that of the weighted residual."""
+    mounting, intr, state, feats, depth, s_star, u, obs, settings_ = problem_scene(41)
+    weighted = dataclasses.replace(settings_, cost_time_constant=tau)
+    problem = VPCProblem(make_model('global', mounting, intr, 0.5), weighted, s_star)
+    ev = problem.evaluate(u, feats, depth, state[3], obs)
+    q = np.vstack((u, np.repeat(u[-1:], 5, axis=0)))
+    states = integrate(state, q, 0.5)
+    exact = np.array([pinhole(points_in_camera(s, mounting, LANDMARK), 400.0)[0] for s in states])
+    err = exact - s_star
+    weights = np.exp((np.arange(1, 9) - 8) * 0.5 / tau)
+    assert ev.cost == pytest.approx(float((weights[:, None, None] * err ** 2).sum()), rel=1e-10)
+    assert ev.terminal_error == pytest.approx(float(np.linalg.norm(err[-1])), rel=1e-10)
+    np.testing.assert_array_equal(ev.residual[-err[-1].size:],
+                                  (ev.prediction.features[-1] - s_star).reshape(-1))
+    plain = VPCProblem(make_model('global', mounting, intr, 0.5), settings_, s_star)
+    ev_plain = plain.evaluate(u, feats, depth, state[3], obs)
+    assert ev.cost < ev_plain.cost
+    for key in ('lower_margin', 'clearance', 'depth_margin'):       # the constraints do not change
+        np.testing.assert_array_equal(getattr(ev, key), getattr(ev_plain, key))
+    gram = ev.prediction.feature_gram()
+    np.testing.assert_allclose(gram, ev.d_residual.T @ ev.d_residual, rtol=0, atol=1e-12 * np.abs(gram).max())
+
+
+def test_cost_time_constant_is_checked_at_start():
+    """0 or a tau no weight underflows with (exp(-(Np - 1) T_s / tau) >= e^-30); one line otherwise."""
+    assert load_scenario(None, ['vpc.cost_time_constant:=1.0']).settings.cost_time_constant == 1.0
+    assert load_scenario(None).settings.cost_time_constant == 0.0
+    for bad in ('0.1', '-1.0', '.nan'):
+        with pytest.raises(ConfigError) as info:
+            load_scenario(None, [f'vpc.cost_time_constant:={bad}'])
+        assert str(info.value).startswith('parameter vpc.cost_time_constant must be 0 (off) or a number >= ')
+        assert '\n' not in str(info.value)
 
 
 # -- solver ----------------------------------------------------------------------------------
@@ -304,9 +344,11 @@ def test_warm_start_does_not_raise_the_cost(start):
 @pytest.mark.parametrize('extra', ([], ['vpc.terminal_constraint.enabled:=true',
                                         'vpc.terminal_constraint.threshold:=10.0'],
                                    ['vpc.terminal_constraint.enabled:=true',
-                                    'vpc.terminal_constraint.threshold:=50.0']))
+                                    'vpc.terminal_constraint.threshold:=50.0'],
+                                   ['vpc.cost_time_constant:=1.0']))
 def test_solved_with_inactive_constraints_is_a_local_minimum(extra):
-    """'solved' with the terminal constraint inactive must be a stationary point of J.
+    """'solved' with the terminal constraint inactive must be a stationary point of J (weighted
+    over the horizon with vpc.cost_time_constant).
 
     Probe: short steps along the projected negative gradient (kept inside the
     bounds and the terminal threshold); the exact simulation must not show a
@@ -334,7 +376,9 @@ def test_solved_with_inactive_constraints_is_a_local_minimum(extra):
         _, exact = exact_horizon(scenario, state, trial)
         if st_.terminal_enabled and np.linalg.norm(exact[-1] - s_star) > st_.terminal_threshold:
             continue
-        best = min(best, float(((exact - s_star) ** 2).sum()) - result.cost)
+        ahead = (np.arange(1, len(exact) + 1) - len(exact)) * scenario.delta_t     # s, <= 0
+        weights = np.exp(ahead / st_.cost_time_constant) if st_.cost_time_constant else np.ones(len(exact))
+        best = min(best, float((weights[:, None, None] * (exact - s_star) ** 2).sum()) - result.cost)
     assert best >= -1e-4 * result.cost, (
         f'a step of the projected gradient lowers J by {-best:.1f} px^2 from {result.cost:.1f} '
         f'(terminal error {result.terminal_error:.2f} px)')

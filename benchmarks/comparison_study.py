@@ -73,15 +73,22 @@ def named_scenes(folder=ROOT / 'config'):
 
 
 def law_overrides(law, gain, tau=None):
-    """The -p overrides of one of LAWS; ``tau``: vpc_tau's vpc.cost_time_constant (s)."""
-    weights = [f'vpc.cost_time_constant:={float(tau)}'] if law == 'vpc_tau' else []
+    """The -p overrides of one of LAWS; ``tau``: vpc_tau's vpc.cost_time_constant (s).
+
+    vpc is the paper's cost (6) on every scene, whatever the scene's file sets.
+    """
+    weights = []
+    if law == 'vpc':
+        weights = ['vpc.cost_time_constant:=0.0']
+    elif law == 'vpc_tau':
+        weights = [f'vpc.cost_time_constant:={float(tau)!r}']
     return [f"controller.law:={'ibvs' if law == 'ibvs' else 'vpc'}", f'controller.ibvs_gain:={float(gain)}',
             *weights]
 
 
 def law_label(law, tau):
     """How the report names one of LAWS."""
-    return f'vpc, tau {tau:g} s' if law == 'vpc_tau' else law
+    return {'vpc': 'vpc, cost (6)', 'vpc_tau': f'vpc, tau {tau:g} s'}.get(law, law)
 
 
 def steps_to(run, threshold):
@@ -140,7 +147,7 @@ def tail_analysis(name, ibvs_steps, random_starts, seed):
     """The VPC's plan at k = 0 on ``name``: its optimum of cost (6) and the cost of an earlier arrival."""
     from scipy.optimize import least_squares
 
-    scenario = build_scenario(load_params(resolve_config(name)))
+    scenario = build_scenario(load_params(resolve_config(name), law_overrides('vpc', 1.0)))   # cost (6)
     st = scenario.settings
     n_p, n_c, n_u = st.prediction_horizon, st.control_horizon, scenario.n_inputs
     tight = dataclasses.replace(st, tolerance=1e-10, max_iterations=500)
@@ -313,8 +320,7 @@ def gain_rows(gains, scenes, tau):
         lines.append(f'| ibvs, gain {g:g} 1/s | ' + ' | '.join(
             _cell(gains[n].get(str(g), {}).get('steps_to_1px')) for n in names) + ' |')
     for law in LAWS[:-1]:
-        label = law_label(law, tau) if law != 'vpc' else 'vpc, cost (6)'
-        lines.append(f'| {label} | ' + ' | '.join(
+        lines.append(f'| {law_label(law, tau)} | ' + ' | '.join(
             _cell(scenes.get(n, {}).get(law, {}).get('steps_to_1px')) for n in names) + ' |')
     return lines
 

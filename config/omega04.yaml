@@ -27,6 +27,9 @@
       prediction_horizon: 40
       control_horizon: 20
       prediction_model: global     # global | local | closed_form
+      # the cost's weights over the horizon (ours, not the paper's: docs/design.md): the task is
+      # finished as soon as IBVS finishes it; 0.0 is the paper's cost (6), 35 steps to 1 px
+      cost_time_constant: 1.0      # s, tau
       terminal_constraint:
         enabled: true
         threshold: 10.0            # px, delta_tc

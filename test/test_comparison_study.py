@@ -91,9 +91,11 @@ def test_the_weighted_vpc_runs_with_its_time_constant():
     built = {law: build_scenario(load_params(resolve_config('omega03'), cs.law_overrides(law, 1.0, tau)))
              for law in cs.LAWS}
     assert built['vpc_tau'].settings.cost_time_constant == tau
-    assert built['vpc'].settings.cost_time_constant == built['ibvs'].settings.cost_time_constant == 0.0
+    assert built['vpc'].settings.cost_time_constant == 0.0        # cost (6), though omega03.yaml sets 1 s
+    assert built['ibvs'].settings.cost_time_constant == 1.0        # the file's: IBVS has no cost
     assert [built[law].params['controller.law'] for law in cs.LAWS] == ['vpc', 'vpc', 'ibvs']
     assert cs.law_label('vpc_tau', tau) == 'vpc, tau 1.5 s' and cs.law_label('ibvs', tau) == 'ibvs'
+    assert cs.law_label('vpc', tau) == 'vpc, cost (6)'
 
 
 def test_weighted_vpc_reaches_1px_no_later_than_the_best_ibvs():

@@ -99,11 +99,11 @@ def write_report(out, summaries, scenarios, seconds):
         '',
         '## Table 1 and what we measured',
         '',
-        '| Config | Np | Nc | Terminal | Occultation | Obstacle | Obstacles | Sensor range (m) '
+        '| Config | Np | Nc | tau (s) | Terminal | Occultation | Obstacle | Obstacles | Sensor range (m) '
         '| Converged | Steps | Final error (px) | Terminal feasible at start | First step goal reachable '
         '| Features in image | Features inside the boundary (px beyond) | Min clearance (m) '
         '| Forward stops | Solve median / max (ms) |',
-        '|' + '---|' * 18,
+        '|' + '---|' * 19,
     ]
     for name in CONFIGS:
         if name not in summaries:
@@ -114,6 +114,7 @@ def write_report(out, summaries, scenarios, seconds):
         t = s['solve_time_ms']
         lines.append(
             f'| Omega_{int(name[-2:])} | {st.prediction_horizon} | {st.control_horizon} '
+            f'| {_fmt(st.cost_time_constant or None, "g")} '
             f'| {_yes(st.terminal_enabled)} | {_yes(st.occultation_enabled)} | {_yes(st.obstacle_enabled)} '
             f'| {len(sc.obstacles)} | {rng} | {_yes(s["converged"])} | {s["steps"]} '
             f'| {s["final_feature_error_px"]:.2f} | {_yes(s["terminal_feasible_at_start"])} '
@@ -134,7 +135,9 @@ def write_report(out, summaries, scenarios, seconds):
             'yes' if ok else '**no**'
         lines.append(f'| Omega_{int(name[-2:])} | {text} | {verdict} |')
     lines += ['', f'{reproduced} of {len(summaries)} reported behaviours reproduced. '
-              'Columns: "Terminal feasible at start" is the solver\'s verdict on constraint (8) at '
+              'Columns: "tau" is vpc.cost_time_constant, the cost\'s weights over the horizon, ours '
+              '(- : the paper\'s cost (6); docs/design.md); "Terminal feasible at start" is the '
+              'solver\'s verdict on constraint (8) at '
               'k = 0 (- when disabled); "First step goal reachable" is the first step whose '
               'predicted terminal error is within delta_tc, whether or not the constraint is '
               'enabled; "Features inside the boundary" compares the measured features with '

@@ -14,13 +14,15 @@ TILTS = {'pan': [], 'tilt_fixed': ['robot.tilt_angle:=0.15'],                  #
          'tilt_input': ['robot.tilt_velocity_bounds:=[-0.1, 0.1]']}              # n_u = 4
 
 
-def gauss_newton(n_p, n_c, seed, tilt='pan'):
+def gauss_newton(n_p, n_c, seed, tilt='pan', tau=0.0):
     """(J'J, its gram_blocks, g, 2/Np) of the global model at random inputs of the Omega_3 scene.
 
-    ``tilt``: the pan-only camera, a fixed tilt (n_u = 3) or omega_t as a 4th input (TILTS).
+    ``tilt``: the pan-only camera, a fixed tilt (n_u = 3) or omega_t as a 4th input (TILTS);
+    ``tau``: vpc.cost_time_constant (0: the paper's cost (6); else J'WJ, the weighted cost's).
     """
     sc = load_scenario(resolve_config('omega03'), [f'vpc.prediction_horizon:={n_p}',
-                                                   f'vpc.control_horizon:={n_c}', *TILTS[tilt]])
+                                                   f'vpc.control_horizon:={n_c}', *TILTS[tilt],
+                                                   f'vpc.cost_time_constant:={float(tau)!r}'])
     solver = make_solver(sc)
     rng = np.random.default_rng(seed)
     state = np.array(sc.initial_state, dtype=float)
@@ -65,19 +67,24 @@ def random_box(rng, n, held_fraction):
 @pytest.mark.parametrize('held_fraction', (0.0, 0.3))
 @pytest.mark.parametrize('seed', range(3))
 @pytest.mark.parametrize('tilt', TILTS)
-def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed, tilt):
+@pytest.mark.parametrize('tau', (0.0, 1.0))
+def test_box_qp_is_the_bound_constrained_minimiser(n_p, n_c, held_fraction, seed, tilt, tau):
     """Over real Gauss-Newton Hessians (Nc = Np, move-blocked, one input; pan-only, fixed
-    tilt and omega_t: 3 or 4 inputs per free input) with a damping from tiny to large, box_qp
-    returns DAQP's solution of the dense QP (and its curvature term d'(s G)d), meets the
-    bounds exactly and the KKT conditions (free components: zero gradient; held: multiplier
-    of the right sign); fixed components stay 0."""
-    gram, blocks, grad, scale = gauss_newton(n_p, n_c, seed, tilt)
+    tilt and omega_t: 3 or 4 inputs per free input; the paper's cost and the cost weighted
+    over the horizon) with a damping from tiny to large, box_qp returns DAQP's solution of
+    the dense QP (and its curvature term d'(s G)d), meets the bounds exactly and the KKT
+    conditions (free components: zero gradient; held: multiplier of the right sign); fixed
+    components stay 0.  The weighted Hessians have near-flat directions (curvature 0.06 where
+    the gradient reaches 1e5): there the solver's multiplier tolerance, 1e-9 of the largest
+    gradient, lets a held bound's multiplier be 6e-5 off its sign and the minimiser move 1e-3
+    for a cost 1e-12 lower, so box_qp is checked there with a tolerance of 1e-11."""
+    gram, blocks, grad, scale = gauss_newton(n_p, n_c, seed, tilt, tau)
     n = grad.size
     rng = np.random.default_rng(seed)
     for relative_damping in (1e-6, 1e-2, 1.0):
         damping = relative_damping * (1.0 + scale * np.trace(gram) / n)
         lo, hi, free = random_box(rng, n, held_fraction)
-        tol = 1e-9 * (1.0 + np.abs(grad).max())
+        tol = (1e-11 if tau else 1e-9) * (1.0 + np.abs(grad).max())
         d, solved, quadratic = box_qp(*blocks, scale, damping, grad, lo, hi, free, tol, 10 * n)
         assert solved
         hess = scale * gram + damping * np.eye(n)

@@ -320,6 +320,7 @@ class Recording:
         self.odom, self.joints, self.truth = {}, {}, {}
         self.odom_all, self.raw, self.delivered = [], [], []
         self.answers, self.repeats, self.injected = [], [], []
+        self.no_command = []                     # vpc/status entries that answer nothing (NO_COMMAND_MODES)
         self.received = {}                       # (topic, step) -> first receive time (ns)
         for topic, ts, m in read_messages(out / 'bag'):
             if topic in ('/odom', '/joint_states', '/features/ground_truth', '/features/raw', '/features'):
@@ -340,7 +341,8 @@ class Recording:
                 values = {kv.key: kv.value for kv in st.values}
                 entry = (_step(float(values['stamp']), dt), st.level, st.message, values)
                 if topic == '/vpc/status' and values.get('mode') in NO_COMMAND_MODES:
-                    continue                     # a refused message or a QoS problem: no answer
+                    self.no_command.append(entry)    # a refused message or a QoS problem: no answer
+                    continue
                 self.received.setdefault((topic, entry[0]), ts)
                 {'/vpc/status': self.answers, '/simulator/status': self.repeats,
                  '/fault_injector/status': self.injected}[topic].append(entry)
@@ -407,7 +409,9 @@ def check_requirements(rec, final=True, unrecorded=()):
     twice = [a for a in rec.answers if stamps.count(a[0]) > 1]
     assert not twice, f'a step answered twice: {[(a[0], a[2], a[3].get("mode")) for a in twice]}'
     missing = set(range(rec.last)) - set(stamps)
-    assert missing <= set(unrecorded), sorted(missing - set(unrecorded))
+    assert missing <= set(unrecorded), (sorted(missing - set(unrecorded)),
+                                        [e[:3] for e in rec.no_command if e[0] in missing],
+                                        {n: t[-2000:] for n, t in rec.logs.items()})
     stopped = set()
     for k in range(rec.last):
         if k in missing:

@@ -8,8 +8,11 @@ well under a millimetre.
 """
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -101,3 +104,45 @@ def test_demo_on_the_real_sensors_reaches_the_goal_without_collision(tmp_path, h
     for node in ('simulator', 'obstacle_sensor', 'feature_extractor', 'vpc_controller'):
         log = (out / 'logs' / f'{node}.log').read_text()
         assert 'Traceback' not in log, log
+
+
+def test_a_recorder_that_stalls_loses_nothing(tmp_path):
+    """vpc_demo's recorder stopped (SIGSTOP) for 0.4 s early in the run, while the lockstep run
+    goes on at full speed (about 1.5 MB of images a step): every step's messages are in the bag
+    (config/fastdds_shm.xml keeps them for it, the recorder takes the backlog and vpc_demo waits
+    for it; with Fast DDS's 16 MiB and 512-message defaults some 85 steps were lost)."""
+    from vpc_ros.tools.bag_report import read_messages
+
+    out = tmp_path / 'demo'
+    proc = subprocess.Popen([str(BIN / 'vpc_demo'), 'omega07', '--out', str(out), '--timeout', '240'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED='1'))
+    lines = []
+    for line in proc.stdout:                      # the first step the demo shows: the run is on
+        lines.append(line)
+        if line.startswith('step'):
+            proc.send_signal(signal.SIGSTOP)
+            time.sleep(0.4)
+            proc.send_signal(signal.SIGCONT)
+            break
+    lines += proc.stdout.readlines()
+    assert proc.wait(timeout=300) == 0, ''.join(lines)
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['converged'], summary
+    by_topic = {}
+    for topic, _, msg in read_messages(out / 'bag'):
+        if topic == '/vpc/status':
+            stamp = float({kv.key: kv.value for kv in msg.status[0].values}['stamp'])
+        elif hasattr(msg, 'header'):
+            stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        else:
+            by_topic.setdefault(topic, []).append(None)
+            continue
+        by_topic.setdefault(topic, []).append(round(stamp / 0.5))
+    steps = summary['steps']
+    for topic in ('/odom', '/joint_states', '/camera/image_raw', '/camera/depth/image_raw', '/features',
+                  '/features/ground_truth', '/vpc/status', '/vpc/predicted_path'):
+        missing = sorted(set(range(steps)) - set(by_topic.get(topic, [])))
+        assert not missing, (topic, missing)
+    for topic in ('/cmd_vel', '/pan_velocity'):
+        assert len(by_topic.get(topic, [])) >= steps, (topic, len(by_topic.get(topic, [])))

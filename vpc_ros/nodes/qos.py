@@ -13,7 +13,7 @@ time, sensor data QoS (a late image is worth less than the next one);
 lockstep, reliable, so that no step is lost and the run is deterministic (the
 lockstep bring-up, vpc_demo, sets the subscribers to ``reliable`` too).
 Large images need a DDS transport that carries them whole:
-config/fastdds_shm.xml (shared memory with a 16 MiB segment) for Fast DDS,
+config/fastdds_shm.xml (shared memory with a 256 MiB segment) for Fast DDS,
 which vpc_demo and the benchmarks use; with Fast DDS's default 512 KiB
 segment most 1.2 MB depth images were lost.
 """

@@ -13,7 +13,9 @@ no database transactions), which `ros2 bag`, rosbags and MCAP viewers all read.
 
 QoS, as `ros2 bag record` chooses it: reliable when every publisher is reliable,
 best effort as soon as one is not (a reliable reader would not match it);
-transient local when every publisher is; depth ``depth``.  A best-effort publisher
+transient local when every publisher is; depth ``depth`` (1000: the backlog a
+recorder that stalled takes from its readers while it catches up, config/fastdds_shm.xml
+says how much DDS keeps for it meanwhile).  A best-effort publisher
 joining a reliable subscription makes the recorder subscribe again, best effort.
 """
 
@@ -54,7 +56,7 @@ def full_type_name(type_name):
     return '/'.join([parts[0], 'msg', parts[1]]) if len(parts) == 2 else type_name
 
 
-def subscription_qos(publisher_profiles, depth=100):
+def subscription_qos(publisher_profiles, depth=1000):
     """QoS of a reader that matches every one of the publishers' profiles (rclpy QoSProfile)."""
     profiles = list(publisher_profiles)
     reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
@@ -131,7 +133,7 @@ class BagRecorder:
     """
 
     def __init__(self, node, out_dir, topics=None, exclude=(), storage='mcap', poll_period=0.25,
-                 depth=100, declared=None):
+                 depth=1000, declared=None):
         if storage not in STORAGES:
             raise ValueError(f'storage must be one of {", ".join(STORAGES)}; got {storage!r}')
         self._node = node
@@ -150,6 +152,7 @@ class BagRecorder:
             raise
         self.path = Path(out_dir)
         self._connections, self._counts, self._subs, self._skipped = {}, {}, {}, set()
+        self._last, self._classes = {}, {}              # topic: newest CDR bytes, message class
         self._open, self._error = True, None
         self._group = MutuallyExclusiveCallbackGroup()
         with self._lock:
@@ -206,13 +209,24 @@ class BagRecorder:
             msg_class = message_class(type_name)
             self._node.destroy_subscription(current[0])
         qos = subscription_qos(profiles, self._depth)
+        self._classes[topic] = msg_class
         sub = self._node.create_subscription(msg_class, topic, lambda data, t=topic: self._receive(t, data),
                                              qos, callback_group=self._group, raw=True)
         self._subs[topic] = (sub, qos.reliability == ReliabilityPolicy.BEST_EFFORT)
 
+    def last_message(self, topic):
+        """The newest message taken on ``topic`` (deserialized), or None."""
+        from rclpy.serialization import deserialize_message
+
+        topic = self._node.resolve_topic_name(topic)
+        with self._lock:
+            data, msg_class = self._last.get(topic), self._classes.get(topic)
+        return None if data is None else deserialize_message(data, msg_class)
+
     def _receive(self, topic, data):
         with self._lock:                             # stamps and queue in one order
             if self._open:
+                self._last[topic] = data
                 self._io.submit(self._store, topic, self._node.get_clock().now().nanoseconds, data)
 
     def _store(self, topic, stamp, data):

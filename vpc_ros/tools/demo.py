@@ -231,7 +231,7 @@ def monitor(scenario, bag_path, launch, timeout, ground_truth, injector=False, r
     tty = sys.stderr.isatty()
     try:
         reason, shown = _watch(procs, started_order, latest, p, timeout, launch, restart, tty)
-        _catch_up(recorder, shown, published[0])
+        _catch_up(recorder, shown, published[0], dt)
     finally:
         stop_nodes(procs)
         recorder.close()
@@ -295,19 +295,27 @@ def _watch(procs, started_order, latest, p, timeout, launch, restart, tty):
     return reason, shown
 
 
-def _catch_up(recorder, shown, published, wait=5.0):
+def _catch_up(recorder, shown, published, dt, wait=5.0):
     """Let the bag catch up with what the monitor saw (at most ``wait`` s).
 
     Steps 0..shown of the simulator's topics (a step published again counts again:
-    ``published`` ground-truth messages) and the answers to steps 0..shown-1 (one status per
-    answered step).
+    ``published`` ground-truth messages) and the answers to steps 0..shown-1: the newest
+    vpc/status taken answers step shown - 1 or later (a recorder that stalled still takes its
+    backlog, in order, after the counts are reached: stops add statuses of their own).
     """
     seen = max(shown + 1, published)
 
     def recorded():
         counts = recorder.counts
-        return (all(counts.get(t, 0) >= seen for t in ('/odom', '/joint_states', '/features/ground_truth'))
-                and counts.get('/vpc/status', 0) >= shown)
+        if not (all(counts.get(t, 0) >= seen for t in ('/odom', '/joint_states', '/features/ground_truth'))
+                and counts.get('/vpc/status', 0) >= shown):
+            return False
+        status = recorder.last_message('vpc/status')
+        values = {kv.key: kv.value for kv in status.status[0].values} if status and status.status else {}
+        try:
+            return round(float(values['stamp']) / dt) >= shown - 1
+        except (KeyError, ValueError):
+            return shown <= 0
 
     end = time.monotonic() + wait
     while not recorded() and time.monotonic() < end:

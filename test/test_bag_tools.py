@@ -178,6 +178,9 @@ def test_recorder_records_every_message_into_a_ros2_bag(ros, tmp_path, storage):
                 sent[topic].append(msg)
         wait_for(lambda: all(recorder.counts.get(t, 0) >= N_MESSAGES for t in pubs), 20.0,
                  f'{N_MESSAGES} messages per topic')
+        for topic in pubs:                                # the newest taken, deserialized
+            assert message_id(recorder.last_message(topic)) == N_MESSAGES - 1, topic
+        assert recorder.last_message('no_such_topic') is None
         recorder.close()                                  # while the executor still spins
         counts = recorder.counts
         pubs[probe.resolve_topic_name('odom')].publish(make_odom(99))

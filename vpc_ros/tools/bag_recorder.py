@@ -29,6 +29,7 @@ from pathlib import Path
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -216,8 +217,6 @@ class BagRecorder:
 
     def last_message(self, topic):
         """The newest message taken on ``topic`` (deserialized), or None."""
-        from rclpy.serialization import deserialize_message
-
         topic = self._node.resolve_topic_name(topic)
         with self._lock:
             data, msg_class = self._last.get(topic), self._classes.get(topic)

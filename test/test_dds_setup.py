@@ -6,7 +6,8 @@ import subprocess
 import sys
 import tempfile
 
-from vpc_ros.tools.dds_setup import DOMAIN_IDS, PROFILE_VARIABLES, claim_domain, with_transport_profile
+from vpc_ros.tools.dds_setup import (DOMAIN_IDS, PROFILE_VARIABLES, claim_domain, shm_warning,
+                                     with_transport_profile)
 
 CLAIM = ('import sys; from vpc_ros.tools.dds_setup import claim_domain; '
          'print(claim_domain(), flush=True); sys.stdin.read()')
@@ -60,3 +61,14 @@ def test_the_shipped_profile_is_found_and_is_fast_dds_xml():
     ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
     sizes = [int(e.text) for e in root.iterfind('.//f:transport_descriptor/f:segment_size', ns)]
     assert sizes and min(sizes) >= 2 * 640 * 480 * 4      # two depth images fit
+
+
+def test_a_dev_shm_smaller_than_two_segments_is_said(tmp_path):
+    from vpc_ros.tools.run import config_dirs
+    env = with_transport_profile({}, config_dirs())           # the shipped profile: 256 MiB segments
+    line = shm_warning(env, shm_bytes=64 * 2**20)              # Docker's default /dev/shm
+    assert line.startswith('/dev/shm holds 64 MiB, less than two 256 MiB') and 'SIGBUS' in line, line
+    assert shm_warning(env, shm_bytes=512 * 2**20) is None
+    assert shm_warning({}, shm_bytes=1) is None                # no profile: Fast DDS's own sizes
+    (tmp_path / 'bad.xml').write_text('<profiles')
+    assert shm_warning({'FASTRTPS_DEFAULT_PROFILES_FILE': str(tmp_path / 'bad.xml')}, shm_bytes=1) is None

@@ -8,13 +8,14 @@ the rest of the process, so concurrent runs of vpc_demo, the benchmarks and
 the tests never share one; the lock goes with the process, even on a crash.
 with_transport_profile() points Fast DDS at config/fastdds_shm.xml (shared
 memory with a segment large enough for a depth image) unless the user chose
-a profile.
+a profile; shm_warning() says when /dev/shm is too small for its segments.
 """
 
 import fcntl
 import os
 import random
 import tempfile
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 DOMAIN_IDS = range(100, 200)
@@ -54,3 +55,32 @@ def with_transport_profile(env, config_dirs):
         if profile.is_file():
             return dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(profile))
     return dict(env)
+
+
+def shm_warning(env, shm='/dev/shm', shm_bytes=None):
+    """One line when ``shm`` holds less than two shared-memory segments of ``env``'s profile, else None.
+
+    ``shm_bytes``: the size of ``shm`` (default: from statvfs); two: the simulator's segment
+    and one more fill up.  A segment is a file in /dev/shm, taking memory as it is written:
+    past the filesystem's size the writing node dies of SIGBUS (Docker's default: 64 MiB).
+    """
+    path = next((env[name] for name in PROFILE_VARIABLES if env.get(name)), None)
+    try:
+        root = ET.parse(path).getroot() if path else None
+    except (OSError, ET.ParseError):
+        return None
+    sizes = [] if root is None else [int(e.text) for e in root.iter()
+                                     if e.tag.endswith('segment_size') and (e.text or '').isdigit()]
+    if not sizes:
+        return None
+    if shm_bytes is None:
+        try:
+            st = os.statvfs(shm)
+        except OSError:
+            return None
+        shm_bytes = st.f_blocks * st.f_frsize
+    need = 2 * max(sizes)
+    if shm_bytes >= need:
+        return None
+    return (f'{shm} holds {shm_bytes / 2**20:.0f} MiB, less than two {max(sizes) / 2**20:.0f} MiB '
+            f'shared-memory segments of {path}: nodes may die of SIGBUS (Docker: --shm-size=1g)')

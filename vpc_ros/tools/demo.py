@@ -39,7 +39,7 @@ import numpy as np
 from vpc_ros.core.faults import FaultSettings
 from vpc_ros.core.scenario import (ConfigError, build_scenario, check_type, load_params, parse_override,
                                    read_params_file)
-from vpc_ros.tools.dds_setup import claim_domain, with_transport_profile
+from vpc_ros.tools.dds_setup import claim_domain, shm_warning, with_transport_profile
 from vpc_ros.tools.run import config_dirs, resolve_config
 
 NODES = ('simulator', 'obstacle_sensor', 'feature_extractor', 'fault_injector', 'vpc_controller')
@@ -393,6 +393,9 @@ def main(argv=None):
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.update(with_transport_profile(os.environ, config_dirs()))   # this process records too
     env = dict(os.environ)
+    warning = shm_warning(env)
+    if warning:
+        print(f'vpc_demo: warning: {warning}', file=sys.stderr)
     print(f'vpc_demo: {config.stem} on ROS_DOMAIN_ID={domain}, recording to {bag}', file=sys.stderr)
     restart = (Restart(args.kill_controller, args.restart_after) if args.kill_controller is not None
                else None)

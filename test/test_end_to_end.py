@@ -129,7 +129,7 @@ def test_a_recorder_that_stalls_loses_nothing(tmp_path):
     assert proc.wait(timeout=300) == 0, ''.join(lines)
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['converged'], summary
-    by_topic = {}
+    by_topic, dt = {}, load_scenario(resolve_config('omega07')).delta_t
     for topic, _, msg in read_messages(out / 'bag'):
         if topic == '/vpc/status':
             stamp = float({kv.key: kv.value for kv in msg.status[0].values}['stamp'])
@@ -138,7 +138,7 @@ def test_a_recorder_that_stalls_loses_nothing(tmp_path):
         else:
             by_topic.setdefault(topic, []).append(None)
             continue
-        by_topic.setdefault(topic, []).append(round(stamp / 0.5))
+        by_topic.setdefault(topic, []).append(round(stamp / dt))
     steps = summary['steps']
     for topic in ('/odom', '/joint_states', '/camera/image_raw', '/camera/depth/image_raw', '/features',
                   '/features/ground_truth', '/vpc/status', '/vpc/predicted_path'):

@@ -381,7 +381,7 @@ def runs(tmp_path_factory):
     return get
 
 
-def check_requirements(rec, final=True, unrecorded=()):
+def check_requirements(rec, final=True, unrecorded=(), resent=()):
     """The issue's requirements for every fault run; returns the steps the robot was stopped.
 
     No node crashed (the controller killed on purpose excepted); no collision, and more:
@@ -391,6 +391,9 @@ def check_requirements(rec, final=True, unrecorded=()):
     step run at zero velocity is explained by an ERROR 'stopped: <reason>' status for it,
     and every such status was applied; at the end the robot is at the goal or stopped.
     ``unrecorded``: steps whose answers the bag may lack; the robot must have moved over them.
+    ``resent``: steps whose answer may follow stops the simulator never got (a controller just
+    restarted stops while it waits for its inputs, before the simulator's subscriptions matched
+    it; vpc_controller.stop: a stop is not the answer): the last answer is the one applied.
     """
     sc = rec.scenario
     for p in rec.nodes['processes']:
@@ -406,7 +409,11 @@ def check_requirements(rec, final=True, unrecorded=()):
     assert clearance.min() >= d_s - 1e-6, (clearance.min(), d_s)
     # one answer per step, every step answered
     stamps = [a[0] for a in rec.answers]
-    twice = [a for a in rec.answers if stamps.count(a[0]) > 1]
+    by_step = {}
+    for a in rec.answers:
+        by_step.setdefault(a[0], []).append(a)
+    twice = [a for k, answers in by_step.items() if len(answers) > 1
+             and not (k in resent and all(x[3].get('mode') == 'stop' for x in answers[:-1])) for a in answers]
     assert not twice, f'a step answered twice: {[(a[0], a[2], a[3].get("mode")) for a in twice]}'
     missing = set(range(rec.last)) - set(stamps)
     assert missing <= set(unrecorded), (sorted(missing - set(unrecorded)),
@@ -417,7 +424,7 @@ def check_requirements(rec, final=True, unrecorded=()):
         if k in missing:
             assert not np.all(rec.applied(k) == 0.0), f'step {k}: a stop without a recorded status'
             continue
-        _, level, message, values = rec.first_answer(k)
+        _, level, message, values = by_step[k][-1]
         if np.all(rec.applied(k) == 0.0):
             stopped.add(k)
             assert level == 2 and message.startswith('stopped: ') and len(message) > len('stopped: '), \
@@ -560,7 +567,8 @@ def test_dds_controller_killed_and_restarted(runs):
     # `killed` before the SIGKILL lands; it can land between a command and its status: the
     # simulator then moved on and waits at `restarted`, the robot moved over the step before
     # (checked) but the bag may lack that step's answer. Every other step is answered.
-    check_requirements(rec, unrecorded=gap | {restarted - 1})
+    solved = min(a[0] for a in rec.answers if a[0] >= restarted and a[3].get('mode') != 'stop')
+    check_requirements(rec, unrecorded=gap | {restarted - 1}, resent=set(range(restarted, solved + 1)))
     assert rec.summary['converged']
     procs = [p for p in rec.nodes['processes'] if p['node'] == 'vpc_controller']
     assert [(p['exit_code'], p['killed']) for p in procs] == [(-signal.SIGKILL, True), (0, False)]

@@ -147,6 +147,26 @@ def test_lockstep_with_a_tilt_joint(ros, pan_array):
     node.destroy_node()
 
 
+
+def test_lockstep_pairs_a_pan_command_only_with_the_cmd_vel_before_it(ros):
+    """Half an answer (a pan command whose cmd_vel was lost: a controller just restarted) is not
+    paired with the next answer's cmd_vel: the step applies that answer's own pan command."""
+    ros('--params-file', CONFIG / 'omega03.yaml')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = SimulatorNode()
+    probe = Controller(node)
+    probe.spin_until(lambda: probe.inbox['odom'])
+    probe.wait_heard()
+    probe.pan.publish(Float64(data=0.0))                  # the stop's pan half, alone
+    probe.spin_until(lambda: node.fresh[1])
+    assert len(probe.inbox['odom']) == 1                  # half an answer: still step 0
+    probe.send(0.3, -0.05, 0.04)
+    probe.spin_until(lambda: len(probe.inbox['odom']) >= 2 and len(probe.inbox['joint_states']) >= 2)
+    expected = step(scenario.initial_state, [0.3, -0.05, 0.04], scenario.delta_t)
+    np.testing.assert_allclose(pose_of(probe.inbox['odom'][1], expected[2]), expected[:3], atol=1e-12)
+    assert abs(probe.inbox['joint_states'][1].position[0] - expected[3]) < 1e-12   # its own pan
+    node.destroy_node()
+
 def test_lockstep_publishes_an_unanswered_step_again(ros):
     """A lost message or a restarted controller: step k comes again, unchanged, until answered."""
     ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.lockstep_timeout:=0.3')

@@ -160,6 +160,12 @@ class SimulatorNode(LeanNode):
 
     def _received(self, which):
         self.last_command_wall[which] = time.monotonic()
+        if which == 0 and self.mode == 'lockstep':
+            # cmd_vel opens an answer (vpc_controller publishes it first): a pan or tilt command
+            # received before it belongs to an earlier one, e.g. half a stop of a controller just
+            # restarted whose cmd_vel publisher this node had not matched yet; pairing it with
+            # this cmd_vel would apply every later pan command one step late
+            self.fresh = [False] * len(self.commands)
         self.fresh[which] = True
         if self.published_wall is None or not all(self.fresh):
             return

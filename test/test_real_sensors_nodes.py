@@ -184,7 +184,9 @@ def test_extractor_aruco_corners_and_depths_are_the_exact_projection(ros, depth_
 
     node = FeatureExtractorNode()
     probe = ExtractorProbe(node)
-    assert (node.count_subscribers('camera/depth/image_raw') > 0) == (depth_source == 'depth_image')
+    # the node's own subscriptions (the graph may still list the previous case's node for a while)
+    topics = {sub.topic_name for sub in node.subscriptions}
+    assert ('/camera/depth/image_raw' in topics) == (depth_source == 'depth_image'), topics
     state = scenario.initial_state
     image, depth = marker_pair(scenario, state, 500_000_000)
     # before any camera_info: the image is held, the status says so

@@ -8,9 +8,9 @@
   reader has not yet taken, the port queue what a reader has been sent: a reader
   that stalls (the bag recorder of vpc_demo, whose lockstep run publishes some
   1.5 MB of images every 10 ms) lost everything published meanwhile once either
-  was full, and with 16 MiB and the default 512 messages a stall of 0.5 s lost
-  some 85 steps of every topic; with these sizes (and the recorder's reader
-  depth of 1000) none (test_end_to_end).
+  was full: with 16 MiB and the default 512 messages a stall of 0.4 s loses
+  steps, with these sizes (and the recorder's reader depth of 1000) none
+  (test_end_to_end, test_a_recorder_that_stalls_loses_nothing).
   Segments are mapped from /dev/shm and take memory only where written.
   Use:  export FASTRTPS_DEFAULT_PROFILES_FILE=<this file>  (vpc_demo and the
   benchmarks set it for the nodes they start unless it is already set).

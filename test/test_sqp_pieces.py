@@ -2,19 +2,24 @@
 
 import ast
 import dataclasses
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from conftest import bounds_only_step
-from vpc_ros.core.closed_loop import make_solver, measure_features, sense_obstacles
+from vpc_ros.core.closed_loop import (joints_of, make_controller, make_solver, measure_features,
+                                      sense_obstacles)
+from vpc_ros.core.kinematics import step
+from vpc_ros.core.safety import PLANNING_MARGIN, PLANNING_MARGIN_PX
 from vpc_ros.core.scenario import load_scenario
 from vpc_ros.core.solver import SubProblem, VPCSolver
 from vpc_ros.core.sqp_options import SQPOptions
 from vpc_ros.tools.run import resolve_config
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'benchmarks'))
 
 
 def step0(config):
@@ -179,3 +184,33 @@ def test_rows_added_a_few_per_round_give_the_same_solve(monkeypatch):
     assert max(n for n, _ in violated) > 2                       # the cap was reached: rounds
     assert a.iterations == b.iterations and a.status == b.status
     np.testing.assert_allclose(b.sequence, a.sequence, rtol=0, atol=1e-7)
+
+
+def test_met_tolerances_are_inside_the_guards_planning_margins():
+    """A plan met to met_tols against the tightened settings meets the true ones (safety.py)."""
+    opt = SQPOptions()
+    assert opt.met_tols == (opt.met_tol_px, opt.met_tol_px, opt.met_tol, opt.met_tol)
+    assert opt.met_tol_px < PLANNING_MARGIN_PX and opt.met_tol < PLANNING_MARGIN
+
+
+def test_measured_corners_end_a_warm_solve_after_two_qps():
+    """Omega_6 on the marker front-end (corners and PnP depths measured to about 0.1 px and 1 %):
+    the occultation constraint is active near the image border, and the plan meets it to
+    met_tol_px in the second QP of a warm solve; with 1e-6 px a third QP polished it (median 3).
+    Every plan passes the guard's check of the true constraints."""
+    import real_sensors_study
+
+    scenario = load_scenario(resolve_config('omega06'))
+    sensors = real_sensors_study.Sensors(scenario, 'marker', 'marker_pose', 'ground_truth')
+    controller = make_controller(scenario)
+    state = np.array(scenario.initial_state, dtype=float)
+    iterations, modes = [], []
+    for _ in range(50):
+        features, depths, seen = sensors.measure(state)
+        assert features is not None
+        result = controller.solve(features, depths, joints_of(scenario, *state[3:5]), seen)
+        iterations.append(result.iterations)
+        modes.append(result.mode)
+        state = step(state, result.command, scenario.delta_t)
+    assert set(modes) == {'vpc'}, modes
+    assert np.median(iterations[20:]) <= 2, iterations

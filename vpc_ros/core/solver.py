@@ -358,9 +358,13 @@ class VPCSolver:
         u, ev = min(candidates, key=lambda c: self._merit(c[1], rho))
         return u, (ev if ev.d_residual is not None else self.problem.evaluate(u, *args)), rho
 
+    def _met(self, ev, first=0):
+        """True when an evaluation meets the constraint groups from ``first`` on (0: terminal) to met_tols."""
+        return all(v <= tol for v, tol in zip(self._violations(ev)[first:], self.options.met_tols[first:]))
+
     def _hard_met(self, ev):
-        """True when an evaluation meets the occultation, obstacle and depth constraints (to met_tol)."""
-        return max(self._violations(ev)[1:]) <= self.options.met_tol
+        """True when an evaluation meets the occultation, obstacle and depth constraints (to met_tols)."""
+        return self._met(ev, first=1)
 
     def hold_plan(self):
         """The plan that holds the robot still: zero inputs (moved into the bounds), (Nc, n_u).
@@ -431,7 +435,7 @@ class VPCSolver:
         coarse_iterations, expected = self._cold_start(args, deadline)
         key = _measurement_key(args)
         u, ev, rho = self._initial_guess(args, key, shift)
-        if self._cold_pending and max(self._violations(ev)) <= self.options.met_tol:
+        if self._cold_pending and self._met(ev):
             self._cold_pending = False           # the coarse plan meets every constraint here
         u, ev, best, status, iterations, polished, damping = self._iterate(u, ev, rho, args, deadline,
                                                                            expected)
@@ -513,7 +517,7 @@ class VPCSolver:
             # repairs a small violation can gain less than the tolerance of a large merit), or
             # no step at all: a violation the sub-problem cannot repair stays (reported)
             if decrease <= st.tolerance * (1.0 + abs(merit0)) and (
-                    max(self._violations(ev)[1:]) <= opt.met_tol or self._step_size(d) <= opt.no_step):
+                    self._hard_met(ev) or self._step_size(d) <= opt.no_step):
                 status = 'solved'
                 if self._terminal_multiplier == 0.0 and not any(w.any() for w in self._working.values()):
                     # no row and no cut active in that QP: its step, too small to be worth an
@@ -599,13 +603,13 @@ class VPCSolver:
         polished: u with its final QP step, the next warm start, or None; measured: (the
         _measurement_key, the measured features); start: the solve's perf_counter() start.
         """
-        st, met_tol = self.settings, self.options.met_tol
+        st = self.settings
         key, features = measured
-        term, occ, obs, depth = self._violations(ev)
+        _, occ, obs, depth = self._violations(ev)
         if status == 'solved':
-            if max(occ, obs, depth) > met_tol:
+            if not self._hard_met(ev):
                 status = 'constraints_violated'
-            elif term > met_tol:
+            elif not self._met(ev):
                 status = 'terminal_infeasible'
         n_u = self.problem.n_u
         self._previous = (u if polished is None else polished).reshape(-1, n_u).copy()
@@ -613,7 +617,7 @@ class VPCSolver:
         self._last = (self._previous, np.array(features, dtype=float), ev.prediction.features.copy())
         feasible, pred = None, ev.prediction
         if st.terminal_enabled:
-            feasible = bool(ev.terminal_error <= st.terminal_threshold + met_tol)
+            feasible = bool(ev.terminal_error <= st.terminal_threshold + self.options.met_tol_px)
         return VPCResult(
             command=u[:n_u].copy(), sequence=u.reshape(-1, n_u).copy(),
             prediction=Prediction(pred.features, pred.depth, pred.base_xy, pred.camera_pose),

@@ -30,7 +30,12 @@ class SQPOptions:
         steer_factor: steering raises rho by this factor at a time (-).
         steer_gain: ... while the terminal slack falls below this fraction of the last (-).
         steer_slack: the terminal slack (px) beyond which steering is tried.
-        met_tol: a constraint counts as met within this violation (px or m, its units).
+        met_tol: an obstacle or depth constraint counts as met within this violation (m).
+        met_tol_px: ... a terminal or occultation constraint (px).  Below the guard's
+            PLANNING_MARGIN_PX (core/safety.py), so a plan met to it meets the true S_min/S_max.
+            Measured corners (about 0.1 px off) move an active occultation row a little at
+            every step; met to 1e-6 px, it took a third QP per warm solve to polish
+            (test_sqp_pieces: Omega_6 on the marker front-end) (px).
         no_step: a step this small, relative to the input ranges, changes nothing (-).
         cut_backoff: the terminal tangent plane aims at (1 - cut_backoff) delta_tc: room for
             the constraint's curvature (-).
@@ -72,6 +77,7 @@ class SQPOptions:
     steer_gain: float = 0.9
     steer_slack: float = 1e-9
     met_tol: float = 1e-6
+    met_tol_px: float = 1e-4
     no_step: float = 1e-12
     cut_backoff: float = 1e-2
     row_tol: float = 1e-9
@@ -93,3 +99,8 @@ class SQPOptions:
     def weights(self):
         """The merit weights in the order of solver.violations(): terminal, occultation, obstacle, depth."""
         return (self.terminal_weight, self.occultation_weight, self.obstacle_weight, self.depth_weight)
+
+    @property
+    def met_tols(self):
+        """The met tolerances in the same order: terminal and occultation (px), obstacle and depth (m)."""
+        return (self.met_tol_px, self.met_tol_px, self.met_tol, self.met_tol)

@@ -48,8 +48,9 @@ it, through the controller's per-message path (the obstacles MarkerArray seriali
 as vpc_controller reads it, then the guarded step with vpc.time_budget = --time-budget):
 each step's answer time against that budget.
 
-pipeline: image stamp to cmd_vel over DDS with the Omega_6 settings and the
-feature extractor's throughput (benchmarks/pipeline_bench.py).
+pipeline: image stamp to cmd_vel over DDS with the Omega_6 settings, with the depth
+image and then without it (pipeline_bench.WITHOUT_DEPTH: the marker, its corners, their
+depths from its pose), and the feature extractor's throughput (benchmarks/pipeline_bench.py).
 
 Hypervisor steal (the time this virtual machine's CPUs waited while the host ran
 something else, /proc/stat; in % of one CPU's time) is reported per configuration,
@@ -418,10 +419,17 @@ def pipeline_lines(result):
     fig = result['pipeline']
     if 'error' in fig:
         return ['pipeline (Omega_6 settings, over DDS):', f'  failed: {fig["error"]}']
-    return ['pipeline (Omega_6 settings, over DDS):',
-            f'  image stamp to cmd_vel: median {fig["latency_ms_median"]:.2f} ms; '
-            f'extractor {fig["extractor_images_per_s"]:.0f} images/s',
-            f'  hypervisor steal: {steal_text(fig.get("steal_percent"))}']
+    lines = ['pipeline (Omega_6 settings, over DDS):',
+             f'  image stamp to cmd_vel: median {fig["latency_ms_median"]:.2f} ms; '
+             f'extractor {fig["extractor_images_per_s"]:.0f} images/s']
+    other = fig.get('without_depth_image')
+    if other:
+        lines.append(f'  without a depth image (pipeline_bench.WITHOUT_DEPTH: marker, aruco corners, depths '
+                     f'from its pose): median {other["latency_ms_median"]:.2f} ms; depth image / marker '
+                     f'pose: features published {fig["to_features_ms_median"]:.2f} / '
+                     f'{other["to_features_ms_median"]:.2f} ms after the stamp, solve '
+                     f'{fig["solve_ms_median"]:.2f} / {other["solve_ms_median"]:.2f} ms')
+    return lines + [f'  hypervisor steal: {steal_text(fig.get("steal_percent"))}']
 
 
 def _solver(name, key):
@@ -454,6 +462,8 @@ TARGETS = [
     ('3000 circles: steps answered later than the time budget',
      lambda r: r['many_obstacles']['room3000']['over_budget_steps'], 0, True),
     ('pipeline image stamp to cmd_vel median ms', lambda r: r['pipeline']['latency_ms_median'], 10.0, True),
+    ('pipeline without a depth image: image stamp to cmd_vel median ms',
+     lambda r: r['pipeline']['without_depth_image']['latency_ms_median'], 4.0, True),
     ('feature extraction images/s', lambda r: r['pipeline']['extractor_images_per_s'], 500.0, False),
 ]
 
@@ -605,11 +615,13 @@ def main(argv=None):
         print('\n'.join(scaling_lines(result)[1 + len(result['scaling']):]))
     status = 0
     if not args.no_pipeline:
-        from pipeline_bench import PipelineError, pipeline_figures      # starts ROS 2 processes
+        from pipeline_bench import WITHOUT_DEPTH, PipelineError, pipeline_figures   # starts ROS 2 processes
         print('pipeline (Omega_6 settings, over DDS):', flush=True)
         started_steal = steal_mark()
         try:
             result['pipeline'] = pipeline_figures()
+            result['pipeline']['without_depth_image'] = pipeline_figures(extractor=False,
+                                                                         overrides=WITHOUT_DEPTH)
         except PipelineError as exc:         # the figures above are kept (in FILE too)
             result['pipeline'] = {'error': str(exc)}
             print(f'solver_bench: pipeline failed: {exc}', file=sys.stderr)

@@ -196,11 +196,16 @@ def test_extractor_aruco_corners_and_depths_are_the_exact_projection(ros, depth_
     status = probe.status_of(500_000_000)
     assert status.level == DiagnosticStatus.WARN and 'waiting for camera_info' in status.message
     assert not probe.features_of(500_000_000)
+    # an unusable camera_info is refused, and the next one is still read
+    probe.pub_info.publish(CameraInfo(width=0, height=0))
+    probe.spin_until(lambda: node.refused == 1)
+    assert node.intrinsics is None and '/camera/camera_info' in {sub.topic_name for sub in node.subscriptions}
     # camera_info: the held image is processed with its intrinsics
     probe.pub_info.publish(camera_info(scenario.intrinsics, to_time(0.0)))
     probe.spin_until(lambda: probe.features_of(500_000_000)
                      and probe.status_of(500_000_000).level == DiagnosticStatus.OK)
     assert probe.status_of(500_000_000).message == 'ok'
+    assert '/camera/camera_info' not in {sub.topic_name for sub in node.subscriptions}   # read once
     got, z = features_from_message(probe.features_of(500_000_000)[0])
     _, exact, exact_z = exact_pixels(scenario, state)
     assert np.max(np.linalg.norm(got - exact, axis=1)) <= CORNER_PX          # px, landmark order
@@ -433,6 +438,7 @@ def test_controller_checks_camera_info_once_and_answers_step_0_at_once(ros):
     probe.spin_until(lambda: node.camera_info_checked is not None)
     assert 'K [500.0' in node.camera_info_checked and 'camera.focal_length 400.0' in node.camera_info_checked
     assert 'size' not in node.camera_info_checked
+    assert '/camera/camera_info' not in {sub.topic_name for sub in node.subscriptions}
     pub_info.publish(camera_info(Intrinsics(400.0, 320, 240), to_time(0.5)))
     probe.spin_for(0.3)
     assert 'size' not in node.camera_info_checked                    # checked once

@@ -211,3 +211,26 @@ def test_the_20_obstacle_row_and_the_many_obstacles_figures(many):
     assert 0 < room['read_median_ms'] < room['median_ms'] <= room['max_ms']
     assert 0 <= room['over_budget_steps'] <= 3
     assert 'clutter20    solver' in stdout and '300 behind the start / the two alone' in stdout
+
+
+def test_the_pipeline_without_a_depth_image_is_read_against_its_target(monkeypatch):
+    """The run without a depth image is printed beside the depth-image run and read against its
+    4 ms target; a run without it (an older figures file) has no such row."""
+    monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
+    import solver_bench
+
+    fig = {'latency_ms_median': 4.9, 'extractor_images_per_s': 3000.0, 'to_features_ms_median': 2.2,
+           'solve_ms_median': 1.7}
+    fig['without_depth_image'] = {'latency_ms_median': 4.6, 'to_features_ms_median': 2.1,
+                                  'solve_ms_median': 1.8}
+    lines = solver_bench.pipeline_lines({'pipeline': fig})
+    assert 'without a depth image' in lines[2] and 'median 4.60 ms' in lines[2]
+    assert 'features published 2.20 / 2.10 ms' in lines[2] and 'solve 1.70 / 1.80 ms' in lines[2]
+    rows = [r for r in solver_bench.target_lines({'pipeline': fig}) if 'without a depth image' in r]
+    assert rows == ['| pipeline without a depth image: image stamp to cmd_vel median ms | 4.60 | <= 4 | '
+                    'NOT MET |']
+    fig['without_depth_image']['latency_ms_median'] = 3.9
+    assert any(r.endswith('| 3.90 | <= 4 | met |') for r in solver_bench.target_lines({'pipeline': fig}))
+    del fig['without_depth_image']
+    assert len(solver_bench.pipeline_lines({'pipeline': fig})) == 3
+    assert not [r for r in solver_bench.target_lines({'pipeline': fig}) if 'without a depth image' in r]

@@ -133,7 +133,7 @@ class FeatureExtractorNode(LeanNode):
         self.create_subscription(Image, TOPICS[0], lambda m: self.guarded(0, m), qos)
         if self.with_depth_image:
             self.create_subscription(Image, TOPICS[1], lambda m: self.guarded(1, m), qos)
-        self.create_subscription(CameraInfo, TOPICS[2], lambda m: self.guarded(2, m), qos)
+        self.sub_info = self.create_subscription(CameraInfo, TOPICS[2], lambda m: self.guarded(2, m), qos)
         self.pub_features = self.create_publisher(PoseArray, 'features', qos)
         self.pub_status = self.create_publisher(DiagnosticArray, 'feature_extractor/status', 10)
         what = (f"marker {p['landmark.marker.dictionary']} id {p['landmark.marker.id']} "
@@ -149,6 +149,8 @@ class FeatureExtractorNode(LeanNode):
         intrinsics = intrinsics_from_camera_info(msg)
         p = self.scenario.params
         self.intrinsics = intrinsics
+        # later ones are not read: each would wake this node while it extracts the image of the step
+        self.destroy_subscription(self.sub_info)
         if self.aruco:
             self.detector = MarkerDetector(p['landmark.marker.dictionary'], p['landmark.marker.id'],
                                            intrinsics)

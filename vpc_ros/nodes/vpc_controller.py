@@ -103,7 +103,8 @@ class VPCControllerNode(LeanNode):
         # serialized: thousands of markers are read in ms (marker_cdr), not formed as messages
         self._subscribe(MarkerArray, 'obstacles', self.on_obstacles, 10, raw=True)
         self.camera_info_checked = None          # None until the first camera_info; then the warning or ''
-        self.create_subscription(CameraInfo, 'camera/camera_info', self.on_camera_info, named_qos('sensor'))
+        self.sub_info = self.create_subscription(CameraInfo, 'camera/camera_info', self.on_camera_info,
+                                                 named_qos('sensor'))
         self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
         self.pub_pan = self.create_publisher(Float64, 'pan_velocity', 10)
         self.pub_tilt = self.create_publisher(Float64, 'tilt_velocity', 10) if sc.tilt_is_input else None
@@ -144,6 +145,8 @@ class VPCControllerNode(LeanNode):
             problems.append(f'K {k} != {expected} (camera.focal_length {i.focal_length}, principal point '
                             'at the image centre)')
         self.camera_info_checked = '; '.join(problems)
+        # later ones are not read: each would wake this node in the busiest moment of a step
+        self.destroy_subscription(self.sub_info)
         if problems:
             self.get_logger().warning(f'camera/camera_info disagrees with the scenario: '
                                       f'{self.camera_info_checked}; the model uses camera.*')

@@ -325,8 +325,9 @@ def many_obstacles(repeats, time_budget, room_steps=None):
     of steps 1..MANY_STEPS-1, and their ratio; then 3000 circles in the room around (none within
     1 m of the straight path, nor of the two circles) through the controller's per-message path
     (ThroughMessage) with vpc.time_budget = ``time_budget``, its compiled code loaded first as the
-    node loads it, the whole closed loop once (or its first ``room_steps`` steps): each step's
-    answer time against the budget, and the outcome.
+    node loads it and the objects made so far frozen as a node freezes its start-up objects, the
+    whole closed loop once (or its first ``room_steps`` steps): each step's answer time against
+    the budget, and the outcome.
     """
     path = resolve_config('omega07')
     scenes = {'two': load_scenario(path),
@@ -347,8 +348,10 @@ def many_obstacles(repeats, time_budget, room_steps=None):
     out['cpu_ratio_300'] = out['behind300']['cpu_median_ms'] / out['two']['cpu_median_ms']
     room = load_scenario(path, [circles_override(far_circles(2998, (-10.0, 14.0, -10.0, 9.0), 3000, 1.0)),
                                 f'vpc.time_budget:={time_budget!r}'])
+    from vpc_ros.nodes.node_main import freeze_startup_objects
     controller = make_controller(room)
     controller.solver.load_compiled_code()        # as vpc_controller does at start, before any message
+    freeze_startup_objects()                      # and as every node does before it spins
     controller = ThroughMessage(controller)
     run = run_closed_loop(room, max_steps=room_steps, solver=controller)
     answers, reads = 1e3 * np.array(controller.answers), 1e3 * np.array(controller.reads)

@@ -404,3 +404,36 @@ def test_a_node_that_stops_in_time_is_not_cut_short():
                             timeout=60)
     assert result.returncode == 0, result.stderr
     assert 'Timeout' not in result.stderr, result.stderr
+
+
+def test_run_node_leaves_the_start_up_objects_out_of_later_collections(monkeypatch):
+    """Once the node is built, run_node collects and freezes what start-up made: a later full
+    collection walks only what the node makes while it runs."""
+    import gc
+
+    import rclpy
+
+    from vpc_ros.nodes import node_main
+
+    seen = {}
+
+    class Quiet(rclpy.node.Node):
+        NAME = 'quiet'
+
+        def __init__(self):
+            super().__init__('quiet_node')
+            self.made = [object() for _ in range(1000)]      # start-up objects of the node's own
+
+    def spin(node):
+        seen['frozen'] = gc.get_freeze_count()
+        seen['tracked'] = len(gc.get_objects())
+        seen['made'] = any(o is node.made for o in gc.get_objects())
+        rclpy.try_shutdown()
+
+    monkeypatch.setattr(node_main, '_spin', spin)
+    try:
+        assert node_main.run_node(Quiet, []) == 0
+    finally:
+        gc.unfreeze()
+    assert seen['frozen'] > 10 * seen['tracked'], seen
+    assert not seen['made']                            # the node's own list is frozen too

@@ -1,6 +1,7 @@
 """The Jazzy main() of every vpc_ros node: init, build, spin, shut down cleanly."""
 
 import faulthandler
+import gc
 import signal
 import sys
 import threading
@@ -123,6 +124,17 @@ def await_signal_shutdown():
         time.sleep(0.01)
 
 
+def freeze_startup_objects():
+    """Collect the start-up garbage, then leave every object made so far out of later collections.
+
+    The imports (numba, scipy, rclpy) and the node make objects that live as long as the
+    process; a full collection would walk them all, in the middle of whatever callback it
+    interrupts (a solve, an extraction).  gc.freeze() keeps them out of it.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def _spin(node):
     """rclpy.spin(node) with its waits bounded by SPIN_WAKE.
 
@@ -152,6 +164,7 @@ def _init_and_spin(node_class, args, sigint):
         print(f'{node_class.NAME}: error: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    freeze_startup_objects()
     watch = TeardownWatch()
     try:
         sigint.spinning = True

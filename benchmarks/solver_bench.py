@@ -67,6 +67,7 @@ the other figures are kept and the exit status is 1.
 
 import argparse
 import functools
+import gc
 import json
 import sys
 import time
@@ -353,7 +354,10 @@ def many_obstacles(repeats, time_budget, room_steps=None):
     controller.solver.load_compiled_code()        # as vpc_controller does at start, before any message
     freeze_startup_objects()                      # and as every node does before it spins
     controller = ThroughMessage(controller)
-    run = run_closed_loop(room, max_steps=room_steps, solver=controller)
+    try:
+        run = run_closed_loop(room, max_steps=room_steps, solver=controller)
+    finally:
+        gc.unfreeze()                             # this process goes on (a test, the pipeline)
     answers, reads = 1e3 * np.array(controller.answers), 1e3 * np.array(controller.reads)
     out['room3000'] = {'circles': len(room.obstacles), 'steps': len(run.steps), 'converged': run.converged,
                        'time_budget_ms': 1e3 * time_budget, 'sampling_time_ms': 1e3 * room.delta_t,

@@ -147,7 +147,6 @@ def test_lockstep_with_a_tilt_joint(ros, pan_array):
     node.destroy_node()
 
 
-
 def test_lockstep_pairs_a_pan_command_only_with_the_cmd_vel_before_it(ros):
     """Half an answer (a pan command whose cmd_vel was lost: a controller just restarted) is not
     paired with the next answer's cmd_vel: the step applies that answer's own pan command."""
@@ -166,6 +165,7 @@ def test_lockstep_pairs_a_pan_command_only_with_the_cmd_vel_before_it(ros):
     np.testing.assert_allclose(pose_of(probe.inbox['odom'][1], expected[2]), expected[:3], atol=1e-12)
     assert abs(probe.inbox['joint_states'][1].position[0] - expected[3]) < 1e-12   # its own pan
     node.destroy_node()
+
 
 def test_lockstep_publishes_an_unanswered_step_again(ros):
     """A lost message or a restarted controller: step k comes again, unchanged, until answered."""

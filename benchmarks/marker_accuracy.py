@@ -10,7 +10,11 @@ marker centre's height, its bearing from the marker's normal ``angle`` (deg, eit
 optical axis turned off the marker centre at random while every corner stays 5 px inside the
 image.  Corner error: |detected - exact| (px, Euclidean, each corner); depth error:
 |z_pnp - z| / z (%, each corner).  'clean': no noise, no blur; 'noisy': Gaussian blur 3 px then
-noise of 5 grey levels.
+noise of 5 grey levels.  These columns are the full search of each view (no tracking).
+'tracked': the same image detected by a MarkerDetector that has just found the marker in the
+frame before (the camera 0.1 m further back along its optical axis and turned 2 deg, its own
+noise), as feature_extractor.marker_tracking does: its misses, corner errors, and how many views
+the tracked pass answered (the others fell back to the full search).
 """
 
 import os
@@ -33,6 +37,7 @@ DISTANCES = ((0.5, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 6.0))     # m
 ANGLES = ((0.0, 20.0), (20.0, 40.0), (40.0, 60.0))                 # deg
 CONDITIONS = {'clean': (0.0, 0), 'noisy': (5.0, 3)}                 # (noise std grey levels, blur px)
 MARGIN = 5.0                                                        # px inside the image
+BEFORE_BACK, BEFORE_TURN = 0.1, 2.0                                  # m, deg: the frame before a tracked view
 
 
 def sample_views(rng, distance_bin, angle_bin, count, intrinsics, geometry, tries=400):
@@ -58,18 +63,31 @@ def measure(count=100, seed=1, conditions=CONDITIONS, distances=DISTANCES, angle
     intrinsics = Intrinsics(400.0, 640, 480)
     geometry = MarkerGeometry.from_points(POINTS)
     dictionary = get_dictionary(DICTIONARY)
-    detector = MarkerDetector(DICTIONARY, MARKER_ID, intrinsics)
+    detector = MarkerDetector(DICTIONARY, MARKER_ID, intrinsics, track=False)
+    tracker = MarkerDetector(DICTIONARY, MARKER_ID, intrinsics)
     rng = np.random.default_rng(seed)
+    rng_before = np.random.default_rng(seed + 1)     # the frames before: the views stay those of `seed`
     out = {}
     for cname, (noise, blur) in conditions.items():
         for dbin in distances:
             for abin in angles:
                 corner, depth, missed = [], [], 0
+                tracked, tracked_missed, by_tracking = [], 0, 0
                 views = sample_views(rng, dbin, abin, count, intrinsics, geometry)
                 for cam in views:
                     image = render_marker(geometry, dictionary, MARKER_ID, cam, intrinsics, noise_std=noise,
                                           blur=blur, rng=rng)
                     s, z = project(world_to_camera(cam, geometry.corners), intrinsics.focal_length)
+                    tracker.reset()
+                    before = render_marker(geometry, dictionary, MARKER_ID, frame_before(cam), intrinsics,
+                                           noise_std=noise, blur=blur, rng=rng_before)
+                    tracker.detect(before)
+                    again = tracker.detect(image)
+                    by_tracking += tracker.last_pass == 'tracked'
+                    if again.ok:
+                        tracked.extend(np.linalg.norm(again.features - s, axis=1))
+                    else:
+                        tracked_missed += 1
                     found = detector.detect(image)
                     pose = marker_pose(found.features, geometry.side, intrinsics) if found.ok else None
                     if pose is None or not pose.ok:
@@ -78,8 +96,19 @@ def measure(count=100, seed=1, conditions=CONDITIONS, distances=DISTANCES, angle
                     corner.extend(np.linalg.norm(found.features - s, axis=1))
                     depth.extend(100.0 * np.abs(pose.depths - z) / z)
                 out[cname, dbin, abin] = dict(corner=np.array(corner), depth=np.array(depth),
-                                              views=len(views), missed=missed)
+                                              views=len(views), missed=missed, tracked=np.array(tracked),
+                                              tracked_missed=tracked_missed, by_tracking=by_tracking)
     return out
+
+
+def frame_before(camera):
+    """``camera`` (4, 4) BEFORE_BACK m back along its optical axis z_c, turned BEFORE_TURN deg about x_c."""
+    a = np.radians(BEFORE_TURN)
+    before = np.array(camera, dtype=float)
+    before[:3, :3] = before[:3, :3] @ np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)],
+                                                [0.0, np.sin(a), np.cos(a)]])
+    before[:3, 3] -= BEFORE_BACK * before[:3, 2]
+    return before
 
 
 def stats(values):
@@ -92,12 +121,14 @@ def stats(values):
 def table(results):
     """The Markdown table of ``results`` (measure's)."""
     lines = ['| condition | distance (m) | angle (deg) | views | missed | corner px median / p95 / max '
-             '| depth % median / p95 / max |', '|---|---|---|---|---|---|---|']
+             '| depth % median / p95 / max | tracked: missed | corner px median / p95 / max '
+             '| by the tracked pass |', '|---|---|---|---|---|---|---|---|---|---|']
     for (cname, dbin, abin), r in results.items():
-        c, d = stats(r['corner']), stats(r['depth'])
+        c, d, t = stats(r['corner']), stats(r['depth']), stats(r['tracked'])
         lines.append(f'| {cname} | {dbin[0]:g}-{dbin[1]:g} | {abin[0]:g}-{abin[1]:g} | {r["views"]} | '
                      f'{r["missed"]} | {c[0]:.3f} / {c[1]:.3f} / {c[2]:.3f} '
-                     f'| {d[0]:.2f} / {d[1]:.2f} / {d[2]:.2f} |')
+                     f'| {d[0]:.2f} / {d[1]:.2f} / {d[2]:.2f} | {r["tracked_missed"]} '
+                     f'| {t[0]:.3f} / {t[1]:.3f} / {t[2]:.3f} | {r["by_tracking"]} |')
     return '\n'.join(lines)
 
 

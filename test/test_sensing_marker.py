@@ -183,7 +183,8 @@ def test_compiled_edge_fit_equals_the_array_formulation():
 
 
 # Bounds from docs/marker_accuracy.md (100 views per bin), per condition, over the bins of 0.5-2 m and
-# of 0.5-6 m: (largest corner p95 px, corner max px, depth max %, views missed).
+# of 0.5-6 m: (largest corner p95 px, corner max px, depth max %, views missed); the tracked columns
+# are within the same corner bounds and misses.
 BOUNDS = {('clean', 2.0): (0.128, 0.234, 1.40, 0), ('clean', 6.0): (0.425, 0.768, 3.62, 0),
           ('noisy', 2.0): (0.348, 0.614, 2.08, 0), ('noisy', 6.0): (0.671, 0.976, 4.88, 2)}
 
@@ -199,6 +200,9 @@ def test_accuracy_short_form_within_the_measured_table():
         assert np.median(corner) <= p95, (condition, far)
         assert np.max(corner) <= corner_max, (condition, far)
         assert np.max(depth) <= depth_max, (condition, far)
+        tracked = np.concatenate([r['tracked'] for r in rows])
+        assert sum(r['tracked_missed'] for r in rows) <= missed
+        assert np.median(tracked) <= p95 and np.max(tracked) <= corner_max, (condition, far)
 
 
 def test_benchmark_short_form_prints_the_table(capsys):
@@ -224,6 +228,90 @@ def test_id_not_found_and_other_marker_in_view():
     found = MarkerDetector(NAME, 0, K).detect(both)
     assert not found.ok and found.status == 'other marker ids in view: [5]' and found.ids == (0, 5)
     assert MarkerDetector(NAME, 0, K).detect(a).ok
+
+
+def approach(distances, noise=5.0, blur=3):
+    """(camera, image, exact features) along the x axis towards the marker, yawing a little."""
+    rng = np.random.default_rng(4)
+    views = []
+    for k, d in enumerate(distances):
+        camera = pose_matrix([5.0 - d, 0.05 * np.sin(k), 0.03 * np.cos(k)], 0.5)
+        views.append((camera, render_marker(GEOMETRY, DICTIONARY, 0, camera, K, noise_std=noise, blur=blur,
+                                            rng=rng), exact(camera)[0]))
+    return views
+
+
+def test_tracking_keeps_the_full_search_accuracy():
+    """Approaching from 2 to 0.6 m with noise and blur, the tracked pass answers every image after the
+    first, its corners within the measured bounds of the full search (docs/marker_accuracy.md)."""
+    tracker, full = MarkerDetector(NAME, 0, K), MarkerDetector(NAME, 0, K, track=False)
+    passes = []
+    for _, image, s in approach(np.linspace(2.0, 0.6, 15)):
+        tracked, searched = tracker.detect(image), full.detect(image)
+        passes.append(tracker.last_pass)
+        assert tracked.ok and searched.ok and full.last_pass == 'full'
+        assert np.max(np.linalg.norm(tracked.features - s, axis=1)) <= BOUNDS['noisy', 2.0][1]
+        assert np.max(np.linalg.norm(searched.features - s, axis=1)) <= BOUNDS['noisy', 2.0][1]
+    assert passes == ['full'] + ['tracked'] * 14
+
+
+def test_tracking_falls_back_to_the_full_search():
+    """A marker shrunk to under half its side, another marker of its size, or a tracked pass whose
+    corners the edge fit cannot settle: the full search answers.  A marker under half the tracked
+    one's side is not seen while tracking (the documented limit), and is with tracking off."""
+    (_, near, _), (_, far, s_far) = approach([0.8, 3.0], noise=0.0, blur=0)
+    detector = MarkerDetector(NAME, 0, K)
+    assert detector.detect(near).ok and detector.last_pass == 'full'
+    found = detector.detect(far)
+    assert found.ok and detector.last_pass == 'full'
+    assert np.max(np.linalg.norm(found.features - s_far, axis=1)) <= BOUNDS['clean', 6.0][1]
+    # another marker of the same size beside it
+    camera = pose_matrix([3.0, 0.0, 0.0], 0.5)
+    left = MarkerGeometry.from_points(np.reshape(POINTS, (4, 3)) + [0.0, 0.35, 0.0])
+    right = MarkerGeometry.from_points(np.reshape(POINTS, (4, 3)) - [0.0, 0.35, 0.0])
+    alone = render_marker(left, DICTIONARY, 0, camera, K)
+    both = np.where((b := render_marker(right, DICTIONARY, 5, camera, K)) != 128, b, alone)
+    detector = MarkerDetector(NAME, 0, K)
+    assert detector.detect(alone).ok
+    found = detector.detect(both)
+    assert not found.ok and found.status == 'other marker ids in view: [5]' and detector.last_pass == 'full'
+    # a small marker (a quarter of the side) beside the tracked one
+    small = MarkerGeometry.from_points(np.reshape(POINTS, (4, 3)) * [1.0, 0.25, 0.25] + [0.0, -0.4, 0.4])
+    with_small = np.where((c := render_marker(small, DICTIONARY, 5, camera, K)) != 128, c, alone)
+    detector = MarkerDetector(NAME, 0, K)
+    detector.detect(alone)
+    assert detector.detect(with_small).ok and detector.last_pass == 'tracked'
+    found = MarkerDetector(NAME, 0, K, track=False).detect(with_small)
+    assert not found.ok and found.status == 'other marker ids in view: [5]'
+
+
+class InnerContour:
+    """A tracked pass that returns the black border's inner contour: the quad half a bit inside."""
+
+    def __init__(self, tracker):
+        self.tracker = tracker
+
+    def __getattr__(self, name):
+        return getattr(self.tracker, name)
+
+    def detectMarkers(self, image):  # noqa: N802  (OpenCV's name)
+        corners, ids, rejected = self.tracker.detectMarkers(image)
+        quad = corners[0].reshape(4, 2)
+        bit = np.mean(np.linalg.norm(quad - np.roll(quad, 1, axis=0), axis=1)) / (DICTIONARY.markerSize + 2)
+        inward = (quad.mean(axis=0) - quad) / np.linalg.norm(quad.mean(axis=0) - quad, axis=1)[:, None]
+        return (np.float32(quad + 0.5 * np.sqrt(2.0) * bit * inward).reshape(1, 4, 2),), ids, rejected
+
+
+def test_a_wrong_contour_from_the_tracked_pass_does_not_move_the_corners():
+    """The tracked pass's corners are used only once the edge fit has settled on the marker's edge:
+    from the inner contour they end at the full search's accuracy, or the full search answers."""
+    for _, image, s in approach([1.0, 0.7], noise=5.0, blur=3):
+        detector = MarkerDetector(NAME, 0, K)
+        assert detector.detect(image).ok
+        detector.tracker = InnerContour(detector.tracker)
+        found = detector.detect(image)
+        assert found.ok
+        assert np.max(np.linalg.norm(found.features - s, axis=1)) <= BOUNDS['noisy', 2.0][1]
 
 
 def test_marker_cut_by_the_border():

@@ -149,6 +149,10 @@ SCHEMA = {
     'feature_extractor.detector': P('string', 'blobs', '',
                                     'blobs (one disc per landmark point) or aruco (the four corners of '
                                     'the landmark marker)'),
+    'feature_extractor.marker_tracking': P('bool', True, '',
+                                           'aruco: after a detection, search the next image scaled down '
+                                           'first (faster; a second marker under half the tracked '
+                                           "one's side is not seen then)"),
     'feature_extractor.depth_source': P('string', 'depth_image', '',
                                         'depth_image (camera/depth/image_raw) or marker_pose (z of the '
                                         "corners from the marker's pose, no depth image; needs aruco)"),

@@ -5,8 +5,9 @@ have fx = fy and the principal point at the image centre, as the core's pinhole 
 has come, images are held (the last UNPAIRED) and the status says 'waiting for camera_info'.
 Detector (`feature_extractor.detector`): ``blobs``, one disc per landmark point
 (vpc_ros.vision.FeatureExtractor, S* orders them), or ``aruco``, the four corners of the landmark
-marker (`landmark.marker.*`, vpc_ros.sensing.marker_detect.MarkerDetector) in landmark order;
-another marker in view or the marker partly out of the image is a WARN status and no features.
+marker (`landmark.marker.*`, vpc_ros.sensing.marker_detect.MarkerDetector, tracked from image to
+image with `feature_extractor.marker_tracking`) in landmark order; another marker in view or the
+marker partly out of the image is a WARN status and no features.
 Depths (`feature_extractor.depth_source`): ``depth_image``, from ``camera/depth/image_raw``
 (32FC1 m or 16UC1 mm) paired with the image by exact header stamp (the last UNPAIRED of each
 wait for their partner): the median over a blob, or over a 7 x 7 px window at a marker corner;
@@ -153,7 +154,7 @@ class FeatureExtractorNode(LeanNode):
         self.destroy_subscription(self.sub_info)
         if self.aruco:
             self.detector = MarkerDetector(p['landmark.marker.dictionary'], p['landmark.marker.id'],
-                                           intrinsics)
+                                           intrinsics, track=p['feature_extractor.marker_tracking'])
         else:
             self.extractor = FeatureExtractor(intrinsics, self.scenario.desired_features(),
                                               p['feature_extractor.threshold'],

@@ -3,7 +3,9 @@
 Detection: ``cv2.aruco.ArucoDetector`` with sub-pixel corner refinement (CORNER_REFINE_SUBPIX),
 then a line fitted to each edge of the black square; the configured id's four corners, in detector
 order (= landmark order, see ``marker``), become features [X, Y] (px, from the principal point,
-X down, Y left; ``Intrinsics.from_pixels``).  Pose: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``
+X down, Y left; ``Intrinsics.from_pixels``).  Once found, the marker is tracked: the next image is
+searched scaled down (OpenCV's ArUco3 detection, MarkerDetector's docstring), the full search
+running again whenever that pass is not conclusive.  Pose: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``
 on those corners with K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]] and no distortion (SOLVEPNP_IPPE,
 then SQPNP, where it gives NaN); of its solutions the one with the smaller reprojection error is
 kept.  The depths z_j (m) are the corners' z in the camera frame F_c (x_c down, y_c left, z_c
@@ -22,6 +24,14 @@ from vpc_ros.sensing.marker import get_dictionary, square_object_points
 CAMERA_FROM_OPENCV = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 BORDER_MARGIN = 3.0     # px: a corner nearer the image border than this is a marker cut by the border
 BORDER_WATCH = 30.0     # px: a marker last seen this near the border, then lost, has likely left the image
+# the tracked pass (MarkerDetector): markers down to TRACK_FRACTION of the last detection's shortest
+# side, seen TRACK_SIDE px long in the image scaled down by at most 1 / TRACK_MIN_SCALE; its
+# corners fitted to the edges in TRACK_PASSES passes, settled when one more moves none TRACK_SETTLED px
+TRACK_FRACTION = 0.5
+TRACK_SIDE = 16          # px (OpenCV's minSideLengthCanonicalImg)
+TRACK_MIN_SCALE = 0.25
+TRACK_PASSES = 4
+TRACK_SETTLED = 0.05     # px
 
 
 @dataclass
@@ -94,10 +104,20 @@ class MarkerDetector:
     marker image (3 px: median corner error 0.23 px over 40 random views against 0.31 px for 5 px).
     ``edge_refine``: then fit lines to the four edges (refine_corners_by_edges): median corner error
     0.06-0.17 px instead of 0.19-0.64 px over 0.5-6 m (docs/marker_accuracy.md).
+    ``track`` (with ``edge_refine``): after a detection, a first pass searches the image scaled
+    down so that a marker of TRACK_FRACTION of the last one's shortest side is TRACK_SIDE px long
+    (OpenCV's ArUco3 detection; no scaling when that side is under TRACK_SIDE px, and at most to
+    TRACK_MIN_SCALE): it skips the small contours of the full search (noise, the marker's own bits),
+    which make most of its time.  Its corners are fitted to the edges at full resolution and used
+    when the fit has settled (TRACK_PASSES passes, then one more moves no corner TRACK_SETTLED px)
+    and the pass saw no other marker; else (at times the scaled pass takes the black border's inner
+    contour, or the marker was lost) the full search runs on the same image.  A second marker under
+    TRACK_FRACTION of the tracked one's side is not seen while tracking.  ``last_pass``: 'tracked'
+    or 'full', the pass that gave the last result.
     """
 
     def __init__(self, dictionary_name, marker_id, intrinsics, border_margin=BORDER_MARGIN, refine_window=3,
-                 border_watch=BORDER_WATCH, edge_refine=True):
+                 border_watch=BORDER_WATCH, edge_refine=True, track=True):
         self.dictionary = get_dictionary(dictionary_name)
         self.marker_id = int(marker_id)
         self.intrinsics = intrinsics
@@ -116,6 +136,8 @@ class MarkerDetector:
         # missed; with 0.02 none of 400 views (0.5-6 m, with and without noise) is missed.
         params.minMarkerDistanceRate = 0.02
         self.detector = cv2.aruco.ArucoDetector(self.dictionary, params)
+        self.tracker = cv2.aruco.ArucoDetector(self.dictionary, params) if track and edge_refine else None
+        self.last_pass = None
 
     def detect(self, image):
         """MarkerDetection of the configured id in ``image`` (uint8 (H, W) mono8)."""
@@ -124,6 +146,11 @@ class MarkerDetector:
         if image.dtype != np.uint8 or image.shape != (self.intrinsics.height, self.intrinsics.width):
             return MarkerDetection(False, f'expected a mono8 image of {self.intrinsics.height} x '
                                           f'{self.intrinsics.width}; got {image.dtype} {image.shape}', none)
+        tracked = self._tracked(image)
+        if tracked is not None:
+            self.last_pass = 'tracked'
+            return tracked
+        self.last_pass = 'full'
         corners, ids, rejected = self.detector.detectMarkers(image)
         ids = [] if ids is None else [int(i) for i in np.ravel(ids)]
         seen = tuple(sorted(ids))
@@ -156,6 +183,30 @@ class MarkerDetector:
     def reset(self):
         """Forget the last detection."""
         self.last_pixels = None
+
+    def _tracked(self, image):
+        """The tracked pass's MarkerDetection (class docstring), or None: the full search decides."""
+        if self.tracker is None or self.last_pixels is None:
+            return None
+        sides = np.linalg.norm(self.last_pixels - np.roll(self.last_pixels, 1, axis=0), axis=1)
+        floor = min(TRACK_FRACTION * float(sides.min()), TRACK_SIDE / TRACK_MIN_SCALE)
+        if floor <= TRACK_SIDE:
+            return None                                  # a far marker: no scaling to gain
+        params = self.tracker.getDetectorParameters()
+        params.useAruco3Detection = True
+        params.minSideLengthCanonicalImg = TRACK_SIDE
+        params.minMarkerLengthRatioOriginalImg = (floor - TRACK_SIDE) / max(image.shape)
+        self.tracker.setDetectorParameters(params)
+        corners, ids, _ = self.tracker.detectMarkers(image)
+        if ids is None or [int(i) for i in np.ravel(ids)] != [self.marker_id]:
+            return None                                  # lost, or another marker in view
+        bits = self.dictionary.markerSize + 2
+        fitted = refine_corners_by_edges(image, corners[0], bits, iterations=TRACK_PASSES)
+        again = refine_corners_by_edges(image, fitted, bits, iterations=1)
+        if np.max(np.linalg.norm(again - fitted, axis=1)) > TRACK_SETTLED or self._touches_border(fitted):
+            return None
+        self.last_pixels = fitted
+        return MarkerDetection(True, 'ok', self.intrinsics.from_pixels(fitted), (self.marker_id,))
 
     def _touches_border(self, pixels, margin=None):
         m = self.border_margin if margin is None else margin

@@ -213,6 +213,20 @@ def test_extractor_aruco_corners_and_depths_are_the_exact_projection(ros, depth_
         np.testing.assert_allclose(z, exact_z, rtol=1e-6)                    # the depth image's values
     else:
         assert np.max(np.abs(z - exact_z) / exact_z) <= DEPTH_FRACTION
+    # nearer (60 % of the way to the landmark), twice: the first image found by the full search (the
+    # marker was too small to track), the second tracked from it (feature_extractor.marker_tracking)
+    nearer = state.copy()
+    nearer[:2] += 0.6 * (scenario.landmark.mean(axis=0)[:2] - state[:2])
+    for key in (750_000_000, 800_000_000):
+        image, depth = marker_pair(scenario, nearer, key)
+        probe.pub_image.publish(image)
+        probe.pub_depth.publish(depth)
+        probe.spin_until(lambda: probe.features_of(key) and probe.status_of(key) is not None)
+    passes = [{kv.key: kv.value for kv in probe.status_of(t).values}['marker_pass']
+              for t in (750_000_000, 800_000_000)]
+    assert passes == ['full', 'tracked']
+    got, _ = features_from_message(probe.features_of(800_000_000)[0])
+    assert np.max(np.linalg.norm(got - exact_pixels(scenario, nearer)[1], axis=1)) <= CORNER_PX
     # another marker (id 1) alone in view: a WARN status naming it, nothing published
     image, depth = marker_pair(scenario, state, 1_000_000_000, marker_id=1)
     probe.pub_image.publish(image)

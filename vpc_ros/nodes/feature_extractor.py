@@ -17,7 +17,8 @@ best effort, or reliable; qos.named_qos).  Publishes ``features`` (geometry_msgs
 README mapping, stamp of the image, the same QoS) only when the extraction is ok, and
 ``feature_extractor/status`` (diagnostic_msgs/DiagnosticArray, reliable) for every image (pair):
 level OK or WARN, message 'ok' or why not, values blob_count (aruco: markers decoded),
-extraction_ms, unpaired_dropped, refused.  An image or camera_info it cannot use (wrong
+extraction_ms, marker_pass (aruco: 'tracked' or 'full', MarkerDetector.last_pass), unpaired_dropped,
+refused.  An image or camera_info it cannot use (wrong
 encoding or size, a negative stamp, an error of the extraction) gives a WARN status and a
 throttled log line naming the topic, and is counted in ``refused``; it never ends the node.
 """
@@ -260,6 +261,7 @@ class FeatureExtractorNode(LeanNode):
         self.pub_status.publish(status_message(
             self.NAME, level, message, stamp,
             {'blob_count': count, 'extraction_ms': f'{elapsed_ms:.3f}',
+             **({'marker_pass': self.detector.last_pass} if self.aruco else {}),
              'unpaired_dropped': self.unpaired_dropped, 'refused': self.refused}, hardware_id='camera'))
 
     def marker_features(self, detection, depth):

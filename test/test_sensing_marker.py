@@ -314,6 +314,16 @@ def test_a_wrong_contour_from_the_tracked_pass_does_not_move_the_corners():
         assert np.max(np.linalg.norm(found.features - s, axis=1)) <= BOUNDS['noisy', 2.0][1]
 
 
+def test_marker_timing_short_form_tracks_the_approach():
+    """extractor_bench's marker timing: every approach view but the first by the tracked pass."""
+    import extractor_bench
+
+    times = extractor_bench.marker_times(runs=1, count=8)
+    assert set(times) == set(extractor_bench.MARKER_CONDITIONS)
+    for m in times.values():
+        assert m['tracked_share'] == 7 / 8 and m['full_ms'] > 0 and m['tracked_ms'] > 0
+
+
 def test_marker_cut_by_the_border():
     # the camera turns left: the marker slides out over the right border
     detector = MarkerDetector(NAME, 0, K)

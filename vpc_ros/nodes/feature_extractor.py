@@ -17,10 +17,10 @@ best effort, or reliable; qos.named_qos).  Publishes ``features`` (geometry_msgs
 README mapping, stamp of the image, the same QoS) only when the extraction is ok, and
 ``feature_extractor/status`` (diagnostic_msgs/DiagnosticArray, reliable) for every image (pair):
 level OK or WARN, message 'ok' or why not, values blob_count (aruco: markers decoded),
-extraction_ms, marker_pass (aruco: 'tracked' or 'full', MarkerDetector.last_pass), unpaired_dropped,
-refused.  An image or camera_info it cannot use (wrong
-encoding or size, a negative stamp, an error of the extraction) gives a WARN status and a
-throttled log line naming the topic, and is counted in ``refused``; it never ends the node.
+extraction_ms, marker_pass (aruco: 'tracked' or 'full', MarkerDetector.last_pass),
+unpaired_dropped, refused.  An image or camera_info it cannot use (wrong encoding or size, a
+negative stamp, an error of the extraction) gives a WARN status and a throttled log line naming
+the topic, and is counted in ``refused``; it never ends the node.
 """
 
 import sys

@@ -6,8 +6,9 @@
 The loop of vpc_run (exact plant, the guarded controller) with the measurements of the nodes,
 in Python and without DDS: features either exact (the disc landmark as vpc_run measures it) or
 from the marker image (sensing.marker_render.render_marker at the true camera pose, then
-sensing.marker_detect.MarkerDetector, one per run); depths exact (what the simulator's depth
-image holds) or from the marker's pose (marker_pose); obstacles either the true circles within
+sensing.marker_detect.MarkerDetector, one per run, tracking the marker from step to step as
+the node does); depths exact (what the simulator's depth image holds) or from the marker's pose
+(marker_pose); obstacles either the true circles within
 obstacles.sensor_range (the ground-truth sensor) or the circles fitted to the scan
 (sensing.scan.cast_scan from base_scan at messages.SCAN_POSE, sensing.circle_fit.fit_scan with
 the obstacle_sensor.* parameters), in the robot frame.  A step whose marker is not detected is

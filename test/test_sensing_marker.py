@@ -256,9 +256,9 @@ def test_tracking_keeps_the_full_search_accuracy():
 
 
 def test_tracking_falls_back_to_the_full_search():
-    """A marker shrunk to under half its side, another marker of its size, or a tracked pass whose
-    corners the edge fit cannot settle: the full search answers.  A marker under half the tracked
-    one's side is not seen while tracking (the documented limit), and is with tracking off."""
+    """A marker shrunk to under half its side, or another marker of its size: the full search
+    answers.  A marker under half the tracked one's side is not seen while tracking (the documented
+    limit), and is with tracking off."""
     (_, near, _), (_, far, s_far) = approach([0.8, 3.0], noise=0.0, blur=0)
     detector = MarkerDetector(NAME, 0, K)
     assert detector.detect(near).ok and detector.last_pass == 'full'

@@ -36,7 +36,8 @@ solve_time_ms (and its SQP iterations, also in vpc/status); transport =
 latency - solve (rendering, image transport, extraction, feature transport,
 waiting for the pan angle and obstacles, the last hop); to_images =
 camera_info published (after both images); to_features = features
-published; extraction = the extractor's extraction_ms; to_pan = joint_states
+published; extraction = the extractor's extraction_ms (with the marker, its status also says
+whether the tracked pass answered: marker_tracked_share of the steps); to_pan = joint_states
 published (the simulator's pan angle); to_obstacles = obstacles published (the
 sensor's answer to odom): the controller solves once the features, the pan
 angle and the obstacles of a stamp have all come (either can be missing in the
@@ -346,7 +347,8 @@ def analyse(probe, steps):
                'to_images': _ms_after(probe.images, key, t0),
                'to_features': _ms_after(probe.features, key, t0),
                'to_pan': _ms_after(probe.pan, key, t0), 'to_obstacles': _ms_after(probe.obstacles, key, t0),
-               'extraction': _float(probe.extraction.get(key, (None, {}))[1].get('extraction_ms'))}
+               'extraction': _float(probe.extraction.get(key, (None, {}))[1].get('extraction_ms')),
+               'marker_pass': probe.extraction.get(key, (None, {}))[1].get('marker_pass')}
         row['transport'] = None if None in (row['solve'], row['latency']) else row['latency'] - row['solve']
         rows.append(row)
     modes = {}
@@ -357,7 +359,8 @@ def analyse(probe, steps):
            'startup_steps': first, 'stamp_reference': reference, 'modes': modes,
            'other_commands': probe.repeated + len(set(probe.commands) - set(probe.clock)),
            'first_step': ({k: rows[0][k] for k in ('latency', 'publish', 'solve')} if rows else None),
-           'final_feature_error_px': rows[-1]['feature_error'] if rows else None}
+           'final_feature_error_px': rows[-1]['feature_error'] if rows else None,
+           'marker_passes': {p: sum(r['marker_pass'] == p for r in rows) for p in ('tracked', 'full')}}
     for name in STATS:
         out[name] = _stats(r[name] for r in rows)
     out['iterations'] = _stats(r['iterations'] for r in rows)
@@ -520,6 +523,8 @@ def pipeline_figures(config='omega06', steps=60, repeats=3, domain_id=None, logs
     out['latency_ms_max_all_runs'] = max(r['latency']['max'] for r in runs)
     for name in ('steps_counted', 'unanswered_steps', 'stale_stops', 'image_pairs_missing', 'startup_steps'):
         out[name] = sum(r[name] for r in runs)
+    passes = {p: sum(r['marker_passes'][p] for r in runs) for p in ('tracked', 'full')}
+    out['marker_tracked_share'] = passes['tracked'] / sum(passes.values()) if sum(passes.values()) else None
     out['fastdds_profile'] = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')
     out['first_step_latency_ms'] = [r['first_step']['latency'] for r in runs]
     out['first_step_solve_ms'] = [r['first_step']['solve'] for r in runs]
@@ -561,9 +566,11 @@ def print_table(fig):
           f'{_fmt(fig["solve_ms_median"], 0)} ms ({_fmt(fig["iterations_median"], 0)} SQP iterations) + the '
           f'rest; transport and the rest (latency - solve) median '
           f'{_fmt(fig["transport_ms_median"], 0)} ms')
+    share = fig.get('marker_tracked_share')
+    tracked = '' if share is None else f'; the marker tracked in {100 * share:.0f} % of the steps'
     print(f'  after the stamp, median: images published {_fmt(fig["to_images_ms_median"], 0)} ms, '
           f'features published {_fmt(fig["to_features_ms_median"], 0)} ms (extraction '
-          f'{_fmt(fig["extraction_ms_median"], 0)} ms of it), pan angle '
+          f'{_fmt(fig["extraction_ms_median"], 0)} ms of it{tracked}), pan angle '
           f'{_fmt(fig["to_pan_ms_median"], 0)} ms, obstacles {_fmt(fig["to_obstacles_ms_median"], 0)} ms; '
           f'stamp reference: {fig["stamp_reference"]}')
     cpu = fig['cpu_ms_per_step']

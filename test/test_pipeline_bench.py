@@ -121,7 +121,7 @@ def test_bad_arguments_are_one_line_and_exit_2(args, words):
 
 def test_without_depth_image_adds_a_row_beside_the_depth_image_run(tmp_path):
     """--without-depth-image: the same runs on the marker and its pose, under without_depth_image
-    with the same fields; the depth-image figures keep their names."""
+    with the same fields; the depth-image figures keep their names; the marker is tracked."""
     out = tmp_path / 'pipeline.json'
     result = bench('--config', 'omega07', '--steps', 6, '--repeats', 1, '--no-extractor',
                    '--without-depth-image', '--json', out, timeout=400)
@@ -135,3 +135,6 @@ def test_without_depth_image_adds_a_row_beside_the_depth_image_run(tmp_path):
                                   'feature_extractor.depth_source:=marker_pose',
                                   'simulator.publish_depth:=false']
     assert 'without a depth image' in result.stdout
+    # the extractor's status says which marker pass answered: after the first image, the tracked one
+    assert fig['marker_tracked_share'] is None and other['marker_tracked_share'] > 0
+    assert 'the marker tracked in' in result.stdout

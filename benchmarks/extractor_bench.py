@@ -69,27 +69,33 @@ def throughput(runs=5, rounds=40):
             'runs': runs, 'opencv_threads': cv2.getNumThreads()}
 
 
-def approach_images(count=APPROACH, noise=0.0, blur=0):
-    """``count`` mono8 views of omega07's landmark as its marker, from 3 m to 0.7 m straight ahead."""
+def approach_views(distances, noise=0.0, blur=0, seed=8):
+    """(omega07's scenario, [(camera (4, 4) world <- camera, mono8 image)]) of its marker.
+
+    The landmark as its marker, seen from ``distances`` (m) straight ahead of it, the camera
+    swaying a little sideways and in yaw.
+    """
     sc = load_scenario(resolve_config('omega07'))
     p = sc.params
     geometry = MarkerGeometry.from_points(sc.landmark.ravel())
     dictionary = get_dictionary(p['landmark.marker.dictionary'])
-    rng = np.random.default_rng(8)
+    rng = np.random.default_rng(seed)
     centre = geometry.centre
-    images = []
-    for k, d in enumerate(np.linspace(3.0, 0.7, count)):
+    views = []
+    for k, d in enumerate(distances):
         camera = pose_matrix([centre[0] - d, centre[1] + 0.05 * np.sin(k), 0.03 * np.cos(k)], centre[2])
-        images.append(render_marker(geometry, dictionary, p['landmark.marker.id'], camera, sc.intrinsics,
-                                    noise_std=noise, blur=blur, rng=rng))
-    return sc, images
+        image = render_marker(geometry, dictionary, p['landmark.marker.id'], camera, sc.intrinsics,
+                              noise_std=noise, blur=blur, rng=rng)
+        views.append((camera, image))
+    return sc, views
 
 
 def marker_times(runs=5, count=APPROACH):
     """{condition: {full_ms, tracked_ms (median per image), tracked_share}} on the approach views."""
     out = {}
     for name, (noise, blur) in MARKER_CONDITIONS.items():
-        sc, images = approach_images(count, noise, blur)
+        sc, views = approach_views(np.linspace(3.0, 0.7, count), noise, blur)
+        images = [image for _, image in views]
         p = sc.params
         full = MarkerDetector(p['landmark.marker.dictionary'], p['landmark.marker.id'], sc.intrinsics,
                               track=False)

@@ -16,6 +16,7 @@ from vpc_ros.sensing.marker_detect import (MarkerDetector, marker_pose, refine_c
 from vpc_ros.sensing.marker_render import render_marker
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..', 'benchmarks'))
+import extractor_bench  # noqa: E402
 import marker_accuracy  # noqa: E402
 
 POINTS = [5.0, -0.2, 0.3, 5.0, 0.2, 0.3, 5.0, 0.2, 0.7, 5.0, -0.2, 0.7]
@@ -231,14 +232,9 @@ def test_id_not_found_and_other_marker_in_view():
 
 
 def approach(distances, noise=5.0, blur=3):
-    """(camera, image, exact features) along the x axis towards the marker, yawing a little."""
-    rng = np.random.default_rng(4)
-    views = []
-    for k, d in enumerate(distances):
-        camera = pose_matrix([5.0 - d, 0.05 * np.sin(k), 0.03 * np.cos(k)], 0.5)
-        views.append((camera, render_marker(GEOMETRY, DICTIONARY, 0, camera, K, noise_std=noise, blur=blur,
-                                            rng=rng), exact(camera)[0]))
-    return views
+    """(camera, image, exact features) towards the marker (extractor_bench.approach_views, seed 4)."""
+    _, views = extractor_bench.approach_views(distances, noise, blur, seed=4)
+    return [(camera, image, exact(camera)[0]) for camera, image in views]
 
 
 def test_tracking_keeps_the_full_search_accuracy():
@@ -316,8 +312,6 @@ def test_a_wrong_contour_from_the_tracked_pass_does_not_move_the_corners():
 
 def test_marker_timing_short_form_tracks_the_approach():
     """extractor_bench's marker timing: every approach view but the first by the tracked pass."""
-    import extractor_bench
-
     times = extractor_bench.marker_times(runs=1, count=8)
     assert set(times) == set(extractor_bench.MARKER_CONDITIONS)
     for m in times.values():

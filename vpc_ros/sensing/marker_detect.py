@@ -136,7 +136,12 @@ class MarkerDetector:
         # missed; with 0.02 none of 400 views (0.5-6 m, with and without noise) is missed.
         params.minMarkerDistanceRate = 0.02
         self.detector = cv2.aruco.ArucoDetector(self.dictionary, params)
-        self.tracker = cv2.aruco.ArucoDetector(self.dictionary, params) if track and edge_refine else None
+        self.bits = self.dictionary.markerSize + 2      # the marker image's side in bits, border included
+        self.tracker = None
+        if track and edge_refine:
+            params.useAruco3Detection = True
+            params.minSideLengthCanonicalImg = TRACK_SIDE
+            self.tracker = cv2.aruco.ArucoDetector(self.dictionary, params)
         self.last_pass = None
 
     def detect(self, image):
@@ -173,7 +178,7 @@ class MarkerDetector:
         if others:
             return MarkerDetection(False, f'other marker ids in view: {others}', none, seen)
         if self.edge_refine:
-            mine[0] = refine_corners_by_edges(image, mine[0], self.dictionary.markerSize + 2)
+            mine[0] = refine_corners_by_edges(image, mine[0], self.bits)
         self.last_pixels = mine[0]
         if self._touches_border(mine[0]):
             return MarkerDetection(False, f'marker id {self.marker_id} touches the image border '
@@ -193,16 +198,13 @@ class MarkerDetector:
         if floor <= TRACK_SIDE:
             return None                                  # a far marker: no scaling to gain
         params = self.tracker.getDetectorParameters()
-        params.useAruco3Detection = True
-        params.minSideLengthCanonicalImg = TRACK_SIDE
         params.minMarkerLengthRatioOriginalImg = (floor - TRACK_SIDE) / max(image.shape)
         self.tracker.setDetectorParameters(params)
         corners, ids, _ = self.tracker.detectMarkers(image)
         if ids is None or [int(i) for i in np.ravel(ids)] != [self.marker_id]:
             return None                                  # lost, or another marker in view
-        bits = self.dictionary.markerSize + 2
-        fitted = refine_corners_by_edges(image, corners[0], bits, iterations=TRACK_PASSES)
-        again = refine_corners_by_edges(image, fitted, bits, iterations=1)
+        fitted = refine_corners_by_edges(image, corners[0], self.bits, iterations=TRACK_PASSES)
+        again = refine_corners_by_edges(image, fitted, self.bits, iterations=1)
         if np.max(np.linalg.norm(again - fitted, axis=1)) > TRACK_SETTLED or self._touches_border(fitted):
             return None
         self.last_pixels = fitted

@@ -340,6 +340,7 @@ def analyse(probe, steps):
         reference = 'header stamp' if on_system_clock else '/clock publish time'
         t0 = key if on_system_clock else probe.clock[key]
         status = probe.status.get(key, {})
+        extraction = probe.extraction.get(key, (None, {}))[1]
         row = {'stamp_ns': key, 'mode': status.get('mode'), 'reason': status.get('reason'),
                'latency': (received - t0) / 1e6 if received else None, 'publish': (source - t0) / 1e6,
                'solve': _float(status.get('solve_time_ms')), 'iterations': _float(status.get('iterations')),
@@ -347,8 +348,8 @@ def analyse(probe, steps):
                'to_images': _ms_after(probe.images, key, t0),
                'to_features': _ms_after(probe.features, key, t0),
                'to_pan': _ms_after(probe.pan, key, t0), 'to_obstacles': _ms_after(probe.obstacles, key, t0),
-               'extraction': _float(probe.extraction.get(key, (None, {}))[1].get('extraction_ms')),
-               'marker_pass': probe.extraction.get(key, (None, {}))[1].get('marker_pass')}
+               'extraction': _float(extraction.get('extraction_ms')),
+               'marker_pass': extraction.get('marker_pass')}
         row['transport'] = None if None in (row['solve'], row['latency']) else row['latency'] - row['solve']
         rows.append(row)
     modes = {}

@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/solver_bench.py [--configs omega01,...] [--reference omega03,...]
         [--time-budget 0.015] [--repeats 3] [--reference-repeats 1] [--scaling-steps 20]
-        [--no-scaling] [--no-pipeline] [--no-many] [--many-room-steps N] [--pause S] [--json FILE]
-        [--report FILE.md]
+        [--no-scaling] [--no-pipeline] [--no-many] [--many-room-steps N] [--pause S] [--spin MS]
+        [--busy-cores] [--json FILE] [--report FILE.md]
     .venv/bin/python benchmarks/solver_bench.py --from-json FILE --report FILE.md
 
 configs: each configuration of Table 1, omega07_tilt (the Omega_7 scene with
@@ -38,7 +38,12 @@ and per Nc the log-log slope of time against Np (1 = linear).
 --pause S: in the configurations' closed loops (not the scaling) every solver,
 and the reference, sleeps S s before each step, outside the timed solve, as a
 node's process idles between its messages (a step every T_s = 0.5 s); the
-machine may run the solve slower after such a pause.
+machine may run the solve slower after such a pause.  --spin MS: after each pause,
+busy-wait MS ms, untimed too (a core woken and kept running before the solve).
+--busy-cores: while the configurations' closed loops run, one process per core
+busy-loops at the lowest priority (nice 19), so that no core idles while the
+benchmark sleeps.  Both tell a core slow to pick up after idling (the solve is
+then fast again) from cold caches (it stays slow).
 
 many obstacles (many_obstacles): obstacles that do not matter.  Omega_7 as vpc_run runs
 it with 300 more small circles behind the start (far_circles) against its two alone,
@@ -69,6 +74,8 @@ import argparse
 import functools
 import gc
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -176,17 +183,36 @@ def run_figures(scenario, solver, max_steps=None):
 
 
 class Paused:
-    """``solver``, idle ``pause`` s before each solve (untimed: solve_time_ms is the solve's own)."""
+    """``solver``, idle ``pause`` s then busy ``spin`` s before each solve (untimed).
 
-    def __init__(self, solver, pause):
-        self._solver, self._pause = solver, pause
+    solve_time_ms stays the solve's own.
+    """
+
+    def __init__(self, solver, pause, spin=0.0):
+        self._solver, self._pause, self._spin = solver, pause, spin
 
     def __getattr__(self, name):
         return getattr(self._solver, name)
 
     def solve(self, *args, **kwargs):
         time.sleep(self._pause)
+        end = time.perf_counter() + self._spin
+        while time.perf_counter() < end:
+            pass
         return self._solver.solve(*args, **kwargs)
+
+
+def paused(make, args):
+    """``make`` itself, or one making its solver Paused by --pause and --spin."""
+    if args.pause > 0 or args.spin > 0:
+        return lambda: Paused(make(), args.pause, args.spin * 1e-3)
+    return make
+
+
+def busy_cores():
+    """One busy-looping process per core at nice 19 (the caller terminates them)."""
+    loop = 'import os\nos.nice(19)\nwhile True:\n    pass\n'
+    return [subprocess.Popen([sys.executable, '-c', loop]) for _ in range(os.cpu_count() or 1)]
 
 
 def closed_loops(scenario, make, repeats):
@@ -514,6 +540,34 @@ def report(result):
         *target_lines(result), '## Tables', '', '```', *lines, '```', ''])
 
 
+def configs(args, names, reference, scenarios, budgeted, result):
+    """The configurations' closed loops: result['configs'][name] for each of ``names``, printed."""
+    for name in names:
+        started_steal = steal_mark()
+        scenario = scenarios[name]
+        controller = paused(functools.partial(make_controller, budgeted[name]), args)
+        entry = {'project': measure(budgeted[name], controller, args.repeats)}
+        solver = paused(functools.partial(make_solver, scenario), args)
+        solver_runs = closed_loops(scenario, solver, args.repeats)
+        if name in reference:
+            started = time.perf_counter()
+            reference_solver = paused(reference_factory(scenario), args)
+            entry['reference'] = measure(scenario, reference_solver, args.reference_repeats)
+            entry['reference']['wall_s'] = time.perf_counter() - started
+            # as many solver runs after the reference as before: both span the same minutes
+            solver_runs += closed_loops(scenario, solver, args.repeats)
+        entry['solver'] = summarise(solver_runs)
+        entry['solver']['runs'] = len(solver_runs)
+        if name in reference:
+            entry['median_ratio'] = entry['reference']['median_ms'] / entry['solver']['median_ms']
+            entry['outcome_equal_or_better'] = all(outcome_ok(entry[who], scenario)
+                                                   for who in ('project', 'solver')) \
+                or not outcome_ok(entry['reference'], scenario)
+        entry['steal_percent'] = steal_percent(started_steal)
+        result['configs'][name] = entry
+        print('\n'.join(config_lines(name, entry)), flush=True)
+
+
 def parse_args(argv):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--configs', default=','.join(ALL_CONFIGS))
@@ -532,6 +586,10 @@ def parse_args(argv):
                         help='the 3000-circle run stops after this many steps (default: the whole run)')
     parser.add_argument('--pause', type=float, default=0.0,
                         help='s of sleep before each step, not timed (as a node between messages)')
+    parser.add_argument('--spin', type=float, default=0.0,
+                        help='ms of busy wait after each --pause, not timed')
+    parser.add_argument('--busy-cores', action='store_true',
+                        help='a nice-19 busy loop on every core while the closed loops run')
     parser.add_argument('--json', help='write the figures to this file')
     parser.add_argument('--report', help='write the markdown report (docs/performance.md) to this file')
     parser.add_argument('--from-json', metavar='FILE',
@@ -546,6 +604,8 @@ def parse_args(argv):
         parser.error('--time-budget must be > 0 (s)')
     if not args.pause >= 0:
         parser.error('--pause must be >= 0 (s)')
+    if not args.spin >= 0:
+        parser.error('--spin must be >= 0 (ms)')
     return args
 
 
@@ -576,35 +636,16 @@ def main(argv=None):
     print('-' * len(HEADER))
     result = {'machine': machine(), 'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()),
               'command': 'benchmarks/solver_bench.py ' + ' '.join(argv or sys.argv[1:]),
-              'time_budget_s': args.time_budget, 'pause_s': args.pause, 'configs': {}}
+              'time_budget_s': args.time_budget, 'pause_s': args.pause, 'spin_ms': args.spin,
+              'busy_cores': args.busy_cores, 'configs': {}}
 
-    def paused(make):
-        return (lambda: Paused(make(), args.pause)) if args.pause > 0 else make
-
-    for name in names:
-        started_steal = steal_mark()
-        scenario = scenarios[name]
-        controller = paused(functools.partial(make_controller, budgeted[name]))
-        entry = {'project': measure(budgeted[name], controller, args.repeats)}
-        solver = paused(functools.partial(make_solver, scenario))
-        solver_runs = closed_loops(scenario, solver, args.repeats)
-        if name in reference:
-            started = time.perf_counter()
-            reference_solver = paused(reference_factory(scenario))
-            entry['reference'] = measure(scenario, reference_solver, args.reference_repeats)
-            entry['reference']['wall_s'] = time.perf_counter() - started
-            # as many solver runs after the reference as before: both span the same minutes
-            solver_runs += closed_loops(scenario, solver, args.repeats)
-        entry['solver'] = summarise(solver_runs)
-        entry['solver']['runs'] = len(solver_runs)
-        if name in reference:
-            entry['median_ratio'] = entry['reference']['median_ms'] / entry['solver']['median_ms']
-            entry['outcome_equal_or_better'] = all(outcome_ok(entry[who], scenario)
-                                                   for who in ('project', 'solver')) \
-                or not outcome_ok(entry['reference'], scenario)
-        entry['steal_percent'] = steal_percent(started_steal)
-        result['configs'][name] = entry
-        print('\n'.join(config_lines(name, entry)), flush=True)
+    spinners = busy_cores() if args.busy_cores and names else []
+    try:
+        configs(args, names, reference, scenarios, budgeted, result)
+    finally:
+        for spinner in spinners:
+            spinner.kill()
+            spinner.wait()
     if names:
         print(steal_line(result))
     if not args.no_many:

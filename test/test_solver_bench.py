@@ -111,6 +111,66 @@ def test_pause_idles_before_each_step_outside_the_timed_solve(tmp_path):
     assert bad.returncode == 2 and '--pause must be >= 0' in bad.stderr, bad.stderr
 
 
+def test_spin_busy_waits_after_the_pause_outside_the_timed_solve(monkeypatch):
+    """Paused(solver, S, B) sleeps S s, then keeps the core busy B s (CPU time, not sleep), before
+    it calls the solver, which gets the arguments as given."""
+    import time
+    monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
+    import solver_bench
+
+    calls = []
+
+    class Solver:
+        def solve(self, *args, **kwargs):
+            calls.append((time.monotonic(), time.process_time(), args, kwargs))
+            return 'result'
+
+    pause, spin = 0.05, 0.1
+    wall0, cpu0 = time.monotonic(), time.process_time()
+    assert solver_bench.Paused(Solver(), pause, spin).solve(1, deadline=2) == 'result'
+    (wall, cpu, args, kwargs), = calls
+    assert (args, kwargs) == ((1,), {'deadline': 2})
+    assert wall - wall0 >= pause + spin
+    assert cpu - cpu0 >= 0.9 * spin          # busy: /proc's clock-tick accounting aside
+    assert cpu - cpu0 < spin + pause / 2      # the pause itself is sleep
+    bad = subprocess.run([sys.executable, str(ROOT / 'benchmarks' / 'solver_bench.py'), '--spin', '-1'],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and '--spin must be >= 0' in bad.stderr, bad.stderr
+
+
+def test_busy_cores_loop_at_the_lowest_priority_and_end_with_the_loops(monkeypatch):
+    """--busy-cores: one nice-19 busy process per core while the closed loops run, killed after
+    them even when they fail."""
+    import os
+    monkeypatch.syspath_prepend(str(ROOT / 'benchmarks'))
+    import solver_bench
+
+    made, seen, original = [], {}, solver_bench.busy_cores
+
+    def busy_cores():
+        made.extend(original())
+        return made
+
+    def configs(*args):
+        import time
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not all(os.getpriority(os.PRIO_PROCESS, p.pid) == 19
+                                                      for p in made):
+            time.sleep(0.05)
+        seen['nice'] = [os.getpriority(os.PRIO_PROCESS, p.pid) for p in made]
+        seen['running'] = [p.poll() is None for p in made]
+        raise RuntimeError('the loops failed')
+
+    monkeypatch.setattr(solver_bench, 'busy_cores', busy_cores)
+    monkeypatch.setattr(solver_bench, 'configs', configs)
+    with pytest.raises(RuntimeError, match='the loops failed'):
+        solver_bench.main(['--configs', 'omega03', '--reference', '', '--no-scaling', '--no-pipeline',
+                           '--no-many', '--busy-cores'])
+    assert len(made) == (os.cpu_count() or 1)
+    assert seen == {'nice': [19] * len(made), 'running': [True] * len(made)}
+    assert all(p.poll() is not None for p in made)
+
+
 def test_a_failed_pipeline_run_keeps_the_other_figures(tmp_path, monkeypatch, capsys):
     """When the pipeline cannot give a figure (pipeline_bench.PipelineError), the run says so on
     one line, exits 1 and still writes the closed-loop figures, with the pipeline's error."""

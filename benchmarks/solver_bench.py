@@ -210,7 +210,7 @@ def paused(make, args):
 
 
 def busy_cores():
-    """One busy-looping process per core at nice 19 (the caller terminates them)."""
+    """One busy-looping process per core at nice 19 (the caller kills them)."""
     loop = 'import os\nos.nice(19)\nwhile True:\n    pass\n'
     return [subprocess.Popen([sys.executable, '-c', loop]) for _ in range(os.cpu_count() or 1)]
 

@@ -131,7 +131,9 @@ def test_spin_busy_waits_after_the_pause_outside_the_timed_solve(monkeypatch):
     (wall, cpu, args, kwargs), = calls
     assert (args, kwargs) == ((1,), {'deadline': 2})
     assert wall - wall0 >= pause + spin
-    assert cpu - cpu0 >= 0.9 * spin          # busy: /proc's clock-tick accounting aside
+    # busy, not asleep: a sleep of that long takes next to no CPU time, the spin at least half of
+    # it even when other processes share the core
+    assert cpu - cpu0 >= spin / 2
     assert cpu - cpu0 < spin + pause / 2      # the pause itself is sleep
     bad = subprocess.run([sys.executable, str(ROOT / 'benchmarks' / 'solver_bench.py'), '--spin', '-1'],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)

@@ -41,7 +41,7 @@ def scenario():
 
 
 def image_message(array, encoding, stamp_ns, pad=0, bigendian=False):
-    """sensor_msgs/Image of a 2-D (or H x W x 3) array, rows padded by ``pad`` bytes."""
+    """sensor_msgs/Image of a 2-D (or H x W x C) array, rows padded by ``pad`` bytes."""
     from sensor_msgs.msg import Image
 
     array = np.ascontiguousarray(array)
@@ -226,9 +226,10 @@ def test_wrong_encoding_warns_without_crashing(probe, scenario):
     stamp = 2_000_000_000
     image, depth, _, _ = rendered_pair(scenario, stamp)
     mono = np.frombuffer(image.data, np.uint8).reshape(480, 640)
-    status = probe.send(image_message(np.dstack([mono] * 3), 'rgb8', stamp), depth)
+    status = probe.send(image_message(mono.astype(np.uint16) * 256, 'mono16', stamp), depth)
     assert status.level == DiagnosticStatus.WARN
-    assert status.message == "camera/image_raw: unsupported encoding 'rgb8', expected mono8 or 8UC1"
+    assert status.message == ("camera/image_raw: unsupported encoding 'mono16', expected mono8, 8UC1, "
+                              'rgb8, bgr8, rgba8, bgra8, yuv422 or yuv422_yuy2')
     assert values(status)['blob_count'] == '0'
     # still alive: padded rows and a big-endian depth image are decoded right
     stamp = 2_500_000_000
@@ -244,6 +245,57 @@ def test_wrong_encoding_warns_without_crashing(probe, scenario):
     np.testing.assert_allclose(got[:, :2], features, atol=0.01)
     np.testing.assert_allclose(got[:, 2], z, rtol=1e-6)
     assert not probe.features_of(2_000_000_000)
+
+
+def yuv422(grey, u, v, order):
+    """(H, W, 2) uint8 YUV 4:2:2 bytes of a grey (H, W) image, chroma (H, W / 2) u and v: UYVY or YUYV."""
+    out = np.empty(grey.shape + (2,), np.uint8)
+    luma, chroma = (1, 0) if order == 'UYVY' else (0, 1)
+    out[:, :, luma] = grey
+    out[:, 0::2, chroma], out[:, 1::2, chroma] = u, v
+    return out
+
+
+def test_colour_and_yuv_camera_images_give_the_features_of_their_grey(probe, scenario):
+    """An rgb8, bgra8 or yuv422_yuy2 camera image of the rendered grey image (equal channels; Y
+    the grey) gives the mono8 image's features: the exact projection within the same bound."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    image, depth, features, z = rendered_pair(scenario, 0)
+    mono = np.frombuffer(image.data, np.uint8).reshape(480, 640)
+    chroma = np.full((480, 320), 128, np.uint8)
+    camera = {'rgb8': np.dstack([mono] * 3), 'bgra8': np.dstack([mono] * 3 + [np.full_like(mono, 255)]),
+              'yuv422_yuy2': yuv422(mono, chroma, chroma, 'YUYV')}
+    for k, (encoding, array) in enumerate(camera.items()):
+        stamp = 3_000_000_000 + k * 500_000_000
+        depth.header.stamp.sec, depth.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        status = probe.send(image_message(array, encoding, stamp, pad=2), depth)
+        assert status.level == DiagnosticStatus.OK, (encoding, status.message)
+        probe.spin_until(lambda: probe.features_of(stamp), f'features of the {encoding} image')
+        got = positions(probe.features_of(stamp)[0])
+        np.testing.assert_allclose(got[:, :2], features, atol=0.01, err_msg=encoding)
+        np.testing.assert_allclose(got[:, 2], z, rtol=1e-6, err_msg=encoding)
+
+
+def test_camera_images_are_turned_to_grey_by_the_luma_and_the_y():
+    """image_to_mono8 against the BT.601 luma 0.299 R + 0.587 G + 0.114 B (OpenCV rounds in fixed
+    point: within one grey level), alpha ignored, and the Y bytes of UYVY / YUYV exactly; padded rows."""
+    from vpc_ros.nodes.feature_extractor import image_to_mono8
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (5, 6, 3), dtype=np.uint8)
+    luma = rgb @ np.array([0.299, 0.587, 0.114])
+    alpha = rng.integers(0, 256, (5, 6, 1), dtype=np.uint8)
+    for encoding, array in (('rgb8', rgb), ('bgr8', rgb[:, :, ::-1]), ('rgba8', np.dstack([rgb, alpha])),
+                            ('bgra8', np.dstack([rgb[:, :, ::-1], alpha]))):
+        grey = image_to_mono8(image_message(array, encoding, 0, pad=3))
+        assert grey.dtype == np.uint8 and grey.shape == (5, 6), encoding
+        assert np.max(np.abs(grey - luma)) <= 1.0, encoding
+    y = rng.integers(0, 256, (5, 6), dtype=np.uint8)
+    u, v = rng.integers(0, 256, (2, 5, 3), dtype=np.uint8)
+    for encoding, order in (('yuv422', 'UYVY'), ('yuv422_yuy2', 'YUYV')):
+        grey = image_to_mono8(image_message(yuv422(y, u, v, order), encoding, 0, pad=1))
+        np.testing.assert_array_equal(grey, y, err_msg=encoding)
 
 
 @pytest.mark.parametrize('threads', (1, 0, 2))

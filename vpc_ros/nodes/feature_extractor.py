@@ -8,6 +8,8 @@ Detector (`feature_extractor.detector`): ``blobs``, one disc per landmark point
 marker (`landmark.marker.*`, vpc_ros.sensing.marker_detect.MarkerDetector, tracked from image to
 image with `feature_extractor.marker_tracking`) in landmark order; another marker in view or the
 marker partly out of the image is a WARN status and no features.
+Camera images (``camera/image_raw``): mono8 or 8UC1, or rgb8, bgr8, rgba8, bgra8, yuv422 (UYVY),
+yuv422_yuy2 (YUYV), turned to grey (image_to_mono8); Bayer and 16-bit images are refused.
 Depths (`feature_extractor.depth_source`): ``depth_image``, from ``camera/depth/image_raw``
 (32FC1 m or 16UC1 mm) paired with the image by exact header stamp (the last UNPAIRED of each
 wait for their partner): the median over a blob, or over a 7 x 7 px window at a marker corner;
@@ -26,6 +28,7 @@ the topic, and is counted in ``refused``; it never ends the node.
 import sys
 import time
 
+import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
@@ -43,32 +46,51 @@ from vpc_ros.sensing.marker_detect import MarkerDetector, marker_pose
 from vpc_ros.vision.extractor import FeatureExtractor, use_opencv_threads
 
 UNPAIRED = 5        # images kept per topic while waiting for the other image of the same stamp
-_DTYPES = {'mono8': 'u1', '8UC1': 'u1', '32FC1': 'f4', '16UC1': 'u2'}
+# encoding (ROS sensor_msgs image_encodings) -> (numpy dtype of a channel, channels per pixel)
+_PIXELS = {'mono8': ('u1', 1), '8UC1': ('u1', 1), '32FC1': ('f4', 1), '16UC1': ('u2', 1),
+           'rgb8': ('u1', 3), 'bgr8': ('u1', 3), 'rgba8': ('u1', 4), 'bgra8': ('u1', 4),
+           'yuv422': ('u1', 2), 'yuv422_yuy2': ('u1', 2)}
+# a camera image in colour or YUV 4:2:2 (yuv422: UYVY, yuv422_yuy2: YUYV) to grey, by OpenCV
+_TO_GREY = {'rgb8': cv2.COLOR_RGB2GRAY, 'bgr8': cv2.COLOR_BGR2GRAY, 'rgba8': cv2.COLOR_RGBA2GRAY,
+            'bgra8': cv2.COLOR_BGRA2GRAY, 'yuv422': cv2.COLOR_YUV2GRAY_UYVY,
+            'yuv422_yuy2': cv2.COLOR_YUV2GRAY_YUY2}
+CAMERA_ENCODINGS = ('mono8', '8UC1', *_TO_GREY)
 CORNER_WINDOW = 3   # px: a marker corner's depth is the median over (2 CORNER_WINDOW + 1)^2 pixels
 TOPICS = ('camera/image_raw', 'camera/depth/image_raw', 'camera/camera_info')
 
 
 def image_to_array(msg, encodings):
-    """(H, W) numpy array of a sensor_msgs/Image in one of ``encodings``.
+    """(H, W) numpy array, (H, W, C) for C channels, of a sensor_msgs/Image in one of ``encodings``.
 
     Honours ``step`` (row stride, bytes) and ``is_bigendian``; the result is
     native-endian and contiguous.  ValueError if the encoding or data size is wrong.
     """
     if msg.encoding not in encodings:
-        raise ValueError(f'unsupported encoding {msg.encoding!r}, expected {" or ".join(encodings)}')
-    dtype = np.dtype(_DTYPES[msg.encoding]).newbyteorder('>' if msg.is_bigendian else '<')
-    row = msg.width * dtype.itemsize
+        allowed = ' or '.join(filter(None, (', '.join(encodings[:-1]), encodings[-1])))
+        raise ValueError(f'unsupported encoding {msg.encoding!r}, expected {allowed}')
+    kind, channels = _PIXELS[msg.encoding]
+    dtype = np.dtype(kind).newbyteorder('>' if msg.is_bigendian else '<')
+    row = msg.width * channels * dtype.itemsize
     data = np.frombuffer(msg.data, dtype=np.uint8)
     if msg.height == 0 or msg.width == 0 or msg.step < row or data.size < msg.step * (msg.height - 1) + row:
         raise ValueError(f'{msg.encoding} image {msg.width}x{msg.height} with step {msg.step} '
                          f'does not fit its {data.size} data bytes')
-    array = np.ndarray((msg.height, msg.width), dtype, buffer=data, strides=(msg.step, dtype.itemsize))
+    shape, strides = (msg.height, msg.width), (msg.step, channels * dtype.itemsize)
+    if channels > 1:
+        shape, strides = shape + (channels,), strides + (dtype.itemsize,)
+    array = np.ndarray(shape, dtype, buffer=data, strides=strides)
     return np.ascontiguousarray(array, dtype=dtype.newbyteorder('='))
 
 
 def image_to_mono8(msg):
-    """Camera image (H, W) uint8 (mono8 or 8UC1)."""
-    return image_to_array(msg, ('mono8', '8UC1'))
+    """Camera image as grey (H, W) uint8: mono8 or 8UC1 as they are, colour and YUV 4:2:2 converted.
+
+    rgb8, bgr8, rgba8, bgra8: OpenCV's luma (0.299 R + 0.587 G + 0.114 B); yuv422 (UYVY) and
+    yuv422_yuy2 (YUYV): their Y.
+    """
+    image = image_to_array(msg, CAMERA_ENCODINGS)
+    code = _TO_GREY.get(msg.encoding)
+    return image if code is None else cv2.cvtColor(image, code)
 
 
 def image_to_depth(msg):

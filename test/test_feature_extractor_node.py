@@ -298,6 +298,24 @@ def test_camera_images_are_turned_to_grey_by_the_luma_and_the_y():
         np.testing.assert_array_equal(grey, y, err_msg=encoding)
 
 
+def test_the_simulators_camera_encodings_turn_back_to_its_grey():
+    """Every encoding of scenario.CAMERA_ENCODINGS, as the simulator sends the grey image
+    (renderer.grey_as, simulator.image_message), is read back as that grey exactly."""
+    from vpc_ros.core.scenario import CAMERA_ENCODINGS
+    from vpc_ros.nodes.feature_extractor import image_to_mono8
+    from vpc_ros.nodes.simulator import image_message as sent
+    from vpc_ros.vision.renderer import grey_as
+
+    mono = np.random.default_rng(5).integers(0, 256, (4, 6), dtype=np.uint8)
+    for encoding in CAMERA_ENCODINGS:
+        msg = sent(grey_as(mono, encoding), encoding, image_message(mono, 'mono8', 0).header.stamp)
+        np.testing.assert_array_equal(image_to_mono8(msg), mono, err_msg=encoding)
+    with pytest.raises(ValueError, match='even image width'):
+        grey_as(mono[:, :5], 'yuv422')
+    with pytest.raises(ValueError, match="unsupported camera encoding 'mono16'"):
+        grey_as(mono, 'mono16')
+
+
 @pytest.mark.parametrize('threads', (1, 0, 2))
 def test_opencv_threads_follow_the_parameter(ros_env, threads):
     """feature_extractor.threads sets OpenCV's thread count for the process; 0 restores OpenCV's

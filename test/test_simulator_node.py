@@ -235,6 +235,24 @@ def assert_depth_image(msg, encoding, exact_z):
     np.testing.assert_array_equal(found, np.unique(expected))
 
 
+@pytest.mark.parametrize('encoding', ('bgr8', 'yuv422'))
+def test_camera_image_in_a_colour_encoding_when_asked(ros, encoding):
+    """simulator.image_encoding: the camera image in that encoding (its channels, the step of a row
+    of them), and the feature extractor's grey of it is the exact mono8 image."""
+    from vpc_ros.nodes.feature_extractor import image_to_mono8
+
+    ros('--params-file', CONFIG / 'omega03.yaml', '-p', f'simulator.image_encoding:={encoding}')
+    scenario = load_scenario(CONFIG / 'omega03.yaml')
+    node = SimulatorNode()
+    probe = Controller(node)
+    probe.spin_until(lambda: probe.inbox['camera/image_raw'])
+    image = probe.inbox['camera/image_raw'][0]
+    channels = {'bgr8': 3, 'yuv422': 2}[encoding]
+    assert (image.encoding, image.width, image.height, image.step) == (encoding, 640, 480, 640 * channels)
+    np.testing.assert_array_equal(image_to_mono8(image), exact_image(scenario, scenario.initial_state))
+    node.destroy_node()
+
+
 def test_16uc1_depth_image_when_asked(ros):
     ros('--params-file', CONFIG / 'omega03.yaml', '-p', 'simulator.depth_encoding:=16UC1')
     scenario = load_scenario(CONFIG / 'omega03.yaml')

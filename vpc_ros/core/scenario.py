@@ -20,6 +20,8 @@ from vpc_ros.core.problem import InputBounds, VPCSettings
 SIMULATOR_MODES = ('lockstep', 'realtime')
 QOS_CHOICES = ('sensor', 'reliable')
 DEPTH_ENCODINGS = ('32FC1', '16UC1')
+# camera images the feature extractor reads (ROS image_encodings; yuv422: UYVY, yuv422_yuy2: YUYV)
+CAMERA_ENCODINGS = ('mono8', '8UC1', 'rgb8', 'bgr8', 'rgba8', 'bgra8', 'yuv422', 'yuv422_yuy2')
 LANDMARK_STYLES = ('discs', 'marker')
 DETECTORS = ('blobs', 'aruco')
 DEPTH_SOURCES = ('depth_image', 'marker_pose')
@@ -124,6 +126,9 @@ SCHEMA = {
     'simulator.image_noise': P('double', 0.0, 'grey levels', 'std of Gaussian pixel noise'),
     'simulator.image_blur': P('int', 0, 'px', 'Gaussian blur kernel size (odd; 0 = none)'),
     'simulator.marker_radius': P('double', 4.0, 'px', 'radius of the discs drawn for landmark points'),
+    'simulator.image_encoding': P('string', 'mono8', '',
+                                  'camera/image_raw as mono8 or 8UC1, or the grey image as a colour camera '
+                                  'sends it: rgb8, bgr8, rgba8, bgra8, yuv422 (UYVY), yuv422_yuy2 (YUYV)'),
     'simulator.depth_encoding': P('string', '32FC1', '',
                                   'camera/depth/image_raw as 32FC1 (m, NaN: none) or 16UC1 (mm, 0: none)'),
     'simulator.landmark_style': P('string', 'discs', '',
@@ -494,6 +499,9 @@ def _check_numbers(p, delta_t):
     if p['simulator.mode'] not in SIMULATOR_MODES:
         raise ConfigError(f"parameter simulator.mode must be one of {', '.join(SIMULATOR_MODES)}; "
                           f"got {p['simulator.mode']!r}")
+    if p['simulator.image_encoding'] not in CAMERA_ENCODINGS:
+        raise ConfigError(f"parameter simulator.image_encoding must be one of {', '.join(CAMERA_ENCODINGS)}; "
+                          f"got {p['simulator.image_encoding']!r}")
     if p['simulator.depth_encoding'] not in DEPTH_ENCODINGS:
         raise ConfigError(f"parameter simulator.depth_encoding must be one of {', '.join(DEPTH_ENCODINGS)}; "
                           f"got {p['simulator.depth_encoding']!r}")

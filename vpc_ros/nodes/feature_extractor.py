@@ -35,7 +35,7 @@ from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import CameraInfo, Image
 
 from vpc_ros.core.camera import Intrinsics
-from vpc_ros.core.scenario import DEPTH_ENCODINGS
+from vpc_ros.core.scenario import CAMERA_ENCODINGS, DEPTH_ENCODINGS
 from vpc_ros.nodes.lean_node import LeanNode
 from vpc_ros.nodes.messages import features_message, stamp_key, status_message
 from vpc_ros.nodes.node_main import run_node
@@ -54,7 +54,6 @@ _PIXELS = {'mono8': ('u1', 1), '8UC1': ('u1', 1), '32FC1': ('f4', 1), '16UC1': (
 _TO_GREY = {'rgb8': cv2.COLOR_RGB2GRAY, 'bgr8': cv2.COLOR_BGR2GRAY, 'rgba8': cv2.COLOR_RGBA2GRAY,
             'bgra8': cv2.COLOR_BGRA2GRAY, 'yuv422': cv2.COLOR_YUV2GRAY_UYVY,
             'yuv422_yuy2': cv2.COLOR_YUV2GRAY_YUY2}
-CAMERA_ENCODINGS = ('mono8', '8UC1', *_TO_GREY)
 CORNER_WINDOW = 3   # px: a marker corner's depth is the median over (2 CORNER_WINDOW + 1)^2 pixels
 TOPICS = ('camera/image_raw', 'camera/depth/image_raw', 'camera/camera_info')
 

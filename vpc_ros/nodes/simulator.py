@@ -50,7 +50,7 @@ from vpc_ros.nodes.qos import CLOCK, stream_qos
 from vpc_ros.sensing.marker import MarkerGeometry, get_dictionary
 from vpc_ros.sensing.marker_render import render_marker
 from vpc_ros.sensing.scan import ScanGeometry, cast_scan
-from vpc_ros.vision.renderer import depth_to_millimetres, render
+from vpc_ros.vision.renderer import depth_to_millimetres, grey_as, render
 
 # Lockstep starts no earlier than this after the simulator came up (s): Fast DDS announces a
 # new participant in a burst, then every 3 s; a participant that missed the burst (seen on a
@@ -314,7 +314,8 @@ class SimulatorNode(LeanNode):
             if encoding == '16UC1':
                 depth_image = depth_to_millimetres(depth_image)
             depth_msg = image_message(depth_image, encoding, stamp)
-        return (features, depth, image_message(mono, 'mono8', stamp), depth_msg,
+        camera = p['simulator.image_encoding']
+        return (features, depth, image_message(grey_as(mono, camera), camera, stamp), depth_msg,
                 camera_info(sc.intrinsics, stamp))
 
     def scan(self, state, stamp):
@@ -332,10 +333,13 @@ class SimulatorNode(LeanNode):
 
 
 def image_message(array, encoding, stamp, frame=CAMERA_FRAME):
-    """sensor_msgs/Image from a 2-D numpy array (mono8 uint8, 16UC1 uint16, 32FC1 float32), little-endian."""
+    """sensor_msgs/Image from a numpy array (H, W) or (H, W, channels), little-endian.
+
+    mono8 uint8, 16UC1 uint16, 32FC1 float32; a camera encoding's channels (renderer.grey_as).
+    """
     array = np.ascontiguousarray(array)
     msg = Image(height=array.shape[0], width=array.shape[1], encoding=encoding, is_bigendian=0,
-                step=array.shape[1] * array.itemsize)
+                step=array[0].nbytes)
     msg.header.stamp, msg.header.frame_id = stamp, frame
     data = py_array('B')
     data.frombytes(memoryview(array).cast('B'))     # from the array's buffer, no bytes object between

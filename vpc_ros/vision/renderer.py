@@ -85,6 +85,29 @@ def render(features, depth, intrinsics, marker_radius, noise_std=0.0, blur=0, rn
     return image.astype(np.uint8), depth_image
 
 
+def grey_as(mono, encoding):
+    """A grey image (H, W) uint8 as a camera in ``encoding`` (scenario.CAMERA_ENCODINGS) sends it.
+
+    mono8 and 8UC1: itself; rgb8, bgr8: (H, W, 3) of equal channels; rgba8, bgra8: and alpha
+    255; yuv422 (UYVY), yuv422_yuy2 (YUYV): (H, W, 2), Y the grey and U = V = 128 (W even).
+    Each turns back to the same grey (OpenCV's cvtColor to grey).
+    """
+    mono = np.asarray(mono, dtype=np.uint8)
+    if encoding in ('mono8', '8UC1'):
+        return mono
+    if encoding in ('rgb8', 'bgr8'):
+        return cv2.cvtColor(mono, cv2.COLOR_GRAY2RGB)
+    if encoding in ('rgba8', 'bgra8'):
+        return cv2.cvtColor(mono, cv2.COLOR_GRAY2RGBA)
+    if encoding not in ('yuv422', 'yuv422_yuy2'):
+        raise ValueError(f'unsupported camera encoding {encoding!r}')
+    if mono.shape[1] % 2:
+        raise ValueError(f'{encoding} needs an even image width; got {mono.shape[1]}')
+    out = np.full(mono.shape + (2,), 128, dtype=np.uint8)
+    out[:, :, 1 if encoding == 'yuv422' else 0] = mono
+    return out
+
+
 def depth_to_millimetres(depth):
     """A depth image (H, W) in m, NaN where none, as 16UC1: uint16 mm, 0 where none or beyond 65.535 m.
 

@@ -132,6 +132,7 @@ def expect_error(names, path=None, overrides=()):
     (['robot.initial_pose:=[0, 0, 0, 0]'], 'robot.initial_pose'),
     (['simulator.depth_encoding:=mono16'], 'simulator.depth_encoding'),
     (['simulator.image_encoding:=bayer_rggb8'], 'simulator.image_encoding'),
+    (['simulator.image_encoding:=yuv422', 'camera.image_size:=[641, 480]'], 'simulator.image_encoding'),
     (['feature_extractor.threads:=-1'], 'feature_extractor.threads'),
 ])
 def test_bad_override_is_a_one_line_config_error(overrides, name):

@@ -440,6 +440,9 @@ def build_scenario(params):
     if width < 2 or height < 2:
         raise ConfigError(f'parameter camera.image_size must be [width, height] >= 2 px; '
                           f'got {[width, height]}')
+    if width % 2 and p['simulator.image_encoding'].startswith('yuv422'):
+        raise ConfigError(f"parameter simulator.image_encoding {p['simulator.image_encoding']} needs an even "
+                          f'image width (camera.image_size); got {width}')
     margin = p['vpc.occultation_constraint.margin']
     if 2 * margin >= min(width, height):
         raise ConfigError(f'parameter vpc.occultation_constraint.margin must be < half the image size; '

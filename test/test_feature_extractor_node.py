@@ -316,6 +316,25 @@ def test_the_simulators_camera_encodings_turn_back_to_its_grey():
         grey_as(mono, 'mono16')
 
 
+def test_camera_info_with_distortion_is_refused():
+    """intrinsics_from_camera_info: the simulator's camera_info (D all zero) gives its intrinsics;
+    any non-zero (or NaN) distortion coefficient is a one-line ValueError naming D."""
+    from vpc_ros.core.camera import Intrinsics
+    from vpc_ros.nodes.feature_extractor import intrinsics_from_camera_info
+    from vpc_ros.nodes.simulator import camera_info
+
+    ideal = Intrinsics(400.0, 640, 480)
+    msg = camera_info(ideal, image_message(np.zeros((2, 2), np.uint8), 'mono8', 0).header.stamp)
+    assert intrinsics_from_camera_info(msg) == ideal
+    msg.d = []
+    assert intrinsics_from_camera_info(msg) == ideal
+    for d in ([-0.1, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, float('nan')]):
+        msg.d = d
+        with pytest.raises(ValueError, match=r'^distortion D \[.*\] is not zero') as info:
+            intrinsics_from_camera_info(msg)
+        assert '\n' not in str(info.value)
+
+
 @pytest.mark.parametrize('threads', (1, 0, 2))
 def test_opencv_threads_follow_the_parameter(ros_env, threads):
     """feature_extractor.threads sets OpenCV's thread count for the process; 0 restores OpenCV's

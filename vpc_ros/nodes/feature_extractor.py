@@ -100,8 +100,9 @@ def image_to_depth(msg):
 def intrinsics_from_camera_info(msg):
     """Intrinsics (f, width, height) of a sensor_msgs/CameraInfo; ValueError (one line) if unusable.
 
-    The core's pinhole model has square pixels and the principal point at the image centre:
-    K must be [f, 0, W/2; 0, f, H/2; 0, 0, 1] (to 1e-3 px).
+    The core's pinhole model has square pixels, the principal point at the image centre and no
+    distortion: K must be [f, 0, W/2; 0, f, H/2; 0, 0, 1] (to 1e-3 px) and D empty or all zero
+    (a distorted image would give features the model does not predict).
     """
     k = np.asarray(msg.k, dtype=float)
     w, h = int(msg.width), int(msg.height)
@@ -111,6 +112,10 @@ def intrinsics_from_camera_info(msg):
     if np.max(np.abs(k - expected)) > 1e-3:
         raise ValueError(f'K {k.tolist()} is not [f, 0, W/2; 0, f, H/2; 0, 0, 1] for {w}x{h} '
                          '(fx = fy, principal point at the image centre)')
+    d = np.asarray(msg.d, dtype=float)
+    if np.any(d != 0.0):                # NaN too
+        raise ValueError(f'distortion D {d.tolist()} is not zero: the pinhole model has none '
+                         '(rectify the image and send a camera_info for it with D = 0)')
     return Intrinsics(float(k[0]), w, h)
 
 

@@ -40,3 +40,21 @@ def test_the_link_check_sees_a_broken_link(tmp_path):
     """The pattern finds markdown links and images (so the check above can fail)."""
     text = 'see [the report](docs/missing.md) and ![a figure](pan_tilt/x.png) but not http://x'
     assert LINK.findall(text) == ['docs/missing.md', 'pan_tilt/x.png']
+
+
+def test_parameter_table_writes_the_file_it_is_given_and_no_other(tmp_path, monkeypatch, capsys):
+    """parameter_table FILE writes the reference there; --help and an unknown option write no
+    file (--help exits 0, the option 2 with a one-line usage error)."""
+    import pytest
+
+    from vpc_ros.tools.parameter_table import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main([str(tmp_path / 'table.md')]) == 0
+    assert (tmp_path / 'table.md').read_text(encoding='utf-8') == markdown()
+    for argv, code in ((['--help'], 0), (['--out', 'x.md'], 2)):
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == code, argv
+    assert capsys.readouterr().err.splitlines()[-1] == 'parameter_table: error: unrecognized arguments: --out'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['table.md']

@@ -8,6 +8,7 @@ docs/parameters.md beside the package). A test checks that the file is what this
 command writes, so the reference never drifts from the schema.
 """
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -50,9 +51,11 @@ def markdown():
 
 
 def main(argv=None):
-    """Write the table; returns the exit code."""
-    args = sys.argv[1:] if argv is None else argv
-    path = Path(args[0]) if args else DEFAULT_FILE
+    """Write the table; returns the exit code (2 for a bad command line)."""
+    parser = argparse.ArgumentParser(prog='parameter_table', description=__doc__.split('\n\n')[0])
+    parser.add_argument('file', nargs='?', type=Path, default=DEFAULT_FILE,
+                        help='where to write the table (default: docs/parameters.md)')
+    path = parser.parse_args(sys.argv[1:] if argv is None else argv).file
     path.write_text(markdown(), encoding='utf-8')
     print(f'{len(SCHEMA)} parameters -> {path}')
     return 0
